@@ -1,0 +1,39 @@
+//! Embeds every shader in the binary: `shaders/*.wgsl` are kernels (one per file, entry point
+//! `main`), `shaders/include/*.wgsl` are snippets that kernels pull in with `#include NAME`.
+
+use std::{env, fs, path::Path};
+
+fn list(dir: &Path) -> Vec<(String, String)> {
+    let mut out: Vec<(String, String)> = fs::read_dir(dir)
+        .unwrap_or_else(|e| panic!("reading {}: {e}", dir.display()))
+        .filter_map(|entry| {
+            let path = entry.ok()?.path();
+            (path.extension()? == "wgsl").then(|| {
+                let name = path.file_stem().unwrap().to_string_lossy().into_owned();
+                (
+                    name,
+                    path.canonicalize().unwrap().to_string_lossy().into_owned(),
+                )
+            })
+        })
+        .collect();
+    out.sort();
+    out
+}
+
+fn table(name: &str, items: &[(String, String)]) -> String {
+    let mut s = format!("pub static {name}: &[(&str, &str)] = &[\n");
+    for (stem, path) in items {
+        s += &format!("    ({stem:?}, include_str!({path:?})),\n");
+    }
+    s + "];\n"
+}
+
+fn main() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders");
+    println!("cargo:rerun-if-changed={}", root.display());
+    println!("cargo:rerun-if-changed={}", root.join("include").display());
+    let code = table("KERNELS", &list(&root)) + &table("INCLUDES", &list(&root.join("include")));
+    let out = Path::new(&env::var("OUT_DIR").unwrap()).join("shaders.rs");
+    fs::write(out, code).unwrap();
+}

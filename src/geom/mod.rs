@@ -1,0 +1,24 @@
+//! Geometry conventions, written once (DESIGN.md §3).
+//!
+//! - Camera frame: OpenCV. x right, y down, z forward, metres.
+//! - [`Pose`] maps a point of scan A's camera frame into scan B's: `p_B = R p_A + t`.
+//! - Cube map: 4 side faces of `s x s` pixels, see [`cube`].
+
+pub mod cube;
+pub mod horn;
+pub mod metrics;
+mod pose;
+
+pub use cube::{CubeFace, FACES};
+pub use horn::{HornInput, fit_rigid};
+pub use metrics::{rotation_error_deg, translation_error};
+pub use pose::Pose;
+
+/// Pinhole intrinsics in the OpenCV convention: pixel (i, j) has its centre at (i, j).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Intrinsics {
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+}

@@ -1,0 +1,139 @@
+//! Register-blocked tiled f32 matmul (`shaders/matmul.wgsl`), its CPU twin, and the roofline
+//! measurement that every kernel bench compares itself with.
+
+use std::time::Instant;
+
+use super::{Dispatch, Gpu, GpuBuffer, Uniform};
+use crate::error::{Error, Result};
+
+const TILE: u32 = 64;
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Params {
+    m: u32,
+    n: u32,
+    k: u32,
+    _pad: u32,
+}
+
+/// Checks that buffers hold `m x k`, `k x n` and `m x n` elements.
+fn check(a: usize, b: usize, c: usize, m: usize, k: usize, n: usize) -> Result<()> {
+    if a != m * k || b != k * n || c != m * n {
+        return Err(Error::BadInput(format!(
+            "matmul {m}x{k} by {k}x{n}: buffers hold {a}, {b} and {c} elements"
+        )));
+    }
+    Ok(())
+}
+
+/// `c = a b` on the GPU (row-major; `a` is m x k, `b` is k x n).
+pub fn matmul(
+    gpu: &Gpu,
+    a: &GpuBuffer<f32>,
+    b: &GpuBuffer<f32>,
+    c: &GpuBuffer<f32>,
+    (m, k, n): (usize, usize, usize),
+) -> Result<()> {
+    check(a.len(), b.len(), c.len(), m, k, n)?;
+    let params = Uniform::new(
+        gpu,
+        &Params {
+            m: m as u32,
+            n: n as u32,
+            k: k as u32,
+            _pad: 0,
+        },
+    )?;
+    gpu.run(&[Dispatch {
+        kernel: "matmul",
+        buffers: &[&a.buffer, &b.buffer, &c.buffer, &params.buffer],
+        workgroups: [
+            (n as u32).div_ceil(TILE).max(1),
+            (m as u32).div_ceil(TILE).max(1),
+            1,
+        ],
+    }])
+}
+
+/// CPU twin: the same products summed in the same order with fused multiply-adds.
+pub fn matmul_cpu(a: &[f32], b: &[f32], (m, k, n): (usize, usize, usize)) -> Result<Vec<f32>> {
+    check(a.len(), b.len(), m * n, m, k, n)?;
+    let mut c = vec![0f32; m * n];
+    for i in 0..m {
+        for j in 0..n {
+            let mut acc = 0f32;
+            for p in 0..k {
+                acc = a[i * k + p].mul_add(b[p * n + j], acc);
+            }
+            c[i * n + j] = acc;
+        }
+    }
+    Ok(c)
+}
+
+/// Throughput of the same `n x n x n` product on the GPU kernel and on a native CPU GEMM
+/// (`matrixmultiply`, all cores), median of `reps` timed runs after one warm-up each.
+#[derive(Clone, Copy, Debug, serde::Serialize)]
+pub struct Roofline {
+    pub n: usize,
+    pub gpu_gflops: f64,
+    pub cpu_gflops: f64,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+pub fn roofline(gpu: &Gpu, n: usize, reps: usize) -> Result<Roofline> {
+    let mut rng = crate::rng::Rng::new(7);
+    let a = rng.vec_f32(n * n, -1.0, 1.0);
+    let b = rng.vec_f32(n * n, -1.0, 1.0);
+    let flops = 2.0 * (n as f64).powi(3);
+    let (ga, gb) = (
+        GpuBuffer::from_slice(gpu, &a)?,
+        GpuBuffer::from_slice(gpu, &b)?,
+    );
+    let gc = GpuBuffer::<f32>::zeros(gpu, n * n)?;
+    let mut gpu_times = Vec::new();
+    for rep in 0..=reps {
+        let start = Instant::now();
+        matmul(gpu, &ga, &gb, &gc, (n, n, n))?;
+        if rep > 0 {
+            gpu_times.push(start.elapsed().as_secs_f64());
+        }
+    }
+    let mut c = vec![0f32; n * n];
+    let mut cpu_times = Vec::new();
+    for rep in 0..=reps {
+        let start = Instant::now();
+        // SAFETY: a, b, c are n x n row-major slices of the stated length and strides.
+        unsafe {
+            matrixmultiply::sgemm(
+                n,
+                n,
+                n,
+                1.0,
+                a.as_ptr(),
+                n as isize,
+                1,
+                b.as_ptr(),
+                n as isize,
+                1,
+                0.0,
+                c.as_mut_ptr(),
+                n as isize,
+                1,
+            );
+        }
+        if rep > 0 {
+            cpu_times.push(start.elapsed().as_secs_f64());
+        }
+    }
+    Ok(Roofline {
+        n,
+        gpu_gflops: flops / median(gpu_times) / 1e9,
+        cpu_gflops: flops / median(cpu_times) / 1e9,
+    })
+}

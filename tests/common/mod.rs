@@ -1,0 +1,49 @@
+//! Shared test helpers: the GPU (lavapipe in CI), fresh random generators, poison values.
+#![allow(dead_code)]
+
+use std::sync::OnceLock;
+
+use relpose::Gpu;
+use relpose::rng::Rng;
+
+/// Output buffers start filled with this, so an element a kernel never writes cannot pass.
+pub const POISON: f32 = f32::NAN;
+
+/// One device per test binary. A missing adapter fails the test: CI installs lavapipe
+/// (mesa-vulkan-drivers), so a skip would hide a broken setup.
+pub fn gpu() -> &'static Gpu {
+    static GPU: OnceLock<Gpu> = OnceLock::new();
+    GPU.get_or_init(|| {
+        Gpu::new().unwrap_or_else(|e| {
+            panic!("{e}\n(GPU tests need an adapter; `apt-get install mesa-vulkan-drivers`)")
+        })
+    })
+}
+
+/// A generator with a fresh seed, printed so that a failure can be replayed with
+/// `RELPOSE_TEST_SEED=<seed>`.
+pub fn rng(test: &str) -> Rng {
+    let (rng, seed) = Rng::fresh();
+    eprintln!("{test}: RELPOSE_TEST_SEED={seed}");
+    rng
+}
+
+/// Largest |a - b| / (atol + rtol |b|) over the slices, and where; NaN counts as infinitely far.
+pub fn assert_close(what: &str, got: &[f32], want: &[f32], atol: f32, rtol: f32) {
+    assert_eq!(got.len(), want.len(), "{what}: lengths differ");
+    for (i, (g, w)) in got.iter().zip(want).enumerate() {
+        let ok = (g - w).abs() <= atol + rtol * w.abs();
+        assert!(
+            ok,
+            "{what}: element {i}: got {g}, want {w} (atol {atol}, rtol {rtol})"
+        );
+    }
+}
+
+/// A scratch folder under the system temp dir, emptied first.
+pub fn scratch(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("relpose-test-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
