@@ -12,3 +12,7 @@ pub mod rng;
 pub use error::{Error, Result};
 pub use geom::Pose;
 pub use gpu::Gpu;
+pub mod files;
+pub mod scan;
+
+pub use scan::{Compute, Frame, Scan};

@@ -77,3 +77,228 @@ fn matmul_rejects_mismatched_buffers() {
     let wrong = GpuBuffer::<f32>::zeros(gpu, 5).unwrap();
     assert!(matmul(gpu, &a, &a, &wrong, (2, 3, 2)).is_err());
 }
+
+use relpose::Frame;
+use relpose::geom::Intrinsics;
+use relpose::geom::cube::pixel_ray;
+use relpose::rng::Rng;
+use relpose::scan::{DEPTH_JUMP, normals_cpu, normals_gpu_into, resample_cpu, resample_gpu_into};
+
+/// A random frame: random size and intrinsics (fields of view narrower and wider than the 90°
+/// face), depth with holes, jumps and sensor-like noise, random colours.
+fn random_frame(rng: &mut Rng) -> Frame {
+    let width = 40 + rng.below(100);
+    let height = 30 + rng.below(80);
+    let f = width as f64 * rng.range(0.35, 1.6);
+    let intrinsics = Intrinsics {
+        fx: f,
+        fy: f * rng.range(0.9, 1.1),
+        cx: width as f64 * rng.range(0.4, 0.6),
+        cy: height as f64 * rng.range(0.4, 0.6),
+    };
+    let (a, b) = (rng.range(-0.02, 0.02), rng.range(-0.02, 0.02));
+    let base = rng.range(1.0, 4.0);
+    let depth = (0..width * height)
+        .map(|i| {
+            let (x, y) = ((i % width) as f64, (i / width) as f64);
+            if rng.f64() < 0.15 {
+                0.0
+            } else {
+                let step = if x > width as f64 * 0.6 { 1.5 } else { 0.0 };
+                (base + a * x + b * y + step + rng.range(-0.01, 0.01)) as f32
+            }
+        })
+        .collect();
+    let color = (0..width * height)
+        .map(|_| {
+            [
+                rng.below(256) as u8,
+                rng.below(256) as u8,
+                rng.below(256) as u8,
+            ]
+        })
+        .collect();
+    Frame {
+        width,
+        height,
+        intrinsics,
+        depth,
+        color,
+        camera_to_world: None,
+        source: "random".into(),
+    }
+}
+
+#[test]
+fn resample_matches_twin_on_random_frames() {
+    let gpu = gpu();
+    let mut rng = rng("resample");
+    let mut pixels = 0;
+    let mut mismatched = 0;
+    for trial in 0..12 {
+        let frame = random_frame(&mut rng);
+        let size = [8u32, 16, 30, 64][trial % 4];
+        let n = (4 * size * size) as usize;
+        let depth = GpuBuffer::filled(gpu, n, POISON).unwrap();
+        let color = GpuBuffer::filled(gpu, 3 * n, POISON).unwrap();
+        resample_gpu_into(gpu, &frame, size, &depth, &color).unwrap();
+        let (gd, gc) = (depth.read(gpu).unwrap(), color.read(gpu).unwrap());
+        assert!(
+            gd.iter().chain(&gc).all(|v| v.is_finite()),
+            "unwritten output"
+        );
+        let (cd, cc) = resample_cpu(&frame, size);
+        for i in 0..n {
+            pixels += 1;
+            let same_depth = gd[i] == cd[i];
+            let same_color = (0..3).all(|c| (gc[3 * i + c] - cc[3 * i + c]).abs() <= 1e-5);
+            // A sample position exactly on a pixel boundary may round differently: count, allow few.
+            if !(same_depth && same_color) {
+                mismatched += 1;
+            }
+            if i as u32 % (4 * size) / size != 1 {
+                assert_eq!((gd[i], gc[3 * i]), (0.0, 0.0), "only face 1 is observed");
+            }
+        }
+        assert!(
+            cd.iter().any(|d| *d > 0.0),
+            "trial {trial}: nothing observed"
+        );
+    }
+    assert!(
+        mismatched * 1000 <= pixels,
+        "{mismatched} of {pixels} pixels differ from the twin"
+    );
+}
+
+#[test]
+fn resample_places_a_plane_at_its_depth_and_leaves_the_rest_unobserved() {
+    // A 100 x 80 sensor at focal 50 sees tangents [-1, 1] x [-0.8, 0.8]: all of face 1's width.
+    let (width, height) = (100, 80);
+    let frame = Frame {
+        width,
+        height,
+        intrinsics: Intrinsics {
+            fx: 50.0,
+            fy: 50.0,
+            cx: 49.5,
+            cy: 39.5,
+        },
+        depth: vec![2.5; width * height],
+        color: vec![[255, 0, 0]; width * height],
+        camera_to_world: None,
+        source: "plane".into(),
+    };
+    let s = 32u32;
+    let n = (4 * s * s) as usize;
+    let depth = GpuBuffer::filled(gpu(), n, POISON).unwrap();
+    let color = GpuBuffer::filled(gpu(), 3 * n, POISON).unwrap();
+    resample_gpu_into(gpu(), &frame, s, &depth, &color).unwrap();
+    let d = depth.read(gpu()).unwrap();
+    let c = color.read(gpu()).unwrap();
+    for row in 0..s {
+        for column in 0..4 * s {
+            let i = (row * 4 * s + column) as usize;
+            let ray = pixel_ray(column, row, s);
+            let inside = column / s == 1 && ray.y.abs() < 0.8 - 1.0 / s as f32;
+            let outside = column / s != 1 || ray.y.abs() > 0.8 + 1.0 / s as f32;
+            if inside {
+                assert_eq!(d[i], 2.5, "({column}, {row})");
+                assert!((c[3 * i] - 1.0).abs() < 1e-6 && c[3 * i + 1] == 0.0);
+            } else if outside {
+                assert_eq!(d[i], 0.0, "({column}, {row}) is outside the sensor");
+            }
+        }
+    }
+}
+
+/// A random smooth depth panorama over all four faces with holes and depth jumps.
+fn random_panorama(rng: &mut Rng, s: u32) -> Vec<f32> {
+    let (fa, fb, phase) = (
+        rng.range(1.0, 4.0),
+        rng.range(1.0, 3.0),
+        rng.range(0.0, 6.28),
+    );
+    (0..4 * s * s)
+        .map(|i| {
+            let (c, r) = (
+                (i % (4 * s)) as f64 / s as f64,
+                (i / (4 * s)) as f64 / s as f64,
+            );
+            if rng.f64() < 0.1 {
+                return 0.0;
+            }
+            let jump = if (c * 3.0 + r).fract() < 0.1 {
+                2.0
+            } else {
+                0.0
+            };
+            (2.0 + 0.5 * (fa * c + phase).sin() + 0.3 * (fb * r).cos() + jump) as f32
+        })
+        .collect()
+}
+
+#[test]
+fn normals_match_twin_on_random_panoramas() {
+    let gpu = gpu();
+    let mut rng = rng("normals");
+    let (mut pixels, mut mismatched) = (0, 0);
+    for s in [8u32, 17 * 2, 64] {
+        let depth = random_panorama(&mut rng, s);
+        let out = GpuBuffer::filled(gpu, 3 * depth.len(), POISON).unwrap();
+        normals_gpu_into(gpu, &depth, &out, s, DEPTH_JUMP).unwrap();
+        let got = out.read(gpu).unwrap();
+        let want = normals_cpu(&depth, s, DEPTH_JUMP);
+        assert!(got.iter().all(|v| v.is_finite()), "unwritten output");
+        assert!(want.iter().any(|v| *v != 0.0));
+        for i in 0..depth.len() {
+            pixels += 1;
+            let close = (0..3).all(|c| (got[3 * i + c] - want[3 * i + c]).abs() <= 2e-4);
+            // A range difference exactly at the jump threshold may be judged differently.
+            if !close {
+                mismatched += 1;
+            }
+        }
+    }
+    assert!(
+        mismatched * 1000 <= pixels,
+        "{mismatched} of {pixels} normals differ from the twin"
+    );
+}
+
+#[test]
+fn normals_of_box_walls_are_analytic_on_all_faces_and_seams() {
+    // The camera at the centre of a 6 x 6 m box: every face sees a wall 3 m along its axis, so
+    // z-depth is 3 everywhere and each wall's normal points back at the camera.
+    let s = 32u32;
+    let depth = vec![3.0f32; (4 * s * s) as usize];
+    let out = GpuBuffer::filled(gpu(), 3 * depth.len(), POISON).unwrap();
+    normals_gpu_into(gpu(), &depth, &out, s, DEPTH_JUMP).unwrap();
+    let got = out.read(gpu()).unwrap();
+    let want_axis = [
+        [1.0, 0.0, 0.0],
+        [0.0, 0.0, -1.0],
+        [-1.0, 0.0, 0.0],
+        [0.0, 0.0, 1.0],
+    ];
+    for (name, normals) in [("gpu", got), ("cpu", normals_cpu(&depth, s, DEPTH_JUMP))] {
+        for row in 0..s {
+            for column in 0..4 * s {
+                let i = (row * 4 * s + column) as usize;
+                let u = column % s;
+                // At a seam pixel the central difference spans two walls: skip the two columns.
+                if u == 0 || u == s - 1 {
+                    continue;
+                }
+                let w = want_axis[(column / s) as usize];
+                for c in 0..3 {
+                    assert!(
+                        (normals[3 * i + c] - w[c]).abs() < 1e-4,
+                        "{name} ({column}, {row}): {:?}",
+                        &normals[3 * i..3 * i + 3]
+                    );
+                }
+            }
+        }
+    }
+}

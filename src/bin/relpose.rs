@@ -1,1 +1,247 @@
-fn main() {}
+//! The relpose command line. Poses everywhere map points of scan A's camera frame (OpenCV:
+//! x right, y down, z forward, metres) into scan B's: p_B = R p_A + t.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use relpose::geom::Intrinsics;
+use relpose::scan::{FrameSource, TUM_DEFAULT_INTRINSICS, sheet};
+use relpose::{Compute, Error, Gpu, Result, Scan};
+
+#[derive(Parser)]
+#[command(
+    name = "relpose",
+    version,
+    about = "Relative pose between two RGB-D scans, even without overlap, via scene completion"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Print the GPU adapter relpose would use (RELPOSE_ADAPTER, WGPU_BACKEND choose), its backend and limits
+    Info,
+    /// Work with single scans
+    Scan {
+        #[command(subcommand)]
+        command: ScanCommand,
+    },
+}
+
+#[derive(Subcommand)]
+enum ScanCommand {
+    /// Render a contact sheet of what relpose sees of one frame: colour, depth, normals and mask
+    /// panoramas (s x 4s each, faces left / front / right / back), top to bottom
+    Show {
+        #[command(flatten)]
+        frame: FrameArgs,
+        /// Cube-map face size s in pixels (even, 8-1024)
+        #[arg(long, default_value_t = 64)]
+        size: u32,
+        /// Output PNG
+        #[arg(long)]
+        out: PathBuf,
+        /// Integer up-scaling of the sheet (default: enough for a width of about 1024 px)
+        #[arg(long)]
+        scale: Option<u32>,
+        #[arg(long, value_enum, default_value_t = DeviceChoice::Auto)]
+        device: DeviceChoice,
+    },
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum DeviceChoice {
+    /// The GPU if an adapter opens, else the CPU
+    Auto,
+    Gpu,
+    Cpu,
+}
+
+/// One RGB-D frame: a 7-Scenes-style frame path, `--tum DIR`, or `--color` with `--depth`.
+#[derive(Args)]
+struct FrameArgs {
+    /// 7-Scenes-style frame: DIR/frame-NNNNNN or any of its files (.color.jpg, .depth.png,
+    /// .pose.txt); camera-intrinsics.txt must be in DIR
+    frame: Option<PathBuf>,
+    /// TUM RGB-D sequence folder (rgb.txt, depth.txt, optional groundtruth.txt)
+    #[arg(long, conflicts_with_all = ["frame", "color"])]
+    tum: Option<PathBuf>,
+    /// Entry of rgb.txt to load, with --tum
+    #[arg(long, default_value_t = 0, requires = "tum")]
+    index: usize,
+    /// Colour image (generic input, with --depth and --intrinsics)
+    #[arg(long, requires_all = ["depth", "intrinsics"], conflicts_with = "frame")]
+    color: Option<PathBuf>,
+    /// Depth image: 16-bit PNG or float EXR, metres = value / --depth-scale
+    #[arg(long, requires = "color")]
+    depth: Option<PathBuf>,
+    /// fx,fy,cx,cy in pixels (required for --color/--depth; default for --tum: 525,525,319.5,239.5)
+    #[arg(long, value_parser = parse_intrinsics)]
+    intrinsics: Option<Intrinsics>,
+    /// Stored depth units per metre for --depth (1000 = millimetres)
+    #[arg(long, default_value_t = 1000.0)]
+    depth_scale: f64,
+}
+
+fn parse_intrinsics(s: &str) -> std::result::Result<Intrinsics, String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|w| {
+            w.trim()
+                .parse::<f64>()
+                .map_err(|_| format!("`{w}` is not a number"))
+        })
+        .collect::<std::result::Result<_, _>>()?;
+    match v[..] {
+        [fx, fy, cx, cy] if fx > 0.0 && fy > 0.0 => Ok(Intrinsics { fx, fy, cx, cy }),
+        _ => Err("expected fx,fy,cx,cy with fx, fy > 0".into()),
+    }
+}
+
+impl FrameArgs {
+    fn source(&self) -> Result<FrameSource> {
+        if let Some(dir) = &self.tum {
+            return Ok(FrameSource::Tum {
+                dir: dir.clone(),
+                index: self.index,
+                intrinsics: self.intrinsics.unwrap_or(TUM_DEFAULT_INTRINSICS),
+            });
+        }
+        if let (Some(color), Some(depth), Some(intrinsics)) =
+            (&self.color, &self.depth, self.intrinsics)
+        {
+            return Ok(FrameSource::Generic {
+                color: color.clone(),
+                depth: depth.clone(),
+                intrinsics,
+                depth_scale: self.depth_scale,
+            });
+        }
+        match &self.frame {
+            Some(f) => Ok(FrameSource::SevenScenes(f.clone())),
+            None => Err(Error::BadInput(
+                "no frame given: pass a 7-Scenes frame path, --tum DIR, or --color/--depth/--intrinsics".into(),
+            )),
+        }
+    }
+}
+
+fn open_gpu(choice: DeviceChoice) -> Result<Option<Gpu>> {
+    match choice {
+        DeviceChoice::Cpu => Ok(None),
+        DeviceChoice::Gpu => Gpu::new().map(Some),
+        DeviceChoice::Auto => match Gpu::new() {
+            Ok(g) => Ok(Some(g)),
+            Err(e) => {
+                eprintln!("relpose: {e}; using the CPU");
+                Ok(None)
+            }
+        },
+    }
+}
+
+fn info() -> Result<()> {
+    for (i, a) in Gpu::adapters().iter().enumerate() {
+        println!(
+            "adapter {i}: {} ({:?}, {:?}, driver {} {})",
+            a.name, a.device_type, a.backend, a.driver, a.driver_info
+        );
+    }
+    let gpu = Gpu::new()?;
+    let a = gpu.info();
+    let l = gpu.limits();
+    println!(
+        "chosen: {} ({:?} via {:?})",
+        a.name, a.device_type, a.backend
+    );
+    println!(
+        "max storage buffer binding: {} MiB",
+        l.max_storage_buffer_binding_size >> 20
+    );
+    println!("max buffer size: {} MiB", l.max_buffer_size >> 20);
+    println!(
+        "max workgroup storage: {} KiB (kernels keep to 16)",
+        l.max_compute_workgroup_storage_size >> 10
+    );
+    println!(
+        "max invocations per workgroup: {}",
+        l.max_compute_invocations_per_workgroup
+    );
+    println!(
+        "max workgroups per dimension: {}",
+        l.max_compute_workgroups_per_dimension
+    );
+    println!("features: {:?}", gpu.device.features());
+    Ok(())
+}
+
+fn scan_show(
+    frame: &FrameArgs,
+    size: u32,
+    out: &PathBuf,
+    scale: Option<u32>,
+    device: DeviceChoice,
+) -> Result<()> {
+    let frame = frame.source()?.load()?;
+    let gpu = open_gpu(device)?;
+    let compute = gpu.as_ref().map_or(Compute::Cpu, Compute::Gpu);
+    let scan = Scan::from_frame(&frame, size, compute)?;
+    let scale = scale.unwrap_or((1024 / scan.width()).max(1));
+    relpose::files::write_png_rgb(out, &sheet::contact_sheet(&scan, scale))?;
+    let observed = scan.mask.iter().filter(|m| **m == 1).count();
+    let face = (size * size) as f64;
+    let known_normals = scan.normal.iter().filter(|n| **n != [0.0; 3]).count();
+    let (near, far) = scan
+        .depth
+        .iter()
+        .filter(|d| **d > 0.0)
+        .fold((f32::MAX, 0f32), |(a, b), d| (a.min(*d), b.max(*d)));
+    println!(
+        "{}: {}x{} frame -> face size {size} on {}",
+        frame.source.display(),
+        frame.width,
+        frame.height,
+        gpu.as_ref()
+            .map_or("the CPU".to_string(), |g| g.info().name.clone())
+    );
+    println!(
+        "observed: {:.1}% of face 1, depth {near:.2}-{far:.2} m, normals on {:.1}% of it",
+        100.0 * observed as f64 / face,
+        100.0 * known_normals as f64 / observed.max(1) as f64
+    );
+    if let Some(p) = frame.camera_to_world {
+        println!("camera-to-world: {:?}", p.to_matrix4());
+    }
+    println!(
+        "wrote {} (rows: colour, depth, normals, mask)",
+        out.display()
+    );
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match &cli.command {
+        Command::Info => info(),
+        Command::Scan {
+            command:
+                ScanCommand::Show {
+                    frame,
+                    size,
+                    out,
+                    scale,
+                    device,
+                },
+        } => scan_show(frame, *size, out, *scale, *device),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,314 @@
+//! Frame loaders: 7-Scenes-style folders, TUM RGB-D sequences, and a generic colour + depth pair.
+
+use std::path::{Path, PathBuf};
+
+use super::Frame;
+use crate::error::{Error, Result};
+use crate::files::read_image;
+use crate::geom::{Intrinsics, Pose};
+
+/// Intrinsics TUM recommends for sequences without calibration of their own.
+pub const TUM_DEFAULT_INTRINSICS: Intrinsics = Intrinsics {
+    fx: 525.0,
+    fy: 525.0,
+    cx: 319.5,
+    cy: 239.5,
+};
+
+/// Where a frame comes from; `load` reads it.
+#[derive(Clone, Debug)]
+pub enum FrameSource {
+    /// `DIR/frame-NNNNNN` (or any of its `.color.jpg`, `.depth.png`, `.pose.txt` files).
+    SevenScenes(PathBuf),
+    /// The `index`-th entry of a TUM sequence's rgb.txt.
+    Tum {
+        dir: PathBuf,
+        index: usize,
+        intrinsics: Intrinsics,
+    },
+    /// A colour image and a depth image (16-bit PNG in 1/scale metres, or EXR in metres * 1/scale).
+    Generic {
+        color: PathBuf,
+        depth: PathBuf,
+        intrinsics: Intrinsics,
+        depth_scale: f64,
+    },
+}
+
+impl FrameSource {
+    pub fn load(&self) -> Result<Frame> {
+        match self {
+            FrameSource::SevenScenes(p) => load_7scenes(p),
+            FrameSource::Tum {
+                dir,
+                index,
+                intrinsics,
+            } => load_tum(dir, *index, *intrinsics),
+            FrameSource::Generic {
+                color,
+                depth,
+                intrinsics,
+                depth_scale,
+            } => load_generic(color, depth, *intrinsics, *depth_scale),
+        }
+    }
+}
+
+fn read_text(path: &Path) -> Result<String> {
+    std::fs::read_to_string(path).map_err(|e| Error::io(path, e))
+}
+
+/// Whitespace-separated numbers of a text file.
+fn read_numbers(path: &Path) -> Result<Vec<f64>> {
+    read_text(path)?
+        .split_whitespace()
+        .map(|w| {
+            w.parse::<f64>()
+                .map_err(|_| Error::bad_file(path, format!("`{w}` is not a number")))
+        })
+        .collect()
+}
+
+fn read_matrix4(path: &Path) -> Result<Pose> {
+    let v = read_numbers(path)?;
+    if v.len() != 16 {
+        return Err(Error::bad_file(
+            path,
+            format!("expected a 4x4 matrix (16 numbers), found {}", v.len()),
+        ));
+    }
+    let m: [[f64; 4]; 4] = std::array::from_fn(|i| std::array::from_fn(|j| v[4 * i + j]));
+    Pose::from_matrix4(&m).map_err(|e| Error::bad_file(path, e.to_string()))
+}
+
+fn read_color(path: &Path) -> Result<(usize, usize, Vec<[u8; 3]>)> {
+    let img = read_image(path)?.to_rgb8();
+    let (w, h) = img.dimensions();
+    Ok((w as usize, h as usize, img.pixels().map(|p| p.0).collect()))
+}
+
+/// Depth in metres from a 16-bit PNG (value / scale; 0 and 65535 = no reading) or an EXR
+/// (channel Z, Y, R or depth, or its only channel; value / scale; 0 = no reading).
+fn read_depth(path: &Path, scale: f64) -> Result<(usize, usize, Vec<f32>)> {
+    if !(scale.is_finite() && scale > 0.0) {
+        return Err(Error::BadInput(format!(
+            "depth scale {scale} must be positive"
+        )));
+    }
+    let is_exr = path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("exr"));
+    if is_exr {
+        let exr = crate::files::read_exr(path)?;
+        let values = ["Z", "depth", "Y", "R"]
+            .iter()
+            .find_map(|n| exr.get(n))
+            .or_else(|| (exr.channels.len() == 1).then(|| exr.channels[0].1.as_slice()))
+            .ok_or_else(|| {
+                let names: Vec<&str> = exr.channels.iter().map(|(n, _)| n.as_str()).collect();
+                Error::bad_file(
+                    path,
+                    format!("no depth channel (Z, depth, Y or R) among {names:?}"),
+                )
+            })?;
+        let depth = values.iter().map(|v| (*v as f64 / scale) as f32).collect();
+        return Ok((exr.width, exr.height, depth));
+    }
+    let img = read_image(path)?;
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    match img {
+        image::DynamicImage::ImageLuma16(buf) => Ok((
+            w,
+            h,
+            buf.into_raw()
+                .into_iter()
+                .map(|v| {
+                    if v == 0 || v == u16::MAX {
+                        0.0
+                    } else {
+                        (v as f64 / scale) as f32
+                    }
+                })
+                .collect(),
+        )),
+        image::DynamicImage::ImageLuma8(_) | image::DynamicImage::ImageLumaA8(_) => {
+            Err(Error::bad_file(
+                path,
+                "8-bit depth image; expected 16-bit single-channel depth (PNG) or float depth (EXR)",
+            ))
+        }
+        other => Err(Error::bad_file(
+            path,
+            format!(
+                "depth image has {:?} pixels; expected 16-bit single-channel depth (PNG) or float depth (EXR)",
+                other.color()
+            ),
+        )),
+    }
+}
+
+/// Assembles and validates a frame from a colour and a depth file on the same pixel grid.
+fn assemble(
+    color_path: &Path,
+    depth_path: &Path,
+    intrinsics: Intrinsics,
+    depth_scale: f64,
+    camera_to_world: Option<Pose>,
+) -> Result<Frame> {
+    let (dw, dh, depth) = read_depth(depth_path, depth_scale)?;
+    let (cw, ch, color) = read_color(color_path)?;
+    if (cw, ch) != (dw, dh) {
+        return Err(Error::bad_file(
+            color_path,
+            format!(
+                "colour is {cw}x{ch} but depth {} is {dw}x{dh}",
+                depth_path.display()
+            ),
+        ));
+    }
+    let frame = Frame {
+        width: dw,
+        height: dh,
+        intrinsics,
+        depth,
+        color,
+        camera_to_world,
+        source: depth_path.to_path_buf(),
+    };
+    frame.validate()?;
+    Ok(frame)
+}
+
+/// A colour file and a depth file with given intrinsics; depth in metres = stored value / scale.
+pub fn load_generic(
+    color: &Path,
+    depth: &Path,
+    intrinsics: Intrinsics,
+    depth_scale: f64,
+) -> Result<Frame> {
+    assemble(color, depth, intrinsics, depth_scale, None)
+}
+
+/// A frame of a 7-Scenes-style folder: `frame-NNNNNN.color.{jpg,png}`, `frame-NNNNNN.depth.png`
+/// (16-bit, millimetres), optional `frame-NNNNNN.pose.txt` (4x4 camera-to-world, row-major),
+/// and `camera-intrinsics.txt` (3x3 K) in the same folder. `path` is the frame's prefix or any
+/// of its files.
+pub fn load_7scenes(path: &Path) -> Result<Frame> {
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let stem = [".color.jpg", ".color.png", ".depth.png", ".pose.txt"]
+        .iter()
+        .find_map(|suffix| name.strip_suffix(suffix))
+        .unwrap_or(&name)
+        .to_string();
+    let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
+    let file = |suffix: &str| dir.join(format!("{stem}{suffix}"));
+    let depth = file(".depth.png");
+    if !depth.exists() {
+        return Err(Error::io(&depth, std::io::ErrorKind::NotFound.into()));
+    }
+    let color = [file(".color.jpg"), file(".color.png")]
+        .into_iter()
+        .find(|p| p.exists())
+        .ok_or_else(|| Error::io(file(".color.jpg"), std::io::ErrorKind::NotFound.into()))?;
+    let k_path = dir.join("camera-intrinsics.txt");
+    let k = read_numbers(&k_path)?;
+    if k.len() != 9 || k[0] <= 0.0 || k[4] <= 0.0 {
+        return Err(Error::bad_file(
+            &k_path,
+            "expected a 3x3 intrinsics matrix K (9 numbers, fx, fy > 0)",
+        ));
+    }
+    let intrinsics = Intrinsics {
+        fx: k[0],
+        fy: k[4],
+        cx: k[2],
+        cy: k[5],
+    };
+    let pose_path = file(".pose.txt");
+    let pose = if pose_path.exists() {
+        Some(read_matrix4(&pose_path)?)
+    } else {
+        None
+    };
+    assemble(&color, &depth, intrinsics, 1000.0, pose)
+}
+
+/// `timestamp value...` lines of a TUM list file, comments (#) skipped.
+fn read_tum_list(path: &Path) -> Result<Vec<(f64, Vec<String>)>> {
+    read_text(path)?
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty() && !l.trim_start().starts_with('#'))
+        .map(|(n, l)| {
+            let mut words = l.split_whitespace();
+            let t = words
+                .next()
+                .and_then(|w| w.parse::<f64>().ok())
+                .ok_or_else(|| Error::bad_file(path, format!("line {}: no timestamp", n + 1)))?;
+            Ok((t, words.map(str::to_string).collect()))
+        })
+        .collect()
+}
+
+/// The entry of `list` nearest in time to `t`, if within `max_dt` seconds.
+fn nearest(list: &[(f64, Vec<String>)], t: f64, max_dt: f64) -> Option<&(f64, Vec<String>)> {
+    list.iter()
+        .min_by(|a, b| (a.0 - t).abs().total_cmp(&(b.0 - t).abs()))
+        .filter(|e| (e.0 - t).abs() <= max_dt)
+}
+
+/// The `index`-th colour frame of a TUM RGB-D sequence folder (rgb.txt, depth.txt, optional
+/// groundtruth.txt), with the depth image nearest in time (within 20 ms); depth scale 5000.
+pub fn load_tum(dir: &Path, index: usize, intrinsics: Intrinsics) -> Result<Frame> {
+    let rgb_list = read_tum_list(&dir.join("rgb.txt"))?;
+    let depth_list = read_tum_list(&dir.join("depth.txt"))?;
+    let (t, rgb) = rgb_list.get(index).ok_or_else(|| {
+        Error::bad_file(
+            dir.join("rgb.txt"),
+            format!(
+                "has {} frames; index {index} is past the end",
+                rgb_list.len()
+            ),
+        )
+    })?;
+    let entry_file = |list: &str, words: &[String]| {
+        words
+            .first()
+            .map(|f| dir.join(f))
+            .ok_or_else(|| Error::bad_file(dir.join(list), format!("entry at {t} names no file")))
+    };
+    let color = entry_file("rgb.txt", rgb)?;
+    let (_, depth_words) = nearest(&depth_list, *t, 0.02).ok_or_else(|| {
+        Error::bad_file(
+            dir.join("depth.txt"),
+            format!("no depth image within 20 ms of {t}"),
+        )
+    })?;
+    let depth = entry_file("depth.txt", depth_words)?;
+    let gt_path = dir.join("groundtruth.txt");
+    let pose = if gt_path.exists() {
+        let gt = read_tum_list(&gt_path)?;
+        match nearest(&gt, *t, 0.02) {
+            Some((_, v)) => {
+                let n: Vec<f64> = v.iter().filter_map(|w| w.parse().ok()).collect();
+                if n.len() != 7 {
+                    return Err(Error::bad_file(
+                        &gt_path,
+                        format!("pose at {t}: expected tx ty tz qx qy qz qw"),
+                    ));
+                }
+                Some(
+                    Pose::from_quaternion([n[6], n[3], n[4], n[5]], [n[0], n[1], n[2]])
+                        .map_err(|e| Error::bad_file(&gt_path, e.to_string()))?,
+                )
+            }
+            None => None,
+        }
+    } else {
+        None
+    };
+    assemble(&color, &depth, intrinsics, 5000.0, pose)
+}

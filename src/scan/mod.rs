@@ -1,0 +1,161 @@
+//! Scans: a raw pinhole RGB-D [`Frame`] as loaded from disk, and the [`Scan`] the method works
+//! on, a 4-face cube-map panorama (DESIGN.md §3) with the frame resampled into face 1.
+
+mod load;
+mod normals;
+mod resample;
+pub mod sheet;
+
+pub use load::{FrameSource, TUM_DEFAULT_INTRINSICS, load_7scenes, load_generic, load_tum};
+pub use normals::{DEPTH_JUMP, normals_cpu, normals_gpu, normals_gpu_into};
+pub use resample::{resample_cpu, resample_gpu, resample_gpu_into, taps_for};
+
+use std::path::PathBuf;
+
+use crate::error::{Error, Result};
+use crate::geom::{Intrinsics, Pose};
+use crate::gpu::Gpu;
+
+/// Where a computation runs: on a [`Gpu`] (WGSL kernels) or on the CPU (their Rust twins).
+#[derive(Clone, Copy, Debug)]
+pub enum Compute<'a> {
+    Gpu(&'a Gpu),
+    Cpu,
+}
+
+/// A pinhole RGB-D frame: colour and depth registered to the same `width x height` grid and
+/// intrinsics.
+#[derive(Clone, Debug)]
+pub struct Frame {
+    pub width: usize,
+    pub height: usize,
+    pub intrinsics: Intrinsics,
+    /// Metres along the optical axis, row-major; 0 = no reading.
+    pub depth: Vec<f32>,
+    pub color: Vec<[u8; 3]>,
+    /// Camera-to-world, when the source has ground truth.
+    pub camera_to_world: Option<Pose>,
+    /// The file the frame came from, for messages.
+    pub source: PathBuf,
+}
+
+impl Frame {
+    /// Checks a frame assembled by hand or by a loader: sizes agree, intrinsics are usable,
+    /// depth is finite, non-negative and not all zero.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |p: String| Err(Error::bad_file(&self.source, p));
+        let n = self.width * self.height;
+        if self.depth.len() != n || self.color.len() != n {
+            return bad(format!(
+                "{}x{} frame with {} depth and {} colour values",
+                self.width,
+                self.height,
+                self.depth.len(),
+                self.color.len()
+            ));
+        }
+        let k = self.intrinsics;
+        if !(k.fx > 0.0
+            && k.fy > 0.0
+            && k.fx.is_finite()
+            && k.fy.is_finite()
+            && k.cx.is_finite()
+            && k.cy.is_finite())
+        {
+            return bad(format!("unusable intrinsics {k:?}"));
+        }
+        if let Some(i) = self.depth.iter().position(|d| !d.is_finite() || *d < 0.0) {
+            return bad(format!(
+                "depth at pixel ({}, {}) is {}; depth must be finite and >= 0 (0 = no reading)",
+                i % self.width,
+                i / self.width,
+                self.depth[i]
+            ));
+        }
+        if !self.depth.iter().any(|d| *d > 0.0) {
+            return bad("depth is zero everywhere (no valid reading)".into());
+        }
+        Ok(())
+    }
+}
+
+/// A scan as the method sees it: an `s x 4s` panorama, row-major (row, then column 0..4s).
+#[derive(Clone, Debug)]
+pub struct Scan {
+    /// Face size s.
+    pub size: u32,
+    /// RGB in [0, 1].
+    pub color: Vec<[f32; 3]>,
+    /// z-depth along each pixel's face axis, metres; 0 = unknown.
+    pub depth: Vec<f32>,
+    /// Unit normal in the scan's camera frame, facing the camera; (0, 0, 0) = unknown.
+    pub normal: Vec<[f32; 3]>,
+    /// Class index (DESIGN.md §3), 255 = unknown.
+    pub semantic: Vec<u8>,
+    /// 1 where depth was observed.
+    pub mask: Vec<u8>,
+    pub camera_to_world: Option<Pose>,
+    pub source: PathBuf,
+}
+
+/// Face sizes accepted for scans.
+pub const MIN_FACE: u32 = 8;
+pub const MAX_FACE: u32 = 1024;
+
+pub fn check_face_size(size: u32) -> Result<()> {
+    if !(MIN_FACE..=MAX_FACE).contains(&size) || size % 2 != 0 {
+        return Err(Error::BadInput(format!(
+            "face size {size}: expected an even number from {MIN_FACE} to {MAX_FACE}"
+        )));
+    }
+    Ok(())
+}
+
+impl Scan {
+    /// Resamples `frame` into face 1 of a panorama of face size `size` and computes normals.
+    pub fn from_frame(frame: &Frame, size: u32, compute: Compute) -> Result<Scan> {
+        frame.validate()?;
+        check_face_size(size)?;
+        let (depth, color) = match compute {
+            Compute::Gpu(gpu) => resample_gpu(gpu, frame, size)?,
+            Compute::Cpu => resample_cpu(frame, size),
+        };
+        let normal = match compute {
+            Compute::Gpu(gpu) => normals_gpu(gpu, &depth, size, DEPTH_JUMP)?,
+            Compute::Cpu => normals_cpu(&depth, size, DEPTH_JUMP),
+        };
+        let pixels = depth.len();
+        let mask: Vec<u8> = depth.iter().map(|d| (*d > 0.0) as u8).collect();
+        if !mask.contains(&1) {
+            return Err(Error::bad_file(
+                &frame.source,
+                "no valid depth falls inside the 90° face (check the intrinsics)",
+            ));
+        }
+        Ok(Scan {
+            size,
+            color: color.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
+            depth,
+            normal: normal.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
+            semantic: vec![255; pixels],
+            mask,
+            camera_to_world: frame.camera_to_world,
+            source: frame.source.clone(),
+        })
+    }
+
+    pub fn width(&self) -> u32 {
+        4 * self.size
+    }
+
+    /// Observed pixels as 3D points in the scan's camera frame.
+    pub fn observed_points(&self) -> Vec<glam::Vec3> {
+        let w = self.width();
+        (0..self.depth.len())
+            .filter(|&i| self.mask[i] == 1)
+            .map(|i| {
+                crate::geom::cube::pixel_point(i as u32 % w, i as u32 / w, self.depth[i], self.size)
+            })
+            .collect()
+    }
+}
