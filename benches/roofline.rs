@@ -1,1 +1,43 @@
-fn main() {}
+//! The roofline every kernel bench states its fraction of: the tiled WGSL matmul's GFLOP/s on
+//! this machine's adapter beside a native CPU GEMM (matrixmultiply, all cores) of the same size,
+//! measured in the same run. `cargo bench --bench roofline`.
+
+use relpose::Gpu;
+use relpose::gpu::matmul::roofline;
+
+fn main() {
+    let gpu = match Gpu::new() {
+        Ok(g) => g,
+        Err(e) => {
+            eprintln!("roofline: {e}");
+            std::process::exit(1);
+        }
+    };
+    let info = gpu.info();
+    println!(
+        "adapter: {} ({:?}, {:?})",
+        info.name, info.device_type, info.backend
+    );
+    println!(
+        "{:>6} {:>14} {:>14} {:>10}",
+        "n", "gpu GFLOP/s", "cpu GFLOP/s", "gpu/cpu"
+    );
+    for n in [256, 512, 1024] {
+        match roofline(&gpu, n, 5) {
+            Ok(r) => println!(
+                "{:>6} {:>14.2} {:>14.2} {:>10.3}",
+                r.n,
+                r.gpu_gflops,
+                r.cpu_gflops,
+                r.gpu_gflops / r.cpu_gflops
+            ),
+            Err(e) => {
+                eprintln!("roofline n={n}: {e}");
+                std::process::exit(1);
+            }
+        }
+    }
+    println!(
+        "(median of 5 after a warm-up; gpu time includes submit and wait, not upload or readback)"
+    );
+}

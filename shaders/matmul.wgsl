@@ -26,10 +26,12 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid
     let row0 = wid.y * TILE;
     let col0 = wid.x * TILE;
     let tid = lid.y * 16u + lid.x;
-    var acc: array<f32, 16>;
-    for (var i = 0u; i < 16u; i++) {
-        acc[i] = 0.0;
-    }
+    // acc_i holds rows ty + 16 i, columns tx + 16 j in component j (explicit registers: arrays
+    // indexed in loops spill to memory on some drivers).
+    var acc0 = vec4<f32>(0.0);
+    var acc1 = vec4<f32>(0.0);
+    var acc2 = vec4<f32>(0.0);
+    var acc3 = vec4<f32>(0.0);
     for (var k0 = 0u; k0 < params.k; k0 += BK) {
         for (var s = 0u; s < 4u; s++) {
             let e = tid + s * 256u;
@@ -50,27 +52,30 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid
         }
         workgroupBarrier();
         for (var kk = 0u; kk < BK; kk++) {
-            var av: array<f32, 4>;
-            var bv: array<f32, 4>;
-            for (var i = 0u; i < 4u; i++) {
-                av[i] = tile_a[(lid.y + 16u * i) * BK + kk];
-                bv[i] = tile_b[kk * TILE + lid.x + 16u * i];
-            }
-            for (var i = 0u; i < 4u; i++) {
-                for (var j = 0u; j < 4u; j++) {
-                    acc[i * 4u + j] = fma(av[i], bv[j], acc[i * 4u + j]);
-                }
-            }
+            let bb = kk * TILE + lid.x;
+            let bv = vec4<f32>(tile_b[bb], tile_b[bb + 16u], tile_b[bb + 32u], tile_b[bb + 48u]);
+            let ab = lid.y * BK + kk;
+            acc0 = fma(vec4<f32>(tile_a[ab]), bv, acc0);
+            acc1 = fma(vec4<f32>(tile_a[ab + 16u * BK]), bv, acc1);
+            acc2 = fma(vec4<f32>(tile_a[ab + 32u * BK]), bv, acc2);
+            acc3 = fma(vec4<f32>(tile_a[ab + 48u * BK]), bv, acc3);
         }
         workgroupBarrier();
     }
-    for (var i = 0u; i < 4u; i++) {
-        let r = row0 + lid.y + 16u * i;
-        for (var j = 0u; j < 4u; j++) {
-            let col = col0 + lid.x + 16u * j;
-            if r < params.m && col < params.n {
-                c[r * params.n + col] = acc[i * 4u + j];
-            }
+    store_row(row0 + lid.y, col0 + lid.x, acc0);
+    store_row(row0 + lid.y + 16u, col0 + lid.x, acc1);
+    store_row(row0 + lid.y + 32u, col0 + lid.x, acc2);
+    store_row(row0 + lid.y + 48u, col0 + lid.x, acc3);
+}
+
+fn store_row(r: u32, col: u32, v: vec4<f32>) {
+    if r >= params.m {
+        return;
+    }
+    for (var j = 0u; j < 4u; j++) {
+        let cj = col + 16u * j;
+        if cj < params.n {
+            c[r * params.n + cj] = v[j];
         }
     }
 }

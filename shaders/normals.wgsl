@@ -3,7 +3,7 @@
 // are valid and the panorama wraps around horizontally. Per axis the difference is central when
 // both neighbours are continuous with the pixel, one-sided when one is, and the normal is
 // unknown (0, 0, 0) when neither is. Continuous: the neighbour's range differs by at most
-// `jump` times this pixel's range. CPU twin: src/scan/normals.rs `normals_cpu`.
+// `jump` times this pixel's range (src/scan/normals.rs `depth_jump`: scaled with the pixel's angle). CPU twin: src/scan/normals.rs `normals_cpu`.
 
 #include cube
 

@@ -82,7 +82,7 @@ use relpose::Frame;
 use relpose::geom::Intrinsics;
 use relpose::geom::cube::pixel_ray;
 use relpose::rng::Rng;
-use relpose::scan::{DEPTH_JUMP, normals_cpu, normals_gpu_into, resample_cpu, resample_gpu_into};
+use relpose::scan::{depth_jump, normals_cpu, normals_gpu_into, resample_cpu, resample_gpu_into};
 
 /// A random frame: random size and intrinsics (fields of view narrower and wider than the 90°
 /// face), depth with holes, jumps and sensor-like noise, random colours.
@@ -246,9 +246,9 @@ fn normals_match_twin_on_random_panoramas() {
     for s in [8u32, 17 * 2, 64] {
         let depth = random_panorama(&mut rng, s);
         let out = GpuBuffer::filled(gpu, 3 * depth.len(), POISON).unwrap();
-        normals_gpu_into(gpu, &depth, &out, s, DEPTH_JUMP).unwrap();
+        normals_gpu_into(gpu, &depth, &out, s, depth_jump(s)).unwrap();
         let got = out.read(gpu).unwrap();
-        let want = normals_cpu(&depth, s, DEPTH_JUMP);
+        let want = normals_cpu(&depth, s, depth_jump(s));
         assert!(got.iter().all(|v| v.is_finite()), "unwritten output");
         assert!(want.iter().any(|v| *v != 0.0));
         for i in 0..depth.len() {
@@ -273,7 +273,7 @@ fn normals_of_box_walls_are_analytic_on_all_faces_and_seams() {
     let s = 32u32;
     let depth = vec![3.0f32; (4 * s * s) as usize];
     let out = GpuBuffer::filled(gpu(), 3 * depth.len(), POISON).unwrap();
-    normals_gpu_into(gpu(), &depth, &out, s, DEPTH_JUMP).unwrap();
+    normals_gpu_into(gpu(), &depth, &out, s, depth_jump(s)).unwrap();
     let got = out.read(gpu()).unwrap();
     let want_axis = [
         [1.0, 0.0, 0.0],
@@ -281,7 +281,7 @@ fn normals_of_box_walls_are_analytic_on_all_faces_and_seams() {
         [-1.0, 0.0, 0.0],
         [0.0, 0.0, 1.0],
     ];
-    for (name, normals) in [("gpu", got), ("cpu", normals_cpu(&depth, s, DEPTH_JUMP))] {
+    for (name, normals) in [("gpu", got), ("cpu", normals_cpu(&depth, s, depth_jump(s)))] {
         for row in 0..s {
             for column in 0..4 * s {
                 let i = (row * 4 * s + column) as usize;

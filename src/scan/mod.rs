@@ -7,7 +7,7 @@ mod resample;
 pub mod sheet;
 
 pub use load::{FrameSource, TUM_DEFAULT_INTRINSICS, load_7scenes, load_generic, load_tum};
-pub use normals::{DEPTH_JUMP, normals_cpu, normals_gpu, normals_gpu_into};
+pub use normals::{depth_jump, normals_cpu, normals_gpu, normals_gpu_into};
 pub use resample::{resample_cpu, resample_gpu, resample_gpu_into, taps_for};
 
 use std::path::PathBuf;
@@ -121,8 +121,8 @@ impl Scan {
             Compute::Cpu => resample_cpu(frame, size),
         };
         let normal = match compute {
-            Compute::Gpu(gpu) => normals_gpu(gpu, &depth, size, DEPTH_JUMP)?,
-            Compute::Cpu => normals_cpu(&depth, size, DEPTH_JUMP),
+            Compute::Gpu(gpu) => normals_gpu(gpu, &depth, size, depth_jump(size))?,
+            Compute::Cpu => normals_cpu(&depth, size, depth_jump(size)),
         };
         let pixels = depth.len();
         let mask: Vec<u8> = depth.iter().map(|d| (*d > 0.0) as u8).collect();

@@ -6,8 +6,12 @@ use crate::error::{Error, Result};
 use crate::geom::cube::pixel_ray;
 use crate::gpu::{Dispatch, Gpu, GpuBuffer, Uniform};
 
-/// A neighbour whose range differs by more than this fraction is across a depth edge.
-pub const DEPTH_JUMP: f32 = 0.08;
+/// The relative range difference between neighbouring pixels above which they are taken to lie
+/// across a depth edge, at face size `size`: what a surface seen at a grazing angle of 15°
+/// produces over one pixel (2/s radians at the face centre), but at least 3% (sensor noise).
+pub fn depth_jump(size: u32) -> f32 {
+    (2.0 / size as f32 / 15f32.to_radians().tan()).max(0.03)
+}
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
