@@ -217,7 +217,7 @@ fn random_panorama(rng: &mut Rng, s: u32) -> Vec<f32> {
     let (fa, fb, phase) = (
         rng.range(1.0, 4.0),
         rng.range(1.0, 3.0),
-        rng.range(0.0, 6.28),
+        rng.range(0.0, std::f64::consts::TAU),
     );
     (0..4 * s * s)
         .map(|i| {
@@ -301,4 +301,35 @@ fn normals_of_box_walls_are_analytic_on_all_faces_and_seams() {
             }
         }
     }
+}
+
+#[test]
+fn a_borrowed_device_runs_kernels() {
+    // The host application's own device and queue, as a graphics user would pass them.
+    let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+    let adapter = pollster::block_on(instance.request_adapter(&Default::default())).unwrap();
+    let (device, queue) = pollster::block_on(adapter.request_device(&Default::default())).unwrap();
+    let gpu = relpose::Gpu::from_device(device.clone(), queue);
+    let data: Vec<f32> = (0..1000).map(|i| i as f32).collect();
+    let buf = GpuBuffer::from_slice(&gpu, &data).unwrap();
+    assert_eq!(reduce(&gpu, &buf, ReduceOp::Sum).unwrap(), 499_500.0);
+    assert_eq!(gpu.info().name, adapter.get_info().name);
+}
+
+#[test]
+fn wgpu_validation_errors_come_back_as_errors() {
+    use relpose::gpu::Dispatch;
+    let gpu = gpu();
+    let input = GpuBuffer::from_slice(gpu, &[1.0f32; 4]).unwrap();
+    // reduce binds three buffers; binding two is a validation error, not a panic.
+    let err = gpu
+        .run(&[Dispatch { kernel: "reduce", buffers: &[&input.buffer, &input.buffer], workgroups: [1, 1, 1] }])
+        .unwrap_err();
+    assert!(matches!(err, relpose::Error::Gpu(_)), "{err:?}");
+    let err = gpu
+        .run(&[Dispatch { kernel: "no_such_kernel", buffers: &[], workgroups: [1, 1, 1] }])
+        .unwrap_err();
+    assert!(matches!(err, relpose::Error::Shader { .. }), "{err:?}");
+    // The device still works afterwards.
+    assert_eq!(reduce(gpu, &input, ReduceOp::Sum).unwrap(), 4.0);
 }

@@ -181,7 +181,7 @@ fn info() -> Result<()> {
 fn scan_show(
     frame: &FrameArgs,
     size: u32,
-    out: &PathBuf,
+    out: &std::path::Path,
     scale: Option<u32>,
     device: DeviceChoice,
 ) -> Result<()> {

@@ -16,7 +16,7 @@ pub struct GpuBuffer<T: Pod> {
 impl<T: Pod> GpuBuffer<T> {
     fn check_size(gpu: &Gpu, len: usize) -> Result<u64> {
         let bytes = (len.max(1) * std::mem::size_of::<T>()) as u64;
-        let limit = gpu.limits().max_storage_buffer_binding_size as u64;
+        let limit = gpu.limits().max_storage_buffer_binding_size;
         if bytes > limit {
             return Err(Error::Gpu(format!(
                 "a buffer of {bytes} bytes exceeds the adapter's storage binding limit of {limit}"

@@ -52,8 +52,7 @@ impl Gpu {
     /// backends; `RELPOSE_ADAPTER` picks an adapter by a piece of its name (case-insensitive) or
     /// by its index in [`Gpu::adapters`].
     pub fn new() -> Result<Gpu> {
-        let (instance, adapters) = Self::enumerate();
-        let _ = instance;
+        let adapters = Self::enumerate();
         let wanted = std::env::var("RELPOSE_ADAPTER")
             .ok()
             .filter(|s| !s.is_empty());
@@ -117,17 +116,16 @@ impl Gpu {
         }
     }
 
-    fn enumerate() -> (wgpu::Instance, Vec<wgpu::Adapter>) {
+    fn enumerate() -> Vec<wgpu::Adapter> {
         let desc = wgpu::InstanceDescriptor::new_without_display_handle_from_env();
         let backends = desc.backends;
         let instance = wgpu::Instance::new(desc);
-        let adapters = pollster::block_on(instance.enumerate_adapters(backends));
-        (instance, adapters)
+        pollster::block_on(instance.enumerate_adapters(backends))
     }
 
     /// Every adapter this machine offers, in enumeration order (what `RELPOSE_ADAPTER=N` indexes).
     pub fn adapters() -> Vec<wgpu::AdapterInfo> {
-        Self::enumerate().1.iter().map(|a| a.get_info()).collect()
+        Self::enumerate().iter().map(|a| a.get_info()).collect()
     }
 
     pub fn info(&self) -> &wgpu::AdapterInfo {
