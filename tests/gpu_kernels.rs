@@ -306,7 +306,8 @@ fn normals_of_box_walls_are_analytic_on_all_faces_and_seams() {
 #[test]
 fn a_borrowed_device_runs_kernels() {
     // The host application's own device and queue, as a graphics user would pass them.
-    let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+    let instance =
+        wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
     let adapter = pollster::block_on(instance.request_adapter(&Default::default())).unwrap();
     let (device, queue) = pollster::block_on(adapter.request_device(&Default::default())).unwrap();
     let gpu = relpose::Gpu::from_device(device.clone(), queue);
@@ -323,11 +324,19 @@ fn wgpu_validation_errors_come_back_as_errors() {
     let input = GpuBuffer::from_slice(gpu, &[1.0f32; 4]).unwrap();
     // reduce binds three buffers; binding two is a validation error, not a panic.
     let err = gpu
-        .run(&[Dispatch { kernel: "reduce", buffers: &[&input.buffer, &input.buffer], workgroups: [1, 1, 1] }])
+        .run(&[Dispatch {
+            kernel: "reduce",
+            buffers: &[&input.buffer, &input.buffer],
+            workgroups: [1, 1, 1],
+        }])
         .unwrap_err();
     assert!(matches!(err, relpose::Error::Gpu(_)), "{err:?}");
     let err = gpu
-        .run(&[Dispatch { kernel: "no_such_kernel", buffers: &[], workgroups: [1, 1, 1] }])
+        .run(&[Dispatch {
+            kernel: "no_such_kernel",
+            buffers: &[],
+            workgroups: [1, 1, 1],
+        }])
         .unwrap_err();
     assert!(matches!(err, relpose::Error::Shader { .. }), "{err:?}");
     // The device still works afterwards.
