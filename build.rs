@@ -1,5 +1,6 @@
-//! Embeds every shader in the binary: `shaders/*.wgsl` are kernels (one per file, entry point
-//! `main`), `shaders/include/*.wgsl` are snippets that kernels pull in with `#include NAME`.
+//! Embeds every shader in the binary: `shaders/*.wgsl` are kernels (one per file; compute entry
+//! point `main`, or `vs_main` + `fs_main` for render shaders), `shaders/include/*.wgsl` are
+//! snippets that kernels pull in with `#include NAME`.
 
 use std::{env, fs, path::Path};
 

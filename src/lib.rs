@@ -16,3 +16,4 @@ pub mod files;
 pub mod scan;
 
 pub use scan::{Compute, Frame, Scan};
+pub mod synth;

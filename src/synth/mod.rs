@@ -1,0 +1,10 @@
+//! Synthetic training and benchmark data (DESIGN.md §5): procedural rooms, a cube-map renderer,
+//! cameras, pairs with overlap ratios, and dataset files.
+
+pub mod camera;
+pub mod material;
+pub mod render;
+pub mod room;
+
+pub use render::{Renderer, RoomMesh, View, render_cpu};
+pub use room::{CLASSES, Room, RoomKind};

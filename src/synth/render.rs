@@ -1,0 +1,542 @@
+//! The cube-map renderer: a wgpu render pipeline with four render targets
+//! (`shaders/render_room.wgsl`) and its CPU twin, a ray caster over the same boxes.
+
+use glam::{Mat3, Vec3};
+
+use super::material::material_color;
+use super::room::Room;
+use crate::error::{Error, Result};
+use crate::geom::Pose;
+use crate::geom::cube::pixel_ray;
+use crate::gpu::{Gpu, GpuBuffer, Uniform};
+
+const NEAR: f32 = 0.02;
+const FAR: f32 = 100.0;
+
+/// Everything a camera sees, as `s x 4s` panoramas (row-major).
+#[derive(Clone, Debug, PartialEq)]
+pub struct View {
+    pub size: u32,
+    pub color: Vec<[u8; 3]>,
+    /// z-depth along each face's axis; 0 where nothing was hit.
+    pub depth: Vec<f32>,
+    /// Unit normal in the camera frame, facing the camera.
+    pub normal: Vec<[f32; 3]>,
+    /// Room-frame point of the surface seen (the oracle for perfect descriptors).
+    pub surface: Vec<[f32; 3]>,
+    /// Instance id of the object seen; 0 = nothing.
+    pub instance: Vec<u32>,
+    /// Semantic class (from the instance), 255 = nothing.
+    pub semantic: Vec<u8>,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Vertex {
+    pos: [f32; 3],
+    part: u32,
+    normal: [f32; 3],
+    _pad: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct PartInfo {
+    instance: u32,
+    material: u32,
+    _pad: [u32; 2],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct GpuMaterial {
+    pattern: u32,
+    scale: f32,
+    angle: f32,
+    _pad: f32,
+    color_a: [f32; 4],
+    color_b: [f32; 4],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct CameraUniform {
+    rows: [[f32; 4]; 3],
+    t: [f32; 4],
+    near: f32,
+    far: f32,
+    seed: u32,
+    _pad: u32,
+}
+
+/// Room-to-camera rotation and translation in f32 (`p_cam = r p_room + t`).
+fn room_to_camera(camera_to_room: &Pose) -> (Mat3, Vec3) {
+    let inv = camera_to_room.inverse();
+    let r = Mat3::from_cols_array(&std::array::from_fn(|k| inv.r[(k % 3, k / 3)] as f32));
+    (r, Vec3::new(inv.t.x as f32, inv.t.y as f32, inv.t.z as f32))
+}
+
+/// A seed for the material noise that depends on the room only.
+fn room_seed(room: &Room) -> u32 {
+    (room.seed ^ (room.seed >> 32)) as u32
+}
+
+/// The 6 faces of a box: (axis, sign).
+const BOX_FACES: [(usize, f32); 6] = [
+    (0, -1.0),
+    (0, 1.0),
+    (1, -1.0),
+    (1, 1.0),
+    (2, -1.0),
+    (2, 1.0),
+];
+
+fn triangles(room: &Room) -> Vec<Vertex> {
+    let mut out = Vec::with_capacity(room.parts.len() * 36);
+    for (pi, p) in room.parts.iter().enumerate() {
+        let (lo, hi) = (Vec3::from(p.min), Vec3::from(p.max));
+        for (axis, sign) in BOX_FACES {
+            let (a, b) = ((axis + 1) % 3, (axis + 2) % 3);
+            let corner = |ua: bool, ub: bool| {
+                let mut v = if sign > 0.0 { hi } else { lo };
+                v[a] = if ua { hi[a] } else { lo[a] };
+                v[b] = if ub { hi[b] } else { lo[b] };
+                v
+            };
+            let mut normal = [0.0; 3];
+            normal[axis] = sign;
+            for (ua, ub) in [
+                (false, false),
+                (true, false),
+                (true, true),
+                (false, false),
+                (true, true),
+                (false, true),
+            ] {
+                out.push(Vertex {
+                    pos: corner(ua, ub).to_array(),
+                    part: pi as u32,
+                    normal,
+                    _pad: 0,
+                });
+            }
+        }
+    }
+    out
+}
+
+/// A room's geometry and materials uploaded to the GPU once, rendered from many cameras.
+pub struct RoomMesh {
+    vertices: GpuBuffer<Vertex>,
+    parts: GpuBuffer<PartInfo>,
+    materials: GpuBuffer<GpuMaterial>,
+    count: u32,
+    seed: u32,
+    classes: Vec<u8>,
+}
+
+impl RoomMesh {
+    pub fn new(gpu: &Gpu, room: &Room) -> Result<RoomMesh> {
+        let tris = triangles(room);
+        let parts: Vec<PartInfo> = room
+            .parts
+            .iter()
+            .map(|p| PartInfo {
+                instance: p.instance,
+                material: p.material,
+                _pad: [0; 2],
+            })
+            .collect();
+        let materials: Vec<GpuMaterial> = room
+            .materials
+            .iter()
+            .map(|m| GpuMaterial {
+                pattern: m.pattern,
+                scale: m.scale,
+                angle: m.angle,
+                _pad: 0.0,
+                color_a: [m.color_a[0], m.color_a[1], m.color_a[2], 1.0],
+                color_b: [m.color_b[0], m.color_b[1], m.color_b[2], 1.0],
+            })
+            .collect();
+        Ok(RoomMesh {
+            count: tris.len() as u32,
+            vertices: GpuBuffer::from_slice(gpu, &tris)?,
+            parts: GpuBuffer::from_slice(gpu, &parts)?,
+            materials: GpuBuffer::from_slice(gpu, &materials)?,
+            seed: room_seed(room),
+            classes: room.instances.iter().map(|i| i.class).collect(),
+        })
+    }
+}
+
+const FORMATS: [wgpu::TextureFormat; 4] = [
+    wgpu::TextureFormat::Rgba8Unorm,
+    wgpu::TextureFormat::R32Float,
+    wgpu::TextureFormat::Rgba16Float,
+    wgpu::TextureFormat::Rgba32Float,
+];
+
+/// The render pipeline and its targets for one face size.
+pub struct Renderer {
+    size: u32,
+    pipeline: wgpu::RenderPipeline,
+    targets: Vec<wgpu::Texture>,
+    depth_buffer: wgpu::Texture,
+}
+
+impl Renderer {
+    pub fn new(gpu: &Gpu, size: u32) -> Result<Renderer> {
+        crate::scan::check_face_size(size)?;
+        let source = crate::gpu::shaders::source("render_room")?;
+        let device = &gpu.device;
+        let extent = wgpu::Extent3d {
+            width: 4 * size,
+            height: size,
+            depth_or_array_layers: 1,
+        };
+        let texture = |format, usage| {
+            device.create_texture(&wgpu::TextureDescriptor {
+                label: Some("render target"),
+                size: extent,
+                mip_level_count: 1,
+                sample_count: 1,
+                dimension: wgpu::TextureDimension::D2,
+                format,
+                usage,
+                view_formats: &[],
+            })
+        };
+        gpu.scoped(|| {
+            let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+                label: Some("render_room"),
+                source: wgpu::ShaderSource::Wgsl(source.into()),
+            });
+            let targets: Vec<Option<wgpu::ColorTargetState>> = FORMATS
+                .iter()
+                .map(|&format| {
+                    Some(wgpu::ColorTargetState {
+                        format,
+                        blend: None,
+                        write_mask: wgpu::ColorWrites::ALL,
+                    })
+                })
+                .collect();
+            let pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+                label: Some("render_room"),
+                layout: None,
+                vertex: wgpu::VertexState {
+                    module: &module,
+                    entry_point: Some("vs_main"),
+                    compilation_options: Default::default(),
+                    buffers: &[],
+                },
+                primitive: wgpu::PrimitiveState {
+                    cull_mode: None,
+                    ..Default::default()
+                },
+                depth_stencil: Some(wgpu::DepthStencilState {
+                    format: wgpu::TextureFormat::Depth32Float,
+                    depth_write_enabled: Some(true),
+                    depth_compare: Some(wgpu::CompareFunction::Less),
+                    stencil: Default::default(),
+                    bias: Default::default(),
+                }),
+                multisample: Default::default(),
+                fragment: Some(wgpu::FragmentState {
+                    module: &module,
+                    entry_point: Some("fs_main"),
+                    compilation_options: Default::default(),
+                    targets: &targets,
+                }),
+                multiview_mask: None,
+                cache: None,
+            });
+            let usage = wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::COPY_SRC;
+            Renderer {
+                size,
+                pipeline,
+                targets: FORMATS.iter().map(|&f| texture(f, usage)).collect(),
+                depth_buffer: texture(
+                    wgpu::TextureFormat::Depth32Float,
+                    wgpu::TextureUsages::RENDER_ATTACHMENT,
+                ),
+            }
+        })
+        .map_err(|e| Error::Shader {
+            name: "render_room".into(),
+            message: e.to_string(),
+        })
+    }
+
+    pub fn size(&self) -> u32 {
+        self.size
+    }
+
+    /// Renders the 4 faces seen by a camera at `camera_to_room`.
+    pub fn render(&self, gpu: &Gpu, mesh: &RoomMesh, camera_to_room: &Pose) -> Result<View> {
+        let (r, t) = room_to_camera(camera_to_room);
+        let rows = [r.row(0), r.row(1), r.row(2)].map(|v| [v.x, v.y, v.z, 0.0]);
+        let camera = Uniform::new(
+            gpu,
+            &CameraUniform {
+                rows,
+                t: [t.x, t.y, t.z, 0.0],
+                near: NEAR,
+                far: FAR,
+                seed: mesh.seed,
+                _pad: 0,
+            },
+        )?;
+        let s = self.size;
+        let bytes_per_px = [4u32, 4, 8, 16];
+        let row_bytes: Vec<u32> = bytes_per_px
+            .iter()
+            .map(|b| (4 * s * b).div_ceil(256) * 256)
+            .collect();
+        let readback: Vec<wgpu::Buffer> = row_bytes
+            .iter()
+            .map(|rb| {
+                gpu.device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some("render readback"),
+                    size: (*rb * s) as u64,
+                    usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                    mapped_at_creation: false,
+                })
+            })
+            .collect();
+        gpu.scoped(|| {
+            let views: Vec<wgpu::TextureView> = self
+                .targets
+                .iter()
+                .map(|t| t.create_view(&Default::default()))
+                .collect();
+            let depth_view = self.depth_buffer.create_view(&Default::default());
+            let layout = self.pipeline.get_bind_group_layout(0);
+            let group = gpu.device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some("render_room"),
+                layout: &layout,
+                entries: &[
+                    wgpu::BindGroupEntry {
+                        binding: 0,
+                        resource: mesh.vertices.buffer.as_entire_binding(),
+                    },
+                    wgpu::BindGroupEntry {
+                        binding: 1,
+                        resource: mesh.parts.buffer.as_entire_binding(),
+                    },
+                    wgpu::BindGroupEntry {
+                        binding: 2,
+                        resource: mesh.materials.buffer.as_entire_binding(),
+                    },
+                    wgpu::BindGroupEntry {
+                        binding: 3,
+                        resource: camera.buffer.as_entire_binding(),
+                    },
+                ],
+            });
+            let mut encoder = gpu.device.create_command_encoder(&Default::default());
+            {
+                let attachments: Vec<Option<wgpu::RenderPassColorAttachment>> = views
+                    .iter()
+                    .map(|view| {
+                        Some(wgpu::RenderPassColorAttachment {
+                            view,
+                            depth_slice: None,
+                            resolve_target: None,
+                            ops: wgpu::Operations {
+                                load: wgpu::LoadOp::Clear(wgpu::Color::TRANSPARENT),
+                                store: wgpu::StoreOp::Store,
+                            },
+                        })
+                    })
+                    .collect();
+                let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
+                    label: Some("render_room"),
+                    color_attachments: &attachments,
+                    depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
+                        view: &depth_view,
+                        depth_ops: Some(wgpu::Operations {
+                            load: wgpu::LoadOp::Clear(1.0),
+                            store: wgpu::StoreOp::Discard,
+                        }),
+                        stencil_ops: None,
+                    }),
+                    timestamp_writes: None,
+                    occlusion_query_set: None,
+                    multiview_mask: None,
+                });
+                pass.set_pipeline(&self.pipeline);
+                pass.set_bind_group(0, &group, &[]);
+                for face in 0..4 {
+                    pass.set_viewport((face * s) as f32, 0.0, s as f32, s as f32, 0.0, 1.0);
+                    pass.draw(0..mesh.count, face..face + 1);
+                }
+            }
+            for ((texture, buffer), rb) in self.targets.iter().zip(&readback).zip(&row_bytes) {
+                encoder.copy_texture_to_buffer(
+                    wgpu::TexelCopyTextureInfo {
+                        texture,
+                        mip_level: 0,
+                        origin: wgpu::Origin3d::ZERO,
+                        aspect: wgpu::TextureAspect::All,
+                    },
+                    wgpu::TexelCopyBufferInfo {
+                        buffer,
+                        layout: wgpu::TexelCopyBufferLayout {
+                            offset: 0,
+                            bytes_per_row: Some(*rb),
+                            rows_per_image: Some(s),
+                        },
+                    },
+                    wgpu::Extent3d {
+                        width: 4 * s,
+                        height: s,
+                        depth_or_array_layers: 1,
+                    },
+                );
+            }
+            gpu.queue.submit([encoder.finish()]);
+        })?;
+        let mut planes: Vec<Vec<u8>> = Vec::with_capacity(4);
+        for ((buffer, rb), bpp) in readback.iter().zip(&row_bytes).zip(bytes_per_px) {
+            planes.push(read_rows(
+                gpu,
+                buffer,
+                *rb as usize,
+                (4 * s * bpp) as usize,
+                s as usize,
+            )?);
+        }
+        let n = (4 * s * s) as usize;
+        let f32s = |bytes: &[u8]| -> Vec<f32> { bytemuck::pod_collect_to_vec(bytes) };
+        let depth = f32s(&planes[1]);
+        let normal_h: Vec<u16> = bytemuck::pod_collect_to_vec(&planes[2]);
+        let oracle = f32s(&planes[3]);
+        let instance: Vec<u32> = (0..n).map(|i| oracle[4 * i + 3].round() as u32).collect();
+        Ok(View {
+            size: s,
+            color: (0..n)
+                .map(|i| [planes[0][4 * i], planes[0][4 * i + 1], planes[0][4 * i + 2]])
+                .collect(),
+            normal: (0..n)
+                .map(|i| {
+                    std::array::from_fn(|c| half::f16::from_bits(normal_h[4 * i + c]).to_f32())
+                })
+                .collect(),
+            surface: (0..n)
+                .map(|i| [oracle[4 * i], oracle[4 * i + 1], oracle[4 * i + 2]])
+                .collect(),
+            semantic: instance
+                .iter()
+                .map(|&k| class_of(&mesh.classes, k))
+                .collect(),
+            instance,
+            depth,
+        })
+    }
+}
+
+fn class_of(classes: &[u8], instance: u32) -> u8 {
+    if instance == 0 {
+        255
+    } else {
+        classes.get(instance as usize).copied().unwrap_or(255)
+    }
+}
+
+/// Maps a readback buffer and strips the row padding.
+fn read_rows(
+    gpu: &Gpu,
+    buffer: &wgpu::Buffer,
+    padded: usize,
+    row: usize,
+    rows: usize,
+) -> Result<Vec<u8>> {
+    let slice = buffer.slice(..);
+    let (tx, rx) = std::sync::mpsc::channel();
+    slice.map_async(wgpu::MapMode::Read, move |r| {
+        let _ = tx.send(r);
+    });
+    gpu.wait()?;
+    rx.recv()
+        .map_err(|_| Error::Gpu("render readback never completed".into()))?
+        .map_err(|e| Error::Gpu(format!("mapping render readback: {e}")))?;
+    let view = slice
+        .get_mapped_range()
+        .map_err(|e| Error::Gpu(format!("reading render readback: {e:?}")))?;
+    let mut out = Vec::with_capacity(row * rows);
+    for r in 0..rows {
+        out.extend_from_slice(&view[r * padded..r * padded + row]);
+    }
+    drop(view);
+    buffer.unmap();
+    Ok(out)
+}
+
+/// CPU twin of [`Renderer::render`]: casts each pixel's ray against every box.
+pub fn render_cpu(room: &Room, size: u32, camera_to_room: &Pose) -> View {
+    let (r, t) = room_to_camera(camera_to_room);
+    let rt = r.transpose();
+    let origin = -(rt * t);
+    let seed = room_seed(room);
+    let classes: Vec<u8> = room.instances.iter().map(|i| i.class).collect();
+    let n = (4 * size * size) as usize;
+    let mut view = View {
+        size,
+        color: vec![[0; 3]; n],
+        depth: vec![0.0; n],
+        normal: vec![[0.0; 3]; n],
+        surface: vec![[0.0; 3]; n],
+        instance: vec![0; n],
+        semantic: vec![255; n],
+    };
+    for i in 0..n {
+        let (column, row) = (i as u32 % (4 * size), i as u32 / (4 * size));
+        let ray_cam = pixel_ray(column, row, size);
+        let dir = rt * ray_cam;
+        let mut best: Option<(f32, usize, usize)> = None;
+        for (pi, p) in room.parts.iter().enumerate() {
+            let (mut t0, mut t1, mut axis0) = (f32::MIN, f32::MAX, 0);
+            for k in 0..3 {
+                let inv = 1.0 / dir[k];
+                let (a, b) = ((p.min[k] - origin[k]) * inv, (p.max[k] - origin[k]) * inv);
+                let (lo, hi) = (a.min(b), a.max(b));
+                if lo > t0 {
+                    t0 = lo;
+                    axis0 = k;
+                }
+                t1 = t1.min(hi);
+            }
+            // t is the z-depth on the face (the ray has unit depth there); skip what is behind
+            // the near plane, as the rasterizer clips it.
+            if t0 <= t1 && t0 > NEAR && best.is_none_or(|(bt, _, _)| t0 < bt) {
+                best = Some((t0, pi, axis0));
+            }
+        }
+        let Some((depth, pi, axis)) = best else {
+            continue;
+        };
+        let part = &room.parts[pi];
+        let mut nw = Vec3::ZERO;
+        nw[axis] = if dir[axis] > 0.0 { -1.0 } else { 1.0 };
+        let world = origin + dir * depth;
+        let mut nc = r * nw;
+        if nc.dot(ray_cam) > 0.0 {
+            nc = -nc;
+        }
+        let c = material_color(
+            &room.materials[part.material as usize],
+            world,
+            nw,
+            seed.wrapping_add(part.material),
+        );
+        view.color[i] = c.to_array().map(|x| (x * 255.0).round() as u8);
+        view.depth[i] = depth;
+        view.normal[i] = nc.to_array();
+        view.surface[i] = world.to_array();
+        view.instance[i] = part.instance;
+        view.semantic[i] = class_of(&classes, part.instance);
+    }
+    view
+}
