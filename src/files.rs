@@ -135,12 +135,22 @@ pub fn read_exr(path: &Path) -> Result<ExrChannels> {
     })
 }
 
-/// Writes f32 channels (row-major, `width * height` values each) as a lossless EXR, atomically.
+/// How [`write_exr`] stores samples.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ExrPrecision {
+    F32,
+    /// Half floats: for data that is half precision already (rendered normals).
+    F16,
+}
+
+/// Writes float channels (row-major, `width * height` values each) as a ZIP-compressed EXR,
+/// atomically.
 pub fn write_exr(
     path: &Path,
     width: usize,
     height: usize,
     channels: &[(&str, &[f32])],
+    precision: ExrPrecision,
 ) -> Result<()> {
     for (name, values) in channels {
         if values.len() != width * height {
@@ -152,12 +162,20 @@ pub fn write_exr(
     }
     let list: Vec<AnyChannel<FlatSamples>> = channels
         .iter()
-        .map(|(name, values)| AnyChannel::new(*name, FlatSamples::F32(values.to_vec())))
+        .map(|(name, values)| {
+            let samples = match precision {
+                ExrPrecision::F32 => FlatSamples::F32(values.to_vec()),
+                ExrPrecision::F16 => {
+                    FlatSamples::F16(values.iter().map(|v| half::f16::from_f32(*v)).collect())
+                }
+            };
+            AnyChannel::new(*name, samples)
+        })
         .collect();
     let layer = Layer::new(
         (width, height),
         LayerAttributes::default(),
-        Encoding::FAST_LOSSLESS,
+        Encoding::SMALL_LOSSLESS,
         AnyChannels::sort(SmallVec::from_vec(list)),
     );
     write_atomic(path, |tmp| {

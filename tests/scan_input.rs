@@ -193,7 +193,14 @@ fn generic_frames_take_png_or_exr_depth() {
     let f = load_generic(&dir.join("c.png"), &dir.join("d.png"), K, 1000.0).unwrap();
     assert!((f.depth[64 + 2] - 1.003).abs() < 1e-6);
     let values: Vec<f32> = (0..64 * 48).map(|i| 1.5 + (i % 7) as f32 * 0.01).collect();
-    relpose::files::write_exr(&dir.join("d.exr"), 64, 48, &[("Z", &values)]).unwrap();
+    relpose::files::write_exr(
+        &dir.join("d.exr"),
+        64,
+        48,
+        &[("Z", &values)],
+        relpose::files::ExrPrecision::F32,
+    )
+    .unwrap();
     let f = load_generic(&dir.join("c.png"), &dir.join("d.exr"), K, 1.0).unwrap();
     assert_eq!(f.depth, values);
     let scan = Scan::from_frame(&f, 16, Compute::Cpu).unwrap();
@@ -259,7 +266,14 @@ fn bad_inputs_are_typed_errors_naming_the_file() {
 
     let mut nan = vec![1.0f32; 64 * 48];
     nan[64 * 5 + 7] = f32::NAN;
-    relpose::files::write_exr(&p("nan.exr"), 64, 48, &[("Z", &nan)]).unwrap();
+    relpose::files::write_exr(
+        &p("nan.exr"),
+        64,
+        48,
+        &[("Z", &nan)],
+        relpose::files::ExrPrecision::F32,
+    )
+    .unwrap();
     assert_names(generic("c.png", "nan.exr"), &p("nan.exr"), "(7, 5)");
 
     write_depth16(&p("wide.png"), 20_000, 1, |_, _| 1000);

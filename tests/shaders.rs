@@ -14,26 +14,35 @@ fn check_kernel(name: &str, src: &str) -> Result<(), String> {
     let info = Validator::new(ValidationFlags::all(), Capabilities::empty())
         .validate(&module)
         .map_err(|e| format!("{name}: {}", e.emit_to_string(src)))?;
-    let entry = module
+    // A compute kernel's entry point is `main`; a render shader has `vs_main` and `fs_main`.
+    let names: Vec<&str> = module
         .entry_points
         .iter()
-        .position(|e| e.name == "main")
-        .ok_or_else(|| format!("{name}: no entry point `main`"))?;
+        .map(|e| e.name.as_str())
+        .collect();
+    if !(names.contains(&"main") || (names.contains(&"vs_main") && names.contains(&"fs_main"))) {
+        return Err(format!(
+            "{name}: entry points {names:?}; expected `main`, or `vs_main` and `fs_main`"
+        ));
+    }
     let mut layouter = naga::proc::Layouter::default();
     layouter
         .update(module.to_ctx())
         .map_err(|e| format!("{name}: {e}"))?;
-    let uses = info.get_entry_point(entry);
-    let bytes: u32 = module
-        .global_variables
-        .iter()
-        .filter(|(h, g)| g.space == naga::AddressSpace::WorkGroup && !uses[*h].is_empty())
-        .map(|(_, g)| layouter[g.ty].size)
-        .sum();
-    if bytes > WORKGROUP_LIMIT {
-        return Err(format!(
-            "{name}: {bytes} bytes of workgroup memory (limit {WORKGROUP_LIMIT})"
-        ));
+    for (i, entry) in module.entry_points.iter().enumerate() {
+        let uses = info.get_entry_point(i);
+        let bytes: u32 = module
+            .global_variables
+            .iter()
+            .filter(|(h, g)| g.space == naga::AddressSpace::WorkGroup && !uses[*h].is_empty())
+            .map(|(_, g)| layouter[g.ty].size)
+            .sum();
+        if bytes > WORKGROUP_LIMIT {
+            return Err(format!(
+                "{name}::{}: {bytes} bytes of workgroup memory (limit {WORKGROUP_LIMIT})",
+                entry.name
+            ));
+        }
     }
     Ok(())
 }
@@ -57,7 +66,7 @@ fn the_check_catches_broken_shaders() {
     assert!(
         check_kernel("big", &big)
             .unwrap_err()
-            .contains("16388 bytes")
+            .contains("16388 bytes of workgroup memory")
     );
     assert!(
         check_kernel(

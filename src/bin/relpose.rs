@@ -29,6 +29,64 @@ enum Command {
         #[command(subcommand)]
         command: ScanCommand,
     },
+    /// Synthetic rooms: `relpose synth --rooms N --size S --seed K --out DIR` renders a dataset
+    /// (resumable: rerun the same command to continue); `synth pairs` and `synth preview` read one
+    #[command(args_conflicts_with_subcommands = true)]
+    Synth {
+        #[command(subcommand)]
+        command: Option<SynthCommand>,
+        #[command(flatten)]
+        generate: SynthGenerate,
+    },
+}
+
+#[derive(Args)]
+struct SynthGenerate {
+    /// Number of rooms (25 views each)
+    #[arg(long)]
+    rooms: Option<usize>,
+    /// Cube-map face size s in pixels (even, 8-1024)
+    #[arg(long, default_value_t = 64)]
+    size: u32,
+    /// Dataset seed: the same seed gives the same files
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Output folder (one subfolder per room)
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+#[derive(Subcommand)]
+enum SynthCommand {
+    /// Draw test pairs per overlap bucket ([0.5,1], [0.1,0.5), [0,0.1)) with ground-truth poses
+    Pairs {
+        /// Dataset folder made by `relpose synth`
+        dir: PathBuf,
+        /// Pairs wanted in each overlap bucket
+        #[arg(long, default_value_t = 100)]
+        per_bucket: usize,
+        /// Which rooms to draw from: train, val or test
+        #[arg(long, default_value = "test")]
+        split: relpose::synth::dataset::Split,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Output JSON
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Contact sheet of rendered panoramas: colour, depth, normal, semantic per view
+    Preview {
+        /// Dataset folder made by `relpose synth`
+        dir: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// Number of views shown (first views of the first rooms)
+        #[arg(long, default_value_t = 6)]
+        views: usize,
+        /// Integer up-scaling
+        #[arg(long, default_value_t = 1)]
+        scale: u32,
+    },
 }
 
 #[derive(Subcommand)]
@@ -194,11 +252,7 @@ fn scan_show(
     let observed = scan.mask.iter().filter(|m| **m == 1).count();
     let face = (size * size) as f64;
     let known_normals = scan.normal.iter().filter(|n| **n != [0.0; 3]).count();
-    let (near, far) = scan
-        .depth
-        .iter()
-        .filter(|d| **d > 0.0)
-        .fold((f32::MAX, 0f32), |(a, b), d| (a.min(*d), b.max(*d)));
+    let (near, far) = sheet::depth_range(&scan.depth);
     println!(
         "{}: {}x{} frame -> face size {size} on {}",
         frame.source.display(),
@@ -222,6 +276,91 @@ fn scan_show(
     Ok(())
 }
 
+fn progress_bar(total: usize, what: &str) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(total as u64);
+    let style = indicatif::ProgressStyle::with_template(&format!(
+        "{{elapsed_precise}} [{{bar:40}}] {{pos}}/{{len}} {what} ({{per_sec}}, ETA {{eta}})"
+    ))
+    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar());
+    bar.set_style(style);
+    bar
+}
+
+fn synth(command: &Option<SynthCommand>, generate: &SynthGenerate) -> Result<()> {
+    use relpose::synth::camera::BUCKETS;
+    use relpose::synth::{dataset, pairs, preview};
+    match command {
+        None => {
+            let (Some(rooms), Some(out)) = (generate.rooms, &generate.out) else {
+                return Err(Error::BadInput(
+                    "relpose synth needs --rooms N and --out DIR (or a subcommand: pairs, preview)"
+                        .into(),
+                ));
+            };
+            let gpu = Gpu::new()?;
+            let bar = progress_bar(rooms * dataset::VIEWS_PER_ROOM, "views");
+            let start = std::time::Instant::now();
+            let skipped =
+                dataset::generate(&gpu, out, rooms, generate.size, generate.seed, |done, _| {
+                    bar.set_position(done as u64)
+                })?;
+            bar.finish();
+            println!(
+                "{rooms} rooms at face size {} in {} ({skipped} already complete) in {:.1} s on {}",
+                generate.size,
+                out.display(),
+                start.elapsed().as_secs_f64(),
+                gpu.info().name
+            );
+            Ok(())
+        }
+        Some(SynthCommand::Pairs {
+            dir,
+            per_bucket,
+            split,
+            seed,
+            out,
+        }) => {
+            let bar = progress_bar(0, "rooms");
+            let set = pairs::sample_pairs(dir, *per_bucket, *split, *seed, |done, total| {
+                bar.set_length(total as u64);
+                bar.set_position(done as u64);
+            })?;
+            bar.finish_and_clear();
+            let json =
+                serde_json::to_vec_pretty(&set).map_err(|e| Error::BadInput(e.to_string()))?;
+            relpose::files::write_bytes_atomic(out, &json)?;
+            for (k, name) in BUCKETS.iter().enumerate() {
+                let n = set.count(k);
+                let note = if n < *per_bucket {
+                    " (the split has no more)"
+                } else {
+                    ""
+                };
+                println!("{name}: {n} pairs{note}");
+            }
+            println!(
+                "wrote {} (poses map points of view a's camera frame into view b's)",
+                out.display()
+            );
+            Ok(())
+        }
+        Some(SynthCommand::Preview {
+            dir,
+            out,
+            views,
+            scale,
+        }) => {
+            relpose::files::write_png_rgb(out, &preview::preview(dir, *views, *scale)?)?;
+            println!(
+                "wrote {} (per view, top to bottom: colour, depth, normal, semantic)",
+                out.display()
+            );
+            Ok(())
+        }
+    }
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
@@ -236,6 +375,7 @@ fn main() -> ExitCode {
                     device,
                 },
         } => scan_show(frame, *size, out, *scale, *device),
+        Command::Synth { command, generate } => synth(command, generate),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -74,7 +74,8 @@ impl Pose {
 
     /// From a row-major 4x4 matrix. Fails unless it is rigid: last row (0,0,0,1), rotation
     /// orthonormal with determinant +1 within `1e-3` (ground-truth files carry ~1e-7 noise);
-    /// the rotation is re-orthonormalised.
+    /// a rotation off by more than rounding is re-orthonormalised, an exact one kept bit for bit
+    /// (so that poses survive JSON round trips unchanged).
     pub fn from_matrix4(m: &[[f64; 4]; 4]) -> Result<Pose> {
         if m.iter().flatten().any(|v| !v.is_finite()) {
             return Err(Error::BadInput("pose matrix has non-finite entries".into()));
@@ -98,7 +99,7 @@ impl Pose {
             )));
         }
         Ok(Pose {
-            r: orthonormalize(&r),
+            r: if off > 1e-12 { orthonormalize(&r) } else { r },
             t: Vector3::new(m[0][3], m[1][3], m[2][3]),
         })
     }

@@ -2,7 +2,10 @@
 //! cameras, pairs with overlap ratios, and dataset files.
 
 pub mod camera;
+pub mod dataset;
 pub mod material;
+pub mod pairs;
+pub mod preview;
 pub mod render;
 pub mod room;
 

@@ -172,7 +172,8 @@ impl Room {
         let b = random_color(rng, lo * 0.5, hi);
         self.materials.push(Material {
             pattern,
-            scale: rng.range(1.5, 8.0) as f32,
+            // At most 5 periods per metre: finer patterns alias at s = 64 (a pixel spans ~9 cm at 3 m).
+            scale: rng.range(1.0, 5.0) as f32,
             angle: rng.range(0.0, std::f64::consts::PI) as f32,
             color_a: a,
             color_b: b,

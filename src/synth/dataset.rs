@@ -1,0 +1,352 @@
+//! Dataset files (DESIGN.md §5): one folder per room with, per view, colour, semantic and
+//! instance (16-bit) PNGs, depth (f32) and normal (f16) EXRs, and a JSON manifest written last, so that a room folder with a
+//! manifest is complete and an interrupted run resumes at the first room without one.
+//! Everything is deterministic from the dataset seed: the same seed gives the same bytes.
+
+use std::path::{Path, PathBuf};
+
+use image::{GrayImage, ImageBuffer, Luma, RgbImage};
+use serde::{Deserialize, Serialize};
+
+use super::camera::sample_cameras;
+use super::render::{Renderer, RoomMesh, View};
+use super::room::Room;
+use crate::error::{Error, Result};
+use crate::files::{
+    ExrPrecision, read_exr, read_image, write_atomic, write_bytes_atomic, write_exr,
+};
+use crate::geom::cube::pixel_point;
+use crate::geom::{Intrinsics, Pose};
+use crate::gpu::Gpu;
+use crate::rng::Rng;
+
+pub const FORMAT_VERSION: u32 = 1;
+pub const VIEWS_PER_ROOM: usize = 25;
+const MANIFEST: &str = "manifest.json";
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Split {
+    Train,
+    Val,
+    Test,
+}
+
+impl std::str::FromStr for Split {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Split, String> {
+        match s {
+            "train" => Ok(Split::Train),
+            "val" => Ok(Split::Val),
+            "test" => Ok(Split::Test),
+            _ => Err(format!("split `{s}`: expected train, val or test")),
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ViewEntry {
+    /// File stem of the view's files, e.g. `view_07`.
+    pub name: String,
+    /// Camera-to-room pose (room frame: y up, floor at y = 0).
+    pub camera_to_room: Pose,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    pub format_version: u32,
+    pub face_size: u32,
+    /// Per-face pinhole: focal s/2, principal point s/2, pixel u covering [u, u+1).
+    pub face_intrinsics: Intrinsics,
+    pub dataset_seed: u64,
+    pub room_index: usize,
+    pub split: Split,
+    pub room: Room,
+    pub views: Vec<ViewEntry>,
+}
+
+/// The seed of room `index` in a dataset made from `seed`.
+pub fn room_seed(seed: u64, index: usize) -> u64 {
+    Rng::new(seed ^ (index as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)).next_u64()
+}
+
+/// Splits by room: 80% train, 10% val, 10% test.
+pub fn split_of(room_seed: u64) -> Split {
+    let u = Rng::new(room_seed ^ 0x5151_7171).f64();
+    if u < 0.8 {
+        Split::Train
+    } else if u < 0.9 {
+        Split::Val
+    } else {
+        Split::Test
+    }
+}
+
+pub fn room_dir(root: &Path, index: usize) -> PathBuf {
+    root.join(format!("room_{index:05}"))
+}
+
+pub fn read_manifest(room_dir: &Path) -> Result<Manifest> {
+    let path = room_dir.join(MANIFEST);
+    let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
+    let m: Manifest = serde_json::from_str(&text)
+        .map_err(|e| Error::bad_file(&path, format!("not a room manifest: {e}")))?;
+    if m.format_version != FORMAT_VERSION {
+        return Err(Error::bad_file(
+            &path,
+            format!(
+                "format version {} (this relpose reads {FORMAT_VERSION})",
+                m.format_version
+            ),
+        ));
+    }
+    if m.views.is_empty() || m.face_size == 0 {
+        return Err(Error::bad_file(&path, "manifest lists no views"));
+    }
+    Ok(m)
+}
+
+/// The complete room folders of a dataset, in order.
+pub fn list_rooms(root: &Path) -> Result<Vec<PathBuf>> {
+    let entries = std::fs::read_dir(root).map_err(|e| Error::io(root, e))?;
+    let mut rooms: Vec<PathBuf> = entries
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.join(MANIFEST).exists()
+                && p.file_name()
+                    .is_some_and(|n| n.to_string_lossy().starts_with("room_"))
+        })
+        .collect();
+    rooms.sort();
+    if rooms.is_empty() {
+        return Err(Error::bad_file(
+            root,
+            "no room folders with a manifest.json: not a relpose dataset",
+        ));
+    }
+    Ok(rooms)
+}
+
+fn write_view(dir: &Path, name: &str, view: &View) -> Result<()> {
+    let (w, h) = (4 * view.size, view.size);
+    let color = RgbImage::from_fn(w, h, |x, y| image::Rgb(view.color[(y * w + x) as usize]));
+    crate::files::write_png_rgb(&dir.join(format!("{name}.color.png")), &color)?;
+    let semantic = GrayImage::from_fn(w, h, |x, y| {
+        image::Luma([view.semantic[(y * w + x) as usize]])
+    });
+    let sem_path = dir.join(format!("{name}.semantic.png"));
+    write_atomic(&sem_path, |tmp| {
+        semantic
+            .save_with_format(tmp, image::ImageFormat::Png)
+            .map_err(|e| Error::bad_file(&sem_path, e.to_string()))
+    })?;
+    // The oracle's instance ids; its surface points are depth and pose, rebuilt on reading.
+    let inst_path = dir.join(format!("{name}.instance.png"));
+    let instance = ImageBuffer::<Luma<u16>, Vec<u16>>::from_fn(w, h, |x, y| {
+        Luma([view.instance[(y * w + x) as usize].min(65535) as u16])
+    });
+    write_atomic(&inst_path, |tmp| {
+        instance
+            .save_with_format(tmp, image::ImageFormat::Png)
+            .map_err(|e| Error::bad_file(&inst_path, e.to_string()))
+    })?;
+    let (w, h) = (w as usize, h as usize);
+    write_exr(
+        &dir.join(format!("{name}.depth.exr")),
+        w,
+        h,
+        &[("Z", &view.depth)],
+        ExrPrecision::F32,
+    )?;
+    let channel = |k: usize| view.normal.iter().map(|p| p[k]).collect::<Vec<f32>>();
+    let (nx, ny, nz) = (channel(0), channel(1), channel(2));
+    // Rendered normals are half floats already: f16 storage loses nothing.
+    write_exr(
+        &dir.join(format!("{name}.normal.exr")),
+        w,
+        h,
+        &[("X", &nx), ("Y", &ny), ("Z", &nz)],
+        ExrPrecision::F16,
+    )
+}
+
+/// Reads one view of a room back; `classes` maps instance ids to classes (from the manifest).
+pub fn read_view(room_dir: &Path, manifest: &Manifest, index: usize) -> Result<View> {
+    let entry = manifest.views.get(index).ok_or_else(|| {
+        Error::bad_file(
+            room_dir.join(MANIFEST),
+            format!(
+                "has {} views; view {index} does not exist",
+                manifest.views.len()
+            ),
+        )
+    })?;
+    let s = manifest.face_size;
+    let (w, h) = (4 * s as usize, s as usize);
+    let file = |kind: &str| room_dir.join(format!("{}.{kind}", entry.name));
+    let check = |path: &Path, got: (usize, usize)| {
+        if got != (w, h) {
+            return Err(Error::bad_file(
+                path,
+                format!("is {}x{}, the manifest says {w}x{h}", got.0, got.1),
+            ));
+        }
+        Ok(())
+    };
+    let color_path = file("color.png");
+    let color = read_image(&color_path)?.to_rgb8();
+    check(
+        &color_path,
+        (color.width() as usize, color.height() as usize),
+    )?;
+    let sem_path = file("semantic.png");
+    let semantic = match read_image(&sem_path)? {
+        image::DynamicImage::ImageLuma8(g) => g,
+        _ => {
+            return Err(Error::bad_file(
+                &sem_path,
+                "semantic image must be 8-bit grey",
+            ));
+        }
+    };
+    check(
+        &sem_path,
+        (semantic.width() as usize, semantic.height() as usize),
+    )?;
+    let channels = |kind: &str, names: &[&str]| -> Result<Vec<Vec<f32>>> {
+        let path = file(kind);
+        let exr = read_exr(&path)?;
+        check(&path, (exr.width, exr.height))?;
+        names
+            .iter()
+            .map(|n| {
+                exr.get(n)
+                    .map(<[f32]>::to_vec)
+                    .ok_or_else(|| Error::bad_file(&path, format!("has no channel {n}")))
+            })
+            .collect()
+    };
+    let inst_path = file("instance.png");
+    let instance = match read_image(&inst_path)? {
+        image::DynamicImage::ImageLuma16(g) => g,
+        _ => {
+            return Err(Error::bad_file(
+                &inst_path,
+                "instance image must be 16-bit grey",
+            ));
+        }
+    };
+    check(
+        &inst_path,
+        (instance.width() as usize, instance.height() as usize),
+    )?;
+    let depth = channels("depth.exr", &["Z"])?.remove(0);
+    let n = channels("normal.exr", &["X", "Y", "Z"])?;
+    let count = w * h;
+    let surface = (0..count)
+        .map(|i| {
+            if depth[i] <= 0.0 {
+                return [0.0; 3];
+            }
+            let p = pixel_point((i % w) as u32, (i / w) as u32, depth[i], s);
+            let q = entry
+                .camera_to_room
+                .apply_point(&nalgebra::Vector3::new(p.x as f64, p.y as f64, p.z as f64));
+            [q.x as f32, q.y as f32, q.z as f32]
+        })
+        .collect();
+    Ok(View {
+        size: s,
+        color: color.pixels().map(|p| p.0).collect(),
+        depth,
+        normal: (0..count).map(|i| [n[0][i], n[1][i], n[2][i]]).collect(),
+        surface,
+        instance: instance.into_raw().into_iter().map(u32::from).collect(),
+        semantic: semantic.into_raw(),
+    })
+}
+
+/// Renders room `index` of the dataset into its folder (views first, manifest last).
+fn generate_room(
+    gpu: &Gpu,
+    renderer: &Renderer,
+    root: &Path,
+    seed: u64,
+    index: usize,
+    mut on_view: impl FnMut(),
+) -> Result<()> {
+    let rseed = room_seed(seed, index);
+    let room = Room::generate(rseed);
+    let mut rng = Rng::new(rseed ^ 0xCA3E_7A5E);
+    let cameras = sample_cameras(&room, VIEWS_PER_ROOM, &mut rng);
+    let dir = room_dir(root, index);
+    std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+    let mesh = RoomMesh::new(gpu, &room)?;
+    let mut views = Vec::with_capacity(cameras.len());
+    for (k, pose) in cameras.iter().enumerate() {
+        let name = format!("view_{k:02}");
+        write_view(&dir, &name, &renderer.render(gpu, &mesh, pose)?)?;
+        views.push(ViewEntry {
+            name,
+            camera_to_room: *pose,
+        });
+        on_view();
+    }
+    let s = renderer.size();
+    let half = s as f64 / 2.0;
+    let manifest = Manifest {
+        format_version: FORMAT_VERSION,
+        face_size: s,
+        face_intrinsics: Intrinsics {
+            fx: half,
+            fy: half,
+            cx: half,
+            cy: half,
+        },
+        dataset_seed: seed,
+        room_index: index,
+        split: split_of(rseed),
+        room,
+        views,
+    };
+    let json = serde_json::to_vec_pretty(&manifest).map_err(|e| Error::BadInput(e.to_string()))?;
+    write_bytes_atomic(&dir.join(MANIFEST), &json)
+}
+
+/// Whether room `index` is already complete for this seed and face size.
+fn room_done(root: &Path, seed: u64, index: usize, size: u32) -> bool {
+    read_manifest(&room_dir(root, index)).is_ok_and(|m| {
+        m.dataset_seed == seed && m.face_size == size && m.views.len() == VIEWS_PER_ROOM
+    })
+}
+
+/// Generates `rooms` rooms at face size `size` into `root`, skipping complete ones (resume).
+/// `progress(done_views, total_views)` is called after every view. Returns how many rooms
+/// were skipped as already complete.
+pub fn generate(
+    gpu: &Gpu,
+    root: &Path,
+    rooms: usize,
+    size: u32,
+    seed: u64,
+    mut progress: impl FnMut(usize, usize),
+) -> Result<usize> {
+    let renderer = Renderer::new(gpu, size)?;
+    std::fs::create_dir_all(root).map_err(|e| Error::io(root, e))?;
+    let total = rooms * VIEWS_PER_ROOM;
+    let mut done = 0;
+    let mut skipped = 0;
+    for index in 0..rooms {
+        if room_done(root, seed, index, size) {
+            skipped += 1;
+            done += VIEWS_PER_ROOM;
+            progress(done, total);
+            continue;
+        }
+        generate_room(gpu, &renderer, root, seed, index, || {
+            done += 1;
+            progress(done, total);
+        })?;
+    }
+    Ok(skipped)
+}

@@ -1,0 +1,169 @@
+//! Test pairs: two views of one room with their ground-truth relative pose and overlap ratio,
+//! drawn to fill the overlap buckets of the paper's table.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use super::camera::{BUCKETS, ObservedCloud, bucket_of};
+use super::dataset::{Split, list_rooms, read_manifest};
+use crate::error::{Error, Result};
+use crate::files::read_exr;
+use crate::geom::Pose;
+use crate::rng::Rng;
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Pair {
+    /// Room folder name inside the dataset.
+    pub room: String,
+    /// View indices of scan A and scan B.
+    pub a: usize,
+    pub b: usize,
+    pub overlap: f32,
+    pub bucket: String,
+    /// Maps points of A's camera frame into B's: `p_B = R p_A + t`.
+    pub pose: Pose,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PairSet {
+    pub format_version: u32,
+    pub face_size: u32,
+    pub split: Split,
+    pub seed: u64,
+    pub pairs: Vec<Pair>,
+}
+
+impl PairSet {
+    pub fn read(path: &Path) -> Result<PairSet> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        serde_json::from_str(&text)
+            .map_err(|e| Error::bad_file(path, format!("not a pair list: {e}")))
+    }
+
+    pub fn count(&self, bucket: usize) -> usize {
+        self.pairs
+            .iter()
+            .filter(|p| p.bucket == BUCKETS[bucket])
+            .count()
+    }
+}
+
+fn shuffle<T>(v: &mut [T], rng: &mut Rng) {
+    for i in (1..v.len()).rev() {
+        v.swap(i, rng.below(i + 1));
+    }
+}
+
+/// The observed clouds of all views of a room, for overlap queries.
+fn room_clouds(dir: &Path, m: &super::dataset::Manifest) -> Result<Vec<ObservedCloud>> {
+    m.views
+        .iter()
+        .map(|v| {
+            let path = dir.join(format!("{}.depth.exr", v.name));
+            let exr = read_exr(&path)?;
+            let depth = exr
+                .get("Z")
+                .ok_or_else(|| Error::bad_file(&path, "has no channel Z"))?;
+            if depth.len() != (4 * m.face_size * m.face_size) as usize {
+                return Err(Error::bad_file(
+                    &path,
+                    "size differs from the manifest's face size",
+                ));
+            }
+            Ok(ObservedCloud::new(depth, m.face_size, &v.camera_to_room))
+        })
+        .collect()
+}
+
+/// Draws up to `per_bucket` pairs per overlap bucket from the rooms of `split`, visiting rooms
+/// and pairs in a seeded random order. A first pass takes from each room its even share of
+/// every bucket (so that the set spans as many rooms as it can); a second pass tops up buckets
+/// that are still short. `progress(rooms_done, rooms_to_visit)` after every room.
+pub fn sample_pairs(
+    root: &Path,
+    per_bucket: usize,
+    split: Split,
+    seed: u64,
+    mut progress: impl FnMut(usize, usize),
+) -> Result<PairSet> {
+    let mut rooms = Vec::new();
+    for dir in list_rooms(root)? {
+        let m = read_manifest(&dir)?;
+        if m.split == split {
+            rooms.push((dir, m));
+        }
+    }
+    if rooms.is_empty() {
+        return Err(Error::bad_file(
+            root,
+            format!("no rooms in the {split:?} split"),
+        ));
+    }
+    let face_size = rooms[0].1.face_size;
+    let mut rng = Rng::new(seed);
+    shuffle(&mut rooms, &mut rng);
+    // Each room's candidate pairs in a fixed random order; a pair is taken at most once.
+    let mut candidates: Vec<Vec<(usize, usize)>> = rooms
+        .iter()
+        .map(|(_, m)| {
+            let n = m.views.len();
+            let mut c: Vec<(usize, usize)> = (0..n)
+                .flat_map(|a| (a + 1..n).map(move |b| (a, b)))
+                .collect();
+            shuffle(&mut c, &mut rng);
+            c
+        })
+        .collect();
+    let share = per_bucket.div_ceil(rooms.len()) + 1;
+    let mut pairs: Vec<Pair> = Vec::new();
+    let mut counts = [0usize; 3];
+    let full = |counts: &[usize; 3]| counts.iter().all(|&c| c >= per_bucket);
+    let mut visited = 0;
+    for pass in 0..2 {
+        let cap = if pass == 0 { share } else { usize::MAX };
+        for ((dir, m), cands) in rooms.iter().zip(candidates.iter_mut()) {
+            if full(&counts) {
+                break;
+            }
+            let clouds = room_clouds(dir, m)?;
+            let mut taken = [0usize; 3];
+            cands.retain(|&(a, b)| {
+                let room_full = taken
+                    .iter()
+                    .zip(&counts)
+                    .all(|(&t, &c)| t >= cap || c >= per_bucket);
+                if room_full {
+                    return true;
+                }
+                let overlap = clouds[a].overlap(&clouds[b]);
+                let k = bucket_of(overlap);
+                if counts[k] >= per_bucket || taken[k] >= cap {
+                    return true;
+                }
+                counts[k] += 1;
+                taken[k] += 1;
+                let (ma, mb) = (m.views[a].camera_to_room, m.views[b].camera_to_room);
+                pairs.push(Pair {
+                    room: dir.file_name().unwrap().to_string_lossy().into_owned(),
+                    a,
+                    b,
+                    overlap,
+                    bucket: BUCKETS[k].to_string(),
+                    pose: Pose::between_cameras(&ma, &mb),
+                });
+                false
+            });
+            visited += 1;
+            progress(visited, 2 * rooms.len());
+        }
+    }
+    pairs.sort_by(|p, q| (&p.bucket, &p.room, p.a, p.b).cmp(&(&q.bucket, &q.room, q.a, q.b)));
+    Ok(PairSet {
+        format_version: 1,
+        face_size,
+        split,
+        seed,
+        pairs,
+    })
+}
