@@ -98,21 +98,7 @@ impl<T: Pod> GpuBuffer<T> {
             gpu.queue.submit([encoder.finish()]);
             staging
         })?;
-        let slice = staging.slice(..);
-        let (tx, rx) = std::sync::mpsc::channel();
-        slice.map_async(wgpu::MapMode::Read, move |r| {
-            let _ = tx.send(r);
-        });
-        gpu.wait()?;
-        rx.recv()
-            .map_err(|_| Error::Gpu("readback callback never ran".into()))?
-            .map_err(|e| Error::Gpu(format!("mapping a readback buffer: {e}")))?;
-        let view = slice
-            .get_mapped_range()
-            .map_err(|e| Error::Gpu(format!("reading a mapped buffer: {e:?}")))?;
-        let out = bytemuck::cast_slice(&view).to_vec();
-        drop(view);
-        staging.unmap();
+        let out = bytemuck::pod_collect_to_vec(&super::map_read(gpu, &staging)?);
         Ok(out)
     }
 }

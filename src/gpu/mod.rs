@@ -240,6 +240,26 @@ impl Gpu {
     }
 }
 
+/// Maps a `MAP_READ` buffer (after its copies were submitted), copies it out, unmaps it.
+pub(crate) fn map_read(gpu: &Gpu, buffer: &wgpu::Buffer) -> Result<Vec<u8>> {
+    let slice = buffer.slice(..);
+    let (tx, rx) = std::sync::mpsc::channel();
+    slice.map_async(wgpu::MapMode::Read, move |r| {
+        let _ = tx.send(r);
+    });
+    gpu.wait()?;
+    rx.recv()
+        .map_err(|_| Error::Gpu("readback callback never ran".into()))?
+        .map_err(|e| Error::Gpu(format!("mapping a readback buffer: {e}")))?;
+    let view = slice
+        .get_mapped_range()
+        .map_err(|e| Error::Gpu(format!("reading a mapped buffer: {e:?}")))?;
+    let out = view.to_vec();
+    drop(view);
+    buffer.unmap();
+    Ok(out)
+}
+
 /// Number of workgroups of `size` threads that cover `n` items.
 pub fn groups(n: usize, size: u32) -> u32 {
     n.div_ceil(size as usize).max(1) as u32

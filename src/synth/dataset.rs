@@ -193,26 +193,21 @@ pub fn read_view(room_dir: &Path, manifest: &Manifest, index: usize) -> Result<V
         }
         Ok(())
     };
-    let color_path = file("color.png");
-    let color = read_image(&color_path)?.to_rgb8();
-    check(
-        &color_path,
-        (color.width() as usize, color.height() as usize),
-    )?;
-    let sem_path = file("semantic.png");
-    let semantic = match read_image(&sem_path)? {
-        image::DynamicImage::ImageLuma8(g) => g,
-        _ => {
-            return Err(Error::bad_file(
-                &sem_path,
-                "semantic image must be 8-bit grey",
-            ));
-        }
+    let image_at = |kind: &str| -> Result<(PathBuf, image::DynamicImage)> {
+        let path = file(kind);
+        let img = read_image(&path)?;
+        check(&path, (img.width() as usize, img.height() as usize))?;
+        Ok((path, img))
     };
-    check(
-        &sem_path,
-        (semantic.width() as usize, semantic.height() as usize),
-    )?;
+    let color = image_at("color.png")?.1.to_rgb8();
+    let semantic = match image_at("semantic.png")? {
+        (_, image::DynamicImage::ImageLuma8(g)) => g,
+        (path, _) => return Err(Error::bad_file(path, "semantic image must be 8-bit grey")),
+    };
+    let instance = match image_at("instance.png")? {
+        (_, image::DynamicImage::ImageLuma16(g)) => g,
+        (path, _) => return Err(Error::bad_file(path, "instance image must be 16-bit grey")),
+    };
     let channels = |kind: &str, names: &[&str]| -> Result<Vec<Vec<f32>>> {
         let path = file(kind);
         let exr = read_exr(&path)?;
@@ -226,20 +221,6 @@ pub fn read_view(room_dir: &Path, manifest: &Manifest, index: usize) -> Result<V
             })
             .collect()
     };
-    let inst_path = file("instance.png");
-    let instance = match read_image(&inst_path)? {
-        image::DynamicImage::ImageLuma16(g) => g,
-        _ => {
-            return Err(Error::bad_file(
-                &inst_path,
-                "instance image must be 16-bit grey",
-            ));
-        }
-    };
-    check(
-        &inst_path,
-        (instance.width() as usize, instance.height() as usize),
-    )?;
     let depth = channels("depth.exr", &["Z"])?.remove(0);
     let n = channels("normal.exr", &["X", "Y", "Z"])?;
     let count = w * h;

@@ -453,24 +453,11 @@ fn read_rows(
     row: usize,
     rows: usize,
 ) -> Result<Vec<u8>> {
-    let slice = buffer.slice(..);
-    let (tx, rx) = std::sync::mpsc::channel();
-    slice.map_async(wgpu::MapMode::Read, move |r| {
-        let _ = tx.send(r);
-    });
-    gpu.wait()?;
-    rx.recv()
-        .map_err(|_| Error::Gpu("render readback never completed".into()))?
-        .map_err(|e| Error::Gpu(format!("mapping render readback: {e}")))?;
-    let view = slice
-        .get_mapped_range()
-        .map_err(|e| Error::Gpu(format!("reading render readback: {e:?}")))?;
+    let view = crate::gpu::map_read(gpu, buffer)?;
     let mut out = Vec::with_capacity(row * rows);
     for r in 0..rows {
         out.extend_from_slice(&view[r * padded..r * padded + row]);
     }
-    drop(view);
-    buffer.unmap();
     Ok(out)
 }
 

@@ -78,6 +78,31 @@ pub struct Instance {
     pub class: u8,
 }
 
+impl Wall {
+    /// The floor rectangle `width` long from `at` along the wall, from `gap` to `gap + depth`
+    /// off it into the room.
+    fn strip(&self, at: f32, width: f32, gap: f32, depth: f32) -> Rect {
+        let near = self.fixed + self.inward * gap;
+        let far = self.fixed + self.inward * (gap + depth);
+        let (lo, hi) = (near.min(far), near.max(far));
+        if self.along_x {
+            Rect {
+                x0: at,
+                x1: at + width,
+                z0: lo,
+                z1: hi,
+            }
+        } else {
+            Rect {
+                x0: lo,
+                x1: hi,
+                z0: at,
+                z1: at + width,
+            }
+        }
+    }
+}
+
 /// A floor rectangle [x0, x1] x [z0, z1].
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Rect {
@@ -307,24 +332,7 @@ impl Room {
                 continue;
             }
             let at = rng.range((wall.from + 0.1) as f64, (wall.to - w - 0.1) as f64) as f32;
-            let near = wall.fixed + wall.inward * 0.01;
-            let far = wall.fixed + wall.inward * (d + 0.01);
-            let (lo, hi) = (near.min(far), near.max(far));
-            let f = if wall.along_x {
-                Rect {
-                    x0: at,
-                    x1: at + w,
-                    z0: lo,
-                    z1: hi,
-                }
-            } else {
-                Rect {
-                    x0: lo,
-                    x1: hi,
-                    z0: at,
-                    z1: at + w,
-                }
-            };
+            let f = wall.strip(at, w, 0.01, d);
             if self.footprint_free(&f) {
                 let dir = if wall.along_x {
                     (0.0, wall.inward)
@@ -397,24 +405,7 @@ impl Room {
             depth,
             gap,
         } = *panel;
-        let near = wall.fixed + wall.inward * gap;
-        let far = wall.fixed + wall.inward * (gap + depth);
-        let (lo, hi) = (near.min(far), near.max(far));
-        let f = if wall.along_x {
-            Rect {
-                x0: at,
-                x1: at + w,
-                z0: lo,
-                z1: hi,
-            }
-        } else {
-            Rect {
-                x0: lo,
-                x1: hi,
-                z0: at,
-                z1: at + w,
-            }
-        };
+        let f = wall.strip(at, w, gap, depth);
         // Panels must not overlap each other or furniture near the wall at their height.
         let clash = self.parts.iter().any(|p| {
             let cls = self.instances[p.instance as usize].class;
@@ -541,25 +532,7 @@ impl Room {
                 }
                 let at = rng.range((wall.from + 0.15) as f64, (wall.to - 1.05) as f64) as f32;
                 // The door's swing must stay clear of furniture and of other doors' swings.
-                let (near, far) = (
-                    wall.fixed + wall.inward * 0.01,
-                    wall.fixed + wall.inward * 1.0,
-                );
-                let swing = if wall.along_x {
-                    Rect {
-                        x0: at,
-                        x1: at + 0.9,
-                        z0: near.min(far),
-                        z1: near.max(far),
-                    }
-                } else {
-                    Rect {
-                        x0: near.min(far),
-                        x1: near.max(far),
-                        z0: at,
-                        z1: at + 0.9,
-                    }
-                };
+                let swing = wall.strip(at, 0.9, 0.01, 0.99);
                 if self.footprint_free(&swing)
                     && self.panel_at(
                         wall,
