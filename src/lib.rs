@@ -7,6 +7,7 @@
 pub mod error;
 pub mod geom;
 pub mod gpu;
+pub mod pose;
 pub mod rng;
 
 pub use error::{Error, Result};

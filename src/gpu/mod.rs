@@ -15,6 +15,7 @@ use std::sync::{Arc, Mutex};
 use crate::error::{Error, Result};
 
 /// One kernel launch: the kernel's buffers are bound in order to `@group(0) @binding(0..)`.
+#[derive(Clone, Copy)]
 pub struct Dispatch<'a> {
     pub kernel: &'static str,
     pub buffers: &'a [&'a wgpu::Buffer],

@@ -1,0 +1,122 @@
+//! The pairwise consistency matrix of candidate correspondences (`shaders/consistency.wgsl`).
+
+use glam::Vec3;
+
+use crate::error::Result;
+use crate::gpu::{Dispatch, Gpu, GpuBuffer, Uniform};
+
+/// A candidate correspondence as the kernel reads it.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct Candidate {
+    pub p1: [f32; 3],
+    /// Index of the keypoint it comes from (candidates of one keypoint exclude each other).
+    pub source: u32,
+    pub n1: [f32; 3],
+    /// Pixel it lands on, in a numbering shared by both directions (see `module.rs`).
+    pub target_pixel: u32,
+    pub p2: [f32; 3],
+    /// |f(q1) - f(q2)|^2.
+    pub feat: f32,
+    pub n2: [f32; 3],
+    pub _pad: f32,
+}
+
+/// The g's of DESIGN.md §4.3 and the separation gate.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Sigmas {
+    /// g1: descriptor distance, in descriptor units.
+    pub feat: f32,
+    /// g2: difference of lengths, metres.
+    pub dist: f32,
+    /// g3: difference of normal angles, radians.
+    pub normal: f32,
+    /// g4, g5: difference of normal-to-direction angles, radians.
+    pub direction: f32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Params {
+    n: u32,
+    _pad: [u32; 3],
+    g_feat: f32,
+    g_dist: f32,
+    g_normal: f32,
+    g_direction: f32,
+    min_sep: f32,
+    _pad1: [f32; 3],
+}
+
+fn angle(a: Vec3, b: Vec3) -> f32 {
+    a.dot(b).clamp(-1.0, 1.0).acos()
+}
+
+/// CPU twin: the row-major `n x n` matrix.
+pub fn consistency_cpu(c: &[Candidate], g: &Sigmas, min_sep: f32) -> Vec<f32> {
+    let n = c.len();
+    let mut w = vec![0f32; n * n];
+    for i in 0..n {
+        for j in 0..n {
+            let (a, b) = (&c[i], &c[j]);
+            w[i * n + j] = if i == j {
+                (-a.feat / (g.feat * g.feat)).exp()
+            } else if a.source != b.source && a.target_pixel != b.target_pixel {
+                let (e1, e2) = (
+                    Vec3::from(b.p1) - Vec3::from(a.p1),
+                    Vec3::from(b.p2) - Vec3::from(a.p2),
+                );
+                let (l1, l2) = (e1.length(), e2.length());
+                if l1.min(l2) >= min_sep {
+                    let (u1, u2) = (e1 / l1, e2 / l2);
+                    let (an1, an2, bn1, bn2) = (
+                        Vec3::from(a.n1),
+                        Vec3::from(a.n2),
+                        Vec3::from(b.n1),
+                        Vec3::from(b.n2),
+                    );
+                    let d1 = (a.feat + b.feat) / (g.feat * g.feat);
+                    let d2 = (l1 - l2) / g.dist;
+                    let d3 = (angle(an1, bn1) - angle(an2, bn2)) / g.normal;
+                    let d4 = (angle(an1, u1) - angle(an2, u2)) / g.direction;
+                    let d5 = (angle(bn1, u1) - angle(bn2, u2)) / g.direction;
+                    (-0.5 * (d1 + d2 * d2 + d3 * d3 + d4 * d4 + d5 * d5)).exp()
+                } else {
+                    0.0
+                }
+            } else {
+                0.0
+            };
+        }
+    }
+    w
+}
+
+/// The matrix on the GPU, left there for the power iteration.
+pub fn consistency_gpu_into(
+    gpu: &Gpu,
+    c: &GpuBuffer<Candidate>,
+    g: &Sigmas,
+    min_sep: f32,
+    w: &GpuBuffer<f32>,
+) -> Result<()> {
+    let n = c.len() as u32;
+    let p = Uniform::new(
+        gpu,
+        &Params {
+            n,
+            _pad: [0; 3],
+            g_feat: g.feat,
+            g_dist: g.dist,
+            g_normal: g.normal,
+            g_direction: g.direction,
+            min_sep,
+            _pad1: [0.0; 3],
+        },
+    )?;
+    gpu.run(&[Dispatch {
+        kernel: "consistency",
+        buffers: &[&c.buffer, &w.buffer, &p.buffer],
+        workgroups: [n.div_ceil(16), n.div_ceil(16), 1],
+    }])
+}

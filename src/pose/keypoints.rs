@@ -1,0 +1,278 @@
+//! Keypoints: difference-of-Gaussians extrema (SIFT's detector) on the observed face's colour,
+//! `shaders/blur.wgsl` and `shaders/dog_extrema.wgsl` with their CPU twins.
+
+use crate::error::Result;
+use crate::gpu::{Dispatch, Gpu, GpuBuffer, Uniform};
+use crate::scan::Compute;
+
+/// Scale-space levels of the one octave searched: sigma_k = 1.6 * 2^(k/3), k = 0..5, giving
+/// 5 DoG levels of which the middle 3 can hold extrema.
+pub const LEVELS: usize = 6;
+/// Lowe's edge threshold on the ratio of principal curvatures.
+pub const EDGE_RATIO: f32 = 10.0;
+
+pub fn level_sigma(k: usize) -> f32 {
+    1.6 * 2f32.powf(k as f32 / 3.0)
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct BlurParams {
+    width: u32,
+    height: u32,
+    direction: u32,
+    _pad: u32,
+    sigma: f32,
+    _pad1: [f32; 3],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct DogParams {
+    width: u32,
+    height: u32,
+    levels: u32,
+    _pad: u32,
+    contrast: f32,
+    edge: f32,
+    _pad1: [f32; 2],
+}
+
+/// CPU twin of one `blur.wgsl` pass.
+pub fn blur_cpu(src: &[f32], width: usize, height: usize, sigma: f32, direction: u32) -> Vec<f32> {
+    let radius = (3.0 * sigma).ceil() as i64;
+    let mut out = vec![0f32; src.len()];
+    for y in 0..height as i64 {
+        for x in 0..width as i64 {
+            let (mut sum, mut norm) = (0f32, 0f32);
+            for k in -radius..=radius {
+                let wk = (-((k * k) as f32) / (2.0 * sigma * sigma)).exp();
+                let (sx, sy) = if direction == 0 {
+                    ((x + k).clamp(0, width as i64 - 1), y)
+                } else {
+                    (x, (y + k).clamp(0, height as i64 - 1))
+                };
+                sum += wk * src[(sy * width as i64 + sx) as usize];
+                norm += wk;
+            }
+            out[(y * width as i64 + x) as usize] = sum / norm;
+        }
+    }
+    out
+}
+
+/// CPU twin of `dog_extrema.wgsl`: `blurred` holds LEVELS planes; returns (LEVELS-1) planes.
+pub fn dog_extrema_cpu(
+    blurred: &[f32],
+    width: usize,
+    height: usize,
+    levels: usize,
+    contrast: f32,
+    edge: f32,
+) -> Vec<f32> {
+    let plane = width * height;
+    let dog = |k: usize, x: usize, y: usize| {
+        blurred[(k + 1) * plane + y * width + x] - blurred[k * plane + y * width + x]
+    };
+    let mut out = vec![0f32; (levels - 1) * plane];
+    for k in 1..levels.saturating_sub(2) {
+        for y in 1..height - 1 {
+            for x in 1..width - 1 {
+                let v = dog(k, x, y);
+                if v.abs() <= contrast {
+                    continue;
+                }
+                let (mut is_max, mut is_min) = (true, true);
+                for dk in 0..3 {
+                    for dy in 0..3 {
+                        for dx in 0..3 {
+                            if dk == 1 && dy == 1 && dx == 1 {
+                                continue;
+                            }
+                            let n = dog(k + dk - 1, x + dx - 1, y + dy - 1);
+                            is_max = is_max && v > n;
+                            is_min = is_min && v < n;
+                        }
+                    }
+                }
+                if !(is_max || is_min) {
+                    continue;
+                }
+                let dxx = dog(k, x + 1, y) + dog(k, x - 1, y) - 2.0 * v;
+                let dyy = dog(k, x, y + 1) + dog(k, x, y - 1) - 2.0 * v;
+                let dxy = (dog(k, x + 1, y + 1) - dog(k, x - 1, y + 1) - dog(k, x + 1, y - 1)
+                    + dog(k, x - 1, y - 1))
+                    * 0.25;
+                let (tr, det) = (dxx + dyy, dxx * dyy - dxy * dxy);
+                if det > 0.0 && tr * tr * edge < (edge + 1.0) * (edge + 1.0) * det {
+                    out[k * plane + y * width + x] = v.abs();
+                }
+            }
+        }
+    }
+    out
+}
+
+/// The scale space of a grey image: LEVELS planes blurred to `level_sigma(k)`.
+pub fn scale_space_cpu(grey: &[f32], width: usize, height: usize) -> Vec<f32> {
+    (0..LEVELS)
+        .flat_map(|k| {
+            let h = blur_cpu(grey, width, height, level_sigma(k), 0);
+            blur_cpu(&h, width, height, level_sigma(k), 1)
+        })
+        .collect()
+}
+
+fn scale_space_gpu(gpu: &Gpu, grey: &[f32], width: usize, height: usize) -> Result<GpuBuffer<f32>> {
+    let plane = width * height;
+    let src = GpuBuffer::from_slice(gpu, grey)?;
+    let tmp = GpuBuffer::<f32>::zeros(gpu, plane)?;
+    let planes: Vec<GpuBuffer<f32>> = (0..LEVELS)
+        .map(|_| GpuBuffer::<f32>::zeros(gpu, plane))
+        .collect::<Result<_>>()?;
+    let params: Vec<[Uniform<BlurParams>; 2]> = (0..LEVELS)
+        .map(|k| {
+            let p = |direction| BlurParams {
+                width: width as u32,
+                height: height as u32,
+                direction,
+                _pad: 0,
+                sigma: level_sigma(k),
+                _pad1: [0.0; 3],
+            };
+            Ok([Uniform::new(gpu, &p(0))?, Uniform::new(gpu, &p(1))?])
+        })
+        .collect::<Result<_>>()?;
+    let groups = [(width as u32).div_ceil(8), (height as u32).div_ceil(8), 1];
+    let mut dispatches = Vec::new();
+    let bufs: Vec<[&wgpu::Buffer; 3]> = (0..LEVELS)
+        .flat_map(|k| {
+            [
+                [&src.buffer, &tmp.buffer, &params[k][0].buffer],
+                [&tmp.buffer, &planes[k].buffer, &params[k][1].buffer],
+            ]
+        })
+        .collect();
+    for b in &bufs {
+        dispatches.push(Dispatch {
+            kernel: "blur",
+            buffers: b,
+            workgroups: groups,
+        });
+    }
+    gpu.run(&dispatches)?;
+    // Stack the planes into one buffer for the extrema kernel.
+    let mut stacked = Vec::with_capacity(LEVELS * plane);
+    for p in &planes {
+        stacked.extend(p.read(gpu)?);
+    }
+    GpuBuffer::from_slice(gpu, &stacked)
+}
+
+/// DoG responses on the GPU into a given (poisoned, in tests) output of (LEVELS-1) planes.
+pub fn dog_extrema_gpu_into(
+    gpu: &Gpu,
+    blurred: &GpuBuffer<f32>,
+    width: usize,
+    height: usize,
+    contrast: f32,
+    out: &GpuBuffer<f32>,
+) -> Result<()> {
+    let p = Uniform::new(
+        gpu,
+        &DogParams {
+            width: width as u32,
+            height: height as u32,
+            levels: LEVELS as u32,
+            _pad: 0,
+            contrast,
+            edge: EDGE_RATIO,
+            _pad1: [0.0; 2],
+        },
+    )?;
+    gpu.run(&[Dispatch {
+        kernel: "dog_extrema",
+        buffers: &[&blurred.buffer, &out.buffer, &p.buffer],
+        workgroups: [
+            (width as u32).div_ceil(8),
+            (height as u32).div_ceil(8),
+            (LEVELS - 1) as u32,
+        ],
+    }])
+}
+
+/// One blur pass on the GPU into `out` (for the kernel test).
+pub fn blur_gpu_into(
+    gpu: &Gpu,
+    src: &GpuBuffer<f32>,
+    out: &GpuBuffer<f32>,
+    width: usize,
+    height: usize,
+    sigma: f32,
+    direction: u32,
+) -> Result<()> {
+    let p = Uniform::new(
+        gpu,
+        &BlurParams {
+            width: width as u32,
+            height: height as u32,
+            direction,
+            _pad: 0,
+            sigma,
+            _pad1: [0.0; 3],
+        },
+    )?;
+    gpu.run(&[Dispatch {
+        kernel: "blur",
+        buffers: &[&src.buffer, &out.buffer, &p.buffer],
+        workgroups: [(width as u32).div_ceil(8), (height as u32).div_ceil(8), 1],
+    }])
+}
+
+/// DoG keypoints of a grey image (values in [0, 1]) as (x, y) pixel positions, strongest
+/// first, at most `max` of them. SIFT's contrast threshold applies per DoG level (OpenCV
+/// divides it by the 3 levels per octave).
+pub fn dog_keypoints(
+    compute: Compute,
+    grey: &[f32],
+    width: usize,
+    height: usize,
+    contrast_threshold: f32,
+    max: usize,
+) -> Result<Vec<(usize, usize)>> {
+    let contrast = contrast_threshold / 3.0;
+    let response = match compute {
+        Compute::Cpu => dog_extrema_cpu(
+            &scale_space_cpu(grey, width, height),
+            width,
+            height,
+            LEVELS,
+            contrast,
+            EDGE_RATIO,
+        ),
+        Compute::Gpu(gpu) => {
+            let blurred = scale_space_gpu(gpu, grey, width, height)?;
+            let out = GpuBuffer::<f32>::zeros(gpu, (LEVELS - 1) * width * height)?;
+            dog_extrema_gpu_into(gpu, &blurred, width, height, contrast, &out)?;
+            out.read(gpu)?
+        }
+    };
+    let plane = width * height;
+    // Strongest response per pixel over the levels.
+    let mut best = vec![0f32; plane];
+    for (i, v) in response.iter().enumerate() {
+        best[i % plane] = best[i % plane].max(*v);
+    }
+    let mut points: Vec<(f32, usize)> = best
+        .iter()
+        .enumerate()
+        .filter(|(_, v)| **v > 0.0)
+        .map(|(i, v)| (*v, i))
+        .collect();
+    points.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+    Ok(points
+        .into_iter()
+        .take(max)
+        .map(|(_, i)| (i % width, i / width))
+        .collect())
+}

@@ -1,0 +1,249 @@
+//! The spectral step: the leading eigenvector of the clipped consistency matrix by power
+//! iteration (`shaders/spectral_matvec.wgsl`, `shaders/normalize.wgsl`), on the GPU without a
+//! readback per iteration (the host reads the convergence statistic every few iterations).
+
+use crate::error::Result;
+use crate::gpu::{Dispatch, Gpu, GpuBuffer, Uniform};
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct MatvecParams {
+    n: u32,
+    plain: u32,
+    _pad: [u32; 2],
+    delta: f32,
+    _pad1: [f32; 3],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct NormParams {
+    n: u32,
+    _pad: [u32; 3],
+}
+
+/// How the power iteration stops.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct PowerIteration {
+    pub max_iterations: usize,
+    /// Stop when |x_new - x|^2 falls below this.
+    pub tolerance: f32,
+    /// Iterations per submission between convergence checks.
+    pub check_every: usize,
+}
+
+impl Default for PowerIteration {
+    fn default() -> Self {
+        PowerIteration {
+            max_iterations: 300,
+            tolerance: 1e-10,
+            check_every: 10,
+        }
+    }
+}
+
+/// CPU twin of the matvec: `delta = None` is the plain `W x`.
+pub fn matvec_cpu(w: &[f32], r: &[f32], x: &[f32], delta: Option<f32>) -> Vec<f32> {
+    let n = x.len();
+    (0..n)
+        .map(|i| {
+            (0..n)
+                .map(|j| {
+                    let a = w[i * n + j];
+                    let a = match delta {
+                        Some(d) => (a * (d - r[i] - r[j])).max(0.0),
+                        None => a,
+                    };
+                    a * x[j]
+                })
+                .sum()
+        })
+        .collect()
+}
+
+/// CPU twin of the normalisation: returns (|y|, |x_new - x|^2) and updates x.
+pub fn normalize_cpu(y: &[f32], x: &mut [f32]) -> (f32, f32) {
+    let norm = y.iter().map(|v| v * v).sum::<f32>().sqrt();
+    let mut change = 0f32;
+    for (xi, yi) in x.iter_mut().zip(y) {
+        let v = if norm > 0.0 { yi / norm } else { *xi };
+        change += (v - *xi) * (v - *xi);
+        *xi = v;
+    }
+    (norm, change)
+}
+
+/// The result of a power iteration.
+#[derive(Clone, Debug)]
+pub struct Eigen {
+    pub vector: Vec<f32>,
+    /// |A x| at the end: the leading eigenvalue when converged.
+    pub value: f32,
+    pub iterations: usize,
+    pub converged: bool,
+}
+
+/// Power iteration on the CPU; starts from the uniform positive vector (A is non-negative, so
+/// the Perron vector is reached and stays non-negative).
+pub fn power_iteration_cpu(w: &[f32], r: &[f32], delta: f32, opts: &PowerIteration) -> Eigen {
+    let n = r.len();
+    let mut x = vec![1.0 / (n as f32).sqrt(); n];
+    let mut value = 0.0;
+    for it in 1..=opts.max_iterations {
+        let y = matvec_cpu(w, r, &x, Some(delta));
+        let (norm, change) = normalize_cpu(&y, &mut x);
+        value = norm;
+        if it % opts.check_every == 0 && change < opts.tolerance {
+            return Eigen {
+                vector: x,
+                value,
+                iterations: it,
+                converged: true,
+            };
+        }
+    }
+    Eigen {
+        vector: x,
+        value,
+        iterations: opts.max_iterations,
+        converged: false,
+    }
+}
+
+/// GPU buffers of one spectral problem: W stays on the GPU across the alternations.
+pub struct SpectralGpu<'a> {
+    gpu: &'a Gpu,
+    n: usize,
+    pub w: &'a GpuBuffer<f32>,
+    r: GpuBuffer<f32>,
+    x: GpuBuffer<f32>,
+    y: GpuBuffer<f32>,
+    stats: GpuBuffer<f32>,
+    norm_params: Uniform<NormParams>,
+}
+
+impl<'a> SpectralGpu<'a> {
+    pub fn new(gpu: &'a Gpu, w: &'a GpuBuffer<f32>, n: usize) -> Result<Self> {
+        Ok(SpectralGpu {
+            gpu,
+            n,
+            w,
+            r: GpuBuffer::zeros(gpu, n)?,
+            x: GpuBuffer::zeros(gpu, n)?,
+            y: GpuBuffer::zeros(gpu, n)?,
+            stats: GpuBuffer::zeros(gpu, 2)?,
+            norm_params: Uniform::new(
+                gpu,
+                &NormParams {
+                    n: n as u32,
+                    _pad: [0; 3],
+                },
+            )?,
+        })
+    }
+
+    fn matvec_params(&self, delta: Option<f32>) -> Result<Uniform<MatvecParams>> {
+        Uniform::new(
+            self.gpu,
+            &MatvecParams {
+                n: self.n as u32,
+                plain: delta.is_none() as u32,
+                _pad: [0; 2],
+                delta: delta.unwrap_or(0.0),
+                _pad1: [0.0; 3],
+            },
+        )
+    }
+
+    /// `W x` (or the clipped `A x` with `delta`) for a given x, read back.
+    pub fn matvec(&self, r: &[f32], x: &[f32], delta: Option<f32>) -> Result<Vec<f32>> {
+        self.r.write(self.gpu, r)?;
+        self.x.write(self.gpu, x)?;
+        let p = self.matvec_params(delta)?;
+        self.gpu.run(&[Dispatch {
+            kernel: "spectral_matvec",
+            buffers: &[
+                &self.w.buffer,
+                &self.r.buffer,
+                &self.x.buffer,
+                &self.y.buffer,
+                &p.buffer,
+            ],
+            workgroups: [self.n as u32, 1, 1],
+        }])?;
+        self.y.read(self.gpu)
+    }
+
+    /// The leading eigenvector of A = max(0, W (delta - r_i - r_j)).
+    pub fn power_iteration(&self, r: &[f32], delta: f32, opts: &PowerIteration) -> Result<Eigen> {
+        let n = self.n;
+        self.r.write(self.gpu, r)?;
+        self.x.write(self.gpu, &vec![1.0 / (n as f32).sqrt(); n])?;
+        let p = self.matvec_params(Some(delta))?;
+        let matvec = Dispatch {
+            kernel: "spectral_matvec",
+            buffers: &[
+                &self.w.buffer,
+                &self.r.buffer,
+                &self.x.buffer,
+                &self.y.buffer,
+                &p.buffer,
+            ],
+            workgroups: [n as u32, 1, 1],
+        };
+        let normalize = Dispatch {
+            kernel: "normalize",
+            buffers: &[
+                &self.y.buffer,
+                &self.x.buffer,
+                &self.stats.buffer,
+                &self.norm_params.buffer,
+            ],
+            workgroups: [1, 1, 1],
+        };
+        let mut done = 0;
+        let mut stats = vec![0.0; 2];
+        while done < opts.max_iterations {
+            let batch = opts.check_every.min(opts.max_iterations - done).max(1);
+            let mut list = Vec::with_capacity(2 * batch);
+            for _ in 0..batch {
+                list.push(matvec);
+                list.push(normalize);
+            }
+            self.gpu.run(&list)?;
+            done += batch;
+            stats = self.stats.read(self.gpu)?;
+            if stats[1] < opts.tolerance {
+                return Ok(Eigen {
+                    vector: self.x.read(self.gpu)?,
+                    value: stats[0],
+                    iterations: done,
+                    converged: true,
+                });
+            }
+        }
+        Ok(Eigen {
+            vector: self.x.read(self.gpu)?,
+            value: stats[0],
+            iterations: done,
+            converged: false,
+        })
+    }
+
+    /// Runs one matvec + normalise into the stored x (for the kernel test).
+    pub fn normalize_once(&self, y: &[f32], x: &[f32]) -> Result<(Vec<f32>, Vec<f32>)> {
+        self.y.write(self.gpu, y)?;
+        self.x.write(self.gpu, x)?;
+        self.gpu.run(&[Dispatch {
+            kernel: "normalize",
+            buffers: &[
+                &self.y.buffer,
+                &self.x.buffer,
+                &self.stats.buffer,
+                &self.norm_params.buffer,
+            ],
+            workgroups: [1, 1, 1],
+        }])?;
+        Ok((self.x.read(self.gpu)?, self.stats.read(self.gpu)?))
+    }
+}

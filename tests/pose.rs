@@ -1,0 +1,431 @@
+//! The relative pose module: every kernel against its CPU twin on fresh random inputs (outputs
+//! poisoned first), the power iteration against a dense eigensolver, and property tests of the
+//! matching ablations under outliers.
+
+mod common;
+
+use common::{POISON, assert_close, gpu, rng};
+use glam::Vec3;
+use nalgebra::Vector3;
+use relpose::gpu::GpuBuffer;
+use relpose::pose::consistency::{consistency_cpu, consistency_gpu_into};
+use relpose::pose::keypoints::{
+    LEVELS, blur_cpu, blur_gpu_into, dog_extrema_cpu, dog_extrema_gpu_into, dog_keypoints,
+    scale_space_cpu,
+};
+use relpose::pose::matching::{DescriptorMap, Exclusion, NONE, nearest_cpu, nearest_gpu_into};
+use relpose::pose::spectral::{
+    PowerIteration, SpectralGpu, matvec_cpu, normalize_cpu, power_iteration_cpu,
+};
+use relpose::pose::{Candidate, MatchMode, Matcher, Sigmas, solve};
+use relpose::rng::Rng;
+use relpose::{Compute, Pose};
+
+#[test]
+fn blur_matches_twin() {
+    let mut rng = rng("blur");
+    for (w, h, sigma) in [(17, 9, 0.8f32), (64, 64, 1.6), (33, 40, 4.0)] {
+        let img = rng.vec_f32(w * h, 0.0, 1.0);
+        let src = GpuBuffer::from_slice(gpu(), &img).unwrap();
+        for direction in [0, 1] {
+            let out = GpuBuffer::filled(gpu(), w * h, POISON).unwrap();
+            blur_gpu_into(gpu(), &src, &out, w, h, sigma, direction).unwrap();
+            assert_close(
+                "blur",
+                &out.read(gpu()).unwrap(),
+                &blur_cpu(&img, w, h, sigma, direction),
+                1e-5,
+                1e-5,
+            );
+        }
+    }
+}
+
+#[test]
+fn dog_extrema_match_twin_and_find_blobs() {
+    let mut rng = rng("dog");
+    let (w, h) = (48, 40);
+    // Random blobs on noise: extrema exist, and the twin must agree on each.
+    let mut img = rng.vec_f32(w * h, 0.0, 0.05);
+    for _ in 0..12 {
+        let (cx, cy, r) = (
+            rng.range(4.0, w as f64 - 4.0),
+            rng.range(4.0, h as f64 - 4.0),
+            rng.range(1.5, 4.0),
+        );
+        let sign = if rng.f64() < 0.5 { 1.0 } else { -1.0 };
+        for (i, v) in img.iter_mut().enumerate() {
+            let (x, y) = ((i % w) as f64, (i / w) as f64);
+            *v += (sign * 0.6 * (-((x - cx).powi(2) + (y - cy).powi(2)) / (2.0 * r * r)).exp())
+                as f32;
+        }
+    }
+    let blurred = scale_space_cpu(&img, w, h);
+    let buf = GpuBuffer::from_slice(gpu(), &blurred).unwrap();
+    let out = GpuBuffer::filled(gpu(), (LEVELS - 1) * w * h, POISON).unwrap();
+    dog_extrema_gpu_into(gpu(), &buf, w, h, 0.02 / 3.0, &out).unwrap();
+    let got = out.read(gpu()).unwrap();
+    let want = dog_extrema_cpu(&blurred, w, h, LEVELS, 0.02 / 3.0, 10.0);
+    assert_close("dog", &got, &want, 1e-6, 1e-4);
+    assert!(
+        want.iter().filter(|v| **v > 0.0).count() >= 4,
+        "blobs give extrema"
+    );
+    let gpu_keys = dog_keypoints(Compute::Gpu(gpu()), &img, w, h, 0.02, 50).unwrap();
+    let cpu_keys = dog_keypoints(Compute::Cpu, &img, w, h, 0.02, 50).unwrap();
+    assert_eq!(gpu_keys, cpu_keys);
+    // A flat image has none.
+    assert!(
+        dog_keypoints(Compute::Cpu, &vec![0.5; w * h], w, h, 0.02, 50)
+            .unwrap()
+            .is_empty()
+    );
+}
+
+#[test]
+fn descriptor_matching_matches_twin_with_exclusions() {
+    let mut rng = rng("match");
+    let (width, rows, dim, queries) = (64, 16, 5, 37);
+    let pixels = width * rows;
+    let descriptors = rng.vec_f32(pixels * dim, -1.0, 1.0);
+    let weights: Vec<f32> = (0..pixels)
+        .map(|_| if rng.f64() < 0.2 { 0.0 } else { 1.0 })
+        .collect();
+    let q = rng.vec_f32(queries * dim, -1.0, 1.0);
+    let exclude: Vec<Exclusion> = (0..queries)
+        .map(|i| {
+            if i % 3 == 0 {
+                NONE
+            } else {
+                [
+                    rng.below(width) as f32,
+                    rng.below(rows) as f32,
+                    rng.below(6) as f32,
+                    0.0,
+                ]
+            }
+        })
+        .collect();
+    let map = DescriptorMap {
+        descriptors: &descriptors,
+        weights: &weights,
+        dim,
+        width,
+    };
+    let idx = GpuBuffer::filled(gpu(), queries, 0xdead_beefu32).unwrap();
+    let dist = GpuBuffer::filled(gpu(), queries, POISON).unwrap();
+    nearest_gpu_into(gpu(), &q, &map, &exclude, &idx, &dist).unwrap();
+    let want = nearest_cpu(&q, &map, &exclude);
+    let (gi, gd) = (idx.read(gpu()).unwrap(), dist.read(gpu()).unwrap());
+    for k in 0..queries {
+        assert_eq!(gi[k], want[k].0, "query {k}");
+        assert!((gd[k] - want[k].1).abs() <= 1e-5 * want[k].1.max(1.0));
+        let p = want[k].0 as usize;
+        assert!(weights[p] > 0.0);
+    }
+}
+
+fn random_candidates(rng: &mut Rng, n: usize) -> Vec<Candidate> {
+    let v = |rng: &mut Rng| {
+        [
+            rng.range(-3.0, 3.0) as f32,
+            rng.range(-3.0, 3.0) as f32,
+            rng.range(0.5, 5.0) as f32,
+        ]
+    };
+    let unit = |rng: &mut Rng| {
+        Vec3::new(
+            rng.normal() as f32,
+            rng.normal() as f32,
+            rng.normal() as f32,
+        )
+        .normalize()
+        .to_array()
+    };
+    (0..n)
+        .map(|i| Candidate {
+            p1: v(rng),
+            source: (i / 2) as u32,
+            n1: unit(rng),
+            target_pixel: rng.below(n * 2) as u32,
+            p2: v(rng),
+            feat: rng.range(0.0, 0.05) as f32,
+            n2: unit(rng),
+            _pad: 0.0,
+        })
+        .collect()
+}
+
+const G: Sigmas = Sigmas {
+    feat: 0.2,
+    dist: 0.5,
+    normal: 0.8,
+    direction: 0.8,
+};
+
+#[test]
+fn consistency_matrix_matches_twin() {
+    let mut rng = rng("consistency");
+    for n in [1usize, 15, 70] {
+        let c = random_candidates(&mut rng, n);
+        let buf = GpuBuffer::from_slice(gpu(), &c).unwrap();
+        let w = GpuBuffer::filled(gpu(), n * n, POISON).unwrap();
+        consistency_gpu_into(gpu(), &buf, &G, 0.12, &w).unwrap();
+        let got = w.read(gpu()).unwrap();
+        let want = consistency_cpu(&c, &G, 0.12);
+        assert_close("consistency", &got, &want, 2e-5, 1e-3);
+        for i in 0..n {
+            for j in 0..n {
+                // Swapping c and c' turns D4 into -D5 through pi - angle: equal up to rounding.
+                let (a, b) = (want[i * n + j], want[j * n + i]);
+                assert!(
+                    (a - b).abs() <= 1e-4 * a.max(b) + 1e-30,
+                    "symmetric: {a} vs {b}"
+                );
+            }
+        }
+        assert!(
+            n < 15
+                || want
+                    .iter()
+                    .enumerate()
+                    .any(|(k, v)| k % (n + 1) != 0 && *v > 0.0)
+        );
+    }
+}
+
+fn random_symmetric(rng: &mut Rng, n: usize) -> Vec<f32> {
+    let mut w = vec![0f32; n * n];
+    for i in 0..n {
+        for j in i..n {
+            let v = if rng.f64() < 0.3 { 0.0 } else { rng.f32() };
+            w[i * n + j] = v;
+            w[j * n + i] = v;
+        }
+    }
+    w
+}
+
+#[test]
+fn matvec_and_normalize_match_twins() {
+    let mut rng = rng("matvec");
+    let n = 300;
+    let w = random_symmetric(&mut rng, n);
+    let r = rng.vec_f32(n, 0.0, 20.0);
+    let x = rng.vec_f32(n, 0.0, 1.0);
+    let wb = GpuBuffer::from_slice(gpu(), &w).unwrap();
+    let s = SpectralGpu::new(gpu(), &wb, n).unwrap();
+    for delta in [Some(50.0f32), None] {
+        let got = s.matvec(&r, &x, delta).unwrap();
+        assert_close("matvec", &got, &matvec_cpu(&w, &r, &x, delta), 1e-3, 1e-4);
+    }
+    let y = rng.vec_f32(n, -1.0, 1.0);
+    let (gx, stats) = s.normalize_once(&y, &x).unwrap();
+    let mut cx = x.clone();
+    let (norm, change) = normalize_cpu(&y, &mut cx);
+    assert_close("normalize", &gx, &cx, 1e-6, 1e-5);
+    assert_close("stats", &stats, &[norm, change], 1e-5, 1e-4);
+}
+
+#[test]
+fn power_iteration_finds_the_leading_eigenvector_on_gpu_and_cpu() {
+    let mut rng = rng("power");
+    let n = 120;
+    let w = random_symmetric(&mut rng, n);
+    let r = rng.vec_f32(n, 0.0, 10.0);
+    let delta = 50.0;
+    let a = nalgebra::DMatrix::<f64>::from_fn(n, n, |i, j| {
+        ((w[i * n + j] * (delta - r[i] - r[j])).max(0.0)) as f64
+    });
+    let eig = a.clone().symmetric_eigen();
+    let k = eig.eigenvalues.iamax();
+    let lead = eig.eigenvectors.column(k);
+    let sign = lead.sum().signum();
+    let opts = PowerIteration {
+        max_iterations: 500,
+        tolerance: 1e-12,
+        check_every: 10,
+    };
+    let wb = GpuBuffer::from_slice(gpu(), &w).unwrap();
+    let g = SpectralGpu::new(gpu(), &wb, n)
+        .unwrap()
+        .power_iteration(&r, delta, &opts)
+        .unwrap();
+    let c = power_iteration_cpu(&w, &r, delta, &opts);
+    for (name, e) in [("gpu", &g), ("cpu", &c)] {
+        assert!(e.converged, "{name} did not converge in {}", e.iterations);
+        assert!(
+            ((e.value as f64) - eig.eigenvalues[k]).abs() < 1e-3 * eig.eigenvalues[k],
+            "{name} eigenvalue"
+        );
+        for i in 0..n {
+            assert!(
+                (e.vector[i] as f64 - sign * lead[i]).abs() < 1e-3,
+                "{name} component {i}"
+            );
+        }
+    }
+}
+
+/// Candidates of a known pose: `inliers` true correspondences on random surfaces, the rest
+/// outliers (random points), with descriptor distances that do not tell them apart.
+fn synthetic_problem(
+    rng: &mut Rng,
+    truth: &Pose,
+    n: usize,
+    outlier_ratio: f64,
+) -> (Vec<Candidate>, Vec<f64>) {
+    let mut cands = Vec::new();
+    for i in 0..n {
+        let p = Vector3::new(
+            rng.range(-3.0, 3.0),
+            rng.range(-1.5, 1.5),
+            rng.range(0.5, 5.0),
+        );
+        let nrm = Vector3::new(rng.normal(), rng.normal(), rng.normal()).normalize();
+        let outlier = (i as f64) < outlier_ratio * n as f64;
+        let (q, qn) = if outlier {
+            let q = Vector3::new(
+                rng.range(-4.0, 4.0),
+                rng.range(-1.5, 1.5),
+                rng.range(-4.0, 4.0),
+            );
+            (
+                q,
+                Vector3::new(rng.normal(), rng.normal(), rng.normal()).normalize(),
+            )
+        } else {
+            let noise = Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 0.01;
+            (truth.apply_point(&p) + noise, truth.apply_normal(&nrm))
+        };
+        let f = |v: Vector3<f64>| [v.x as f32, v.y as f32, v.z as f32];
+        cands.push(Candidate {
+            p1: f(p),
+            source: i as u32,
+            n1: f(nrm),
+            target_pixel: i as u32,
+            p2: f(q),
+            feat: rng.range(0.0, 0.01) as f32,
+            n2: f(qn),
+            _pad: 0.0,
+        });
+    }
+    let prior = vec![1.0; n];
+    (cands, prior)
+}
+
+#[test]
+fn the_alternation_recovers_poses_where_spectral_or_irls_alone_fail() {
+    let mut rng = rng("property");
+    let g = Sigmas {
+        feat: 0.2,
+        dist: 0.05,
+        normal: 0.3,
+        direction: 0.3,
+    };
+    let mut successes = std::collections::HashMap::new();
+    let trials = 8;
+    for ratio in [0.0, 0.3, 0.6, 0.9] {
+        for _ in 0..trials {
+            let axis = Vector3::new(rng.normal(), rng.normal(), rng.normal());
+            let truth = Pose::from_axis_angle(
+                axis,
+                rng.range(0.2, 3.0),
+                Vector3::new(
+                    rng.range(-2.0, 2.0),
+                    rng.range(-0.5, 0.5),
+                    rng.range(-2.0, 2.0),
+                ),
+            );
+            let (cands, prior) = synthetic_problem(&mut rng, &truth, 120, ratio);
+            for mode in [
+                MatchMode::ClosedForm,
+                MatchMode::IrlsOnly,
+                MatchMode::SpectralOnly,
+                MatchMode::Both,
+            ] {
+                let m = Matcher {
+                    mode,
+                    ..Matcher::default()
+                };
+                let ok = solve(Compute::Cpu, &cands, &prior, &m, &g)
+                    .map(|s| {
+                        relpose::geom::rotation_error_deg(&s.pose, &truth) < 3.0
+                            && (s.pose.t - truth.t).norm() < 0.1
+                    })
+                    .unwrap_or(false);
+                *successes
+                    .entry((format!("{mode:?}"), (ratio * 10.0) as u32))
+                    .or_insert(0) += ok as usize;
+            }
+        }
+    }
+    let rate = |mode: &str, r: u32| successes[&(mode.to_string(), r)];
+    eprintln!("{successes:?}");
+    for r in [0, 3, 6, 9] {
+        assert!(
+            rate("Both", r) >= trials - 1,
+            "alternation at {r}0% outliers: {}/{trials}",
+            rate("Both", r)
+        );
+    }
+    assert_eq!(
+        rate("ClosedForm", 0),
+        trials,
+        "no outliers: even the closed form works"
+    );
+    assert!(
+        rate("IrlsOnly", 9) < rate("Both", 9),
+        "IRLS alone breaks at 90% outliers"
+    );
+    assert!(rate("ClosedForm", 6) < rate("Both", 6));
+}
+
+#[test]
+fn gpu_and_cpu_solvers_agree() {
+    let mut rng = rng("solve_twin");
+    let truth = Pose::from_axis_angle(
+        Vector3::new(0.2, 1.0, 0.1),
+        1.2,
+        Vector3::new(0.5, 0.1, -1.0),
+    );
+    let (cands, prior) = synthetic_problem(&mut rng, &truth, 150, 0.5);
+    let g = Sigmas {
+        feat: 0.2,
+        dist: 0.05,
+        normal: 0.3,
+        direction: 0.3,
+    };
+    let m = Matcher::default();
+    let a = solve(Compute::Cpu, &cands, &prior, &m, &g).unwrap();
+    let b = solve(Compute::Gpu(gpu()), &cands, &prior, &m, &g).unwrap();
+    assert!(relpose::geom::rotation_error_deg(&a.pose, &b.pose) < 0.05);
+    assert!((a.confidence - b.confidence).abs() < 0.02);
+    assert!(a.confidence > 0.3 && a.spectral_score > 0.0);
+}
+
+#[test]
+fn degenerate_problems_are_errors_or_zero_confidence() {
+    let m = Matcher::default();
+    let g = G;
+    assert!(solve(Compute::Cpu, &[], &[], &m, &g).is_err());
+    let mut rng = rng("degenerate");
+    let c = random_candidates(&mut rng, 4);
+    assert!(
+        solve(Compute::Cpu, &c, &[1.0; 3], &m, &g).is_err(),
+        "prior length mismatch"
+    );
+    // All points equal: degenerate, never NaN.
+    let same: Vec<Candidate> = (0..6)
+        .map(|i| Candidate {
+            source: i,
+            target_pixel: i,
+            ..c[0]
+        })
+        .collect();
+    match solve(Compute::Cpu, &same, &[1.0; 6], &m, &g) {
+        Err(relpose::Error::Degenerate(_)) => {}
+        Ok(s) => assert!(s.pose.r.iter().all(|v| v.is_finite())),
+        Err(e) => panic!("{e}"),
+    }
+}
