@@ -5,6 +5,7 @@
 //! z forward, metres) into scan B's: `p_B = R p_A + t`.
 
 pub mod error;
+pub mod eval;
 pub mod geom;
 pub mod gpu;
 pub mod pose;

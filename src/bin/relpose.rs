@@ -29,6 +29,36 @@ enum Command {
         #[command(subcommand)]
         command: ScanCommand,
     },
+    /// Benchmarks that print the paper's table (per overlap bucket) and write it as JSON
+    Eval {
+        #[command(subcommand)]
+        command: EvalCommand,
+    },
+    /// Fit the pose module's g's on validation pairs (finite differences, backtracking line
+    /// search, in log space) and write the matcher's parameters as JSON
+    Tune {
+        /// Pairs (from `relpose synth pairs`, e.g. with --split val)
+        pairs: PathBuf,
+        /// The dataset the pairs come from
+        #[arg(long)]
+        data: PathBuf,
+        /// Which inputs to tune on
+        #[arg(long, value_enum, default_value_t = relpose::eval::oracle::OracleInput::OracleComplete)]
+        input: relpose::eval::oracle::OracleInput,
+        /// Start from these parameters (JSON from an earlier tune) instead of the reference's
+        #[arg(long)]
+        start: Option<PathBuf>,
+        /// Pairs used per overlap bucket
+        #[arg(long, default_value_t = 10)]
+        per_bucket: usize,
+        /// Gradient steps per recurrent step
+        #[arg(long, default_value_t = 5)]
+        iterations: usize,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, value_enum, default_value_t = DeviceChoice::Auto)]
+        device: DeviceChoice,
+    },
     /// Synthetic rooms: `relpose synth --rooms N --size S --seed K --out DIR` renders a dataset
     /// (resumable: rerun the same command to continue); `synth pairs` and `synth preview` read one
     #[command(args_conflicts_with_subcommands = true)]
@@ -54,6 +84,35 @@ struct SynthGenerate {
     /// Output folder (one subfolder per room)
     #[arg(long)]
     out: Option<PathBuf>,
+}
+
+#[derive(Subcommand)]
+enum EvalCommand {
+    /// The pose module on ground-truth cube maps: with perfect descriptors (oracle-complete,
+    /// the method's upper bound), on the observed face only (oracle-observed), and with plain
+    /// colour + semantic descriptors (plain-complete)
+    Oracle {
+        /// Pairs from `relpose synth pairs`
+        pairs: PathBuf,
+        /// The dataset the pairs come from
+        #[arg(long)]
+        data: PathBuf,
+        /// Write the rows as JSON (DESIGN.md §6 format)
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Use at most this many pairs per overlap bucket
+        #[arg(long)]
+        per_bucket: Option<usize>,
+        /// Matching mode (the appendix's ablations)
+        #[arg(long, value_enum, default_value_t = relpose::pose::MatchMode::Both)]
+        mode: relpose::pose::MatchMode,
+        /// Matcher parameters (JSON from `relpose tune`); default: the reference's, with a g1
+        /// suited to each input's descriptors
+        #[arg(long)]
+        params: Option<PathBuf>,
+        #[arg(long, value_enum, default_value_t = DeviceChoice::Auto)]
+        device: DeviceChoice,
+    },
 }
 
 #[derive(Subcommand)]
@@ -361,6 +420,133 @@ fn synth(command: &Option<SynthCommand>, generate: &SynthGenerate) -> Result<()>
     }
 }
 
+fn read_matcher(path: &std::path::Path) -> Result<relpose::pose::Matcher> {
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    serde_json::from_str(&text)
+        .map_err(|e| Error::bad_file(path, format!("not matcher parameters: {e}")))
+}
+
+/// The matcher for an oracle input: given parameters, or the reference's with g1 for the input.
+fn matcher_for(
+    input: relpose::eval::oracle::OracleInput,
+    params: &Option<PathBuf>,
+) -> Result<relpose::pose::Matcher> {
+    match params {
+        Some(p) => read_matcher(p),
+        None => {
+            let mut m = relpose::pose::Matcher::default();
+            for g in &mut m.steps {
+                g.feat = input.default_feat_sigma();
+            }
+            Ok(m)
+        }
+    }
+}
+
+fn eval(command: &EvalCommand) -> Result<()> {
+    use relpose::eval::oracle::{OracleInput, load_pairs, run};
+    let EvalCommand::Oracle {
+        pairs,
+        data,
+        json,
+        per_bucket,
+        mode,
+        params,
+        device,
+    } = command;
+    let set = relpose::synth::pairs::PairSet::read(pairs)?;
+    let loaded = load_pairs(data, &set, *per_bucket)?;
+    let gpu = open_gpu(*device)?;
+    let compute = gpu.as_ref().map_or(Compute::Cpu, Compute::Gpu);
+    let mut all_rows = Vec::new();
+    for input in OracleInput::ALL {
+        let mut matcher = matcher_for(input, params)?;
+        matcher.mode = *mode;
+        let bar = progress_bar(loaded.len(), &format!("pairs ({})", input.name()));
+        let results = run(compute, &loaded, input, &matcher, |i| {
+            bar.set_position(i as u64)
+        })?;
+        bar.finish_and_clear();
+        let rows = relpose::eval::rows(input.name(), &results);
+        print!("{}", relpose::eval::print_table(&rows));
+        all_rows.extend(rows);
+    }
+    if let Some(path) = json {
+        relpose::eval::write_json(path, &all_rows)?;
+        println!("wrote {}", path.display());
+    }
+    Ok(())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn tune(
+    pairs: &std::path::Path,
+    data: &std::path::Path,
+    input: relpose::eval::oracle::OracleInput,
+    start: &Option<PathBuf>,
+    per_bucket: usize,
+    iterations: usize,
+    out: &std::path::Path,
+    device: DeviceChoice,
+) -> Result<()> {
+    use relpose::pose::tune::{from_vec, minimise, to_vec};
+    let set = relpose::synth::pairs::PairSet::read(pairs)?;
+    let loaded = relpose::eval::oracle::load_pairs(data, &set, Some(per_bucket))?;
+    let gpu = open_gpu(device)?;
+    let compute = gpu.as_ref().map_or(Compute::Cpu, Compute::Gpu);
+    let mut matcher = matcher_for(input, start)?;
+    let maps: Vec<_> = loaded
+        .iter()
+        .map(|(_, a, b, t)| {
+            (
+                relpose::eval::oracle::feature_map(a, input),
+                relpose::eval::oracle::feature_map(b, input),
+                *t,
+            )
+        })
+        .collect();
+    // Without a completion network every recurrent step sees the same inputs, so the layers are
+    // fitted one after the other, each starting from the one before.
+    for step in 0..matcher.steps.len() {
+        let loss = |x: &[f64]| {
+            let mut m = matcher.clone();
+            m.steps[step] = from_vec(x);
+            let total: f64 = maps
+                .iter()
+                .map(
+                    |(a, b, truth)| match relpose::pose::estimate(compute, a, b, &m, step) {
+                        Ok(e) => {
+                            (e.pose.r - truth.r).norm_squared()
+                                + (e.pose.t - truth.t).norm_squared()
+                        }
+                        Err(_) => 8.0,
+                    },
+                )
+                .sum();
+            total / maps.len().max(1) as f64
+        };
+        let (best, trace) = minimise(loss, &to_vec(&matcher.steps[step]), iterations, 0.05, 0.5);
+        matcher.steps[step] = from_vec(&best);
+        println!(
+            "step {step}: loss {}",
+            trace
+                .losses
+                .iter()
+                .map(|l| format!("{l:.4}"))
+                .collect::<Vec<_>>()
+                .join(" -> ")
+        );
+        println!("  g = {:?}", matcher.steps[step]);
+        if step + 1 < matcher.steps.len() {
+            matcher.steps[step + 1] = matcher.steps[step];
+        }
+    }
+    let json = serde_json::to_vec_pretty(&matcher).map_err(|e| Error::BadInput(e.to_string()))?;
+    relpose::files::write_bytes_atomic(out, &json)?;
+    println!("wrote {}", out.display());
+    Ok(())
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
@@ -376,6 +562,26 @@ fn main() -> ExitCode {
                 },
         } => scan_show(frame, *size, out, *scale, *device),
         Command::Synth { command, generate } => synth(command, generate),
+        Command::Eval { command } => eval(command),
+        Command::Tune {
+            pairs,
+            data,
+            input,
+            start,
+            per_bucket,
+            iterations,
+            out,
+            device,
+        } => tune(
+            pairs,
+            data,
+            *input,
+            start,
+            *per_bucket,
+            *iterations,
+            out,
+            *device,
+        ),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,0 +1,161 @@
+//! The oracle benchmark of the pose module: ground-truth cube maps from the renderer with
+//! perfect descriptors (the method's upper bound), the observed face only with perfect
+//! descriptors, and ground-truth cube maps with plain descriptors.
+
+use std::path::Path;
+use std::time::Instant;
+
+use nalgebra::Vector3;
+
+use super::table::PairResult;
+use crate::error::Result;
+use crate::geom::{rotation_error_deg, translation_error};
+use crate::pose::{FeatureMap, Matcher, estimate};
+use crate::scan::Compute;
+use crate::synth::View;
+use crate::synth::camera::BUCKETS;
+use crate::synth::dataset::{read_manifest, read_view};
+use crate::synth::pairs::PairSet;
+
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum OracleInput {
+    /// Ground-truth completions (all 4 faces), descriptors = the room-frame surface point.
+    OracleComplete,
+    /// Only the observed face, descriptors = the room-frame surface point.
+    OracleObserved,
+    /// Ground-truth completions, descriptors = colour and semantic one-hot.
+    PlainComplete,
+}
+
+impl OracleInput {
+    pub const ALL: [OracleInput; 3] = [
+        OracleInput::OracleComplete,
+        OracleInput::OracleObserved,
+        OracleInput::PlainComplete,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            OracleInput::OracleComplete => "oracle-complete",
+            OracleInput::OracleObserved => "oracle-observed",
+            OracleInput::PlainComplete => "plain-complete",
+        }
+    }
+
+    /// The descriptor distance scale g1 that suits these descriptors: metres for surface
+    /// points (about a pixel's spacing at s = 64), colour/one-hot units for plain ones.
+    pub fn default_feat_sigma(self) -> f32 {
+        match self {
+            OracleInput::OracleComplete | OracleInput::OracleObserved => 0.05,
+            OracleInput::PlainComplete => 0.25,
+        }
+    }
+}
+
+/// The matcher's input for one rendered view.
+pub fn feature_map(view: &View, input: OracleInput) -> FeatureMap {
+    let s = view.size as usize;
+    let w = 4 * s;
+    let n = view.depth.len();
+    let in_front = |i: usize| (i % w) / s == 1;
+    let depth: Vec<f32> = match input {
+        OracleInput::OracleObserved => (0..n)
+            .map(|i| if in_front(i) { view.depth[i] } else { 0.0 })
+            .collect(),
+        _ => view.depth.clone(),
+    };
+    let (descriptor, dim) = match input {
+        OracleInput::OracleComplete | OracleInput::OracleObserved => {
+            (view.surface.iter().flatten().copied().collect(), 3)
+        }
+        OracleInput::PlainComplete => {
+            // Camera-frame normals are left out: they turn with the unknown relative rotation.
+            let mut d = Vec::with_capacity(n * 18);
+            for i in 0..n {
+                d.extend(view.color[i].map(|c| c as f32 / 255.0));
+                d.extend((0..15u8).map(|k| if view.semantic[i] == k { 0.5 } else { 0.0 }));
+            }
+            (d, 18)
+        }
+    };
+    FeatureMap {
+        size: view.size,
+        color: view
+            .color
+            .iter()
+            .map(|c| c.map(|v| v as f32 / 255.0))
+            .collect(),
+        observed: (0..n)
+            .map(|i| (in_front(i) && depth[i] > 0.0) as u8)
+            .collect(),
+        depth,
+        normal: view.normal.clone(),
+        descriptor,
+        dim,
+    }
+}
+
+/// The centroid of scan A's observed points (face 1), for the translation error.
+pub fn observed_centroid(view: &View) -> Vector3<f64> {
+    let pts = crate::synth::camera::observed_points(&view.depth, view.size);
+    let sum = pts.iter().fold(Vector3::zeros(), |acc, p| {
+        acc + Vector3::new(p.x as f64, p.y as f64, p.z as f64)
+    });
+    sum / pts.len().max(1) as f64
+}
+
+/// Loads the two views of every pair once.
+pub fn load_pairs(
+    data: &Path,
+    pairs: &PairSet,
+    limit: Option<usize>,
+) -> Result<Vec<(usize, View, View, crate::geom::Pose)>> {
+    let mut out = Vec::new();
+    let per_bucket = limit.unwrap_or(usize::MAX);
+    let mut counts = [0usize; 3];
+    for p in &pairs.pairs {
+        let k = BUCKETS.iter().position(|b| *b == p.bucket).unwrap_or(2);
+        if counts[k] >= per_bucket {
+            continue;
+        }
+        counts[k] += 1;
+        let dir = data.join(&p.room);
+        let m = read_manifest(&dir)?;
+        out.push((
+            k,
+            read_view(&dir, &m, p.a)?,
+            read_view(&dir, &m, p.b)?,
+            p.pose,
+        ));
+    }
+    Ok(out)
+}
+
+/// Runs the module on every loaded pair with the given input kind.
+pub fn run(
+    compute: Compute,
+    pairs: &[(usize, View, View, crate::geom::Pose)],
+    input: OracleInput,
+    matcher: &Matcher,
+    mut progress: impl FnMut(usize),
+) -> Result<Vec<PairResult>> {
+    let mut out = Vec::with_capacity(pairs.len());
+    for (i, (bucket, a, b, truth)) in pairs.iter().enumerate() {
+        let (fa, fb) = (feature_map(a, input), feature_map(b, input));
+        let start = Instant::now();
+        let est = estimate(compute, &fa, &fb, matcher, 0)?;
+        let seconds = start.elapsed().as_secs_f64();
+        out.push(PairResult {
+            bucket: *bucket,
+            rot_err_deg: rotation_error_deg(&est.pose, truth),
+            trans_err_m: translation_error(&est.pose, truth, &observed_centroid(a)),
+            seconds,
+            confidence: est.confidence,
+        });
+        progress(i + 1);
+    }
+    Ok(out)
+}
