@@ -19,3 +19,4 @@ pub mod scan;
 
 pub use scan::{Compute, Frame, Scan};
 pub mod synth;
+pub mod warp;
