@@ -54,6 +54,9 @@ enum Command {
         /// Gradient steps per recurrent step
         #[arg(long, default_value_t = 5)]
         iterations: usize,
+        /// Fit the first this many recurrent steps (the rest copy the last one fitted)
+        #[arg(long, default_value_t = 3)]
+        layers: usize,
         #[arg(long)]
         out: PathBuf,
         #[arg(long, value_enum, default_value_t = DeviceChoice::Auto)]
@@ -485,7 +488,7 @@ fn tune(
     input: relpose::eval::oracle::OracleInput,
     start: &Option<PathBuf>,
     per_bucket: usize,
-    iterations: usize,
+    (iterations, layers): (usize, usize),
     out: &std::path::Path,
     device: DeviceChoice,
 ) -> Result<()> {
@@ -507,7 +510,7 @@ fn tune(
         .collect();
     // Without a completion network every recurrent step sees the same inputs, so the layers are
     // fitted one after the other, each starting from the one before.
-    for step in 0..matcher.steps.len() {
+    for step in 0..layers.min(matcher.steps.len()) {
         let loss = |x: &[f64]| {
             let mut m = matcher.clone();
             m.steps[step] = from_vec(x);
@@ -537,8 +540,8 @@ fn tune(
                 .join(" -> ")
         );
         println!("  g = {:?}", matcher.steps[step]);
-        if step + 1 < matcher.steps.len() {
-            matcher.steps[step + 1] = matcher.steps[step];
+        for later in step + 1..matcher.steps.len() {
+            matcher.steps[later] = matcher.steps[step];
         }
     }
     let json = serde_json::to_vec_pretty(&matcher).map_err(|e| Error::BadInput(e.to_string()))?;
@@ -570,6 +573,7 @@ fn main() -> ExitCode {
             start,
             per_bucket,
             iterations,
+            layers,
             out,
             device,
         } => tune(
@@ -578,7 +582,7 @@ fn main() -> ExitCode {
             *input,
             start,
             *per_bucket,
-            *iterations,
+            (*iterations, *layers),
             out,
             *device,
         ),
