@@ -8,6 +8,7 @@ pub mod error;
 pub mod eval;
 pub mod geom;
 pub mod gpu;
+pub mod net;
 pub mod pose;
 pub mod rng;
 

@@ -1,0 +1,229 @@
+//! The completion network in candle, built from the [`ModelSpec`]: the CPU reference of the
+//! WGSL plan and the model that training differentiates. Circular padding along the panorama's
+//! width is explicit (candle's convolutions only zero-pad).
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use candle_core::{DType, Device, Tensor};
+
+use super::spec::{Layer, LayerKind, ModelSpec};
+use crate::error::{Error, Result};
+use crate::rng::Rng;
+
+pub const GROUP_NORM_EPS: f64 = 1e-5;
+pub const LEAKY_SLOPE: f64 = 0.1;
+
+pub(crate) fn net_err(e: candle_core::Error) -> Error {
+    Error::BadInput(format!("network: {e}"))
+}
+
+/// Pads the width circularly by `p` on both sides (the panorama wraps around).
+pub fn pad_circular_width(x: &Tensor, p: usize) -> candle_core::Result<Tensor> {
+    if p == 0 {
+        return Ok(x.clone());
+    }
+    let w = x.dim(3)?;
+    Tensor::cat(&[&x.narrow(3, w - p, p)?, x, &x.narrow(3, 0, p)?], 3)
+}
+
+/// k x k convolution: circular padding along the width, zeros along the height.
+pub fn conv2d_circular(
+    x: &Tensor,
+    weight: &Tensor,
+    stride: usize,
+    padding: usize,
+) -> candle_core::Result<Tensor> {
+    let x = pad_circular_width(x, padding)?.pad_with_zeros(2, padding, padding)?;
+    x.conv2d(weight, 0, stride, 1, 1)
+}
+
+/// Transposed convolution whose output is exactly `stride` times the input: the rows beyond
+/// the padding are cropped (zero padding), the columns beyond it wrap around.
+pub fn conv_transpose2d_circular(
+    x: &Tensor,
+    weight: &Tensor,
+    stride: usize,
+    padding: usize,
+) -> candle_core::Result<Tensor> {
+    let (b, _, h, w) = x.dims4()?;
+    let (_, c_out, k, _) = weight.dims4()?;
+    let full = x.conv_transpose2d(weight, 0, 0, stride, 1)?;
+    let (h_out, w_out) = ((h - 1) * stride + k - 2 * padding, w * stride);
+    let full = full.narrow(2, padding, h_out)?;
+    let w_full = full.dim(3)?;
+    // Full column c lands on output column (c - padding) mod w_out.
+    let mut out = full.narrow(3, padding, w_out.min(w_full - padding))?;
+    let right = w_full - padding - w_out;
+    let zeros = |n: usize| Tensor::zeros((b, c_out, h_out, n), full.dtype(), full.device());
+    if right > 0 {
+        let r = Tensor::cat(
+            &[
+                &full.narrow(3, padding + w_out, right)?,
+                &zeros(w_out - right)?,
+            ],
+            3,
+        )?;
+        out = (out + r)?;
+    }
+    if padding > 0 {
+        let l = Tensor::cat(&[&zeros(w_out - padding)?, &full.narrow(3, 0, padding)?], 3)?;
+        out = (out + l)?;
+    }
+    Ok(out)
+}
+
+/// GroupNorm (per sample, so inference does not depend on the batch) and LeakyReLU(0.1).
+pub fn group_norm_leaky(
+    x: &Tensor,
+    gamma: &Tensor,
+    beta: &Tensor,
+    groups: usize,
+) -> candle_core::Result<Tensor> {
+    let (b, c, h, w) = x.dims4()?;
+    let g = x.reshape((b, groups, (c / groups) * h * w))?;
+    let mean = g.mean_keepdim(2)?;
+    let centred = g.broadcast_sub(&mean)?;
+    let var = centred.sqr()?.mean_keepdim(2)?;
+    let normed = centred
+        .broadcast_div(&(var + GROUP_NORM_EPS)?.sqrt()?)?
+        .reshape((b, c, h, w))?;
+    let y = normed
+        .broadcast_mul(&gamma.reshape((1, c, 1, 1))?)?
+        .broadcast_add(&beta.reshape((1, c, 1, 1))?)?;
+    candle_nn::ops::leaky_relu(&y, LEAKY_SLOPE)
+}
+
+/// The network's parameters by name, with the spec that says how to use them.
+pub struct CandleNet {
+    pub spec: ModelSpec,
+    pub params: HashMap<String, Tensor>,
+    pub device: Device,
+}
+
+impl CandleNet {
+    /// Fresh parameters from `seed`: convolutions Xavier-normal, GroupNorm gamma 1 and beta 0,
+    /// head biases 0. Our own generator, so a seed means the same weights everywhere.
+    pub fn init(spec: ModelSpec, device: &Device, seed: u64) -> Result<CandleNet> {
+        let mut rng = Rng::new(seed);
+        let mut params = HashMap::new();
+        for (name, shape) in spec.parameters() {
+            let n: usize = shape.iter().product();
+            let values: Vec<f32> = if name.ends_with(".gamma") {
+                vec![1.0; n]
+            } else if name.ends_with(".beta") || name.ends_with(".bias") {
+                vec![0.0; n]
+            } else {
+                let fan_in = shape[1] * shape[2] * shape[3];
+                let fan_out = shape[0] * shape[2] * shape[3];
+                let std = (2.0 / (fan_in + fan_out) as f64).sqrt();
+                (0..n).map(|_| (rng.normal() * std) as f32).collect()
+            };
+            params.insert(
+                name,
+                Tensor::from_vec(values, shape, device).map_err(net_err)?,
+            );
+        }
+        Ok(CandleNet {
+            spec,
+            params,
+            device: device.clone(),
+        })
+    }
+
+    fn param(&self, name: &str) -> Result<&Tensor> {
+        self.params
+            .get(name)
+            .ok_or_else(|| Error::BadInput(format!("network has no parameter {name}")))
+    }
+
+    fn layer(&self, l: &Layer, x: &Tensor) -> Result<Tensor> {
+        let w = self.param(&format!("{}.weight", l.weights))?;
+        let y = match l.kind {
+            LayerKind::Conv => conv2d_circular(x, w, l.stride, l.padding),
+            LayerKind::ConvTranspose => conv_transpose2d_circular(x, w, l.stride, l.padding),
+            LayerKind::Head => {
+                let b = self.param(&format!("{}.bias", l.weights))?;
+                let y = x
+                    .conv2d(w, 0, 1, 1, 1)
+                    .and_then(|y| y.broadcast_add(&b.reshape((1, l.out_channels, 1, 1))?));
+                return y
+                    .and_then(|y| if l.tanh { y.tanh() } else { Ok(y) })
+                    .map_err(net_err);
+            }
+        }
+        .map_err(net_err)?;
+        let (g, b) = (
+            self.param(&format!("{}.gamma", l.weights))?,
+            self.param(&format!("{}.beta", l.weights))?,
+        );
+        group_norm_leaky(&y, g, b, self.spec.config.groups).map_err(net_err)
+    }
+
+    /// Runs the network on named inputs (B x C x s x 4s each); returns the output channels
+    /// concatenated (B x out_channels x s x 4s).
+    pub fn forward(&self, inputs: &HashMap<String, Tensor>) -> Result<Tensor> {
+        let mut tensors: HashMap<String, Tensor> = HashMap::new();
+        for (name, channels) in &self.spec.inputs {
+            let t = inputs
+                .get(name)
+                .ok_or_else(|| Error::BadInput(format!("network input {name} is missing")))?;
+            if t.dim(1).map_err(net_err)? != *channels {
+                return Err(Error::BadInput(format!(
+                    "network input {name} must have {channels} channels"
+                )));
+            }
+            tensors.insert(name.clone(), t.clone());
+        }
+        for l in &self.spec.layers {
+            let parts: Vec<&Tensor> = l.inputs.iter().map(|i| &tensors[i]).collect();
+            let x = if parts.len() == 1 {
+                parts[0].clone()
+            } else {
+                Tensor::cat(&parts, 1).map_err(net_err)?
+            };
+            let y = self.layer(l, &x)?;
+            tensors.insert(l.name.clone(), y);
+        }
+        let outs: Vec<&Tensor> = self.spec.outputs.iter().map(|o| &tensors[o]).collect();
+        Tensor::cat(&outs, 1).map_err(net_err)
+    }
+
+    /// Writes the parameters as safetensors (f32), atomically.
+    pub fn save(&self, path: &Path) -> Result<()> {
+        crate::files::write_atomic(path, |tmp| {
+            candle_core::safetensors::save(&self.params, tmp)
+                .map_err(|e| Error::bad_file(path, e.to_string()))
+        })
+    }
+
+    /// Loads parameters for `spec`, checking every name and shape.
+    pub fn load(spec: ModelSpec, path: &Path, device: &Device) -> Result<CandleNet> {
+        if !path.exists() {
+            return Err(Error::io(path, std::io::ErrorKind::NotFound.into()));
+        }
+        let loaded = candle_core::safetensors::load(path, device)
+            .map_err(|e| Error::bad_file(path, format!("not a safetensors file: {e}")))?;
+        let mut params = HashMap::new();
+        for (name, shape) in spec.parameters() {
+            let t = loaded
+                .get(&name)
+                .ok_or_else(|| Error::bad_file(path, format!("has no tensor {name}")))?;
+            if t.dims() != shape.as_slice() {
+                return Err(Error::bad_file(
+                    path,
+                    format!(
+                        "tensor {name} is {:?}, the network needs {shape:?}",
+                        t.dims()
+                    ),
+                ));
+            }
+            params.insert(name, t.to_dtype(DType::F32).map_err(net_err)?);
+        }
+        Ok(CandleNet {
+            spec,
+            params,
+            device: device.clone(),
+        })
+    }
+}

@@ -1,0 +1,8 @@
+//! The completion network (DESIGN.md §4): one model spec, a candle model built from it (CPU
+//! reference, training), and WGSL inference built from the same spec.
+
+pub mod candle;
+pub mod spec;
+pub mod wgsl;
+
+pub use spec::{Layer, LayerKind, ModelSpec, NetConfig};

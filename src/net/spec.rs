@@ -1,0 +1,369 @@
+//! The completion network described once (DESIGN.md §4, "Completion network"): layers, shapes
+//! and parameter names. The candle model (`candle.rs`) and the WGSL inference plan
+//! (`wgsl.rs`) are both built from this list, so they cannot drift apart.
+//!
+//! Input tensors (channels-first, the panorama `s x 4s`): `own.rgbm` (rgb + mask), `own.nm`
+//! (normal + mask), `own.dm` (depth + mask) and the same three for the other scan warped into
+//! this cube map, `warp.*`. The encoder branches share their weights between the two streams.
+//! Outputs, concatenated in this order: rgb 3, normal 3, depth 1, semantic logits 15,
+//! descriptor `descriptor_dim`.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LayerKind {
+    /// k x k convolution, circular padding along the width, zeros along the height, no bias,
+    /// then GroupNorm and LeakyReLU(0.1).
+    Conv,
+    /// Transposed convolution (same padding rules, output exactly `stride` times larger), no
+    /// bias, then GroupNorm and LeakyReLU(0.1).
+    ConvTranspose,
+    /// 1 x 1 convolution with bias, linear (or tanh) output.
+    Head,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Layer {
+    /// Name of the tensor this layer produces.
+    pub name: String,
+    /// Prefix of its parameters (`{weights}.weight`, `.gamma`, `.beta`, `.bias`); layers that
+    /// share weights share the prefix.
+    pub weights: String,
+    pub kind: LayerKind,
+    /// Tensors concatenated along channels, in order, as the input.
+    pub inputs: Vec<String>,
+    pub in_channels: usize,
+    pub out_channels: usize,
+    pub kernel: usize,
+    pub stride: usize,
+    pub padding: usize,
+    pub tanh: bool,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct NetConfig {
+    /// Face size s; the panorama is s x 4s.
+    pub face: u32,
+    /// Base width: 64 in the reference (`paper`), 16 for `small`.
+    pub ngf: usize,
+    pub descriptor_dim: usize,
+    pub classes: usize,
+    pub groups: usize,
+    /// tanh on the descriptor.
+    pub descriptor_tanh: bool,
+}
+
+impl NetConfig {
+    /// Faces of 64 px, a quarter of the reference's channels: trainable on a CPU.
+    pub fn small() -> Self {
+        NetConfig {
+            face: 64,
+            ngf: 16,
+            descriptor_dim: 32,
+            classes: 15,
+            groups: 8,
+            descriptor_tanh: true,
+        }
+    }
+
+    /// 160 px faces and the reference's channels, for a real GPU.
+    pub fn paper() -> Self {
+        NetConfig {
+            face: 160,
+            ngf: 64,
+            descriptor_dim: 32,
+            classes: 15,
+            groups: 8,
+            descriptor_tanh: true,
+        }
+    }
+
+    pub fn by_name(name: &str) -> Result<Self> {
+        match name {
+            "small" => Ok(Self::small()),
+            "paper" => Ok(Self::paper()),
+            _ => Err(Error::BadInput(format!(
+                "network config `{name}`: expected small or paper"
+            ))),
+        }
+    }
+
+    /// Output channels: rgb 3, normal 3, depth 1, semantic logits, descriptor.
+    pub fn out_channels(&self) -> usize {
+        7 + self.classes + self.descriptor_dim
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ModelSpec {
+    pub config: NetConfig,
+    pub layers: Vec<Layer>,
+    /// The network input tensors with their channel counts.
+    pub inputs: Vec<(String, usize)>,
+    /// The head tensors concatenated into the output, in order.
+    pub outputs: Vec<String>,
+}
+
+struct Builder {
+    layers: Vec<Layer>,
+    channels: std::collections::HashMap<String, usize>,
+}
+
+impl Builder {
+    #[allow(clippy::too_many_arguments)]
+    fn add(
+        &mut self,
+        name: &str,
+        weights: &str,
+        kind: LayerKind,
+        inputs: &[&str],
+        out: usize,
+        k: usize,
+        stride: usize,
+        padding: usize,
+        tanh: bool,
+    ) {
+        let in_channels = inputs.iter().map(|i| self.channels[*i]).sum();
+        self.channels.insert(name.to_string(), out);
+        self.layers.push(Layer {
+            name: name.into(),
+            weights: weights.into(),
+            kind,
+            inputs: inputs.iter().map(|s| s.to_string()).collect(),
+            in_channels,
+            out_channels: out,
+            kernel: k,
+            stride,
+            padding,
+            tanh,
+        });
+    }
+}
+
+impl ModelSpec {
+    pub fn new(config: NetConfig) -> Result<ModelSpec> {
+        let g = config.ngf;
+        if g < 4 || g % 2 != 0 {
+            return Err(Error::BadInput(format!(
+                "ngf {g} must be even and at least 4"
+            )));
+        }
+        // Five stride-2 stages: the face must divide by 32.
+        if config.face % 32 != 0 {
+            return Err(Error::BadInput(format!(
+                "face size {} must be a multiple of 32 for the network",
+                config.face
+            )));
+        }
+        let inputs = [
+            ("own.rgbm", 4),
+            ("own.nm", 4),
+            ("own.dm", 2),
+            ("warp.rgbm", 4),
+            ("warp.nm", 4),
+            ("warp.dm", 2),
+        ];
+        let mut b = Builder {
+            layers: Vec::new(),
+            channels: inputs.iter().map(|(n, c)| (n.to_string(), *c)).collect(),
+        };
+        use LayerKind::*;
+        for stream in ["own", "warp"] {
+            for (branch, input) in [("rgb", "rgbm"), ("n", "nm"), ("d", "dm")] {
+                let t = |i: usize| format!("{stream}.{branch}{i}");
+                let w = |i: usize| format!("enc.{branch}{i}");
+                b.add(
+                    &t(1),
+                    &w(1),
+                    Conv,
+                    &[&format!("{stream}.{input}")],
+                    g / 2,
+                    3,
+                    1,
+                    1,
+                    false,
+                );
+                b.add(&t(2), &w(2), Conv, &[&t(1)], g, 4, 2, 1, false);
+                b.add(&t(3), &w(3), Conv, &[&t(2)], 2 * g, 4, 2, 1, false);
+            }
+        }
+        let enc3 = [
+            "own.rgb3",
+            "warp.rgb3",
+            "own.n3",
+            "warp.n3",
+            "own.d3",
+            "warp.d3",
+        ];
+        b.add("x4", "trunk.4", Conv, &enc3, 4 * g, 4, 2, 1, false);
+        b.add("x5", "trunk.5", Conv, &["x4"], 8 * g, 4, 2, 1, false);
+        b.add("x6", "trunk.6", Conv, &["x5"], 8 * g, 4, 2, 1, false);
+        b.add("x7", "trunk.7", Conv, &["x6"], 8 * g, 3, 1, 1, false);
+        b.add(
+            "dx6",
+            "dec.6",
+            ConvTranspose,
+            &["x7", "x6"],
+            8 * g,
+            4,
+            2,
+            1,
+            false,
+        );
+        b.add(
+            "dx5",
+            "dec.5",
+            ConvTranspose,
+            &["dx6", "x5"],
+            4 * g,
+            4,
+            2,
+            1,
+            false,
+        );
+        b.add(
+            "dx4",
+            "dec.4",
+            ConvTranspose,
+            &["dx5", "x4"],
+            2 * g,
+            4,
+            2,
+            1,
+            false,
+        );
+        // Geometry and colour heads take skips from the own-scan encoder.
+        for (head, out) in [("rgb", 3), ("n", 3), ("d", 1)] {
+            let (e1, e2, e3) = (
+                format!("own.{head}1"),
+                format!("own.{head}2"),
+                format!("own.{head}3"),
+            );
+            b.add(
+                &format!("h.{head}3"),
+                &format!("head.{head}3"),
+                ConvTranspose,
+                &["dx4", &e3],
+                g,
+                4,
+                2,
+                1,
+                false,
+            );
+            b.add(
+                &format!("h.{head}2"),
+                &format!("head.{head}2"),
+                ConvTranspose,
+                &[&format!("h.{head}3"), &e2],
+                g / 2,
+                4,
+                2,
+                1,
+                false,
+            );
+            b.add(
+                &format!("out.{head}"),
+                &format!("head.{head}1"),
+                Head,
+                &[&format!("h.{head}2"), &e1],
+                out,
+                1,
+                1,
+                0,
+                false,
+            );
+        }
+        for (head, out, tanh) in [
+            ("s", config.classes, false),
+            ("f", config.descriptor_dim, config.descriptor_tanh),
+        ] {
+            b.add(
+                &format!("h.{head}3"),
+                &format!("head.{head}3"),
+                ConvTranspose,
+                &["dx4"],
+                g,
+                4,
+                2,
+                1,
+                false,
+            );
+            b.add(
+                &format!("h.{head}2"),
+                &format!("head.{head}2"),
+                ConvTranspose,
+                &[&format!("h.{head}3")],
+                g,
+                4,
+                2,
+                1,
+                false,
+            );
+            b.add(
+                &format!("out.{head}"),
+                &format!("head.{head}1"),
+                Head,
+                &[&format!("h.{head}2")],
+                out,
+                1,
+                1,
+                0,
+                tanh,
+            );
+        }
+        for l in &b.layers {
+            if l.kind != Head && l.out_channels % config.groups != 0 {
+                return Err(Error::BadInput(format!(
+                    "layer {}: {} channels do not split into {} groups",
+                    l.name, l.out_channels, config.groups
+                )));
+            }
+        }
+        Ok(ModelSpec {
+            config,
+            layers: b.layers,
+            inputs: inputs.iter().map(|(n, c)| (n.to_string(), *c)).collect(),
+            outputs: ["out.rgb", "out.n", "out.d", "out.s", "out.f"]
+                .map(String::from)
+                .to_vec(),
+        })
+    }
+
+    /// Parameter names and shapes, one entry per distinct weight prefix.
+    pub fn parameters(&self) -> Vec<(String, Vec<usize>)> {
+        let mut seen = std::collections::HashSet::new();
+        let mut out = Vec::new();
+        for l in &self.layers {
+            if !seen.insert(l.weights.clone()) {
+                continue;
+            }
+            let (i, o, k) = (l.in_channels, l.out_channels, l.kernel);
+            match l.kind {
+                LayerKind::Conv => out.push((format!("{}.weight", l.weights), vec![o, i, k, k])),
+                // candle's transposed-convolution kernels are (in, out, k, k).
+                LayerKind::ConvTranspose => {
+                    out.push((format!("{}.weight", l.weights), vec![i, o, k, k]))
+                }
+                LayerKind::Head => {
+                    out.push((format!("{}.weight", l.weights), vec![o, i, 1, 1]));
+                    out.push((format!("{}.bias", l.weights), vec![o]));
+                }
+            }
+            if l.kind != LayerKind::Head {
+                out.push((format!("{}.gamma", l.weights), vec![o]));
+                out.push((format!("{}.beta", l.weights), vec![o]));
+            }
+        }
+        out
+    }
+
+    pub fn parameter_count(&self) -> usize {
+        self.parameters()
+            .iter()
+            .map(|(_, s)| s.iter().product::<usize>())
+            .sum()
+    }
+}

@@ -1,0 +1,387 @@
+//! WGSL inference of the completion network, built from the same [`ModelSpec`] as the candle
+//! model and loaded from its parameters. Convolutions are im2col (`shaders/im2col.wgsl`, with
+//! the circular width) followed by the tiled matmul; transposed convolutions the matmul
+//! followed by a gather (`shaders/col2im_transposed.wgsl`); then fused GroupNorm + LeakyReLU
+//! (`shaders/groupnorm_leaky.wgsl`), or bias (+ tanh) for the heads (`shaders/bias_act.wgsl`).
+//! One sample at a time, channels-first.
+
+use std::collections::HashMap;
+
+use super::candle::{CandleNet, GROUP_NORM_EPS, LEAKY_SLOPE, net_err};
+use super::spec::{Layer, LayerKind, ModelSpec};
+use crate::error::{Error, Result};
+use crate::gpu::matmul::matmul;
+use crate::gpu::{Dispatch, Gpu, GpuBuffer, Uniform, groups};
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct ConvParams {
+    channels: u32,
+    height: u32,
+    width: u32,
+    kernel: u32,
+    stride: u32,
+    padding: u32,
+    out_height: u32,
+    out_width: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct NormParams {
+    channels: u32,
+    pixels: u32,
+    groups: u32,
+    _pad: u32,
+    eps: f32,
+    slope: f32,
+    _pad1: [f32; 2],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct BiasParams {
+    channels: u32,
+    pixels: u32,
+    tanh: u32,
+    _pad: u32,
+}
+
+/// A tensor on the GPU: channels x height x width.
+pub struct GpuTensor {
+    pub data: GpuBuffer<f32>,
+    pub channels: usize,
+    pub height: usize,
+    pub width: usize,
+}
+
+/// Layer-level operations, public so that each can be tested against its candle op.
+pub mod ops {
+    use super::*;
+
+    /// Convolution with circular width padding: im2col + matmul (no bias).
+    pub fn conv(
+        gpu: &Gpu,
+        x: &GpuTensor,
+        weight: &GpuBuffer<f32>,
+        out_channels: usize,
+        k: usize,
+        stride: usize,
+        padding: usize,
+    ) -> Result<GpuTensor> {
+        let (c, h, w) = (x.channels, x.height, x.width);
+        let (ho, wo) = (
+            (h + 2 * padding - k) / stride + 1,
+            (w + 2 * padding - k) / stride + 1,
+        );
+        let rows = c * k * k;
+        let cols = GpuBuffer::<f32>::zeros(gpu, rows * ho * wo)?;
+        let p = Uniform::new(
+            gpu,
+            &ConvParams {
+                channels: c as u32,
+                height: h as u32,
+                width: w as u32,
+                kernel: k as u32,
+                stride: stride as u32,
+                padding: padding as u32,
+                out_height: ho as u32,
+                out_width: wo as u32,
+            },
+        )?;
+        gpu.run(&[Dispatch {
+            kernel: "im2col",
+            buffers: &[&x.data.buffer, &cols.buffer, &p.buffer],
+            workgroups: [groups(ho * wo, 64), groups(rows, 4), 1],
+        }])?;
+        let y = GpuBuffer::<f32>::zeros(gpu, out_channels * ho * wo)?;
+        matmul(gpu, weight, &cols, &y, (out_channels, rows, ho * wo))?;
+        Ok(GpuTensor {
+            data: y,
+            channels: out_channels,
+            height: ho,
+            width: wo,
+        })
+    }
+
+    /// Transposed convolution whose output is `stride` times the input, circular in the width:
+    /// matmul with the (out k k x in) weight matrix, then the gather.
+    pub fn conv_transpose(
+        gpu: &Gpu,
+        x: &GpuTensor,
+        weight_t: &GpuBuffer<f32>,
+        out_channels: usize,
+        k: usize,
+        stride: usize,
+        padding: usize,
+    ) -> Result<GpuTensor> {
+        let (c, h, w) = (x.channels, x.height, x.width);
+        let (ho, wo) = ((h - 1) * stride + k - 2 * padding, w * stride);
+        let rows = out_channels * k * k;
+        let cols = GpuBuffer::<f32>::zeros(gpu, rows * h * w)?;
+        matmul(gpu, weight_t, &x.data, &cols, (rows, c, h * w))?;
+        let y = GpuBuffer::<f32>::zeros(gpu, out_channels * ho * wo)?;
+        let p = Uniform::new(
+            gpu,
+            &ConvParams {
+                channels: out_channels as u32,
+                height: h as u32,
+                width: w as u32,
+                kernel: k as u32,
+                stride: stride as u32,
+                padding: padding as u32,
+                out_height: ho as u32,
+                out_width: wo as u32,
+            },
+        )?;
+        gpu.run(&[Dispatch {
+            kernel: "col2im_transposed",
+            buffers: &[&cols.buffer, &y.buffer, &p.buffer],
+            workgroups: [groups(ho * wo, 64), groups(out_channels, 4), 1],
+        }])?;
+        Ok(GpuTensor {
+            data: y,
+            channels: out_channels,
+            height: ho,
+            width: wo,
+        })
+    }
+
+    /// GroupNorm + LeakyReLU(0.1), into `out` (tests poison it).
+    pub fn group_norm_leaky_into(
+        gpu: &Gpu,
+        x: &GpuTensor,
+        gamma: &GpuBuffer<f32>,
+        beta: &GpuBuffer<f32>,
+        group_count: usize,
+        out: &GpuBuffer<f32>,
+    ) -> Result<()> {
+        let pixels = x.height * x.width;
+        let p = Uniform::new(
+            gpu,
+            &NormParams {
+                channels: x.channels as u32,
+                pixels: pixels as u32,
+                groups: group_count as u32,
+                _pad: 0,
+                eps: GROUP_NORM_EPS as f32,
+                slope: LEAKY_SLOPE as f32,
+                _pad1: [0.0; 2],
+            },
+        )?;
+        gpu.run(&[Dispatch {
+            kernel: "groupnorm_leaky",
+            buffers: &[
+                &x.data.buffer,
+                &gamma.buffer,
+                &beta.buffer,
+                &out.buffer,
+                &p.buffer,
+            ],
+            workgroups: [group_count as u32, 1, 1],
+        }])
+    }
+
+    /// A 1 x 1 head: matmul, bias, optional tanh.
+    pub fn head(
+        gpu: &Gpu,
+        x: &GpuTensor,
+        weight: &GpuBuffer<f32>,
+        bias: &GpuBuffer<f32>,
+        out_channels: usize,
+        tanh: bool,
+    ) -> Result<GpuTensor> {
+        let pixels = x.height * x.width;
+        let raw = GpuBuffer::<f32>::zeros(gpu, out_channels * pixels)?;
+        matmul(
+            gpu,
+            weight,
+            &x.data,
+            &raw,
+            (out_channels, x.channels, pixels),
+        )?;
+        let y = GpuBuffer::<f32>::zeros(gpu, out_channels * pixels)?;
+        let p = Uniform::new(
+            gpu,
+            &BiasParams {
+                channels: out_channels as u32,
+                pixels: pixels as u32,
+                tanh: tanh as u32,
+                _pad: 0,
+            },
+        )?;
+        let n = out_channels * pixels;
+        let g = groups(n, 256);
+        gpu.run(&[Dispatch {
+            kernel: "bias_act",
+            buffers: &[&raw.buffer, &bias.buffer, &y.buffer, &p.buffer],
+            workgroups: [g.min(65535), g.div_ceil(65535), 1],
+        }])?;
+        Ok(GpuTensor {
+            data: y,
+            channels: out_channels,
+            height: x.height,
+            width: x.width,
+        })
+    }
+
+    /// A transposed-convolution kernel (in, out, k, k) as the (out k k x in) matrix the
+    /// matmul wants.
+    pub fn transpose_kernel(w: &[f32], c_in: usize, c_out: usize, k: usize) -> Vec<f32> {
+        let mut t = vec![0f32; w.len()];
+        for i in 0..c_in {
+            for o in 0..c_out {
+                for kk in 0..k * k {
+                    t[(o * k * k + kk) * c_in + i] = w[(i * c_out + o) * k * k + kk];
+                }
+            }
+        }
+        t
+    }
+}
+
+/// The network's parameters on the GPU and the spec to run them by.
+pub struct WgslNet<'a> {
+    gpu: &'a Gpu,
+    pub spec: ModelSpec,
+    params: HashMap<String, GpuBuffer<f32>>,
+}
+
+impl<'a> WgslNet<'a> {
+    /// Uploads a candle model's parameters (transposed-convolution kernels rearranged once).
+    pub fn from_candle(gpu: &'a Gpu, net: &CandleNet) -> Result<WgslNet<'a>> {
+        let mut params = HashMap::new();
+        let kinds: HashMap<&str, &Layer> = net
+            .spec
+            .layers
+            .iter()
+            .map(|l| (l.weights.as_str(), l))
+            .collect();
+        for (name, shape) in net.spec.parameters() {
+            let values: Vec<f32> = net.params[&name]
+                .flatten_all()
+                .and_then(|t| t.to_vec1())
+                .map_err(net_err)?;
+            let prefix = name.rsplit_once('.').map(|(p, _)| p).unwrap_or(&name);
+            let values = match (kinds.get(prefix), name.ends_with(".weight")) {
+                (Some(l), true) if l.kind == LayerKind::ConvTranspose => {
+                    ops::transpose_kernel(&values, shape[0], shape[1], shape[2])
+                }
+                _ => values,
+            };
+            params.insert(name, GpuBuffer::from_slice(gpu, &values)?);
+        }
+        Ok(WgslNet {
+            gpu,
+            spec: net.spec.clone(),
+            params,
+        })
+    }
+
+    fn param(&self, name: &str) -> Result<&GpuBuffer<f32>> {
+        self.params
+            .get(name)
+            .ok_or_else(|| Error::BadInput(format!("network has no parameter {name}")))
+    }
+
+    /// Runs one sample: inputs by name (channels x s x 4s, row-major), returns the output
+    /// channels (out_channels x s x 4s).
+    pub fn forward(&self, inputs: &HashMap<String, Vec<f32>>) -> Result<Vec<f32>> {
+        let gpu = self.gpu;
+        let (h, w) = (
+            self.spec.config.face as usize,
+            4 * self.spec.config.face as usize,
+        );
+        let mut tensors: HashMap<String, GpuTensor> = HashMap::new();
+        for (name, channels) in &self.spec.inputs {
+            let v = inputs
+                .get(name)
+                .ok_or_else(|| Error::BadInput(format!("network input {name} is missing")))?;
+            if v.len() != channels * h * w {
+                return Err(Error::BadInput(format!(
+                    "network input {name}: {} values for {channels} x {h} x {w}",
+                    v.len()
+                )));
+            }
+            tensors.insert(
+                name.clone(),
+                GpuTensor {
+                    data: GpuBuffer::from_slice(gpu, v)?,
+                    channels: *channels,
+                    height: h,
+                    width: w,
+                },
+            );
+        }
+        for l in &self.spec.layers {
+            let joined;
+            let x = if l.inputs.len() == 1 {
+                &tensors[&l.inputs[0]]
+            } else {
+                let first = &tensors[&l.inputs[0]];
+                let pixels = first.height * first.width;
+                let data = GpuBuffer::<f32>::zeros(gpu, l.in_channels * pixels)?;
+                let mut offset = 0;
+                for i in &l.inputs {
+                    let t = &tensors[i];
+                    t.data.copy_into(gpu, &data, offset)?;
+                    offset += t.data.len();
+                }
+                joined = GpuTensor {
+                    data,
+                    channels: l.in_channels,
+                    height: first.height,
+                    width: first.width,
+                };
+                &joined
+            };
+            let weight = self.param(&format!("{}.weight", l.weights))?;
+            let y = match l.kind {
+                LayerKind::Head => ops::head(
+                    gpu,
+                    x,
+                    weight,
+                    self.param(&format!("{}.bias", l.weights))?,
+                    l.out_channels,
+                    l.tanh,
+                )?,
+                LayerKind::Conv | LayerKind::ConvTranspose => {
+                    let raw = if l.kind == LayerKind::Conv {
+                        ops::conv(
+                            gpu,
+                            x,
+                            weight,
+                            l.out_channels,
+                            l.kernel,
+                            l.stride,
+                            l.padding,
+                        )?
+                    } else {
+                        ops::conv_transpose(
+                            gpu,
+                            x,
+                            weight,
+                            l.out_channels,
+                            l.kernel,
+                            l.stride,
+                            l.padding,
+                        )?
+                    };
+                    let out = GpuBuffer::<f32>::zeros(gpu, raw.data.len())?;
+                    let (g, b) = (
+                        self.param(&format!("{}.gamma", l.weights))?,
+                        self.param(&format!("{}.beta", l.weights))?,
+                    );
+                    ops::group_norm_leaky_into(gpu, &raw, g, b, self.spec.config.groups, &out)?;
+                    GpuTensor { data: out, ..raw }
+                }
+            };
+            tensors.insert(l.name.clone(), y);
+        }
+        let mut out = Vec::new();
+        for o in &self.spec.outputs {
+            out.extend(tensors[o].data.read(gpu)?);
+        }
+        Ok(out)
+    }
+}

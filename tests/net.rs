@@ -1,0 +1,293 @@
+//! The completion network: each WGSL layer against its candle op on fresh random inputs
+//! (outputs poisoned first), the circular transposed convolution against a direct scatter,
+//! the whole network WGSL vs candle, and the parameter files.
+
+mod common;
+
+use std::collections::HashMap;
+
+use candle_core::{Device, Tensor};
+use common::{POISON, gpu, rng};
+use relpose::gpu::GpuBuffer;
+use relpose::net::candle::{
+    CandleNet, conv_transpose2d_circular, conv2d_circular, group_norm_leaky,
+};
+use relpose::net::wgsl::{GpuTensor, WgslNet, ops};
+use relpose::net::{ModelSpec, NetConfig};
+use relpose::rng::Rng;
+
+fn tensor(v: &[f32], shape: &[usize]) -> Tensor {
+    Tensor::from_vec(v.to_vec(), shape, &Device::Cpu).unwrap()
+}
+
+fn values(t: &Tensor) -> Vec<f32> {
+    t.flatten_all().unwrap().to_vec1().unwrap()
+}
+
+fn max_rel(got: &[f32], want: &[f32]) -> f32 {
+    assert_eq!(got.len(), want.len());
+    let scale = want.iter().map(|v| v.abs()).fold(0f32, f32::max).max(1e-6);
+    got.iter()
+        .zip(want)
+        .map(|(g, w)| {
+            if g.is_nan() {
+                f32::INFINITY
+            } else {
+                (g - w).abs() / scale
+            }
+        })
+        .fold(0f32, f32::max)
+}
+
+fn upload(x: &[f32], c: usize, h: usize, w: usize) -> GpuTensor {
+    GpuTensor {
+        data: GpuBuffer::from_slice(gpu(), x).unwrap(),
+        channels: c,
+        height: h,
+        width: w,
+    }
+}
+
+#[test]
+fn conv_matches_candle_with_circular_width() {
+    let mut rng = rng("net_conv");
+    for (c, o, h, w, k, s, p) in [
+        (4, 8, 16, 64, 3, 1, 1),
+        (8, 16, 16, 64, 4, 2, 1),
+        (5, 3, 6, 10, 3, 1, 1),
+        (3, 7, 8, 24, 1, 1, 0),
+    ] {
+        let x = rng.vec_f32(c * h * w, -1.0, 1.0);
+        let wt = rng.vec_f32(o * c * k * k, -0.5, 0.5);
+        let want = values(
+            &conv2d_circular(
+                &tensor(&x, &[1, c, h, w]),
+                &tensor(&wt, &[o, c, k, k]),
+                s,
+                p,
+            )
+            .unwrap(),
+        );
+        let got = ops::conv(
+            gpu(),
+            &upload(&x, c, h, w),
+            &GpuBuffer::from_slice(gpu(), &wt).unwrap(),
+            o,
+            k,
+            s,
+            p,
+        )
+        .unwrap();
+        let got = got.data.read(gpu()).unwrap();
+        assert!(
+            max_rel(&got, &want) < 1e-5,
+            "conv {c}->{o} k{k} s{s}: {}",
+            max_rel(&got, &want)
+        );
+    }
+}
+
+/// The circular transposed convolution computed directly: every input pixel scatters its
+/// k x k contribution; rows outside the output are dropped, columns wrap.
+fn conv_transpose_scatter(
+    x: &[f32],
+    wt: &[f32],
+    (c, o, h, w): (usize, usize, usize, usize),
+    (k, s, p): (usize, usize, usize),
+) -> Vec<f32> {
+    let (ho, wo) = ((h - 1) * s + k - 2 * p, w * s);
+    let mut y = vec![0f32; o * ho * wo];
+    for i in 0..c {
+        for iy in 0..h {
+            for ix in 0..w {
+                let v = x[(i * h + iy) * w + ix];
+                for oc in 0..o {
+                    for ky in 0..k {
+                        let oy = (iy * s + ky) as i64 - p as i64;
+                        if oy < 0 || oy >= ho as i64 {
+                            continue;
+                        }
+                        for kx in 0..k {
+                            let ox =
+                                ((ix * s + kx) as i64 - p as i64).rem_euclid(wo as i64) as usize;
+                            y[(oc * ho + oy as usize) * wo + ox] +=
+                                v * wt[((i * o + oc) * k + ky) * k + kx];
+                        }
+                    }
+                }
+            }
+        }
+    }
+    y
+}
+
+#[test]
+fn conv_transpose_matches_candle_and_a_direct_scatter() {
+    let mut rng = rng("net_convt");
+    for (c, o, h, w) in [(8, 4, 4, 16), (6, 10, 3, 5), (16, 8, 8, 32)] {
+        let (k, s, p) = (4, 2, 1);
+        let x = rng.vec_f32(c * h * w, -1.0, 1.0);
+        let wt = rng.vec_f32(c * o * k * k, -0.5, 0.5);
+        let candle = values(
+            &conv_transpose2d_circular(
+                &tensor(&x, &[1, c, h, w]),
+                &tensor(&wt, &[c, o, k, k]),
+                s,
+                p,
+            )
+            .unwrap(),
+        );
+        let direct = conv_transpose_scatter(&x, &wt, (c, o, h, w), (k, s, p));
+        assert!(
+            max_rel(&candle, &direct) < 1e-5,
+            "candle circular convT vs scatter: {}",
+            max_rel(&candle, &direct)
+        );
+        let wt_t = GpuBuffer::from_slice(gpu(), &ops::transpose_kernel(&wt, c, o, k)).unwrap();
+        let got = ops::conv_transpose(gpu(), &upload(&x, c, h, w), &wt_t, o, k, s, p).unwrap();
+        assert_eq!((got.height, got.width), (2 * h, 2 * w));
+        assert!(max_rel(&got.data.read(gpu()).unwrap(), &candle) < 1e-5);
+    }
+}
+
+#[test]
+fn group_norm_leaky_and_heads_match_candle() {
+    let mut rng = rng("net_norm");
+    let (c, h, w, g) = (16, 8, 32, 4);
+    let x: Vec<f32> = rng.vec_f32(c * h * w, -2.0, 3.0);
+    let gamma = rng.vec_f32(c, 0.5, 1.5);
+    let beta = rng.vec_f32(c, -0.5, 0.5);
+    let want = values(
+        &group_norm_leaky(
+            &tensor(&x, &[1, c, h, w]),
+            &tensor(&gamma, &[c]),
+            &tensor(&beta, &[c]),
+            g,
+        )
+        .unwrap(),
+    );
+    let out = GpuBuffer::filled(gpu(), c * h * w, POISON).unwrap();
+    let (gb, bb) = (
+        GpuBuffer::from_slice(gpu(), &gamma).unwrap(),
+        GpuBuffer::from_slice(gpu(), &beta).unwrap(),
+    );
+    ops::group_norm_leaky_into(gpu(), &upload(&x, c, h, w), &gb, &bb, g, &out).unwrap();
+    assert!(max_rel(&out.read(gpu()).unwrap(), &want) < 1e-5);
+    let o = 5;
+    let wt = rng.vec_f32(o * c, -0.5, 0.5);
+    let bias = rng.vec_f32(o, -0.5, 0.5);
+    for tanh in [false, true] {
+        let lin = tensor(&x, &[1, c, h, w])
+            .conv2d(&tensor(&wt, &[o, c, 1, 1]), 0, 1, 1, 1)
+            .unwrap()
+            .broadcast_add(&tensor(&bias, &[1, o, 1, 1]))
+            .unwrap();
+        let want = values(&if tanh { lin.tanh().unwrap() } else { lin });
+        let got = ops::head(
+            gpu(),
+            &upload(&x, c, h, w),
+            &GpuBuffer::from_slice(gpu(), &wt).unwrap(),
+            &GpuBuffer::from_slice(gpu(), &bias).unwrap(),
+            o,
+            tanh,
+        )
+        .unwrap();
+        assert!(max_rel(&got.data.read(gpu()).unwrap(), &want) < 1e-5);
+    }
+}
+
+fn tiny() -> ModelSpec {
+    ModelSpec::new(NetConfig {
+        face: 32,
+        ngf: 8,
+        descriptor_dim: 8,
+        classes: 15,
+        groups: 4,
+        descriptor_tanh: true,
+    })
+    .unwrap()
+}
+
+fn random_inputs(spec: &ModelSpec, rng: &mut Rng) -> HashMap<String, Vec<f32>> {
+    let (h, w) = (spec.config.face as usize, 4 * spec.config.face as usize);
+    spec.inputs
+        .iter()
+        .map(|(n, c)| (n.clone(), rng.vec_f32(c * h * w, -1.0, 1.0)))
+        .collect()
+}
+
+#[test]
+fn whole_network_wgsl_matches_candle() {
+    let mut rng = rng("net_whole");
+    let spec = tiny();
+    let net = CandleNet::init(spec.clone(), &Device::Cpu, rng.next_u64()).unwrap();
+    // Non-trivial norms and biases, so that the test sees them.
+    let mut net = net;
+    for (name, t) in net.params.iter_mut() {
+        if name.ends_with(".gamma") || name.ends_with(".beta") || name.ends_with(".bias") {
+            let n = t.elem_count();
+            *t = Tensor::from_vec(rng.vec_f32(n, 0.5, 1.5), t.shape(), &Device::Cpu).unwrap();
+        }
+    }
+    let inputs = random_inputs(&spec, &mut rng);
+    let (h, w) = (spec.config.face as usize, 4 * spec.config.face as usize);
+    let candle_inputs: HashMap<String, Tensor> = inputs
+        .iter()
+        .map(|(n, v)| (n.clone(), tensor(v, &[1, v.len() / (h * w), h, w])))
+        .collect();
+    let want = values(&net.forward(&candle_inputs).unwrap());
+    let got = WgslNet::from_candle(gpu(), &net)
+        .unwrap()
+        .forward(&inputs)
+        .unwrap();
+    assert_eq!(got.len(), spec.config.out_channels() * h * w);
+    let err = max_rel(&got, &want);
+    assert!(err <= 1e-4, "whole network: relative error {err}");
+}
+
+#[test]
+fn specs_and_parameter_files() {
+    let small = ModelSpec::new(NetConfig::small()).unwrap();
+    let paper = ModelSpec::new(NetConfig::paper()).unwrap();
+    eprintln!(
+        "parameters: small {}, paper {}",
+        small.parameter_count(),
+        paper.parameter_count()
+    );
+    assert!(small.parameter_count() * 10 < paper.parameter_count());
+    assert!(
+        ModelSpec::new(NetConfig {
+            face: 48,
+            ..NetConfig::small()
+        })
+        .is_err(),
+        "48 does not divide by 32"
+    );
+    assert!(NetConfig::by_name("huge").is_err());
+    let dir = common::scratch("net_files");
+    let spec = tiny();
+    let net = CandleNet::init(spec.clone(), &Device::Cpu, 4).unwrap();
+    let path = dir.join("w.safetensors");
+    net.save(&path).unwrap();
+    let back = CandleNet::load(spec.clone(), &path, &Device::Cpu).unwrap();
+    for (name, t) in &net.params {
+        assert_eq!(values(t), values(&back.params[name]), "{name}");
+    }
+    // Another architecture's file is refused with the tensor named.
+    let other = ModelSpec::new(NetConfig {
+        ngf: 16,
+        ..tiny().config
+    })
+    .unwrap();
+    let err = CandleNet::load(other, &path, &Device::Cpu)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        err.contains("w.safetensors") && err.contains("tensor"),
+        "{err}"
+    );
+    std::fs::write(dir.join("bad.safetensors"), b"nonsense").unwrap();
+    assert!(CandleNet::load(spec.clone(), &dir.join("bad.safetensors"), &Device::Cpu).is_err());
+    assert!(CandleNet::load(spec, &dir.join("missing.safetensors"), &Device::Cpu).is_err());
+}
