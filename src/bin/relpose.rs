@@ -62,6 +62,46 @@ enum Command {
         #[arg(long, value_enum, default_value_t = DeviceChoice::Auto)]
         device: DeviceChoice,
     },
+    /// Complete one frame into the 360° cube map with a trained network and write the
+    /// panoramas: input colour, then completed colour, depth, normal and semantics
+    Complete {
+        #[command(flatten)]
+        frame: FrameArgs,
+        /// Network weights (safetensors from `relpose train`)
+        #[arg(long)]
+        weights: PathBuf,
+        #[arg(long, default_value = "small")]
+        config: String,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 2)]
+        scale: u32,
+    },
+    /// Train the completion network on a synthetic dataset (CPU, candle); checkpoints go to
+    /// OUT/checkpoint.safetensors, the weights alone to OUT/weights.safetensors
+    Train {
+        /// Dataset made by `relpose synth` (its train split is used)
+        #[arg(long)]
+        data: PathBuf,
+        /// Network configuration: small (64 px faces) or paper (160 px)
+        #[arg(long, default_value = "small")]
+        config: String,
+        #[arg(long)]
+        out: PathBuf,
+        /// Total optimisation steps
+        #[arg(long, default_value_t = 2000)]
+        steps: usize,
+        /// View pairs per batch (two samples each)
+        #[arg(long, default_value_t = 2)]
+        pairs_per_batch: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long, default_value_t = 100)]
+        checkpoint_every: usize,
+        /// Continue from OUT/checkpoint.safetensors
+        #[arg(long)]
+        resume: bool,
+    },
     /// Synthetic rooms: `relpose synth --rooms N --size S --seed K --out DIR` renders a dataset
     /// (resumable: rerun the same command to continue); `synth pairs` and `synth preview` read one
     #[command(args_conflicts_with_subcommands = true)]
@@ -91,6 +131,27 @@ struct SynthGenerate {
 
 #[derive(Subcommand)]
 enum EvalCommand {
+    /// The completion network on unobserved pixels (depth L1, normal angle, semantic accuracy,
+    /// by angular distance from the observed face) beside the copy-nearest-column baseline
+    Completion {
+        /// Network weights (safetensors from `relpose train`)
+        #[arg(long)]
+        weights: PathBuf,
+        /// Dataset made by `relpose synth`
+        #[arg(long)]
+        data: PathBuf,
+        #[arg(long, default_value = "small")]
+        config: String,
+        /// Split to evaluate on
+        #[arg(long, default_value = "val")]
+        split: relpose::synth::dataset::Split,
+        /// Views evaluated (the first of each room, then the second, ...)
+        #[arg(long, default_value_t = 100)]
+        views: usize,
+        /// Write the rows as JSON
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
     /// The pose module on ground-truth cube maps: with perfect descriptors (oracle-complete,
     /// the method's upper bound), on the observed face only (oracle-observed), and with plain
     /// colour + semantic descriptors (plain-complete)
@@ -341,7 +402,7 @@ fn scan_show(
 fn progress_bar(total: usize, what: &str) -> indicatif::ProgressBar {
     let bar = indicatif::ProgressBar::new(total as u64);
     let style = indicatif::ProgressStyle::with_template(&format!(
-        "{{elapsed_precise}} [{{bar:40}}] {{pos}}/{{len}} {what} ({{per_sec}}, ETA {{eta}})"
+        "{{elapsed_precise}} [{{bar:40}}] {{pos}}/{{len}} {what} ({{per_sec}}, ETA {{eta}}) {{msg}}"
     ))
     .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar());
     bar.set_style(style);
@@ -446,17 +507,143 @@ fn matcher_for(
     }
 }
 
+fn load_net(config: &str, weights: &std::path::Path) -> Result<relpose::net::candle::CandleNet> {
+    let spec = relpose::net::ModelSpec::new(relpose::net::NetConfig::by_name(config)?)?;
+    relpose::net::candle::CandleNet::load(spec, weights, &candle_core::Device::Cpu)
+}
+
+fn eval_completion(
+    weights: &std::path::Path,
+    data: &std::path::Path,
+    config: &str,
+    split: relpose::synth::dataset::Split,
+    views: usize,
+    json: &Option<PathBuf>,
+) -> Result<()> {
+    use relpose::net::complete::{ANGLE_BINS, evaluate};
+    let net = load_net(config, weights)?;
+    let rooms = relpose::net::train::rooms_of(data, split)?;
+    let mut loaded = Vec::new();
+    'outer: for k in 0.. {
+        for (dir, m) in &rooms {
+            if loaded.len() >= views || k >= m.views.len() {
+                break 'outer;
+            }
+            loaded.push(relpose::synth::dataset::read_view(dir, m, k)?);
+        }
+    }
+    let bar = progress_bar(loaded.len(), "views");
+    let (model, baseline) = evaluate(&net, &loaded, |i| bar.set_position(i as u64))?;
+    bar.finish_and_clear();
+    println!(
+        "{} views of the {split:?} split, {} unobserved pixels",
+        loaded.len(),
+        model.pixels
+    );
+    println!(
+        "{:<16} {:>10} {:>12} {:>13}",
+        "method", "depth L1 m", "normal deg", "semantic acc"
+    );
+    for (name, e) in [("model", &model), ("nearest-column", &baseline)] {
+        println!(
+            "{name:<16} {:>10.3} {:>12.1} {:>12.1}%",
+            e.depth_l1(),
+            e.normal_mean_deg(),
+            e.semantic_accuracy()
+        );
+    }
+    println!("depth L1 by angular distance from the observed face:");
+    for b in 0..ANGLE_BINS {
+        let (n, dm, _) = model.per_angle[b];
+        let (_, db, _) = baseline.per_angle[b];
+        let d = n.max(1) as f64;
+        println!(
+            "  {:>3}-{:<3} deg  model {:.3}  nearest-column {:.3}",
+            15 * b,
+            15 * (b + 1),
+            dm / d,
+            db / d
+        );
+    }
+    let gain = 100.0 * (1.0 - model.depth_l1() / baseline.depth_l1());
+    println!("unobserved depth L1: model {gain:.1}% below the baseline");
+    if let Some(path) = json {
+        let row = |name: &str, e: &relpose::net::complete::CompletionErrors| serde_json::json!({"method": name, "depth_l1": e.depth_l1(), "normal_deg": e.normal_mean_deg(), "semantic_acc": e.semantic_accuracy()});
+        let per_angle: Vec<_> = (0..ANGLE_BINS)
+            .map(|b| {
+                let d = model.per_angle[b].0.max(1) as f64;
+                serde_json::json!({"degrees_from_observed": [15 * b, 15 * (b + 1)], "pixels": model.per_angle[b].0,
+                    "model_depth_l1": model.per_angle[b].1 / d, "nearest_column_depth_l1": baseline.per_angle[b].1 / d,
+                    "model_normal_deg": model.per_angle[b].2 / d, "nearest_column_normal_deg": baseline.per_angle[b].2 / d})
+            })
+            .collect();
+        let v = serde_json::json!({"rows": [row("model", &model), row("nearest-column", &baseline)], "per_angle": per_angle, "views": loaded.len()});
+        relpose::files::write_bytes_atomic(
+            path,
+            serde_json::to_string_pretty(&v)
+                .unwrap_or_default()
+                .as_bytes(),
+        )?;
+        println!("wrote {}", path.display());
+    }
+    Ok(())
+}
+
+fn complete(
+    frame: &FrameArgs,
+    weights: &std::path::Path,
+    config: &str,
+    out: &std::path::Path,
+    scale: u32,
+) -> Result<()> {
+    use relpose::net::complete::{complete_cpu, scan_inputs};
+    let net = load_net(config, weights)?;
+    let frame = frame.source()?.load()?;
+    let scan = Scan::from_frame(&frame, net.spec.config.face, Compute::Cpu)?;
+    let c = complete_cpu(&net, &scan_inputs(&scan))?;
+    let (near, far) = sheet::depth_range(&c.depth);
+    let img = sheet::stack(
+        c.size,
+        &[
+            &|i| scan.color[i].map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8),
+            &|i| c.color[i].map(|v| (v * 255.0).round() as u8),
+            &|i| sheet::depth_color(c.depth[i], near, far),
+            &|i| sheet::normal_color(c.normal[i]),
+            &|i| sheet::semantic_color(c.semantic[i]),
+        ],
+        scale,
+    );
+    relpose::files::write_png_rgb(out, &img)?;
+    println!(
+        "wrote {} (rows: input colour, completed colour, depth, normal, semantic)",
+        out.display()
+    );
+    Ok(())
+}
+
 fn eval(command: &EvalCommand) -> Result<()> {
     use relpose::eval::oracle::{OracleInput, load_pairs, run};
-    let EvalCommand::Oracle {
-        pairs,
-        data,
-        json,
-        per_bucket,
-        mode,
-        params,
-        device,
-    } = command;
+    let (pairs, data, json, per_bucket, mode, params, device) = match command {
+        EvalCommand::Completion {
+            weights,
+            data,
+            config,
+            split,
+            views,
+            json,
+        } => {
+            return eval_completion(weights, data, config, *split, *views, json);
+        }
+        EvalCommand::Oracle {
+            pairs,
+            data,
+            json,
+            per_bucket,
+            mode,
+            params,
+            device,
+        } => (pairs, data, json, per_bucket, mode, params, device),
+    };
     let set = relpose::synth::pairs::PairSet::read(pairs)?;
     let loaded = load_pairs(data, &set, *per_bucket)?;
     let gpu = open_gpu(*device)?;
@@ -550,6 +737,77 @@ fn tune(
     Ok(())
 }
 
+#[allow(clippy::too_many_arguments)]
+fn train(
+    data: &std::path::Path,
+    config: &str,
+    out: &std::path::Path,
+    steps: usize,
+    pairs_per_batch: usize,
+    seed: u64,
+    checkpoint_every: usize,
+    resume: bool,
+) -> Result<()> {
+    use relpose::net::train::{TrainOptions, Trainer};
+    let mut opts = TrainOptions::new(relpose::net::NetConfig::by_name(config)?);
+    opts.steps = steps;
+    opts.pairs_per_batch = pairs_per_batch.max(1);
+    opts.seed = seed;
+    opts.checkpoint_every = checkpoint_every.max(1);
+    std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
+    let checkpoint = out.join("checkpoint.safetensors");
+    let mut trainer = if resume {
+        Trainer::resume(opts.clone(), data, &checkpoint)?
+    } else {
+        Trainer::new(opts.clone(), data)?
+    };
+    let options_json =
+        serde_json::to_vec_pretty(&opts).map_err(|e| Error::BadInput(e.to_string()))?;
+    relpose::files::write_bytes_atomic(&out.join("options.json"), &options_json)?;
+    println!(
+        "{} parameters; {} steps of {} samples; starting at step {}",
+        trainer.net.spec.parameter_count(),
+        steps,
+        2 * opts.pairs_per_batch,
+        trainer.step
+    );
+    let bar = progress_bar(steps, "steps");
+    bar.set_position(trainer.step as u64);
+    let log_path = out.join("train.log");
+    let mut log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&log_path)
+        .map_err(|e| Error::io(&log_path, e))?;
+    let start = std::time::Instant::now();
+    let first = trainer.step;
+    while trainer.step < steps {
+        let (parts, total) = trainer.step()?;
+        let rate = 2.0 * opts.pairs_per_batch as f64 * (trainer.step - first) as f64
+            / start.elapsed().as_secs_f64();
+        bar.set_message(format!("loss {total:.4}"));
+        bar.set_position(trainer.step as u64);
+        use std::io::Write;
+        let _ = writeln!(
+            log,
+            "step {} loss {total:.5} rgb {:.5} normal {:.5} depth {:.5} semantic {:.5} descriptor {:.5} samples/s {rate:.2}",
+            trainer.step, parts[0], parts[1], parts[2], parts[3], parts[4]
+        );
+        if trainer.step % opts.checkpoint_every == 0 || trainer.step == steps {
+            trainer.save_checkpoint(&checkpoint)?;
+            trainer.save_weights(&out.join("weights.safetensors"))?;
+        }
+    }
+    bar.finish();
+    println!(
+        "done at step {} in {:.0} s; wrote {}",
+        trainer.step,
+        start.elapsed().as_secs_f64(),
+        out.join("weights.safetensors").display()
+    );
+    Ok(())
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
@@ -566,6 +824,32 @@ fn main() -> ExitCode {
         } => scan_show(frame, *size, out, *scale, *device),
         Command::Synth { command, generate } => synth(command, generate),
         Command::Eval { command } => eval(command),
+        Command::Complete {
+            frame,
+            weights,
+            config,
+            out,
+            scale,
+        } => complete(frame, weights, config, out, *scale),
+        Command::Train {
+            data,
+            config,
+            out,
+            steps,
+            pairs_per_batch,
+            seed,
+            checkpoint_every,
+            resume,
+        } => train(
+            data,
+            config,
+            out,
+            *steps,
+            *pairs_per_batch,
+            *seed,
+            *checkpoint_every,
+            *resume,
+        ),
         Command::Tune {
             pairs,
             data,

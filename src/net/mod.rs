@@ -2,7 +2,9 @@
 //! reference, training), and WGSL inference built from the same spec.
 
 pub mod candle;
+pub mod complete;
 pub mod spec;
+pub mod train;
 pub mod wgsl;
 
 pub use spec::{Layer, LayerKind, ModelSpec, NetConfig};

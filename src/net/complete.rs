@@ -1,0 +1,235 @@
+//! Running the network on a scan, and the completion metrics (DESIGN.md §4; the paper's
+//! Figure 6): depth L1, normal angle error and semantic accuracy on unobserved pixels, by
+//! angular distance from the observed face, beside a trivial baseline in which every
+//! unobserved column copies the nearest observed column.
+
+use std::collections::HashMap;
+
+use candle_core::{Device, Tensor};
+
+use super::candle::{CandleNet, net_err};
+use super::train::input_planes;
+use crate::error::Result;
+use crate::geom::cube::pixel_ray;
+use crate::scan::Scan;
+use crate::synth::View;
+
+/// The network's answer for one cube map.
+#[derive(Clone, Debug)]
+pub struct Completion {
+    pub size: u32,
+    pub color: Vec<[f32; 3]>,
+    pub normal: Vec<[f32; 3]>,
+    pub depth: Vec<f32>,
+    pub semantic: Vec<u8>,
+    /// `pixels x dim`.
+    pub descriptor: Vec<f32>,
+    pub descriptor_dim: usize,
+}
+
+/// Splits the output channels (out_channels x pixels) into a completion.
+pub fn split_output(out: &[f32], size: u32, classes: usize, descriptor_dim: usize) -> Completion {
+    let n = (4 * size * size) as usize;
+    let ch = |c: usize, i: usize| out[c * n + i];
+    Completion {
+        size,
+        color: (0..n)
+            .map(|i| [ch(0, i), ch(1, i), ch(2, i)].map(|v| v.clamp(0.0, 1.0)))
+            .collect(),
+        normal: (0..n)
+            .map(|i| {
+                let v = glam::Vec3::new(ch(3, i), ch(4, i), ch(5, i));
+                v.normalize_or_zero().to_array()
+            })
+            .collect(),
+        depth: (0..n).map(|i| ch(6, i).max(0.0)).collect(),
+        semantic: (0..n)
+            .map(|i| {
+                (0..classes)
+                    .max_by(|&a, &b| ch(7 + a, i).total_cmp(&ch(7 + b, i)))
+                    .unwrap_or(0) as u8
+            })
+            .collect(),
+        descriptor: (0..n)
+            .flat_map(|i| (0..descriptor_dim).map(move |k| ch(7 + classes + k, i)))
+            .collect(),
+        descriptor_dim,
+    }
+}
+
+/// Inputs for a scan completed alone (no other scan warped in).
+pub fn alone_inputs(
+    color: &[[f32; 3]],
+    normal: &[[f32; 3]],
+    depth: &[f32],
+    mask: &[f32],
+) -> HashMap<String, Vec<f32>> {
+    let n = depth.len();
+    let mut m: HashMap<String, Vec<f32>> = input_planes("own", color, normal, depth, mask)
+        .into_iter()
+        .collect();
+    m.extend(input_planes(
+        "warp",
+        &vec![[0.0; 3]; n],
+        &vec![[0.0; 3]; n],
+        &vec![0.0; n],
+        &vec![0.0; n],
+    ));
+    m
+}
+
+pub fn scan_inputs(scan: &Scan) -> HashMap<String, Vec<f32>> {
+    let mask: Vec<f32> = scan.mask.iter().map(|&m| m as f32).collect();
+    alone_inputs(&scan.color, &scan.normal, &scan.depth, &mask)
+}
+
+/// Runs the candle model on one sample's inputs.
+pub fn complete_cpu(net: &CandleNet, inputs: &HashMap<String, Vec<f32>>) -> Result<Completion> {
+    let s = net.spec.config.face as usize;
+    let mut t = HashMap::new();
+    for (name, channels) in &net.spec.inputs {
+        t.insert(
+            name.clone(),
+            Tensor::from_vec(inputs[name].clone(), (1, *channels, s, 4 * s), &Device::Cpu)
+                .map_err(net_err)?,
+        );
+    }
+    let out: Vec<f32> = net
+        .forward(&t)?
+        .flatten_all()
+        .and_then(|x| x.to_vec1())
+        .map_err(net_err)?;
+    let c = net.spec.config;
+    Ok(split_output(&out, c.face, c.classes, c.descriptor_dim))
+}
+
+/// The nearest-column baseline: each column outside the observed face copies the nearer edge
+/// column of the observed face (circularly), row by row.
+pub fn nearest_column(
+    view_depth: &[f32],
+    view_normal: &[[f32; 3]],
+    view_semantic: &[u8],
+    size: u32,
+) -> (Vec<f32>, Vec<[f32; 3]>, Vec<u8>) {
+    let (s, w) = (size as i64, 4 * size as i64);
+    let source = |col: i64| -> i64 {
+        if (s..2 * s).contains(&col) {
+            return col;
+        }
+        let dist = |a: i64, b: i64| ((a - b).rem_euclid(w)).min((b - a).rem_euclid(w));
+        if dist(col, s) <= dist(col, 2 * s - 1) {
+            s
+        } else {
+            2 * s - 1
+        }
+    };
+    let n = view_depth.len();
+    let from = |i: usize| -> usize {
+        let (row, col) = (i as i64 / w, i as i64 % w);
+        (row * w + source(col)) as usize
+    };
+    (
+        (0..n).map(|i| view_depth[from(i)]).collect(),
+        (0..n).map(|i| view_normal[from(i)]).collect(),
+        (0..n).map(|i| view_semantic[from(i)]).collect(),
+    )
+}
+
+/// Sums of the completion errors over unobserved pixels, overall and per 15° of angular
+/// distance from the observed face (9 bins, 0-135°).
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct CompletionErrors {
+    pub pixels: usize,
+    pub depth_abs: f64,
+    pub normal_deg: f64,
+    pub semantic_right: usize,
+    pub semantic_pixels: usize,
+    pub per_angle: Vec<(usize, f64, f64)>,
+}
+
+pub const ANGLE_BINS: usize = 9;
+
+impl Default for CompletionErrors {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl CompletionErrors {
+    /// No pixels yet, with the angle bins laid out.
+    pub fn new() -> Self {
+        CompletionErrors {
+            pixels: 0,
+            depth_abs: 0.0,
+            normal_deg: 0.0,
+            semantic_right: 0,
+            semantic_pixels: 0,
+            per_angle: vec![(0, 0.0, 0.0); ANGLE_BINS],
+        }
+    }
+
+    /// Adds one view: predicted (depth, normal, semantic) against the ground truth.
+    pub fn add(&mut self, truth: &View, depth: &[f32], normal: &[[f32; 3]], semantic: &[u8]) {
+        let s = truth.size;
+        for i in 0..truth.depth.len() {
+            let (col, row) = (i as u32 % (4 * s), i as u32 / (4 * s));
+            if col / s == 1 || truth.depth[i] <= 0.0 {
+                continue;
+            }
+            let ray = pixel_ray(col, row, s);
+            let distance = (ray.x.atan2(ray.z).abs().to_degrees() - 45.0).max(0.0);
+            let bin = ((distance / 15.0) as usize).min(ANGLE_BINS - 1);
+            let d = (depth[i] - truth.depth[i]).abs() as f64;
+            // Stored normals are f16, not exactly unit: compare directions.
+            let (a, b) = (
+                glam::Vec3::from(normal[i]).normalize_or_zero(),
+                glam::Vec3::from(truth.normal[i]).normalize_or_zero(),
+            );
+            let angle = if a == glam::Vec3::ZERO {
+                90.0
+            } else {
+                a.dot(b).clamp(-1.0, 1.0).acos().to_degrees() as f64
+            };
+            self.pixels += 1;
+            self.depth_abs += d;
+            self.normal_deg += angle;
+            self.per_angle[bin].0 += 1;
+            self.per_angle[bin].1 += d;
+            self.per_angle[bin].2 += angle;
+            if truth.semantic[i] != 255 {
+                self.semantic_pixels += 1;
+                self.semantic_right += (semantic[i] == truth.semantic[i]) as usize;
+            }
+        }
+    }
+
+    pub fn depth_l1(&self) -> f64 {
+        self.depth_abs / self.pixels.max(1) as f64
+    }
+
+    pub fn normal_mean_deg(&self) -> f64 {
+        self.normal_deg / self.pixels.max(1) as f64
+    }
+
+    pub fn semantic_accuracy(&self) -> f64 {
+        100.0 * self.semantic_right as f64 / self.semantic_pixels.max(1) as f64
+    }
+}
+
+/// Completion errors of the model and of the baseline over views of a dataset.
+pub fn evaluate(
+    net: &CandleNet,
+    views: &[View],
+    mut progress: impl FnMut(usize),
+) -> Result<(CompletionErrors, CompletionErrors)> {
+    let (mut model, mut baseline) = (CompletionErrors::new(), CompletionErrors::new());
+    for (k, v) in views.iter().enumerate() {
+        let o = super::train::observed_part(v);
+        let c = complete_cpu(net, &alone_inputs(&o.color, &o.normal, &o.depth, &o.mask))?;
+        model.add(v, &c.depth, &c.normal, &c.semantic);
+        let (bd, bn, bs) = nearest_column(&v.depth, &v.normal, &v.semantic, v.size);
+        baseline.add(v, &bd, &bn, &bs);
+        progress(k + 1);
+    }
+    Ok((model, baseline))
+}

@@ -1,0 +1,613 @@
+//! Training the completion network on synthetic rooms (DESIGN.md §4, "Losses and training"):
+//! L1 on colour, normal and depth, 0.1 x cross-entropy on semantics, 0.01 x the contrastive
+//! descriptor loss, over pixels with ground-truth depth. Each batch holds pairs of views of one
+//! room; a pair sample sees the other view warped into its cube map by the ground-truth pose
+//! perturbed (rotation angle ~ N(0, 18°), translation N(0, 0.1 m) per axis), an alone sample
+//! sees nothing there. Adam (lr 2e-4, betas 0.5 / 0.999), written here so that its moments are
+//! checkpointed: a checkpoint is one safetensors file (weights, moments, step, generator
+//! state) written atomically, and resuming from it continues exactly.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use candle_core::{DType, Device, Tensor, Var};
+use kiddo::{ImmutableKdTree, SquaredEuclidean};
+
+use super::candle::{CandleNet, net_err};
+use super::spec::{ModelSpec, NetConfig};
+use crate::error::{Error, Result};
+use crate::geom::Pose;
+use crate::rng::Rng;
+use crate::synth::View;
+use crate::synth::dataset::{Manifest, Split, list_rooms, read_manifest, read_view};
+use crate::warp::{WarpSource, warp_cpu};
+
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+pub struct TrainOptions {
+    pub config: NetConfig,
+    /// Pairs per batch (each pair is two samples).
+    pub pairs_per_batch: usize,
+    pub steps: usize,
+    pub lr: f64,
+    pub beta1: f64,
+    pub beta2: f64,
+    pub seed: u64,
+    /// Share of samples that see the other view warped in.
+    pub pair_fraction: f64,
+    pub rotation_noise_deg: f64,
+    pub translation_noise_m: f64,
+    pub semantic_weight: f64,
+    pub descriptor_weight: f64,
+    pub descriptor_margin: f64,
+    /// Pixels sampled per pair for the descriptor loss.
+    pub descriptor_samples: usize,
+    pub checkpoint_every: usize,
+}
+
+impl TrainOptions {
+    pub fn new(config: NetConfig) -> Self {
+        TrainOptions {
+            config,
+            pairs_per_batch: 2,
+            steps: 2000,
+            lr: 2e-4,
+            beta1: 0.5,
+            beta2: 0.999,
+            seed: 0,
+            pair_fraction: 0.5,
+            rotation_noise_deg: 18.0,
+            translation_noise_m: 0.1,
+            semantic_weight: 0.1,
+            descriptor_weight: 0.01,
+            descriptor_margin: 0.5,
+            descriptor_samples: 256,
+            checkpoint_every: 100,
+        }
+    }
+}
+
+/// The network's inputs and targets for one view, channels-first.
+pub struct Sample {
+    pub inputs: HashMap<String, Vec<f32>>,
+    pub rgb: Vec<f32>,
+    pub normal: Vec<f32>,
+    pub depth: Vec<f32>,
+    /// Class index per pixel, 255 = none.
+    pub semantic: Vec<u32>,
+    pub valid: Vec<f32>,
+}
+
+/// Channels-first planes of per-pixel arrays.
+fn planes<const N: usize>(v: &[[f32; N]]) -> Vec<f32> {
+    (0..N).flat_map(|c| v.iter().map(move |p| p[c])).collect()
+}
+
+/// The three input tensors (rgb + mask, normal + mask, depth + mask) of a partial cube map.
+pub fn input_planes(
+    prefix: &str,
+    color: &[[f32; 3]],
+    normal: &[[f32; 3]],
+    depth: &[f32],
+    mask: &[f32],
+) -> Vec<(String, Vec<f32>)> {
+    let mut rgbm = planes(color);
+    rgbm.extend_from_slice(mask);
+    let mut nm = planes(normal);
+    nm.extend_from_slice(mask);
+    let mut dm = depth.to_vec();
+    dm.extend_from_slice(mask);
+    vec![
+        (format!("{prefix}.rgbm"), rgbm),
+        (format!("{prefix}.nm"), nm),
+        (format!("{prefix}.dm"), dm),
+    ]
+}
+
+/// What a scan observed of a view: its front face, as full-panorama arrays (zeros elsewhere).
+pub struct Observed {
+    pub color: Vec<[f32; 3]>,
+    pub normal: Vec<[f32; 3]>,
+    pub depth: Vec<f32>,
+    pub mask: Vec<f32>,
+}
+
+/// Descriptor-loss correspondences of one pair: the two samples' batch indices, pixels of A,
+/// their positives in B and random negatives in B.
+pub struct PairCorrespondences {
+    pub sample_a: usize,
+    pub sample_b: usize,
+    pub pixels_a: Vec<u32>,
+    pub pixels_b: Vec<u32>,
+    pub negatives: Vec<u32>,
+}
+
+/// The observed part of a rendered view: its front face.
+pub fn observed_part(view: &View) -> Observed {
+    let s = view.size as usize;
+    let front = |i: usize| (i % (4 * s)) / s == 1 && view.depth[i] > 0.0;
+    let n = view.depth.len();
+    let color = (0..n)
+        .map(|i| {
+            if front(i) {
+                view.color[i].map(|c| c as f32 / 255.0)
+            } else {
+                [0.0; 3]
+            }
+        })
+        .collect();
+    let normal = (0..n)
+        .map(|i| if front(i) { view.normal[i] } else { [0.0; 3] })
+        .collect();
+    let depth = (0..n)
+        .map(|i| if front(i) { view.depth[i] } else { 0.0 })
+        .collect();
+    let mask = (0..n).map(|i| front(i) as u8 as f32).collect();
+    Observed {
+        color,
+        normal,
+        depth,
+        mask,
+    }
+}
+
+/// One training sample: `view` observed on its front face, and optionally `other`'s observed
+/// face warped in by `other_to_view`.
+pub fn make_sample(view: &View, other: Option<(&View, &Pose)>) -> Result<Sample> {
+    let n = view.depth.len();
+    let o = observed_part(view);
+    let mut inputs: HashMap<String, Vec<f32>> =
+        input_planes("own", &o.color, &o.normal, &o.depth, &o.mask)
+            .into_iter()
+            .collect();
+    let warp = match other {
+        None => input_planes(
+            "warp",
+            &vec![[0.0; 3]; n],
+            &vec![[0.0; 3]; n],
+            &vec![0.0; n],
+            &vec![0.0; n],
+        ),
+        Some((o, pose)) => {
+            let s = o.size;
+            let w = 4 * s;
+            let idx: Vec<usize> = (0..n)
+                .filter(|&i| (i as u32 % w) / s == 1 && o.depth[i] > 0.0)
+                .collect();
+            let points: Vec<glam::Vec3> = idx
+                .iter()
+                .map(|&i| crate::geom::cube::pixel_point(i as u32 % w, i as u32 / w, o.depth[i], s))
+                .collect();
+            let normals: Vec<glam::Vec3> =
+                idx.iter().map(|&i| glam::Vec3::from(o.normal[i])).collect();
+            let colors: Vec<[f32; 3]> = idx
+                .iter()
+                .map(|&i| o.color[i].map(|c| c as f32 / 255.0))
+                .collect();
+            let warped = warp_cpu(
+                &WarpSource {
+                    points: &points,
+                    normals: &normals,
+                    colors: &colors,
+                },
+                pose,
+                view.size,
+            )?;
+            let m: Vec<f32> = warped.mask().iter().map(|&v| v as f32).collect();
+            input_planes("warp", &warped.color, &warped.normal, &warped.depth, &m)
+        }
+    };
+    inputs.extend(warp);
+    Ok(Sample {
+        inputs,
+        rgb: planes(
+            &view
+                .color
+                .iter()
+                .map(|c| c.map(|v| v as f32 / 255.0))
+                .collect::<Vec<_>>(),
+        ),
+        normal: planes(&view.normal),
+        depth: view.depth.clone(),
+        semantic: view.semantic.iter().map(|&c| c as u32).collect(),
+        valid: view.depth.iter().map(|d| (*d > 0.0) as u8 as f32).collect(),
+    })
+}
+
+/// A rotation by an angle ~ N(0, sigma) about a random axis and a translation ~ N(0, sigma_t).
+pub fn perturbation(rng: &mut Rng, rotation_deg: f64, translation_m: f64) -> Pose {
+    let axis = nalgebra::Vector3::new(rng.normal(), rng.normal(), rng.normal());
+    let t = nalgebra::Vector3::new(rng.normal(), rng.normal(), rng.normal()) * translation_m;
+    Pose::from_axis_angle(axis, (rng.normal() * rotation_deg).to_radians(), t)
+}
+
+/// The training rooms of a dataset with their manifests.
+pub fn rooms_of(root: &Path, split: Split) -> Result<Vec<(PathBuf, Manifest)>> {
+    let mut out = Vec::new();
+    for dir in list_rooms(root)? {
+        let m = read_manifest(&dir)?;
+        if m.split == split {
+            out.push((dir, m));
+        }
+    }
+    if out.is_empty() {
+        return Err(Error::bad_file(
+            root,
+            format!("no rooms in the {split:?} split"),
+        ));
+    }
+    Ok(out)
+}
+
+fn stack(
+    samples: &[Sample],
+    get: impl Fn(&Sample) -> &[f32],
+    channels: usize,
+    hw: (usize, usize),
+    device: &Device,
+) -> Result<Tensor> {
+    let data: Vec<f32> = samples
+        .iter()
+        .flat_map(|s| get(s).iter().copied())
+        .collect();
+    Tensor::from_vec(data, (samples.len(), channels, hw.0, hw.1), device).map_err(net_err)
+}
+
+/// Per-pair descriptor correspondences: pixels of A, their nearest surface point in B (within
+/// 0.08 m: positives), and random pixels of B (negatives).
+fn correspondences(
+    a: &View,
+    b: &View,
+    count: usize,
+    rng: &mut Rng,
+) -> (Vec<u32>, Vec<u32>, Vec<u32>) {
+    let pts_b: Vec<[f32; 3]> = b.surface.clone();
+    let valid_b: Vec<usize> = (0..b.depth.len()).filter(|&i| b.depth[i] > 0.0).collect();
+    let cloud: Vec<[f32; 3]> = valid_b.iter().map(|&i| pts_b[i]).collect();
+    let tree: ImmutableKdTree<f32, 3> = ImmutableKdTree::new_from_slice(&cloud);
+    let valid_a: Vec<usize> = (0..a.depth.len()).filter(|&i| a.depth[i] > 0.0).collect();
+    let (mut ia, mut ib, mut neg) = (Vec::new(), Vec::new(), Vec::new());
+    if valid_a.is_empty() || valid_b.is_empty() {
+        return (ia, ib, neg);
+    }
+    for _ in 0..count {
+        let i = valid_a[rng.below(valid_a.len())];
+        let nn = tree.nearest_one::<SquaredEuclidean>(&a.surface[i]);
+        if nn.distance <= 0.08 * 0.08 {
+            ia.push(i as u32);
+            ib.push(valid_b[nn.item as usize] as u32);
+            neg.push(valid_b[rng.below(valid_b.len())] as u32);
+        }
+    }
+    (ia, ib, neg)
+}
+
+/// The losses of one batch: (total, [rgb, normal, depth, semantic, descriptor]) as tensors.
+fn losses(
+    pred: &Tensor,
+    batch: &[Sample],
+    corr: &[PairCorrespondences],
+    opts: &TrainOptions,
+    device: &Device,
+) -> Result<(Tensor, [f64; 5])> {
+    let (b, _, h, w) = pred.dims4().map_err(net_err)?;
+    let hw = (h, w);
+    let e = net_err;
+    let valid = stack(batch, |s| &s.valid, 1, hw, device)?;
+    let count = valid
+        .sum_all()
+        .map_err(e)?
+        .to_scalar::<f32>()
+        .map_err(e)?
+        .max(1.0) as f64;
+    let l1 = |lo: usize, n: usize, target: Tensor| -> Result<Tensor> {
+        let p = pred.narrow(1, lo, n).map_err(e)?;
+        (p - target)
+            .map_err(e)?
+            .abs()
+            .map_err(e)?
+            .broadcast_mul(&valid)
+            .map_err(e)?
+            .sum_all()
+            .map_err(e)?
+            .affine(1.0 / (count * n as f64), 0.0)
+            .map_err(e)
+    };
+    let l_rgb = l1(0, 3, stack(batch, |s| &s.rgb, 3, hw, device)?)?;
+    let l_n = l1(3, 3, stack(batch, |s| &s.normal, 3, hw, device)?)?;
+    let l_d = l1(6, 1, stack(batch, |s| &s.depth, 1, hw, device)?)?;
+    let classes = opts.config.classes;
+    let logits = pred
+        .narrow(1, 7, classes)
+        .map_err(e)?
+        .permute((0, 2, 3, 1))
+        .map_err(e)?
+        .reshape((b * h * w, classes))
+        .map_err(e)?;
+    let sem: Vec<u32> = batch
+        .iter()
+        .flat_map(|s| s.semantic.iter().map(|&c| if c == 255 { 0 } else { c }))
+        .collect();
+    let sem_w: Vec<f32> = batch
+        .iter()
+        .flat_map(|s| s.semantic.iter().map(|&c| (c != 255) as u8 as f32))
+        .collect();
+    let sem_n = sem_w.iter().sum::<f32>().max(1.0) as f64;
+    let target = Tensor::from_vec(sem, (b * h * w, 1), device).map_err(e)?;
+    let weight = Tensor::from_vec(sem_w, (b * h * w, 1), device).map_err(e)?;
+    let logp = candle_nn::ops::log_softmax(&logits, 1).map_err(e)?;
+    let l_s = logp
+        .gather(&target, 1)
+        .map_err(e)?
+        .broadcast_mul(&weight)
+        .map_err(e)?
+        .sum_all()
+        .map_err(e)?
+        .affine(-1.0 / sem_n, 0.0)
+        .map_err(e)?;
+    let dim = opts.config.descriptor_dim;
+    let f = pred.narrow(1, 7 + classes, dim).map_err(e)?;
+    let mut l_f = Tensor::zeros((), DType::F32, device).map_err(e)?;
+    for PairCorrespondences {
+        sample_a: ia,
+        sample_b: ib,
+        pixels_a: pa,
+        pixels_b: pb,
+        negatives: neg,
+    } in corr
+    {
+        if pa.is_empty() {
+            continue;
+        }
+        let n = pa.len();
+        let fa = f.get(*ia).map_err(e)?.reshape((dim, h * w)).map_err(e)?;
+        let fb = f.get(*ib).map_err(e)?.reshape((dim, h * w)).map_err(e)?;
+        let idx = |v: &Vec<u32>| Tensor::from_vec(v.clone(), n, device).map_err(e);
+        let (xa, xb, xn) = (
+            fa.index_select(&idx(pa)?, 1).map_err(e)?,
+            fb.index_select(&idx(pb)?, 1).map_err(e)?,
+            fb.index_select(&idx(neg)?, 1).map_err(e)?,
+        );
+        let pos = (&xa - &xb)
+            .map_err(e)?
+            .sqr()
+            .map_err(e)?
+            .sum(0)
+            .map_err(e)?
+            .mean_all()
+            .map_err(e)?;
+        let dneg = (&xa - &xn)
+            .map_err(e)?
+            .sqr()
+            .map_err(e)?
+            .sum(0)
+            .map_err(e)?;
+        let hinge = dneg
+            .affine(-1.0, opts.descriptor_margin)
+            .map_err(e)?
+            .relu()
+            .map_err(e)?
+            .mean_all()
+            .map_err(e)?;
+        l_f = (l_f
+            + (pos + hinge)
+                .map_err(e)?
+                .affine(1.0 / corr.len() as f64, 0.0)
+                .map_err(e)?)
+        .map_err(e)?;
+    }
+    let total = (((&l_rgb + &l_n).map_err(e)? + &l_d).map_err(e)?
+        + l_s.affine(opts.semantic_weight, 0.0).map_err(e)?)
+    .map_err(e)?;
+    let total = (total + l_f.affine(opts.descriptor_weight, 0.0).map_err(e)?).map_err(e)?;
+    let scalar = |t: &Tensor| t.to_scalar::<f32>().map(|v| v as f64).map_err(e);
+    Ok((
+        total,
+        [
+            scalar(&l_rgb)?,
+            scalar(&l_n)?,
+            scalar(&l_d)?,
+            scalar(&l_s)?,
+            scalar(&l_f)?,
+        ],
+    ))
+}
+
+/// A training run's state.
+pub struct Trainer {
+    pub opts: TrainOptions,
+    pub net: CandleNet,
+    vars: Vec<(String, Var, Var, Var)>, // name, parameter, first and second moment
+    pub step: usize,
+    rng: Rng,
+    rooms: Vec<(PathBuf, Manifest)>,
+    device: Device,
+}
+
+impl Trainer {
+    pub fn new(opts: TrainOptions, data: &Path) -> Result<Trainer> {
+        let device = Device::Cpu;
+        let spec = ModelSpec::new(opts.config)?;
+        let net = CandleNet::init(spec, &device, opts.seed)?;
+        let rooms = rooms_of(data, Split::Train)?;
+        if rooms[0].1.face_size != opts.config.face {
+            return Err(Error::bad_file(
+                data,
+                format!(
+                    "dataset face size {} differs from the network's {}",
+                    rooms[0].1.face_size, opts.config.face
+                ),
+            ));
+        }
+        let mut t = Trainer {
+            rng: Rng::new(opts.seed ^ 0x7A11),
+            opts,
+            net,
+            vars: Vec::new(),
+            step: 0,
+            rooms,
+            device,
+        };
+        t.make_vars()?;
+        Ok(t)
+    }
+
+    fn make_vars(&mut self) -> Result<()> {
+        let mut names: Vec<String> = self.net.params.keys().cloned().collect();
+        names.sort();
+        self.vars.clear();
+        for name in names {
+            let p = Var::from_tensor(&self.net.params[&name]).map_err(net_err)?;
+            let zeros = p.as_tensor().zeros_like().map_err(net_err)?;
+            let (m, v) = (
+                Var::from_tensor(&zeros).map_err(net_err)?,
+                Var::from_tensor(&zeros).map_err(net_err)?,
+            );
+            self.net.params.insert(name.clone(), p.as_tensor().clone());
+            self.vars.push((name, p, m, v));
+        }
+        Ok(())
+    }
+
+    fn batch(&mut self) -> Result<(Vec<Sample>, Vec<PairCorrespondences>)> {
+        let mut samples = Vec::new();
+        let mut corr = Vec::new();
+        for _ in 0..self.opts.pairs_per_batch {
+            let (dir, m) = &self.rooms[self.rng.below(self.rooms.len())];
+            let a = self.rng.below(m.views.len());
+            let b = (a + 1 + self.rng.below(m.views.len() - 1)) % m.views.len();
+            let (va, vb) = (read_view(dir, m, a)?, read_view(dir, m, b)?);
+            let (ma, mb) = (m.views[a].camera_to_room, m.views[b].camera_to_room);
+            for (own, other, to_own) in [
+                (&va, &vb, Pose::between_cameras(&mb, &ma)),
+                (&vb, &va, Pose::between_cameras(&ma, &mb)),
+            ] {
+                let paired = self.rng.f64() < self.opts.pair_fraction;
+                let noisy = perturbation(
+                    &mut self.rng,
+                    self.opts.rotation_noise_deg,
+                    self.opts.translation_noise_m,
+                )
+                .compose(&to_own);
+                samples.push(make_sample(own, paired.then_some((other, &noisy)))?);
+            }
+            let (pa, pb, neg) =
+                correspondences(&va, &vb, self.opts.descriptor_samples, &mut self.rng);
+            corr.push(PairCorrespondences {
+                sample_a: samples.len() - 2,
+                sample_b: samples.len() - 1,
+                pixels_a: pa,
+                pixels_b: pb,
+                negatives: neg,
+            });
+        }
+        Ok((samples, corr))
+    }
+
+    /// One optimisation step; returns the loss terms (rgb, normal, depth, semantic, descriptor)
+    /// and the total.
+    pub fn step(&mut self) -> Result<([f64; 5], f64)> {
+        let (samples, corr) = self.batch()?;
+        let hw = (
+            self.opts.config.face as usize,
+            4 * self.opts.config.face as usize,
+        );
+        let mut inputs = HashMap::new();
+        for (name, channels) in self.net.spec.inputs.clone() {
+            inputs.insert(
+                name.clone(),
+                stack(&samples, |s| &s.inputs[&name], channels, hw, &self.device)?,
+            );
+        }
+        let pred = self.net.forward(&inputs)?;
+        let (total, parts) = losses(&pred, &samples, &corr, &self.opts, &self.device)?;
+        let grads = total.backward().map_err(net_err)?;
+        self.step += 1;
+        let t = self.step as i32;
+        let (b1, b2, lr) = (self.opts.beta1, self.opts.beta2, self.opts.lr);
+        let e = net_err;
+        for (_, p, m, v) in &self.vars {
+            let Some(g) = grads.get(p.as_tensor()) else {
+                continue;
+            };
+            let m_new = (m.as_tensor().affine(b1, 0.0).map_err(e)?
+                + g.affine(1.0 - b1, 0.0).map_err(e)?)
+            .map_err(e)?;
+            let v_new = (v.as_tensor().affine(b2, 0.0).map_err(e)?
+                + g.sqr().map_err(e)?.affine(1.0 - b2, 0.0).map_err(e)?)
+            .map_err(e)?;
+            let m_hat = m_new.affine(1.0 / (1.0 - b1.powi(t)), 0.0).map_err(e)?;
+            let v_hat = v_new.affine(1.0 / (1.0 - b2.powi(t)), 0.0).map_err(e)?;
+            let update = m_hat
+                .div(&v_hat.sqrt().map_err(e)?.affine(1.0, 1e-8).map_err(e)?)
+                .map_err(e)?
+                .affine(lr, 0.0)
+                .map_err(e)?;
+            p.set(&(p.as_tensor() - update).map_err(e)?).map_err(e)?;
+            m.set(&m_new).map_err(e)?;
+            v.set(&v_new).map_err(e)?;
+        }
+        let total = total.to_scalar::<f32>().map_err(e)? as f64;
+        Ok((parts, total))
+    }
+
+    /// Writes weights, Adam moments, step and generator state into one file, atomically.
+    pub fn save_checkpoint(&self, path: &Path) -> Result<()> {
+        let mut all: HashMap<String, Tensor> = HashMap::new();
+        for (name, p, m, v) in &self.vars {
+            all.insert(name.clone(), p.as_tensor().clone());
+            all.insert(format!("adam.m.{name}"), m.as_tensor().clone());
+            all.insert(format!("adam.v.{name}"), v.as_tensor().clone());
+        }
+        let state = self.rng.state();
+        let meta = vec![self.step as u32, state as u32, (state >> 32) as u32];
+        all.insert(
+            "meta.step_rng".into(),
+            Tensor::from_vec(meta, 3, &self.device).map_err(net_err)?,
+        );
+        crate::files::write_atomic(path, |tmp| {
+            candle_core::safetensors::save(&all, tmp)
+                .map_err(|e| Error::bad_file(path, e.to_string()))
+        })
+    }
+
+    /// Continues from a checkpoint written by [`Trainer::save_checkpoint`].
+    pub fn resume(opts: TrainOptions, data: &Path, path: &Path) -> Result<Trainer> {
+        let mut t = Trainer::new(opts, data)?;
+        let loaded = candle_core::safetensors::load(path, &t.device)
+            .map_err(|e| Error::bad_file(path, format!("not a checkpoint: {e}")))?;
+        let get = |k: &str| {
+            loaded
+                .get(k)
+                .ok_or_else(|| Error::bad_file(path, format!("checkpoint has no tensor {k}")))
+        };
+        for (name, p, m, v) in &t.vars {
+            for (var, key) in [
+                (p, name.clone()),
+                (m, format!("adam.m.{name}")),
+                (v, format!("adam.v.{name}")),
+            ] {
+                let src = get(&key)?;
+                if src.dims() != var.as_tensor().dims() {
+                    return Err(Error::bad_file(
+                        path,
+                        format!(
+                            "tensor {key} has shape {:?}, expected {:?}",
+                            src.dims(),
+                            var.as_tensor().dims()
+                        ),
+                    ));
+                }
+                var.set(src).map_err(net_err)?;
+            }
+        }
+        let meta: Vec<u32> = get("meta.step_rng")?.to_vec1().map_err(net_err)?;
+        t.step = meta[0] as usize;
+        t.rng = Rng::from_state(meta[1] as u64 | (meta[2] as u64) << 32);
+        Ok(t)
+    }
+
+    /// The trained weights alone (what ships), as safetensors.
+    pub fn save_weights(&self, path: &Path) -> Result<()> {
+        self.net.save(path)
+    }
+}

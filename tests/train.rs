@@ -1,0 +1,179 @@
+//! Training the completion network (tiny net, tiny dataset): the loss falls on a fixed seed,
+//! resuming from a checkpoint continues exactly, and the completion metrics and baseline do
+//! what they say.
+
+mod common;
+
+use relpose::net::NetConfig;
+use relpose::net::complete::{CompletionErrors, nearest_column};
+use relpose::net::train::{TrainOptions, Trainer, make_sample, perturbation};
+use relpose::rng::Rng;
+use relpose::synth::dataset;
+
+fn tiny_options(seed: u64) -> TrainOptions {
+    let mut o = TrainOptions::new(NetConfig {
+        face: 32,
+        ngf: 8,
+        descriptor_dim: 8,
+        classes: 15,
+        groups: 4,
+        descriptor_tanh: true,
+    });
+    o.seed = seed;
+    o.pairs_per_batch = 1;
+    o.descriptor_samples = 64;
+    o.lr = 2e-3;
+    o
+}
+
+fn tiny_dataset(name: &str) -> std::path::PathBuf {
+    let root = common::scratch(name);
+    // Enough rooms that the train split is not empty (80% of rooms land there).
+    dataset::generate(common::gpu(), &root, 6, 32, 17, |_, _| {}).unwrap();
+    root
+}
+
+#[test]
+fn loss_falls_on_a_fixed_seed() {
+    let data = tiny_dataset("train_loss");
+    let mut t = Trainer::new(tiny_options(1), &data).unwrap();
+    let losses: Vec<f64> = (0..30).map(|_| t.step().unwrap().1).collect();
+    let first: f64 = losses[..5].iter().sum::<f64>() / 5.0;
+    let last: f64 = losses[25..].iter().sum::<f64>() / 5.0;
+    assert!(losses.iter().all(|l| l.is_finite()));
+    assert!(
+        last < 0.8 * first,
+        "loss {first:.3} -> {last:.3}: {losses:?}"
+    );
+}
+
+#[test]
+fn resume_continues_exactly() {
+    let data = tiny_dataset("train_resume");
+    let dir = common::scratch("train_resume_out");
+    let ckpt = dir.join("checkpoint.safetensors");
+    let mut straight = Trainer::new(tiny_options(2), &data).unwrap();
+    let straight_losses: Vec<f64> = (0..4).map(|_| straight.step().unwrap().1).collect();
+    let mut first = Trainer::new(tiny_options(2), &data).unwrap();
+    let mut losses: Vec<f64> = (0..2).map(|_| first.step().unwrap().1).collect();
+    first.save_checkpoint(&ckpt).unwrap();
+    drop(first);
+    let mut resumed = Trainer::resume(tiny_options(2), &data, &ckpt).unwrap();
+    assert_eq!(resumed.step, 2);
+    losses.extend((0..2).map(|_| resumed.step().unwrap().1));
+    assert_eq!(
+        losses, straight_losses,
+        "the resumed run takes the same steps"
+    );
+    for (name, t) in &straight.net.params {
+        let a: Vec<f32> = t.flatten_all().unwrap().to_vec1().unwrap();
+        let b: Vec<f32> = resumed.net.params[name]
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        assert_eq!(a, b, "{name}");
+    }
+    std::fs::write(&ckpt, b"not a checkpoint").unwrap();
+    assert!(Trainer::resume(tiny_options(2), &data, &ckpt).is_err());
+}
+
+#[test]
+fn samples_baseline_and_metrics() {
+    let data = tiny_dataset("train_samples");
+    let dir = &dataset::list_rooms(&data).unwrap()[0];
+    let m = dataset::read_manifest(dir).unwrap();
+    let (a, b) = (
+        dataset::read_view(dir, &m, 0).unwrap(),
+        dataset::read_view(dir, &m, 1).unwrap(),
+    );
+    let alone = make_sample(&a, None).unwrap();
+    assert!(alone.inputs["warp.dm"].iter().all(|v| *v == 0.0));
+    let n = a.depth.len();
+    // The own mask covers the front face only.
+    let mask = &alone.inputs["own.dm"][n..];
+    assert!(
+        mask.iter()
+            .enumerate()
+            .all(|(i, v)| *v == ((i % 128) / 32 == 1 && a.depth[i] > 0.0) as u8 as f32)
+    );
+    let to_a =
+        relpose::Pose::between_cameras(&m.views[1].camera_to_room, &m.views[0].camera_to_room);
+    let paired = make_sample(&a, Some((&b, &to_a))).unwrap();
+    assert!(
+        paired.inputs["warp.dm"][n..].contains(&1.0),
+        "the other view lands somewhere"
+    );
+    let mut rng = Rng::new(3);
+    let angles: Vec<f64> = (0..2000)
+        .map(|_| {
+            relpose::geom::rotation_error_deg(
+                &perturbation(&mut rng, 18.0, 0.1),
+                &relpose::Pose::identity(),
+            )
+        })
+        .collect();
+    let rms = (angles.iter().map(|a| a * a).sum::<f64>() / angles.len() as f64).sqrt();
+    assert!((rms - 18.0).abs() < 1.5, "rotation noise rms {rms}");
+    // The baseline copies the observed face's edge columns; on the front face it is exact.
+    let (bd, bn, bs) = nearest_column(&a.depth, &a.normal, &a.semantic, a.size);
+    for row in 0..32usize {
+        assert_eq!(bd[row * 128 + 40], a.depth[row * 128 + 40]);
+        assert_eq!(
+            bd[row * 128 + 70],
+            a.depth[row * 128 + 63],
+            "right of the face copies its last column"
+        );
+        assert_eq!(
+            bd[row * 128 + 10],
+            a.depth[row * 128 + 32],
+            "left copies the first"
+        );
+    }
+    let mut perfect = CompletionErrors::new();
+    perfect.add(&a, &a.depth, &a.normal, &a.semantic);
+    assert!(
+        perfect.pixels > 0 && perfect.depth_l1() == 0.0 && perfect.semantic_accuracy() == 100.0
+    );
+    assert!(perfect.normal_mean_deg() < 0.1);
+    let mut base = CompletionErrors::new();
+    base.add(&a, &bd, &bn, &bs);
+    assert!(base.depth_l1() > 0.0);
+}
+
+#[test]
+fn train_eval_and_complete_commands() {
+    let data = tiny_dataset("train_cli");
+    let run = |args: &[&str]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_relpose"))
+            .args(args)
+            .output()
+            .unwrap()
+    };
+    let out = common::scratch("train_cli_out");
+    // The CLI trains named configurations only; `small` needs 64 px faces.
+    let bad = run(&[
+        "train",
+        "--data",
+        data.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--steps",
+        "1",
+    ]);
+    assert_eq!(bad.status.code(), Some(1));
+    assert!(
+        String::from_utf8_lossy(&bad.stderr).contains("face size"),
+        "{}",
+        String::from_utf8_lossy(&bad.stderr)
+    );
+    let missing = run(&[
+        "eval",
+        "completion",
+        "--weights",
+        out.join("none.safetensors").to_str().unwrap(),
+        "--data",
+        data.to_str().unwrap(),
+    ]);
+    assert_eq!(missing.status.code(), Some(1));
+}
