@@ -25,8 +25,20 @@ fn main() {
     let wgsl = WgslNet::from_candle(&gpu, &net).unwrap();
     let (h, w) = (spec.config.face as usize, 4 * spec.config.face as usize);
     let mut rng = Rng::new(2);
-    let inputs: HashMap<String, Vec<f32>> = spec.inputs.iter().map(|(n, c)| (n.clone(), rng.vec_f32(c * h * w, -1.0, 1.0))).collect();
-    let tensors: HashMap<String, Tensor> = inputs.iter().map(|(n, v)| (n.clone(), Tensor::from_vec(v.clone(), (1, v.len() / (h * w), h, w), &Device::Cpu).unwrap())).collect();
+    let inputs: HashMap<String, Vec<f32>> = spec
+        .inputs
+        .iter()
+        .map(|(n, c)| (n.clone(), rng.vec_f32(c * h * w, -1.0, 1.0)))
+        .collect();
+    let tensors: HashMap<String, Tensor> = inputs
+        .iter()
+        .map(|(n, v)| {
+            (
+                n.clone(),
+                Tensor::from_vec(v.clone(), (1, v.len() / (h * w), h, w), &Device::Cpu).unwrap(),
+            )
+        })
+        .collect();
     let time = |f: &mut dyn FnMut()| {
         f();
         let mut v: Vec<f64> = (0..3)
@@ -45,14 +57,34 @@ fn main() {
     let cpu_s = time(&mut || {
         net.forward(&tensors).unwrap();
     });
-    println!("adapter: {} ({:?}); roofline: matmul {:.2} GFLOP/s on it, {:.1} on the CPU", gpu.info().name, gpu.info().backend, roof.gpu_gflops, roof.cpu_gflops);
-    println!("small net ({} parameters), one sample at {h}x{w}: WGSL {gpu_s:.3} s, candle CPU {cpu_s:.3} s, candle/WGSL {:.2}", spec.parameter_count(), cpu_s / gpu_s);
-    println!("{:<14} {:>16} {:>9} {:>9} {:>10}", "layer", "shape", "GFLOP", "s", "%roofline");
-    let mut shapes: HashMap<String, (usize, usize, usize)> = spec.inputs.iter().map(|(n, c)| (n.clone(), (*c, h, w))).collect();
+    println!(
+        "adapter: {} ({:?}); roofline: matmul {:.2} GFLOP/s on it, {:.1} on the CPU",
+        gpu.info().name,
+        gpu.info().backend,
+        roof.gpu_gflops,
+        roof.cpu_gflops
+    );
+    println!(
+        "small net ({} parameters), one sample at {h}x{w}: WGSL {gpu_s:.3} s, candle CPU {cpu_s:.3} s, candle/WGSL {:.2}",
+        spec.parameter_count(),
+        cpu_s / gpu_s
+    );
+    println!(
+        "{:<14} {:>16} {:>9} {:>9} {:>10}",
+        "layer", "shape", "GFLOP", "s", "%roofline"
+    );
+    let mut shapes: HashMap<String, (usize, usize, usize)> = spec
+        .inputs
+        .iter()
+        .map(|(n, c)| (n.clone(), (*c, h, w)))
+        .collect();
     for l in &spec.layers {
         let (_, ih, iw) = shapes[&l.inputs[0]];
         let (oh, ow) = match l.kind {
-            LayerKind::Conv => ((ih + 2 * l.padding - l.kernel) / l.stride + 1, (iw + 2 * l.padding - l.kernel) / l.stride + 1),
+            LayerKind::Conv => (
+                (ih + 2 * l.padding - l.kernel) / l.stride + 1,
+                (iw + 2 * l.padding - l.kernel) / l.stride + 1,
+            ),
             LayerKind::ConvTranspose => (ih * l.stride, iw * l.stride),
             LayerKind::Head => (ih, iw),
         };
@@ -60,23 +92,62 @@ fn main() {
         if l.name.starts_with("warp.") || l.kind == LayerKind::Head {
             continue; // the same shapes as the own stream; heads are tiny
         }
-        let x = GpuTensor { data: GpuBuffer::from_slice(&gpu, &rng.vec_f32(l.in_channels * ih * iw, -1.0, 1.0)).unwrap(), channels: l.in_channels, height: ih, width: iw };
-        let weight = GpuBuffer::from_slice(&gpu, &rng.vec_f32(l.in_channels * l.out_channels * l.kernel * l.kernel, -0.1, 0.1)).unwrap();
+        let x = GpuTensor {
+            data: GpuBuffer::from_slice(&gpu, &rng.vec_f32(l.in_channels * ih * iw, -1.0, 1.0))
+                .unwrap(),
+            channels: l.in_channels,
+            height: ih,
+            width: iw,
+        };
+        let weight = GpuBuffer::from_slice(
+            &gpu,
+            &rng.vec_f32(
+                l.in_channels * l.out_channels * l.kernel * l.kernel,
+                -0.1,
+                0.1,
+            ),
+        )
+        .unwrap();
         let (flops, s) = match l.kind {
             LayerKind::Conv => (
                 2.0 * (l.out_channels * l.in_channels * l.kernel * l.kernel * oh * ow) as f64,
                 time(&mut || {
-                    ops::conv(&gpu, &x, &weight, l.out_channels, l.kernel, l.stride, l.padding).unwrap();
+                    ops::conv(
+                        &gpu,
+                        &x,
+                        &weight,
+                        l.out_channels,
+                        l.kernel,
+                        l.stride,
+                        l.padding,
+                    )
+                    .unwrap();
                 }),
             ),
             _ => (
                 2.0 * (l.out_channels * l.kernel * l.kernel * l.in_channels * ih * iw) as f64,
                 time(&mut || {
-                    ops::conv_transpose(&gpu, &x, &weight, l.out_channels, l.kernel, l.stride, l.padding).unwrap();
+                    ops::conv_transpose(
+                        &gpu,
+                        &x,
+                        &weight,
+                        l.out_channels,
+                        l.kernel,
+                        l.stride,
+                        l.padding,
+                    )
+                    .unwrap();
                 }),
             ),
         };
         let shape = format!("{}x{}x{}->{}", l.in_channels, ih, iw, l.out_channels);
-        println!("{:<14} {:>16} {:>9.3} {:>9.4} {:>9.1}%", l.name, shape, flops / 1e9, s, 100.0 * flops / s / 1e9 / roof.gpu_gflops);
+        println!(
+            "{:<14} {:>16} {:>9.3} {:>9.4} {:>9.1}%",
+            l.name,
+            shape,
+            flops / 1e9,
+            s,
+            100.0 * flops / s / 1e9 / roof.gpu_gflops
+        );
     }
 }

@@ -287,6 +287,25 @@ fn specs_and_parameter_files() {
         err.contains("w.safetensors") && err.contains("tensor"),
         "{err}"
     );
+    // f16 weights: half the bytes, outputs within 1% of the f32 network's range.
+    let half = dir.join("w16.safetensors");
+    net.save_f16(&half).unwrap();
+    assert!(
+        std::fs::metadata(&half).unwrap().len() * 10 < std::fs::metadata(&path).unwrap().len() * 6
+    );
+    let net16 = CandleNet::load(spec.clone(), &half, &Device::Cpu).unwrap();
+    let mut rng = Rng::new(8);
+    let inputs = random_inputs(&spec, &mut rng);
+    let (h, w) = (spec.config.face as usize, 4 * spec.config.face as usize);
+    let t: HashMap<String, Tensor> = inputs
+        .iter()
+        .map(|(n, v)| (n.clone(), tensor(v, &[1, v.len() / (h * w), h, w])))
+        .collect();
+    let (a, b) = (
+        values(&net.forward(&t).unwrap()),
+        values(&net16.forward(&t).unwrap()),
+    );
+    assert!(max_rel(&b, &a) < 1e-2, "f16 weights: {}", max_rel(&b, &a));
     std::fs::write(dir.join("bad.safetensors"), b"nonsense").unwrap();
     assert!(CandleNet::load(spec.clone(), &dir.join("bad.safetensors"), &Device::Cpu).is_err());
     assert!(CandleNet::load(spec, &dir.join("missing.safetensors"), &Device::Cpu).is_err());

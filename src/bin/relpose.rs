@@ -78,7 +78,8 @@ enum Command {
         scale: u32,
     },
     /// Train the completion network on a synthetic dataset (CPU, candle); checkpoints go to
-    /// OUT/checkpoint.safetensors, the weights alone to OUT/weights.safetensors
+    /// OUT/checkpoint.safetensors, the weights alone to OUT/weights.safetensors (f32) and
+    /// OUT/weights-f16.safetensors
     Train {
         /// Dataset made by `relpose synth` (its train split is used)
         #[arg(long)]
@@ -796,6 +797,7 @@ fn train(
         if trainer.step % opts.checkpoint_every == 0 || trainer.step == steps {
             trainer.save_checkpoint(&checkpoint)?;
             trainer.save_weights(&out.join("weights.safetensors"))?;
+            trainer.net.save_f16(&out.join("weights-f16.safetensors"))?;
         }
     }
     bar.finish();

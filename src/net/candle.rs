@@ -197,6 +197,24 @@ impl CandleNet {
         })
     }
 
+    /// Writes the parameters as f16 safetensors (half the size; [`CandleNet::load`] reads
+    /// them back as f32), atomically.
+    pub fn save_f16(&self, path: &Path) -> Result<()> {
+        let half: HashMap<String, Tensor> = self
+            .params
+            .iter()
+            .map(|(k, v)| {
+                v.to_dtype(DType::F16)
+                    .map(|t| (k.clone(), t))
+                    .map_err(net_err)
+            })
+            .collect::<Result<_>>()?;
+        crate::files::write_atomic(path, |tmp| {
+            candle_core::safetensors::save(&half, tmp)
+                .map_err(|e| Error::bad_file(path, e.to_string()))
+        })
+    }
+
     /// Loads parameters for `spec`, checking every name and shape.
     pub fn load(spec: ModelSpec, path: &Path, device: &Device) -> Result<CandleNet> {
         if !path.exists() {
