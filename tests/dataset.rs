@@ -160,12 +160,7 @@ fn pairs_fill_buckets_with_consistent_poses() {
 fn synth_commands_generate_pair_and_preview() {
     let root = common::scratch("ds_cli");
     let data = root.join("data");
-    let run = |args: &[&str]| {
-        std::process::Command::new(env!("CARGO_BIN_EXE_relpose"))
-            .args(args)
-            .output()
-            .unwrap()
-    };
+    let run = common::relpose;
     let d = data.to_str().unwrap();
     let ok = run(&[
         "synth", "--rooms", "2", "--size", "16", "--seed", "4", "--out", d,

@@ -166,12 +166,7 @@ fn tuner_descends_with_backtracking() {
 fn eval_and_tune_commands_run_and_write_json() {
     let root = common::scratch("eval_cli");
     let data = root.join("data");
-    let run = |args: &[&str]| {
-        std::process::Command::new(env!("CARGO_BIN_EXE_relpose"))
-            .args(args)
-            .output()
-            .unwrap()
-    };
+    let run = common::relpose;
     let d = data.to_str().unwrap();
     assert!(
         run(&[

@@ -352,12 +352,7 @@ fn bad_face_sizes_and_frames_are_rejected() {
 fn cli_scan_show_writes_a_sheet_and_reports_bad_input_without_panicking() {
     let dir = common::scratch("cli");
     let out = dir.join("view.png");
-    let run = |args: &[&str]| {
-        std::process::Command::new(env!("CARGO_BIN_EXE_relpose"))
-            .args(args)
-            .output()
-            .unwrap()
-    };
+    let run = common::relpose;
     let sample = sample();
     let ok = run(&[
         "scan",

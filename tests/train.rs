@@ -144,12 +144,7 @@ fn samples_baseline_and_metrics() {
 #[test]
 fn train_eval_and_complete_commands() {
     let data = tiny_dataset("train_cli");
-    let run = |args: &[&str]| {
-        std::process::Command::new(env!("CARGO_BIN_EXE_relpose"))
-            .args(args)
-            .output()
-            .unwrap()
-    };
+    let run = common::relpose;
     let out = common::scratch("train_cli_out");
     // The CLI trains named configurations only; `small` needs 64 px faces.
     let bad = run(&[

@@ -155,6 +155,16 @@ impl<'a> SpectralGpu<'a> {
         )
     }
 
+    /// The normalisation's buffers: y in, x updated, statistics out.
+    fn norm_buffers(&self) -> [&wgpu::Buffer; 4] {
+        [
+            &self.y.buffer,
+            &self.x.buffer,
+            &self.stats.buffer,
+            &self.norm_params.buffer,
+        ]
+    }
+
     /// `W x` (or the clipped `A x` with `delta`) for a given x, read back.
     pub fn matvec(&self, r: &[f32], x: &[f32], delta: Option<f32>) -> Result<Vec<f32>> {
         self.r.write(self.gpu, r)?;
@@ -191,14 +201,10 @@ impl<'a> SpectralGpu<'a> {
             ],
             workgroups: [n as u32, 1, 1],
         };
+        let norm_buffers = self.norm_buffers();
         let normalize = Dispatch {
             kernel: "normalize",
-            buffers: &[
-                &self.y.buffer,
-                &self.x.buffer,
-                &self.stats.buffer,
-                &self.norm_params.buffer,
-            ],
+            buffers: &norm_buffers,
             workgroups: [1, 1, 1],
         };
         let mut done = 0;
@@ -236,12 +242,7 @@ impl<'a> SpectralGpu<'a> {
         self.x.write(self.gpu, x)?;
         self.gpu.run(&[Dispatch {
             kernel: "normalize",
-            buffers: &[
-                &self.y.buffer,
-                &self.x.buffer,
-                &self.stats.buffer,
-                &self.norm_params.buffer,
-            ],
+            buffers: &self.norm_buffers(),
             workgroups: [1, 1, 1],
         }])?;
         Ok((self.x.read(self.gpu)?, self.stats.read(self.gpu)?))

@@ -47,3 +47,11 @@ pub fn scratch(name: &str) -> std::path::PathBuf {
     std::fs::create_dir_all(&dir).unwrap();
     dir
 }
+
+/// Runs the relpose binary with `args`.
+pub fn relpose(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_relpose"))
+        .args(args)
+        .output()
+        .unwrap()
+}
