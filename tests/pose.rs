@@ -275,6 +275,18 @@ fn synthetic_problem(
     n: usize,
     outlier_ratio: f64,
 ) -> (Vec<Candidate>, Vec<f64>) {
+    problem(rng, truth, n, outlier_ratio, false)
+}
+
+/// Outliers are random points, or with `near_miss` the true point moved 0.15-0.4 m (a
+/// neighbouring surface point, as a slightly wrong descriptor match gives).
+fn problem(
+    rng: &mut Rng,
+    truth: &Pose,
+    n: usize,
+    outlier_ratio: f64,
+    near_miss: bool,
+) -> (Vec<Candidate>, Vec<f64>) {
     let mut cands = Vec::new();
     for i in 0..n {
         let p = Vector3::new(
@@ -284,7 +296,11 @@ fn synthetic_problem(
         );
         let nrm = Vector3::new(rng.normal(), rng.normal(), rng.normal()).normalize();
         let outlier = (i as f64) < outlier_ratio * n as f64;
-        let (q, qn) = if outlier {
+        let (q, qn) = if outlier && near_miss {
+            let off = Vector3::new(rng.normal(), rng.normal(), rng.normal()).normalize()
+                * rng.range(0.15, 0.4);
+            (truth.apply_point(&p) + off, truth.apply_normal(&nrm))
+        } else if outlier {
             let q = Vector3::new(
                 rng.range(-4.0, 4.0),
                 rng.range(-1.5, 1.5),
@@ -379,6 +395,48 @@ fn the_alternation_recovers_poses_where_spectral_or_irls_alone_fail() {
         "IRLS alone breaks at 90% outliers"
     );
     assert!(rate("ClosedForm", 6) < rate("Both", 6));
+}
+
+#[test]
+fn the_alternation_is_more_accurate_than_spectral_only_on_near_misses() {
+    let mut rng = rng("property_near");
+    let g = Sigmas {
+        feat: 0.2,
+        dist: 0.05,
+        normal: 0.3,
+        direction: 0.3,
+    };
+    let trials = 16;
+    for ratio in [0.3, 0.6] {
+        let mut err = std::collections::HashMap::new();
+        for _ in 0..trials {
+            let axis = Vector3::new(rng.normal(), rng.normal(), rng.normal());
+            let truth = Pose::from_axis_angle(
+                axis,
+                rng.range(0.2, 3.0),
+                Vector3::new(rng.range(-2.0, 2.0), 0.0, rng.range(-2.0, 2.0)),
+            );
+            let (cands, prior) = problem(&mut rng, &truth, 120, ratio, true);
+            for mode in [
+                MatchMode::SpectralOnly,
+                MatchMode::IrlsOnly,
+                MatchMode::Both,
+            ] {
+                let m = Matcher {
+                    mode,
+                    ..Matcher::default()
+                };
+                let s = solve(Compute::Cpu, &cands, &prior, &m, &g).unwrap();
+                *err.entry(format!("{mode:?}")).or_insert(0.0) +=
+                    relpose::geom::rotation_error_deg(&s.pose, &truth) / trials as f64;
+            }
+        }
+        eprintln!("near misses at {ratio}: mean rotation error {err:?}");
+        // Measured over 10 runs: the alternation's error is 0.58-0.75x spectral-only's at 30%
+        // near misses and 0.32-0.46x at 60%.
+        assert!(err["Both"] < 0.85 * err["SpectralOnly"], "{ratio}: {err:?}");
+        assert!(err["Both"] <= err["IrlsOnly"] * 1.05, "{ratio}: {err:?}");
+    }
 }
 
 #[test]
