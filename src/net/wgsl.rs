@@ -26,6 +26,30 @@ struct ConvParams {
     out_width: u32,
 }
 
+impl ConvParams {
+    /// `channels` is the input's for im2col and the output's for the transposed gather.
+    fn new(
+        channels: usize,
+        (h, w): (usize, usize),
+        k: usize,
+        stride: usize,
+        padding: usize,
+        (ho, wo): (usize, usize),
+    ) -> Self {
+        let u = |v: usize| v as u32;
+        ConvParams {
+            channels: u(channels),
+            height: u(h),
+            width: u(w),
+            kernel: u(k),
+            stride: u(stride),
+            padding: u(padding),
+            out_height: u(ho),
+            out_width: u(wo),
+        }
+    }
+}
+
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 struct NormParams {
@@ -78,16 +102,7 @@ pub mod ops {
         let cols = GpuBuffer::<f32>::zeros(gpu, rows * ho * wo)?;
         let p = Uniform::new(
             gpu,
-            &ConvParams {
-                channels: c as u32,
-                height: h as u32,
-                width: w as u32,
-                kernel: k as u32,
-                stride: stride as u32,
-                padding: padding as u32,
-                out_height: ho as u32,
-                out_width: wo as u32,
-            },
+            &ConvParams::new(c, (h, w), k, stride, padding, (ho, wo)),
         )?;
         gpu.run(&[Dispatch {
             kernel: "im2col",
@@ -123,16 +138,7 @@ pub mod ops {
         let y = GpuBuffer::<f32>::zeros(gpu, out_channels * ho * wo)?;
         let p = Uniform::new(
             gpu,
-            &ConvParams {
-                channels: out_channels as u32,
-                height: h as u32,
-                width: w as u32,
-                kernel: k as u32,
-                stride: stride as u32,
-                padding: padding as u32,
-                out_height: ho as u32,
-                out_width: wo as u32,
-            },
+            &ConvParams::new(out_channels, (h, w), k, stride, padding, (ho, wo)),
         )?;
         gpu.run(&[Dispatch {
             kernel: "col2im_transposed",
