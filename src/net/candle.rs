@@ -7,6 +7,7 @@ use std::path::Path;
 
 use candle_core::{DType, Device, Tensor};
 
+use super::cpu_ops;
 use super::spec::{Layer, LayerKind, ModelSpec};
 use crate::error::{Error, Result};
 use crate::rng::Rng;
@@ -99,17 +100,23 @@ pub struct CandleNet {
     pub spec: ModelSpec,
     pub params: HashMap<String, Tensor>,
     pub device: Device,
+    /// Use the GEMM-based custom ops of `cpu_ops` (on by default on the CPU; off means
+    /// candle's stock ops, the reference, which other devices always use).
+    pub cpu_ops: bool,
 }
 
 impl CandleNet {
     /// Fresh parameters from `seed`: convolutions Xavier-normal, GroupNorm gamma 1 and beta 0,
-    /// head biases 0. Our own generator, so a seed means the same weights everywhere.
+    /// head biases 0 but depth's, which starts at one depth unit. Our own generator, so a seed means the same weights everywhere.
     pub fn init(spec: ModelSpec, device: &Device, seed: u64) -> Result<CandleNet> {
         let mut rng = Rng::new(seed);
         let mut params = HashMap::new();
         for (name, shape) in spec.parameters() {
             let n: usize = shape.iter().product();
             let values: Vec<f32> = if name.ends_with(".gamma") {
+                vec![1.0; n]
+            } else if name == "head.d1.bias" {
+                // Depth starts at one unit (3 m) rather than at the camera.
                 vec![1.0; n]
             } else if name.ends_with(".beta") || name.ends_with(".bias") {
                 vec![0.0; n]
@@ -128,6 +135,7 @@ impl CandleNet {
             spec,
             params,
             device: device.clone(),
+            cpu_ops: device.is_cpu(),
         })
     }
 
@@ -139,14 +147,21 @@ impl CandleNet {
 
     fn layer(&self, l: &Layer, x: &Tensor) -> Result<Tensor> {
         let w = self.param(&format!("{}.weight", l.weights))?;
+        // On the CPU the GEMM-based custom ops (same results, much faster gradients).
+        let cpu = self.cpu_ops && self.device.is_cpu();
         let y = match l.kind {
+            LayerKind::Conv if cpu => cpu_ops::conv2d(x, w, l.stride, l.padding),
             LayerKind::Conv => conv2d_circular(x, w, l.stride, l.padding),
+            LayerKind::ConvTranspose if cpu => cpu_ops::conv_transpose2d(x, w, l.stride, l.padding),
             LayerKind::ConvTranspose => conv_transpose2d_circular(x, w, l.stride, l.padding),
             LayerKind::Head => {
                 let b = self.param(&format!("{}.bias", l.weights))?;
-                let y = x
-                    .conv2d(w, 0, 1, 1, 1)
-                    .and_then(|y| y.broadcast_add(&b.reshape((1, l.out_channels, 1, 1))?));
+                let y = if cpu {
+                    cpu_ops::conv2d(x, w, 1, 0)
+                } else {
+                    x.conv2d(w, 0, 1, 1, 1)
+                };
+                let y = y.and_then(|y| y.broadcast_add(&b.reshape((1, l.out_channels, 1, 1))?));
                 return y
                     .and_then(|y| if l.tanh { y.tanh() } else { Ok(y) })
                     .map_err(net_err);
@@ -157,7 +172,13 @@ impl CandleNet {
             self.param(&format!("{}.gamma", l.weights))?,
             self.param(&format!("{}.beta", l.weights))?,
         );
-        group_norm_leaky(&y, g, b, self.spec.config.groups).map_err(net_err)
+        let groups = self.spec.config.groups;
+        if cpu {
+            cpu_ops::group_norm_leaky(&y, g, b, groups, GROUP_NORM_EPS, LEAKY_SLOPE)
+        } else {
+            group_norm_leaky(&y, g, b, groups)
+        }
+        .map_err(net_err)
     }
 
     /// Runs the network on named inputs (B x C x s x 4s each); returns the output channels
@@ -242,6 +263,7 @@ impl CandleNet {
             spec,
             params,
             device: device.clone(),
+            cpu_ops: device.is_cpu(),
         })
     }
 }

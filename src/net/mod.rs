@@ -3,6 +3,7 @@
 
 pub mod candle;
 pub mod complete;
+pub mod cpu_ops;
 pub mod spec;
 pub mod train;
 pub mod wgsl;

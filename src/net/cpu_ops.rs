@@ -1,0 +1,509 @@
+//! Training kernels for candle's CPU device, as custom ops with their own gradients:
+//! convolution and transposed convolution with circular width padding as im2col / col2im
+//! around a threaded sgemm, and GroupNorm fused with LeakyReLU. Stock candle runs transposed
+//! convolutions (and so every convolution's input gradient) as a plain loop and GroupNorm as
+//! many small ops (NOTES.md); on the CPU these replace them. No gradient is computed for a
+//! tensor that does not need one (the network inputs). The composite candle ops in `candle.rs`
+//! remain the reference, checked against these in tests, and the path on other devices.
+
+use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor, bail};
+use rayon::prelude::*;
+
+/// Where the taps of a k x k window land: the `small` grid (a convolution's output, a
+/// transposed convolution's input) against the `big` one (a convolution's input, a transposed
+/// convolution's output). Tap (ky, kx) of small pixel (y, x) is big pixel
+/// (y*s + ky - p, (x*s + kx - p) mod W): rows outside the big grid are zero padding, columns
+/// wrap around the panorama.
+#[derive(Clone, Copy, Debug)]
+struct Window {
+    k: usize,
+    stride: usize,
+    padding: usize,
+    small: (usize, usize),
+    big: (usize, usize),
+}
+
+impl Window {
+    fn small_len(&self) -> usize {
+        self.small.0 * self.small.1
+    }
+
+    fn big_len(&self) -> usize {
+        self.big.0 * self.big.1
+    }
+
+    /// The big row of tap row `ky` for small row `y`, if inside the grid.
+    fn big_row(&self, y: usize, ky: usize) -> Option<usize> {
+        let r = (y * self.stride + ky).checked_sub(self.padding)?;
+        (r < self.big.0).then_some(r)
+    }
+
+    /// The big column of every (tap column kx, small column x), row-major by kx: a table, so
+    /// that the inner loops do no division.
+    fn big_cols(&self) -> Vec<usize> {
+        let w = self.big.1;
+        (0..self.k)
+            .flat_map(|kx| {
+                (0..self.small.1).map(move |x| (x * self.stride + kx + w - self.padding) % w)
+            })
+            .collect()
+    }
+
+    /// im2col: `cols[(c*k*k + ky*k + kx) * small + y*w + x]` = the big pixel under that tap
+    /// (zero in the padding), for each of `channels` planes of `big`.
+    fn gather(&self, big: &[f32], cols: &mut [f32]) {
+        let (n, kk, w) = (self.small_len(), self.k * self.k, self.small.1);
+        let table = self.big_cols();
+        cols.par_chunks_mut(kk * n)
+            .zip(big.par_chunks(self.big_len()))
+            .for_each(|(cols, plane)| {
+                for (tap, row) in cols.chunks_mut(n).enumerate() {
+                    let (ky, kx) = (tap / self.k, tap % self.k);
+                    for y in 0..self.small.0 {
+                        let dst = &mut row[y * w..][..w];
+                        match self.big_row(y, ky) {
+                            None => dst.fill(0.0),
+                            Some(r) => {
+                                let src = &plane[r * self.big.1..][..self.big.1];
+                                let at = &table[kx * w..][..w];
+                                for (d, &c) in dst.iter_mut().zip(at) {
+                                    *d = src[c];
+                                }
+                            }
+                        }
+                    }
+                }
+            });
+    }
+
+    /// col2im, the adjoint of [`Window::gather`]: adds every column entry onto its big pixel.
+    fn scatter_add(&self, cols: &[f32], big: &mut [f32]) {
+        let (n, kk, w) = (self.small_len(), self.k * self.k, self.small.1);
+        let table = self.big_cols();
+        big.par_chunks_mut(self.big_len())
+            .zip(cols.par_chunks(kk * n))
+            .for_each(|(plane, cols)| {
+                for (tap, row) in cols.chunks(n).enumerate() {
+                    let (ky, kx) = (tap / self.k, tap % self.k);
+                    for y in 0..self.small.0 {
+                        if let Some(r) = self.big_row(y, ky) {
+                            let dst = &mut plane[r * self.big.1..][..self.big.1];
+                            let at = &table[kx * w..][..w];
+                            for (v, &c) in row[y * w..][..w].iter().zip(at) {
+                                dst[c] += v;
+                            }
+                        }
+                    }
+                }
+            });
+    }
+}
+
+/// `c = a · b` (or `c += a · b`), with a m x k and b k x n, each stored row-major or, when its
+/// flag says so, transposed.
+#[allow(clippy::too_many_arguments)]
+fn gemm(
+    (m, k, n): (usize, usize, usize),
+    a: &[f32],
+    a_transposed: bool,
+    b: &[f32],
+    b_transposed: bool,
+    c: &mut [f32],
+    accumulate: bool,
+) {
+    assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n);
+    let (rsa, csa) = if a_transposed { (1, m) } else { (k, 1) };
+    let (rsb, csb) = if b_transposed { (1, k) } else { (n, 1) };
+    let beta = if accumulate { 1.0 } else { 0.0 };
+    // SAFETY: the strides address only elements inside the slices, checked above.
+    unsafe {
+        matrixmultiply::sgemm(
+            m,
+            k,
+            n,
+            1.0,
+            a.as_ptr(),
+            rsa as isize,
+            csa as isize,
+            b.as_ptr(),
+            rsb as isize,
+            csb as isize,
+            beta,
+            c.as_mut_ptr(),
+            n as isize,
+            1,
+        );
+    }
+}
+
+fn f32_slice<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a [f32]> {
+    let CpuStorage::F32(v) = s else {
+        bail!("{what}: only f32 is supported")
+    };
+    match l.contiguous_offsets() {
+        Some((a, b)) => Ok(&v[a..b]),
+        None => bail!("{what}: the input must be contiguous"),
+    }
+}
+
+fn to_vec(t: &Tensor) -> Result<Vec<f32>> {
+    t.flatten_all()?.to_vec1::<f32>()
+}
+
+fn dims4(l: &Layout, what: &str) -> Result<(usize, usize, usize, usize)> {
+    match l.shape().dims() {
+        &[a, b, c, d] => Ok((a, b, c, d)),
+        d => bail!("{what}: expected 4 dimensions, got {d:?}"),
+    }
+}
+
+/// k x k convolution, weight (out, in, k, k), no bias; circular along the width.
+struct Conv {
+    stride: usize,
+    padding: usize,
+}
+
+impl Conv {
+    fn window(&self, x: (usize, usize), k: usize) -> Result<Window> {
+        let (h, w) = x;
+        if h + 2 * self.padding < k || self.padding > w {
+            bail!("conv: input {h}x{w} too small for kernel {k}");
+        }
+        let out = |d: usize| (d + 2 * self.padding - k) / self.stride + 1;
+        Ok(Window {
+            k,
+            stride: self.stride,
+            padding: self.padding,
+            small: (out(h), out(w)),
+            big: (h, w),
+        })
+    }
+}
+
+impl CustomOp2 for Conv {
+    fn name(&self) -> &'static str {
+        "conv2d-circular"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (x, wt) = (f32_slice(s1, l1, "conv")?, f32_slice(s2, l2, "conv")?);
+        let (b, c_in, h, w) = dims4(l1, "conv")?;
+        let (c_out, c_in_w, k, _) = dims4(l2, "conv")?;
+        if c_in != c_in_w {
+            bail!("conv: input has {c_in} channels, the weight expects {c_in_w}");
+        }
+        let win = self.window((h, w), k)?;
+        let (n, rows) = (win.small_len(), c_in * k * k);
+        let mut cols = vec![0.0; rows * n];
+        let mut y = vec![0.0; b * c_out * n];
+        for (x, y) in x.chunks(c_in * h * w).zip(y.chunks_mut(c_out * n)) {
+            win.gather(x, &mut cols);
+            gemm((c_out, rows, n), wt, false, &cols, false, y, false);
+        }
+        let shape = Shape::from((b, c_out, win.small.0, win.small.1));
+        Ok((CpuStorage::F32(y), shape))
+    }
+
+    fn bwd(
+        &self,
+        x_t: &Tensor,
+        w_t: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let (b, c_in, h, w) = x_t.dims4()?;
+        let (c_out, _, k, _) = w_t.dims4()?;
+        let win = self.window((h, w), k)?;
+        let (n, rows) = (win.small_len(), c_in * k * k);
+        let (x, wt, gy) = (to_vec(x_t)?, to_vec(w_t)?, to_vec(grad)?);
+        let mut cols = vec![0.0; rows * n];
+        let mut gw = vec![0.0; c_out * rows];
+        let want_gx = x_t.track_op();
+        let mut gx = vec![0.0; if want_gx { x.len() } else { 0 }];
+        for i in 0..b {
+            let gy = &gy[i * c_out * n..][..c_out * n];
+            win.gather(&x[i * c_in * h * w..][..c_in * h * w], &mut cols);
+            gemm((c_out, n, rows), gy, false, &cols, true, &mut gw, i > 0);
+            if want_gx {
+                gemm((rows, c_out, n), &wt, true, gy, false, &mut cols, false);
+                win.scatter_add(&cols, &mut gx[i * c_in * h * w..][..c_in * h * w]);
+            }
+        }
+        let gx = want_gx
+            .then(|| Tensor::from_vec(gx, x_t.shape(), x_t.device()))
+            .transpose()?;
+        Ok((gx, Some(Tensor::from_vec(gw, w_t.shape(), w_t.device())?)))
+    }
+}
+
+/// Transposed convolution, weight (in, out, k, k), output exactly `stride` times the input
+/// along the width (circular) and `(h - 1) * stride + k - 2 * padding` rows (cropped).
+struct ConvTranspose {
+    stride: usize,
+    padding: usize,
+}
+
+impl ConvTranspose {
+    fn window(&self, x: (usize, usize), k: usize) -> Result<Window> {
+        let (h, w) = x;
+        let rows = ((h - 1) * self.stride + k).checked_sub(2 * self.padding);
+        match rows {
+            Some(rows) if rows > 0 && self.padding <= w * self.stride => Ok(Window {
+                k,
+                stride: self.stride,
+                padding: self.padding,
+                small: (h, w),
+                big: (rows, w * self.stride),
+            }),
+            _ => bail!("conv-transpose: input {h}x{w} too small for kernel {k}"),
+        }
+    }
+}
+
+impl CustomOp2 for ConvTranspose {
+    fn name(&self) -> &'static str {
+        "conv-transpose2d-circular"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let what = "conv-transpose";
+        let (x, wt) = (f32_slice(s1, l1, what)?, f32_slice(s2, l2, what)?);
+        let (b, c_in, h, w) = dims4(l1, what)?;
+        let (c_in_w, c_out, k, _) = dims4(l2, what)?;
+        if c_in != c_in_w {
+            bail!("{what}: input has {c_in} channels, the weight expects {c_in_w}");
+        }
+        let win = self.window((h, w), k)?;
+        let (n, rows, big) = (h * w, c_out * k * k, win.big_len());
+        let mut cols = vec![0.0; rows * n];
+        let mut y = vec![0.0; b * c_out * big];
+        for (x, y) in x.chunks(c_in * n).zip(y.chunks_mut(c_out * big)) {
+            gemm((rows, c_in, n), wt, true, x, false, &mut cols, false);
+            win.scatter_add(&cols, y);
+        }
+        let shape = Shape::from((b, c_out, win.big.0, win.big.1));
+        Ok((CpuStorage::F32(y), shape))
+    }
+
+    fn bwd(
+        &self,
+        x_t: &Tensor,
+        w_t: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let (b, c_in, h, w) = x_t.dims4()?;
+        let (_, c_out, k, _) = w_t.dims4()?;
+        let win = self.window((h, w), k)?;
+        let (n, rows, big) = (h * w, c_out * k * k, win.big_len());
+        let (x, wt, gy) = (to_vec(x_t)?, to_vec(w_t)?, to_vec(grad)?);
+        let mut cols = vec![0.0; rows * n];
+        let mut gw = vec![0.0; c_in * rows];
+        let want_gx = x_t.track_op();
+        let mut gx = vec![0.0; if want_gx { x.len() } else { 0 }];
+        for i in 0..b {
+            win.gather(&gy[i * c_out * big..][..c_out * big], &mut cols);
+            let x = &x[i * c_in * n..][..c_in * n];
+            gemm((c_in, n, rows), x, false, &cols, true, &mut gw, i > 0);
+            if want_gx {
+                let gx = &mut gx[i * c_in * n..][..c_in * n];
+                gemm((c_in, rows, n), &wt, false, &cols, false, gx, false);
+            }
+        }
+        let gx = want_gx
+            .then(|| Tensor::from_vec(gx, x_t.shape(), x_t.device()))
+            .transpose()?;
+        Ok((gx, Some(Tensor::from_vec(gw, w_t.shape(), w_t.device())?)))
+    }
+}
+
+/// GroupNorm over (channels of the group, height, width) per sample, affine, then LeakyReLU.
+struct GroupNormLeaky {
+    groups: usize,
+    eps: f64,
+    slope: f32,
+}
+
+/// Mean and 1 / standard deviation of one group, in f64.
+fn moments(v: &[f32], eps: f64) -> (f32, f32) {
+    let n = v.len() as f64;
+    let mean = v.iter().map(|&x| x as f64).sum::<f64>() / n;
+    let var = v.iter().map(|&x| (x as f64 - mean).powi(2)).sum::<f64>() / n;
+    (mean as f32, (1.0 / (var + eps).sqrt()) as f32)
+}
+
+impl GroupNormLeaky {
+    fn check(&self, c: usize) -> Result<usize> {
+        if self.groups == 0 || c % self.groups != 0 {
+            bail!(
+                "group-norm: {c} channels do not split into {} groups",
+                self.groups
+            );
+        }
+        Ok(c / self.groups)
+    }
+}
+
+impl CustomOp3 for GroupNormLeaky {
+    fn name(&self) -> &'static str {
+        "group-norm-leaky"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let what = "group-norm";
+        let x = f32_slice(s1, l1, what)?;
+        let (gamma, beta) = (f32_slice(s2, l2, what)?, f32_slice(s3, l3, what)?);
+        let (_, c, h, w) = dims4(l1, what)?;
+        let per_group = self.check(c)?;
+        if gamma.len() != c || beta.len() != c {
+            bail!("{what}: gamma and beta need {c} values");
+        }
+        let (hw, len) = (h * w, per_group * h * w);
+        let mut y = vec![0.0; x.len()];
+        y.par_chunks_mut(len)
+            .zip(x.par_chunks(len))
+            .enumerate()
+            .for_each(|(i, (y, x))| {
+                let (mean, rstd) = moments(x, self.eps);
+                let c0 = (i % self.groups) * per_group;
+                for (j, (y, x)) in y.iter_mut().zip(x).enumerate() {
+                    let ch = c0 + j / hw;
+                    let v = gamma[ch] * (x - mean) * rstd + beta[ch];
+                    *y = if v > 0.0 { v } else { self.slope * v };
+                }
+            });
+        Ok((CpuStorage::F32(y), l1.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        x_t: &Tensor,
+        gamma_t: &Tensor,
+        beta_t: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let (_, c, h, w) = x_t.dims4()?;
+        let per_group = self.check(c)?;
+        let (x, gamma, beta, gy) = (
+            to_vec(x_t)?,
+            to_vec(gamma_t)?,
+            to_vec(beta_t)?,
+            to_vec(grad)?,
+        );
+        let (hw, len) = (h * w, per_group * h * w);
+        let mut gx = vec![0.0; x.len()];
+        // Per group: the gamma and beta gradients of its channels.
+        let partial: Vec<(usize, Vec<f64>, Vec<f64>)> = gx
+            .par_chunks_mut(len)
+            .zip(x.par_chunks(len).zip(gy.par_chunks(len)))
+            .enumerate()
+            .map(|(i, (gx, (x, gy)))| {
+                let (mean, rstd) = moments(x, self.eps);
+                let c0 = (i % self.groups) * per_group;
+                let (mut g_gamma, mut g_beta) = (vec![0.0f64; per_group], vec![0.0f64; per_group]);
+                let (mut sum, mut sum_xhat) = (0.0f64, 0.0f64);
+                // First pass: the gradient before the leaky slope and the affine map.
+                for j in 0..len {
+                    let ch = j / hw;
+                    let xhat = (x[j] - mean) * rstd;
+                    let v = gamma[c0 + ch] * xhat + beta[c0 + ch];
+                    let g = if v > 0.0 { gy[j] } else { self.slope * gy[j] };
+                    g_gamma[ch] += (g * xhat) as f64;
+                    g_beta[ch] += g as f64;
+                    let g_xhat = g * gamma[c0 + ch];
+                    sum += g_xhat as f64;
+                    sum_xhat += (g_xhat * xhat) as f64;
+                    gx[j] = g_xhat;
+                }
+                let n = len as f64;
+                let (mean_g, mean_gx) = ((sum / n) as f32, (sum_xhat / n) as f32);
+                for j in 0..len {
+                    let xhat = (x[j] - mean) * rstd;
+                    gx[j] = rstd * (gx[j] - mean_g - xhat * mean_gx);
+                }
+                (c0, g_gamma, g_beta)
+            })
+            .collect();
+        let (mut g_gamma, mut g_beta) = (vec![0.0f64; c], vec![0.0f64; c]);
+        for (c0, gg, gb) in partial {
+            for j in 0..per_group {
+                g_gamma[c0 + j] += gg[j];
+                g_beta[c0 + j] += gb[j];
+            }
+        }
+        let to_tensor = |v: Vec<f64>, like: &Tensor| {
+            Tensor::from_vec(
+                v.into_iter().map(|x| x as f32).collect::<Vec<_>>(),
+                like.shape(),
+                like.device(),
+            )
+        };
+        let gx = x_t
+            .track_op()
+            .then(|| Tensor::from_vec(gx, x_t.shape(), x_t.device()))
+            .transpose()?;
+        Ok((
+            gx,
+            Some(to_tensor(g_gamma, gamma_t)?),
+            Some(to_tensor(g_beta, beta_t)?),
+        ))
+    }
+}
+
+/// [`super::candle::conv2d_circular`] as one GEMM-based op (CPU tensors, f32).
+pub fn conv2d(x: &Tensor, weight: &Tensor, stride: usize, padding: usize) -> Result<Tensor> {
+    x.contiguous()?
+        .apply_op2(&weight.contiguous()?, Conv { stride, padding })
+}
+
+/// [`super::candle::conv_transpose2d_circular`] as one GEMM + col2im op (CPU tensors, f32).
+pub fn conv_transpose2d(
+    x: &Tensor,
+    weight: &Tensor,
+    stride: usize,
+    padding: usize,
+) -> Result<Tensor> {
+    x.contiguous()?
+        .apply_op2(&weight.contiguous()?, ConvTranspose { stride, padding })
+}
+
+/// [`super::candle::group_norm_leaky`] fused into one op (CPU tensors, f32).
+pub fn group_norm_leaky(
+    x: &Tensor,
+    gamma: &Tensor,
+    beta: &Tensor,
+    groups: usize,
+    eps: f64,
+    slope: f64,
+) -> Result<Tensor> {
+    x.contiguous()?.apply_op3(
+        &gamma.contiguous()?,
+        &beta.contiguous()?,
+        GroupNormLeaky {
+            groups,
+            eps,
+            slope: slope as f32,
+        },
+    )
+}
