@@ -99,6 +99,13 @@ enum Command {
         seed: u64,
         #[arg(long, default_value_t = 100)]
         checkpoint_every: usize,
+        /// Validate (completion errors on the val split against the nearest-column baseline,
+        /// into train.log) every this many steps; 0 = never
+        #[arg(long, default_value_t = 500)]
+        validate_every: usize,
+        /// Views of the val split used for validation
+        #[arg(long, default_value_t = 40)]
+        validate_views: usize,
         /// Continue from OUT/checkpoint.safetensors
         #[arg(long)]
         resume: bool,
@@ -523,16 +530,7 @@ fn eval_completion(
 ) -> Result<()> {
     use relpose::net::complete::{ANGLE_BINS, evaluate};
     let net = load_net(config, weights)?;
-    let rooms = relpose::net::train::rooms_of(data, split)?;
-    let mut loaded = Vec::new();
-    'outer: for k in 0.. {
-        for (dir, m) in &rooms {
-            if loaded.len() >= views || k >= m.views.len() {
-                break 'outer;
-            }
-            loaded.push(relpose::synth::dataset::read_view(dir, m, k)?);
-        }
-    }
+    let loaded = relpose::net::complete::evaluation_views(data, split, views)?;
     let bar = progress_bar(loaded.len(), "views");
     let (model, baseline) = evaluate(&net, &loaded, |i| bar.set_position(i as u64))?;
     bar.finish_and_clear();
@@ -747,8 +745,10 @@ fn train(
     pairs_per_batch: usize,
     seed: u64,
     checkpoint_every: usize,
+    (validate_every, validate_views): (usize, usize),
     resume: bool,
 ) -> Result<()> {
+    use relpose::net::complete::{evaluate, evaluation_views};
     use relpose::net::train::{TrainOptions, Trainer};
     let mut opts = TrainOptions::new(relpose::net::NetConfig::by_name(config)?);
     opts.steps = steps;
@@ -780,6 +780,12 @@ fn train(
         .append(true)
         .open(&log_path)
         .map_err(|e| Error::io(&log_path, e))?;
+    let val_views = if validate_every > 0 {
+        evaluation_views(data, relpose::synth::dataset::Split::Val, validate_views)?
+    } else {
+        Vec::new()
+    };
+    use std::io::Write;
     let start = std::time::Instant::now();
     let first = trainer.step;
     while trainer.step < steps {
@@ -788,7 +794,6 @@ fn train(
             / start.elapsed().as_secs_f64();
         bar.set_message(format!("loss {total:.4}"));
         bar.set_position(trainer.step as u64);
-        use std::io::Write;
         let _ = writeln!(
             log,
             "step {} loss {total:.5} rgb {:.5} normal {:.5} depth {:.5} semantic {:.5} descriptor {:.5} samples/s {rate:.2}",
@@ -798,6 +803,23 @@ fn train(
             trainer.save_checkpoint(&checkpoint)?;
             trainer.save_weights(&out.join("weights.safetensors"))?;
             trainer.net.save_f16(&out.join("weights-f16.safetensors"))?;
+        }
+        if validate_every > 0 && (trainer.step % validate_every == 0 || trainer.step == steps) {
+            let (model, baseline) = evaluate(&trainer.net, &val_views, |_| {})?;
+            let line = format!(
+                "validation step {} views {} depth_l1 {:.4} (nearest-column {:.4}, {:.1}% below) normal_deg {:.2} ({:.2}) semantic_acc {:.1} ({:.1})",
+                trainer.step,
+                val_views.len(),
+                model.depth_l1(),
+                baseline.depth_l1(),
+                100.0 * (1.0 - model.depth_l1() / baseline.depth_l1()),
+                model.normal_mean_deg(),
+                baseline.normal_mean_deg(),
+                model.semantic_accuracy(),
+                baseline.semantic_accuracy()
+            );
+            bar.println(&line);
+            let _ = writeln!(log, "{line}");
         }
     }
     bar.finish();
@@ -841,6 +863,8 @@ fn main() -> ExitCode {
             pairs_per_batch,
             seed,
             checkpoint_every,
+            validate_every,
+            validate_views,
             resume,
         } => train(
             data,
@@ -850,6 +874,7 @@ fn main() -> ExitCode {
             *pairs_per_batch,
             *seed,
             *checkpoint_every,
+            (*validate_every, *validate_views),
             *resume,
         ),
         Command::Tune {

@@ -4,15 +4,18 @@
 //! unobserved column copies the nearest observed column.
 
 use std::collections::HashMap;
+use std::path::Path;
 
 use candle_core::{Device, Tensor};
 
 use super::candle::{CandleNet, net_err};
+use super::spec::DEPTH_UNIT_M;
 use super::train::input_planes;
 use crate::error::Result;
 use crate::geom::cube::pixel_ray;
 use crate::scan::Scan;
 use crate::synth::View;
+use crate::synth::dataset::{Split, read_view};
 
 /// The network's answer for one cube map.
 #[derive(Clone, Debug)]
@@ -42,7 +45,7 @@ pub fn split_output(out: &[f32], size: u32, classes: usize, descriptor_dim: usiz
                 v.normalize_or_zero().to_array()
             })
             .collect(),
-        depth: (0..n).map(|i| ch(6, i).max(0.0)).collect(),
+        depth: (0..n).map(|i| (ch(6, i) * DEPTH_UNIT_M).max(0.0)).collect(),
         semantic: (0..n)
             .map(|i| {
                 (0..classes)
@@ -214,6 +217,26 @@ impl CompletionErrors {
     pub fn semantic_accuracy(&self) -> f64 {
         100.0 * self.semantic_right as f64 / self.semantic_pixels.max(1) as f64
     }
+}
+
+/// Up to `count` views of a split for evaluation: view k of every room, then view k + 1, ...
+/// so that they spread over all its rooms.
+pub fn evaluation_views(data: &Path, split: Split, count: usize) -> Result<Vec<View>> {
+    let rooms = super::train::rooms_of(data, split)?;
+    let mut views = Vec::new();
+    for k in 0.. {
+        let before = views.len();
+        for (dir, m) in rooms.iter().filter(|(_, m)| k < m.views.len()) {
+            if views.len() >= count {
+                return Ok(views);
+            }
+            views.push(read_view(dir, m, k)?);
+        }
+        if views.len() == before {
+            break;
+        }
+    }
+    Ok(views)
 }
 
 /// Completion errors of the model and of the baseline over views of a dataset.

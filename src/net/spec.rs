@@ -12,6 +12,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 
+/// The network sees and predicts depth in units of this many metres (a typical room depth),
+/// so that its depth values are of order one like its other channels.
+pub const DEPTH_UNIT_M: f32 = 3.0;
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum LayerKind {

@@ -14,7 +14,7 @@ use candle_core::{DType, Device, Tensor, Var};
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 
 use super::candle::{CandleNet, net_err};
-use super::spec::{ModelSpec, NetConfig};
+use super::spec::{DEPTH_UNIT_M, ModelSpec, NetConfig};
 use crate::error::{Error, Result};
 use crate::geom::Pose;
 use crate::rng::Rng;
@@ -82,7 +82,8 @@ fn planes<const N: usize>(v: &[[f32; N]]) -> Vec<f32> {
     (0..N).flat_map(|c| v.iter().map(move |p| p[c])).collect()
 }
 
-/// The three input tensors (rgb + mask, normal + mask, depth + mask) of a partial cube map.
+/// The three input tensors (rgb + mask, normal + mask, depth in [`DEPTH_UNIT_M`] + mask) of a
+/// partial cube map.
 pub fn input_planes(
     prefix: &str,
     color: &[[f32; 3]],
@@ -94,7 +95,7 @@ pub fn input_planes(
     rgbm.extend_from_slice(mask);
     let mut nm = planes(normal);
     nm.extend_from_slice(mask);
-    let mut dm = depth.to_vec();
+    let mut dm: Vec<f32> = depth.iter().map(|d| d / DEPTH_UNIT_M).collect();
     dm.extend_from_slice(mask);
     vec![
         (format!("{prefix}.rgbm"), rgbm),
@@ -314,7 +315,15 @@ fn losses(
     };
     let l_rgb = l1(0, 3, stack(batch, |s| &s.rgb, 3, hw, device)?)?;
     let l_n = l1(3, 3, stack(batch, |s| &s.normal, 3, hw, device)?)?;
-    let l_d = l1(6, 1, stack(batch, |s| &s.depth, 1, hw, device)?)?;
+    // Depth in the network's unit; the loss stays in metres.
+    let depth: Vec<f32> = batch
+        .iter()
+        .flat_map(|s| s.depth.iter().map(|d| d / DEPTH_UNIT_M))
+        .collect();
+    let depth = Tensor::from_vec(depth, (b, 1, h, w), device).map_err(e)?;
+    let l_d = l1(6, 1, depth)?
+        .affine(DEPTH_UNIT_M as f64, 0.0)
+        .map_err(e)?;
     let classes = opts.config.classes;
     let logits = pred
         .narrow(1, 7, classes)
