@@ -7,8 +7,8 @@ use std::time::Instant;
 
 use candle_core::{Device, Tensor};
 use relpose::Gpu;
-use relpose::gpu::GpuBuffer;
 use relpose::gpu::matmul::roofline;
+use relpose::gpu::{GpuBuffer, Recording};
 use relpose::net::candle::CandleNet;
 use relpose::net::wgsl::{GpuTensor, WgslNet, ops};
 use relpose::net::{LayerKind, ModelSpec, NetConfig};
@@ -112,8 +112,10 @@ fn main() {
             LayerKind::Conv => (
                 2.0 * (l.out_channels * l.in_channels * l.kernel * l.kernel * oh * ow) as f64,
                 time(&mut || {
+                    let mut rec = Recording::default();
                     ops::conv(
                         &gpu,
+                        &mut rec,
                         &x,
                         &weight,
                         l.out_channels,
@@ -122,13 +124,16 @@ fn main() {
                         l.padding,
                     )
                     .unwrap();
+                    gpu.submit(rec).unwrap();
                 }),
             ),
             _ => (
                 2.0 * (l.out_channels * l.kernel * l.kernel * l.in_channels * ih * iw) as f64,
                 time(&mut || {
+                    let mut rec = Recording::default();
                     ops::conv_transpose(
                         &gpu,
+                        &mut rec,
                         &x,
                         &weight,
                         l.out_channels,
@@ -137,6 +142,7 @@ fn main() {
                         l.padding,
                     )
                     .unwrap();
+                    gpu.submit(rec).unwrap();
                 }),
             ),
         };

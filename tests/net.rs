@@ -8,7 +8,7 @@ use std::collections::HashMap;
 
 use candle_core::{Device, Tensor};
 use common::{POISON, gpu, rng};
-use relpose::gpu::GpuBuffer;
+use relpose::gpu::{GpuBuffer, Recording};
 use relpose::net::candle::{
     CandleNet, conv_transpose2d_circular, conv2d_circular, group_norm_leaky,
 };
@@ -37,6 +37,14 @@ fn max_rel(got: &[f32], want: &[f32]) -> f32 {
             }
         })
         .fold(0f32, f32::max)
+}
+
+/// Records GPU work with `f`, submits it, and returns what `f` returned.
+fn recorded<T>(f: impl FnOnce(&mut Recording) -> T) -> T {
+    let mut rec = Recording::default();
+    let out = f(&mut rec);
+    gpu().submit(rec).unwrap();
+    out
 }
 
 fn upload(x: &[f32], c: usize, h: usize, w: usize) -> GpuTensor {
@@ -68,16 +76,10 @@ fn conv_matches_candle_with_circular_width() {
             )
             .unwrap(),
         );
-        let got = ops::conv(
-            gpu(),
-            &upload(&x, c, h, w),
-            &GpuBuffer::from_slice(gpu(), &wt).unwrap(),
-            o,
-            k,
-            s,
-            p,
-        )
-        .unwrap();
+        let got = recorded(|rec| {
+            let wt = GpuBuffer::from_slice(gpu(), &wt).unwrap();
+            ops::conv(gpu(), rec, &upload(&x, c, h, w), &wt, o, k, s, p).unwrap()
+        });
         let got = got.data.read(gpu()).unwrap();
         assert!(
             max_rel(&got, &want) < 1e-5,
@@ -144,7 +146,10 @@ fn conv_transpose_matches_candle_and_a_direct_scatter() {
             max_rel(&candle, &direct)
         );
         let wt_t = GpuBuffer::from_slice(gpu(), &ops::transpose_kernel(&wt, c, o, k)).unwrap();
-        let got = ops::conv_transpose(gpu(), &upload(&x, c, h, w), &wt_t, o, k, s, p).unwrap();
+        let got = recorded(|rec| {
+            ops::conv_transpose(gpu(), rec, &upload(&x, c, h, w), &wt_t, o, k, s, p)
+        })
+        .unwrap();
         assert_eq!((got.height, got.width), (2 * h, 2 * w));
         assert!(max_rel(&got.data.read(gpu()).unwrap(), &candle) < 1e-5);
     }
@@ -171,7 +176,8 @@ fn group_norm_leaky_and_heads_match_candle() {
         GpuBuffer::from_slice(gpu(), &gamma).unwrap(),
         GpuBuffer::from_slice(gpu(), &beta).unwrap(),
     );
-    ops::group_norm_leaky_into(gpu(), &upload(&x, c, h, w), &gb, &bb, g, &out).unwrap();
+    recorded(|rec| ops::group_norm_leaky_into(gpu(), rec, &upload(&x, c, h, w), &gb, &bb, g, &out))
+        .unwrap();
     assert!(max_rel(&out.read(gpu()).unwrap(), &want) < 1e-5);
     let o = 5;
     let wt = rng.vec_f32(o * c, -0.5, 0.5);
@@ -183,15 +189,13 @@ fn group_norm_leaky_and_heads_match_candle() {
             .broadcast_add(&tensor(&bias, &[1, o, 1, 1]))
             .unwrap();
         let want = values(&if tanh { lin.tanh().unwrap() } else { lin });
-        let got = ops::head(
-            gpu(),
-            &upload(&x, c, h, w),
-            &GpuBuffer::from_slice(gpu(), &wt).unwrap(),
-            &GpuBuffer::from_slice(gpu(), &bias).unwrap(),
-            o,
-            tanh,
-        )
-        .unwrap();
+        let got = recorded(|rec| {
+            let (wt, bias) = (
+                GpuBuffer::from_slice(gpu(), &wt).unwrap(),
+                GpuBuffer::from_slice(gpu(), &bias).unwrap(),
+            );
+            ops::head(gpu(), rec, &upload(&x, c, h, w), &wt, &bias, o, tanh).unwrap()
+        });
         assert!(max_rel(&got.data.read(gpu()).unwrap(), &want) < 1e-5);
     }
 }

@@ -129,23 +129,8 @@ impl<T: Pod> Uniform<T> {
 impl<T: Pod> GpuBuffer<T> {
     /// Copies all of `self` into `dst` starting at element `offset` (channel concatenation).
     pub fn copy_into(&self, gpu: &Gpu, dst: &GpuBuffer<T>, offset: usize) -> Result<()> {
-        if offset + self.len > dst.len {
-            return Err(Error::BadInput(format!(
-                "copying {} elements at {offset} into a buffer of {}",
-                self.len, dst.len
-            )));
-        }
-        let size = std::mem::size_of::<T>() as u64;
-        gpu.scoped(|| {
-            let mut encoder = gpu.device.create_command_encoder(&Default::default());
-            encoder.copy_buffer_to_buffer(
-                &self.buffer,
-                0,
-                &dst.buffer,
-                offset as u64 * size,
-                self.len as u64 * size,
-            );
-            gpu.queue.submit([encoder.finish()]);
-        })
+        let mut recording = super::Recording::default();
+        recording.copy_into(self, dst, offset)?;
+        gpu.submit(recording)
     }
 }

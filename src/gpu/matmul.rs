@@ -3,7 +3,7 @@
 
 use std::time::Instant;
 
-use super::{Dispatch, Gpu, GpuBuffer, Uniform};
+use super::{Dispatch, Gpu, GpuBuffer, Recording, Uniform};
 use crate::error::{Error, Result};
 
 const TILE: u32 = 64;
@@ -33,6 +33,20 @@ pub fn matmul(
     a: &GpuBuffer<f32>,
     b: &GpuBuffer<f32>,
     c: &GpuBuffer<f32>,
+    mkn: (usize, usize, usize),
+) -> Result<()> {
+    let mut recording = Recording::default();
+    record_matmul(gpu, &mut recording, a, b, c, mkn)?;
+    gpu.submit(recording)
+}
+
+/// [`matmul`] recorded for a later submission.
+pub fn record_matmul(
+    gpu: &Gpu,
+    recording: &mut Recording,
+    a: &GpuBuffer<f32>,
+    b: &GpuBuffer<f32>,
+    c: &GpuBuffer<f32>,
     (m, k, n): (usize, usize, usize),
 ) -> Result<()> {
     check(a.len(), b.len(), c.len(), m, k, n)?;
@@ -45,7 +59,7 @@ pub fn matmul(
             _pad: 0,
         },
     )?;
-    gpu.run(&[Dispatch {
+    recording.dispatch(Dispatch {
         kernel: "matmul",
         buffers: &[&a.buffer, &b.buffer, &c.buffer, &params.buffer],
         workgroups: [
@@ -53,7 +67,8 @@ pub fn matmul(
             (m as u32).div_ceil(TILE).max(1),
             1,
         ],
-    }])
+    });
+    Ok(())
 }
 
 /// CPU twin: the same products summed in the same order with fused multiply-adds.

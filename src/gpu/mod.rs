@@ -14,6 +14,66 @@ use std::sync::{Arc, Mutex};
 
 use crate::error::{Error, Result};
 
+/// GPU work recorded for one submission ([`Gpu::submit`]): dispatches and buffer copies, in
+/// order. It holds its own handles to the buffers, so temporaries may be dropped after
+/// recording; a whole network's forward pass is one submission instead of one per operation.
+#[derive(Default)]
+pub struct Recording {
+    steps: Vec<Step>,
+}
+
+enum Step {
+    Dispatch {
+        kernel: &'static str,
+        buffers: Vec<wgpu::Buffer>,
+        workgroups: [u32; 3],
+    },
+    Copy {
+        src: wgpu::Buffer,
+        dst: wgpu::Buffer,
+        dst_offset: u64,
+        size: u64,
+    },
+}
+
+impl Recording {
+    pub fn dispatch(&mut self, d: Dispatch) {
+        self.steps.push(Step::Dispatch {
+            kernel: d.kernel,
+            buffers: d.buffers.iter().map(|b| (*b).clone()).collect(),
+            workgroups: d.workgroups,
+        });
+    }
+
+    /// Copies all of `src` into `dst` at element `offset` (channel concatenation).
+    pub fn copy_into<T: bytemuck::Pod>(
+        &mut self,
+        src: &GpuBuffer<T>,
+        dst: &GpuBuffer<T>,
+        offset: usize,
+    ) -> Result<()> {
+        if offset + src.len() > dst.len() {
+            return Err(Error::BadInput(format!(
+                "copying {} elements at {offset} into a buffer of {}",
+                src.len(),
+                dst.len()
+            )));
+        }
+        let size = std::mem::size_of::<T>() as u64;
+        self.steps.push(Step::Copy {
+            src: src.buffer.clone(),
+            dst: dst.buffer.clone(),
+            dst_offset: offset as u64 * size,
+            size: src.len() as u64 * size,
+        });
+        Ok(())
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.steps.is_empty()
+    }
+}
+
 /// One kernel launch: the kernel's buffers are bound in order to `@group(0) @binding(0..)`.
 #[derive(Clone, Copy)]
 pub struct Dispatch<'a> {
@@ -173,45 +233,71 @@ impl Gpu {
     /// Records the dispatches in order into one submission and waits for it. Data stays on the
     /// GPU between dispatches, so iterative kernels need no readback per step.
     pub fn run(&self, dispatches: &[Dispatch]) -> Result<()> {
-        let pipelines: Vec<_> = dispatches
-            .iter()
-            .map(|d| self.kernel(d.kernel))
-            .collect::<Result<_>>()?;
-        let limit = self.device.limits().max_compute_workgroups_per_dimension;
+        let mut recording = Recording::default();
         for d in dispatches {
-            if d.workgroups.iter().any(|&n| n > limit) {
-                return Err(Error::Gpu(format!(
-                    "kernel {}: {:?} workgroups exceed the adapter's {limit} per dimension",
-                    d.kernel, d.workgroups
-                )));
+            recording.dispatch(*d);
+        }
+        self.submit(recording)
+    }
+
+    /// Submits recorded work as one command buffer and waits for it.
+    pub fn submit(&self, recording: Recording) -> Result<()> {
+        let mut pipelines = Vec::new();
+        let limit = self.device.limits().max_compute_workgroups_per_dimension;
+        for step in &recording.steps {
+            if let Step::Dispatch {
+                kernel, workgroups, ..
+            } = step
+            {
+                if workgroups.iter().any(|&n| n > limit) {
+                    return Err(Error::Gpu(format!(
+                        "kernel {kernel}: {workgroups:?} workgroups exceed the adapter's {limit} per dimension"
+                    )));
+                }
+                pipelines.push(self.kernel(kernel)?);
             }
         }
         self.scoped(|| {
             let mut encoder = self.device.create_command_encoder(&Default::default());
-            for (d, pipeline) in dispatches.iter().zip(&pipelines) {
-                let layout = pipeline.get_bind_group_layout(0);
-                let entries: Vec<wgpu::BindGroupEntry> = d
-                    .buffers
-                    .iter()
-                    .enumerate()
-                    .map(|(i, b)| wgpu::BindGroupEntry {
-                        binding: i as u32,
-                        resource: b.as_entire_binding(),
-                    })
-                    .collect();
-                let group = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
-                    label: Some(d.kernel),
-                    layout: &layout,
-                    entries: &entries,
-                });
-                let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                    label: Some(d.kernel),
-                    timestamp_writes: None,
-                });
-                pass.set_pipeline(pipeline);
-                pass.set_bind_group(0, &group, &[]);
-                let [x, y, z] = d.workgroups;
-                pass.dispatch_workgroups(x, y, z);
+            let mut pipelines = pipelines.iter();
+            for step in &recording.steps {
+                match step {
+                    Step::Copy {
+                        src,
+                        dst,
+                        dst_offset,
+                        size,
+                    } => encoder.copy_buffer_to_buffer(src, 0, dst, *dst_offset, *size),
+                    Step::Dispatch {
+                        kernel,
+                        buffers,
+                        workgroups,
+                    } => {
+                        let pipeline = pipelines.next().expect("one pipeline per dispatch");
+                        let layout = pipeline.get_bind_group_layout(0);
+                        let entries: Vec<wgpu::BindGroupEntry> = buffers
+                            .iter()
+                            .enumerate()
+                            .map(|(i, b)| wgpu::BindGroupEntry {
+                                binding: i as u32,
+                                resource: b.as_entire_binding(),
+                            })
+                            .collect();
+                        let group = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+                            label: Some(kernel),
+                            layout: &layout,
+                            entries: &entries,
+                        });
+                        let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                            label: Some(kernel),
+                            timestamp_writes: None,
+                        });
+                        pass.set_pipeline(pipeline);
+                        pass.set_bind_group(0, &group, &[]);
+                        let [x, y, z] = *workgroups;
+                        pass.dispatch_workgroups(x, y, z);
+                    }
+                }
             }
             self.queue.submit([encoder.finish()]);
         })?;

@@ -3,15 +3,15 @@
 //! the circular width) followed by the tiled matmul; transposed convolutions the matmul
 //! followed by a gather (`shaders/col2im_transposed.wgsl`); then fused GroupNorm + LeakyReLU
 //! (`shaders/groupnorm_leaky.wgsl`), or bias (+ tanh) for the heads (`shaders/bias_act.wgsl`).
-//! One sample at a time, channels-first.
+//! One sample at a time, channels-first; a forward pass is one submission.
 
 use std::collections::HashMap;
 
 use super::candle::{CandleNet, GROUP_NORM_EPS, LEAKY_SLOPE, net_err};
 use super::spec::{Layer, LayerKind, ModelSpec};
 use crate::error::{Error, Result};
-use crate::gpu::matmul::matmul;
-use crate::gpu::{Dispatch, Gpu, GpuBuffer, Uniform, groups};
+use crate::gpu::matmul::record_matmul;
+use crate::gpu::{Dispatch, Gpu, GpuBuffer, Recording, Uniform, groups};
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
@@ -84,8 +84,10 @@ pub mod ops {
     use super::*;
 
     /// Convolution with circular width padding: im2col + matmul (no bias).
+    #[allow(clippy::too_many_arguments)]
     pub fn conv(
         gpu: &Gpu,
+        rec: &mut Recording,
         x: &GpuTensor,
         weight: &GpuBuffer<f32>,
         out_channels: usize,
@@ -104,13 +106,13 @@ pub mod ops {
             gpu,
             &ConvParams::new(c, (h, w), k, stride, padding, (ho, wo)),
         )?;
-        gpu.run(&[Dispatch {
+        rec.dispatch(Dispatch {
             kernel: "im2col",
             buffers: &[&x.data.buffer, &cols.buffer, &p.buffer],
             workgroups: [groups(ho * wo, 64), groups(rows, 4), 1],
-        }])?;
+        });
         let y = GpuBuffer::<f32>::zeros(gpu, out_channels * ho * wo)?;
-        matmul(gpu, weight, &cols, &y, (out_channels, rows, ho * wo))?;
+        record_matmul(gpu, rec, weight, &cols, &y, (out_channels, rows, ho * wo))?;
         Ok(GpuTensor {
             data: y,
             channels: out_channels,
@@ -121,8 +123,10 @@ pub mod ops {
 
     /// Transposed convolution whose output is `stride` times the input, circular in the width:
     /// matmul with the (out k k x in) weight matrix, then the gather.
+    #[allow(clippy::too_many_arguments)]
     pub fn conv_transpose(
         gpu: &Gpu,
+        rec: &mut Recording,
         x: &GpuTensor,
         weight_t: &GpuBuffer<f32>,
         out_channels: usize,
@@ -134,17 +138,17 @@ pub mod ops {
         let (ho, wo) = ((h - 1) * stride + k - 2 * padding, w * stride);
         let rows = out_channels * k * k;
         let cols = GpuBuffer::<f32>::zeros(gpu, rows * h * w)?;
-        matmul(gpu, weight_t, &x.data, &cols, (rows, c, h * w))?;
+        record_matmul(gpu, rec, weight_t, &x.data, &cols, (rows, c, h * w))?;
         let y = GpuBuffer::<f32>::zeros(gpu, out_channels * ho * wo)?;
         let p = Uniform::new(
             gpu,
             &ConvParams::new(out_channels, (h, w), k, stride, padding, (ho, wo)),
         )?;
-        gpu.run(&[Dispatch {
+        rec.dispatch(Dispatch {
             kernel: "col2im_transposed",
             buffers: &[&cols.buffer, &y.buffer, &p.buffer],
             workgroups: [groups(ho * wo, 64), groups(out_channels, 4), 1],
-        }])?;
+        });
         Ok(GpuTensor {
             data: y,
             channels: out_channels,
@@ -156,6 +160,7 @@ pub mod ops {
     /// GroupNorm + LeakyReLU(0.1), into `out` (tests poison it).
     pub fn group_norm_leaky_into(
         gpu: &Gpu,
+        rec: &mut Recording,
         x: &GpuTensor,
         gamma: &GpuBuffer<f32>,
         beta: &GpuBuffer<f32>,
@@ -175,7 +180,7 @@ pub mod ops {
                 _pad1: [0.0; 2],
             },
         )?;
-        gpu.run(&[Dispatch {
+        rec.dispatch(Dispatch {
             kernel: "groupnorm_leaky",
             buffers: &[
                 &x.data.buffer,
@@ -185,12 +190,14 @@ pub mod ops {
                 &p.buffer,
             ],
             workgroups: [group_count as u32, 1, 1],
-        }])
+        });
+        Ok(())
     }
 
     /// A 1 x 1 head: matmul, bias, optional tanh.
     pub fn head(
         gpu: &Gpu,
+        rec: &mut Recording,
         x: &GpuTensor,
         weight: &GpuBuffer<f32>,
         bias: &GpuBuffer<f32>,
@@ -199,8 +206,9 @@ pub mod ops {
     ) -> Result<GpuTensor> {
         let pixels = x.height * x.width;
         let raw = GpuBuffer::<f32>::zeros(gpu, out_channels * pixels)?;
-        matmul(
+        record_matmul(
             gpu,
+            rec,
             weight,
             &x.data,
             &raw,
@@ -218,11 +226,11 @@ pub mod ops {
         )?;
         let n = out_channels * pixels;
         let g = groups(n, 256);
-        gpu.run(&[Dispatch {
+        rec.dispatch(Dispatch {
             kernel: "bias_act",
             buffers: &[&raw.buffer, &bias.buffer, &y.buffer, &p.buffer],
             workgroups: [g.min(65535), g.div_ceil(65535), 1],
-        }])?;
+        });
         Ok(GpuTensor {
             data: y,
             channels: out_channels,
@@ -319,6 +327,8 @@ impl<'a> WgslNet<'a> {
                 },
             );
         }
+        // The whole pass is recorded and submitted once: no wait between layers.
+        let mut rec = Recording::default();
         for l in &self.spec.layers {
             let joined;
             let x = if l.inputs.len() == 1 {
@@ -330,7 +340,7 @@ impl<'a> WgslNet<'a> {
                 let mut offset = 0;
                 for i in &l.inputs {
                     let t = &tensors[i];
-                    t.data.copy_into(gpu, &data, offset)?;
+                    rec.copy_into(&t.data, &data, offset)?;
                     offset += t.data.len();
                 }
                 joined = GpuTensor {
@@ -345,6 +355,7 @@ impl<'a> WgslNet<'a> {
             let y = match l.kind {
                 LayerKind::Head => ops::head(
                     gpu,
+                    &mut rec,
                     x,
                     weight,
                     self.param(&format!("{}.bias", l.weights))?,
@@ -355,6 +366,7 @@ impl<'a> WgslNet<'a> {
                     let raw = if l.kind == LayerKind::Conv {
                         ops::conv(
                             gpu,
+                            &mut rec,
                             x,
                             weight,
                             l.out_channels,
@@ -365,6 +377,7 @@ impl<'a> WgslNet<'a> {
                     } else {
                         ops::conv_transpose(
                             gpu,
+                            &mut rec,
                             x,
                             weight,
                             l.out_channels,
@@ -378,12 +391,21 @@ impl<'a> WgslNet<'a> {
                         self.param(&format!("{}.gamma", l.weights))?,
                         self.param(&format!("{}.beta", l.weights))?,
                     );
-                    ops::group_norm_leaky_into(gpu, &raw, g, b, self.spec.config.groups, &out)?;
+                    ops::group_norm_leaky_into(
+                        gpu,
+                        &mut rec,
+                        &raw,
+                        g,
+                        b,
+                        self.spec.config.groups,
+                        &out,
+                    )?;
                     GpuTensor { data: out, ..raw }
                 }
             };
             tensors.insert(l.name.clone(), y);
         }
+        gpu.submit(rec)?;
         let mut out = Vec::new();
         for o in &self.spec.outputs {
             out.extend(tensors[o].data.read(gpu)?);
