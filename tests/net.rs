@@ -12,6 +12,7 @@ use relpose::gpu::{GpuBuffer, Recording};
 use relpose::net::candle::{
     CandleNet, conv_transpose2d_circular, conv2d_circular, group_norm_leaky,
 };
+use relpose::net::complete::Completer;
 use relpose::net::wgsl::{GpuTensor, WgslNet, ops};
 use relpose::net::{ModelSpec, NetConfig};
 use relpose::rng::Rng;
@@ -240,6 +241,11 @@ fn whole_network_wgsl_matches_candle() {
         .map(|(n, v)| (n.clone(), tensor(v, &[1, v.len() / (h * w), h, w])))
         .collect();
     let want = values(&net.forward(&candle_inputs).unwrap());
+    // The CPU custom ops against candle's stock ops, the reference.
+    net.cpu_ops = false;
+    let stock = values(&net.forward(&candle_inputs).unwrap());
+    net.cpu_ops = true;
+    assert!(max_rel(&want, &stock) <= 1e-5, "custom ops vs stock candle");
     let got = WgslNet::from_candle(gpu(), &net)
         .unwrap()
         .forward(&inputs)
@@ -247,6 +253,34 @@ fn whole_network_wgsl_matches_candle() {
     assert_eq!(got.len(), spec.config.out_channels() * h * w);
     let err = max_rel(&got, &want);
     assert!(err <= 1e-4, "whole network: relative error {err}");
+}
+
+#[test]
+fn completer_runs_either_path_and_auto_picks_candle_on_a_cpu_adapter() {
+    let mut rng = rng("net_completer");
+    let spec = tiny();
+    let net = CandleNet::init(spec.clone(), &Device::Cpu, rng.next_u64()).unwrap();
+    let auto = Completer::auto(&net, Some(gpu())).unwrap();
+    let on_cpu = gpu().info().device_type == wgpu::DeviceType::Cpu;
+    assert_eq!(matches!(auto, Completer::Candle(_)), on_cpu);
+    assert!(matches!(
+        Completer::auto(&net, None).unwrap(),
+        Completer::Candle(_)
+    ));
+    let inputs = random_inputs(&spec, &mut rng);
+    let a = Completer::Candle(&net).complete(&inputs).unwrap();
+    let b = Completer::Wgsl(WgslNet::from_candle(gpu(), &net).unwrap())
+        .complete(&inputs)
+        .unwrap();
+    assert!(max_rel(&b.depth, &a.depth) < 1e-4);
+    assert!(max_rel(&b.descriptor, &a.descriptor) < 1e-4);
+    let same = a
+        .semantic
+        .iter()
+        .zip(&b.semantic)
+        .filter(|(x, y)| x == y)
+        .count();
+    assert!(same as f64 >= 0.99 * a.semantic.len() as f64);
 }
 
 #[test]

@@ -171,4 +171,59 @@ fn train_eval_and_complete_commands() {
         data.to_str().unwrap(),
     ]);
     assert_eq!(missing.status.code(), Some(1));
+    // Two real steps of `small` with validation after each, then evaluation and completion
+    // from the weights written.
+    let data64 = common::scratch("train_cli_64");
+    let has = |n: usize, split: dataset::Split| {
+        (0..n).any(|i| dataset::split_of(dataset::room_seed(3, i)) == split)
+    };
+    let rooms = (1..)
+        .find(|&n| has(n, dataset::Split::Train) && has(n, dataset::Split::Val))
+        .unwrap();
+    dataset::generate(common::gpu(), &data64, rooms, 64, 3, |_, _| {}).unwrap();
+    let out = common::scratch("train_cli_64_out");
+    let ok = run(&[
+        "train",
+        "--data",
+        data64.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--steps",
+        "2",
+        "--validate-every",
+        "1",
+        "--validate-views",
+        "2",
+    ]);
+    assert!(
+        ok.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ok.stderr)
+    );
+    let log = std::fs::read_to_string(out.join("train.log")).unwrap();
+    assert!(log.contains("step 2 loss"), "{log}");
+    assert!(log.contains("validation step 2 views 2 depth_l1"), "{log}");
+    let weights = out.join("weights-f16.safetensors");
+    let json = out.join("completion.json");
+    let eval = run(&[
+        "eval",
+        "completion",
+        "--weights",
+        weights.to_str().unwrap(),
+        "--data",
+        data64.to_str().unwrap(),
+        "--views",
+        "2",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    assert!(
+        eval.status.success(),
+        "{}",
+        String::from_utf8_lossy(&eval.stderr)
+    );
+    let rows: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(rows["rows"][1]["method"], "nearest-column");
+    assert!(rows["rows"][0]["depth_l1"].as_f64().unwrap() > 0.0);
 }

@@ -76,6 +76,10 @@ enum Command {
         out: PathBuf,
         #[arg(long, default_value_t = 2)]
         scale: u32,
+        /// Where the network runs: auto = WGSL on a real GPU, candle on the CPU otherwise
+        /// (also on lavapipe, where candle is faster)
+        #[arg(long, value_enum, default_value_t = DeviceChoice::Auto)]
+        device: DeviceChoice,
     },
     /// Train the completion network on a synthetic dataset (CPU, candle); checkpoints go to
     /// OUT/checkpoint.safetensors, the weights alone to OUT/weights.safetensors (f32) and
@@ -159,6 +163,10 @@ enum EvalCommand {
         /// Write the rows as JSON
         #[arg(long)]
         json: Option<PathBuf>,
+        /// Where the network runs: auto = WGSL on a real GPU, candle on the CPU otherwise
+        /// (also on lavapipe, where candle is faster)
+        #[arg(long, value_enum, default_value_t = DeviceChoice::Auto)]
+        device: DeviceChoice,
     },
     /// The pose module on ground-truth cube maps: with perfect descriptors (oracle-complete,
     /// the method's upper bound), on the observed face only (oracle-observed), and with plain
@@ -520,6 +528,24 @@ fn load_net(config: &str, weights: &std::path::Path) -> Result<relpose::net::can
     relpose::net::candle::CandleNet::load(spec, weights, &candle_core::Device::Cpu)
 }
 
+/// The completion network on the device asked for (`gpu` is what [`open_gpu`] opened for it).
+fn completer<'a>(
+    net: &'a relpose::net::candle::CandleNet,
+    gpu: Option<&'a Gpu>,
+    device: DeviceChoice,
+) -> Result<relpose::net::complete::Completer<'a>> {
+    use relpose::net::complete::Completer;
+    match (device, gpu) {
+        (DeviceChoice::Cpu, _) | (DeviceChoice::Auto, None) => Ok(Completer::Candle(net)),
+        (DeviceChoice::Auto, Some(g)) => Completer::auto(net, Some(g)),
+        (DeviceChoice::Gpu, Some(g)) => Ok(Completer::Wgsl(
+            relpose::net::wgsl::WgslNet::from_candle(g, net)?,
+        )),
+        (DeviceChoice::Gpu, None) => Err(Error::Gpu("no GPU adapter opened".into())),
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
 fn eval_completion(
     weights: &std::path::Path,
     data: &std::path::Path,
@@ -527,12 +553,16 @@ fn eval_completion(
     split: relpose::synth::dataset::Split,
     views: usize,
     json: &Option<PathBuf>,
+    device: DeviceChoice,
 ) -> Result<()> {
     use relpose::net::complete::{ANGLE_BINS, evaluate};
     let net = load_net(config, weights)?;
+    let gpu = open_gpu(device)?;
+    let completer = completer(&net, gpu.as_ref(), device)?;
+    eprintln!("completing with {}", completer.describe());
     let loaded = relpose::net::complete::evaluation_views(data, split, views)?;
     let bar = progress_bar(loaded.len(), "views");
-    let (model, baseline) = evaluate(&net, &loaded, |i| bar.set_position(i as u64))?;
+    let (model, baseline) = evaluate(&completer, &loaded, |i| bar.set_position(i as u64))?;
     bar.finish_and_clear();
     println!(
         "{} views of the {split:?} split, {} unobserved pixels",
@@ -594,12 +624,15 @@ fn complete(
     config: &str,
     out: &std::path::Path,
     scale: u32,
+    device: DeviceChoice,
 ) -> Result<()> {
-    use relpose::net::complete::{complete_cpu, scan_inputs};
+    use relpose::net::complete::scan_inputs;
     let net = load_net(config, weights)?;
+    let gpu = open_gpu(device)?;
+    let completer = completer(&net, gpu.as_ref(), device)?;
     let frame = frame.source()?.load()?;
     let scan = Scan::from_frame(&frame, net.spec.config.face, Compute::Cpu)?;
-    let c = complete_cpu(&net, &scan_inputs(&scan))?;
+    let c = completer.complete(&scan_inputs(&scan))?;
     let (near, far) = sheet::depth_range(&c.depth);
     let img = sheet::stack(
         c.size,
@@ -614,8 +647,9 @@ fn complete(
     );
     relpose::files::write_png_rgb(out, &img)?;
     println!(
-        "wrote {} (rows: input colour, completed colour, depth, normal, semantic)",
-        out.display()
+        "wrote {} (rows: input colour, completed colour, depth, normal, semantic), completed with {}",
+        out.display(),
+        completer.describe()
     );
     Ok(())
 }
@@ -630,8 +664,9 @@ fn eval(command: &EvalCommand) -> Result<()> {
             split,
             views,
             json,
+            device,
         } => {
-            return eval_completion(weights, data, config, *split, *views, json);
+            return eval_completion(weights, data, config, *split, *views, json, *device);
         }
         EvalCommand::Oracle {
             pairs,
@@ -780,10 +815,20 @@ fn train(
         .append(true)
         .open(&log_path)
         .map_err(|e| Error::io(&log_path, e))?;
-    let val_views = if validate_every > 0 {
-        evaluation_views(data, relpose::synth::dataset::Split::Val, validate_views)?
+    let val_views = match validate_every {
+        0 => Vec::new(),
+        _ => match evaluation_views(data, relpose::synth::dataset::Split::Val, validate_views) {
+            Ok(v) => v,
+            Err(e) => {
+                eprintln!("relpose: {e}; training without validation");
+                Vec::new()
+            }
+        },
+    };
+    let validate_every = if val_views.is_empty() {
+        0
     } else {
-        Vec::new()
+        validate_every
     };
     use std::io::Write;
     let start = std::time::Instant::now();
@@ -805,7 +850,8 @@ fn train(
             trainer.net.save_f16(&out.join("weights-f16.safetensors"))?;
         }
         if validate_every > 0 && (trainer.step % validate_every == 0 || trainer.step == steps) {
-            let (model, baseline) = evaluate(&trainer.net, &val_views, |_| {})?;
+            let completer = relpose::net::complete::Completer::Candle(&trainer.net);
+            let (model, baseline) = evaluate(&completer, &val_views, |_| {})?;
             let line = format!(
                 "validation step {} views {} depth_l1 {:.4} (nearest-column {:.4}, {:.1}% below) normal_deg {:.2} ({:.2}) semantic_acc {:.1} ({:.1})",
                 trainer.step,
@@ -854,7 +900,8 @@ fn main() -> ExitCode {
             config,
             out,
             scale,
-        } => complete(frame, weights, config, out, *scale),
+            device,
+        } => complete(frame, weights, config, out, *scale, *device),
         Command::Train {
             data,
             config,

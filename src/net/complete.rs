@@ -11,8 +11,10 @@ use candle_core::{Device, Tensor};
 use super::candle::{CandleNet, net_err};
 use super::spec::DEPTH_UNIT_M;
 use super::train::input_planes;
+use super::wgsl::WgslNet;
 use crate::error::Result;
 use crate::geom::cube::pixel_ray;
+use crate::gpu::Gpu;
 use crate::scan::Scan;
 use crate::synth::View;
 use crate::synth::dataset::{Split, read_view};
@@ -84,6 +86,46 @@ pub fn alone_inputs(
 pub fn scan_inputs(scan: &Scan) -> HashMap<String, Vec<f32>> {
     let mask: Vec<f32> = scan.mask.iter().map(|&m| m as f32).collect();
     alone_inputs(&scan.color, &scan.normal, &scan.depth, &mask)
+}
+
+/// Where completion runs: the WGSL kernels on a GPU, or the candle model on the CPU.
+pub enum Completer<'a> {
+    Wgsl(WgslNet<'a>),
+    Candle(&'a CandleNet),
+}
+
+impl<'a> Completer<'a> {
+    /// WGSL on a real GPU; candle when there is none or the adapter is a CPU one (lavapipe),
+    /// where candle's GEMMs are several times faster than the emulated GPU (`cargo bench
+    /// --bench net` measures both).
+    pub fn auto(net: &'a CandleNet, gpu: Option<&'a Gpu>) -> Result<Completer<'a>> {
+        match gpu {
+            Some(g) if g.info().device_type != wgpu::DeviceType::Cpu => {
+                Ok(Completer::Wgsl(WgslNet::from_candle(g, net)?))
+            }
+            _ => Ok(Completer::Candle(net)),
+        }
+    }
+
+    /// What runs the network, for messages.
+    pub fn describe(&self) -> String {
+        match self {
+            Completer::Wgsl(n) => format!("WGSL on {}", n.gpu().info().name),
+            Completer::Candle(_) => "candle on the CPU".into(),
+        }
+    }
+
+    /// Completes one sample (inputs by name, channels x s x 4s).
+    pub fn complete(&self, inputs: &HashMap<String, Vec<f32>>) -> Result<Completion> {
+        match self {
+            Completer::Candle(net) => complete_cpu(net, inputs),
+            Completer::Wgsl(net) => {
+                let c = net.spec.config;
+                let out = net.forward(inputs)?;
+                Ok(split_output(&out, c.face, c.classes, c.descriptor_dim))
+            }
+        }
+    }
 }
 
 /// Runs the candle model on one sample's inputs.
@@ -241,14 +283,14 @@ pub fn evaluation_views(data: &Path, split: Split, count: usize) -> Result<Vec<V
 
 /// Completion errors of the model and of the baseline over views of a dataset.
 pub fn evaluate(
-    net: &CandleNet,
+    net: &Completer,
     views: &[View],
     mut progress: impl FnMut(usize),
 ) -> Result<(CompletionErrors, CompletionErrors)> {
     let (mut model, mut baseline) = (CompletionErrors::new(), CompletionErrors::new());
     for (k, v) in views.iter().enumerate() {
         let o = super::train::observed_part(v);
-        let c = complete_cpu(net, &alone_inputs(&o.color, &o.normal, &o.depth, &o.mask))?;
+        let c = net.complete(&alone_inputs(&o.color, &o.normal, &o.depth, &o.mask))?;
         model.add(v, &c.depth, &c.normal, &c.semantic);
         let (bd, bn, bs) = nearest_column(&v.depth, &v.normal, &v.semantic, v.size);
         baseline.add(v, &bd, &bn, &bs);

@@ -292,6 +292,10 @@ impl<'a> WgslNet<'a> {
         })
     }
 
+    pub fn gpu(&self) -> &'a Gpu {
+        self.gpu
+    }
+
     fn param(&self, name: &str) -> Result<&GpuBuffer<f32>> {
         self.params
             .get(name)
