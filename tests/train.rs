@@ -48,6 +48,20 @@ fn loss_falls_on_a_fixed_seed() {
 }
 
 #[test]
+fn the_learning_rate_drops_after_the_given_step_only() {
+    let data = tiny_dataset("train_lr_drop");
+    let mut drop_opts = tiny_options(4);
+    drop_opts.lr_drop_at = Some(2);
+    let mut constant = Trainer::new(tiny_options(4), &data).unwrap();
+    let mut dropped = Trainer::new(drop_opts, &data).unwrap();
+    let a: Vec<f64> = (0..4).map(|_| constant.step().unwrap().1).collect();
+    let b: Vec<f64> = (0..4).map(|_| dropped.step().unwrap().1).collect();
+    // Step 3 runs on weights from steps 1-2 (same lr), step 4 on step 3's (lower lr).
+    assert_eq!(a[..3], b[..3]);
+    assert_ne!(a[3], b[3]);
+}
+
+#[test]
 fn resume_continues_exactly() {
     let data = tiny_dataset("train_resume");
     let dir = common::scratch("train_resume_out");

@@ -110,6 +110,9 @@ enum Command {
         /// Views of the val split used for validation
         #[arg(long, default_value_t = 40)]
         validate_views: usize,
+        /// Steps after this one use a tenth of the learning rate
+        #[arg(long)]
+        lr_drop_at: Option<usize>,
         /// Continue from OUT/checkpoint.safetensors
         #[arg(long)]
         resume: bool,
@@ -781,6 +784,7 @@ fn train(
     seed: u64,
     checkpoint_every: usize,
     (validate_every, validate_views): (usize, usize),
+    lr_drop_at: Option<usize>,
     resume: bool,
 ) -> Result<()> {
     use relpose::net::complete::{evaluate, evaluation_views};
@@ -790,6 +794,7 @@ fn train(
     opts.pairs_per_batch = pairs_per_batch.max(1);
     opts.seed = seed;
     opts.checkpoint_every = checkpoint_every.max(1);
+    opts.lr_drop_at = lr_drop_at;
     std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
     let checkpoint = out.join("checkpoint.safetensors");
     let mut trainer = if resume {
@@ -837,7 +842,7 @@ fn train(
         let (parts, total) = trainer.step()?;
         let rate = 2.0 * opts.pairs_per_batch as f64 * (trainer.step - first) as f64
             / start.elapsed().as_secs_f64();
-        bar.set_message(format!("loss {total:.4}"));
+        bar.set_message(format!("loss {total:.4}, {rate:.2} samples/s"));
         bar.set_position(trainer.step as u64);
         let _ = writeln!(
             log,
@@ -912,6 +917,7 @@ fn main() -> ExitCode {
             checkpoint_every,
             validate_every,
             validate_views,
+            lr_drop_at,
             resume,
         } => train(
             data,
@@ -922,6 +928,7 @@ fn main() -> ExitCode {
             *seed,
             *checkpoint_every,
             (*validate_every, *validate_views),
+            *lr_drop_at,
             *resume,
         ),
         Command::Tune {

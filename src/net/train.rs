@@ -3,7 +3,8 @@
 //! descriptor loss, over pixels with ground-truth depth. Each batch holds pairs of views of one
 //! room; a pair sample sees the other view warped into its cube map by the ground-truth pose
 //! perturbed (rotation angle ~ N(0, 18°), translation N(0, 0.1 m) per axis), an alone sample
-//! sees nothing there. Adam (lr 2e-4, betas 0.5 / 0.999), written here so that its moments are
+//! sees nothing there. Adam (lr 2e-4, betas 0.5 / 0.999, optionally a tenth of that after a
+//! given step), written here so that its moments are
 //! checkpointed: a checkpoint is one safetensors file (weights, moments, step, generator
 //! state) written atomically, and resuming from it continues exactly.
 
@@ -42,6 +43,15 @@ pub struct TrainOptions {
     /// Pixels sampled per pair for the descriptor loss.
     pub descriptor_samples: usize,
     pub checkpoint_every: usize,
+    /// Steps after this one use `lr * lr_drop_factor` (none: constant lr).
+    #[serde(default)]
+    pub lr_drop_at: Option<usize>,
+    #[serde(default = "default_lr_drop_factor")]
+    pub lr_drop_factor: f64,
+}
+
+fn default_lr_drop_factor() -> f64 {
+    0.1
 }
 
 impl TrainOptions {
@@ -62,6 +72,8 @@ impl TrainOptions {
             descriptor_margin: 0.5,
             descriptor_samples: 256,
             checkpoint_every: 100,
+            lr_drop_at: None,
+            lr_drop_factor: default_lr_drop_factor(),
         }
     }
 }
@@ -532,7 +544,11 @@ impl Trainer {
         let grads = total.backward().map_err(net_err)?;
         self.step += 1;
         let t = self.step as i32;
-        let (b1, b2, lr) = (self.opts.beta1, self.opts.beta2, self.opts.lr);
+        let (b1, b2) = (self.opts.beta1, self.opts.beta2);
+        let lr = match self.opts.lr_drop_at {
+            Some(at) if self.step > at => self.opts.lr * self.opts.lr_drop_factor,
+            _ => self.opts.lr,
+        };
         let e = net_err;
         for (_, p, m, v) in &self.vars {
             let Some(g) = grads.get(p.as_tensor()) else {
