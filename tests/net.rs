@@ -348,3 +348,36 @@ fn specs_and_parameter_files() {
     assert!(CandleNet::load(spec.clone(), &dir.join("bad.safetensors"), &Device::Cpu).is_err());
     assert!(CandleNet::load(spec, &dir.join("missing.safetensors"), &Device::Cpu).is_err());
 }
+
+#[test]
+fn shipped_model_loads_and_beats_the_baseline_on_fresh_rooms() {
+    use relpose::net::complete::{evaluate, evaluation_views};
+    use relpose::synth::dataset::{self, Split};
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("assets/model/small64-f16.safetensors");
+    let spec = ModelSpec::new(NetConfig::small()).unwrap();
+    let net = CandleNet::load(spec, &path, &Device::Cpu).unwrap();
+    // Rooms from a seed the model never saw (it trained on seed 2026's train split).
+    let root = common::scratch("shipped_model_rooms");
+    let seed = 99;
+    let train_rooms = (0..)
+        .scan(0, |count, i| {
+            *count += (dataset::split_of(dataset::room_seed(seed, i)) == Split::Train) as usize;
+            Some((i + 1, *count))
+        })
+        .find(|&(_, c)| c == 4)
+        .unwrap()
+        .0;
+    dataset::generate(gpu(), &root, train_rooms, 64, seed, |_, _| {}).unwrap();
+    let views = evaluation_views(&root, Split::Train, 12).unwrap();
+    assert_eq!(views.len(), 12);
+    let (model, baseline) = evaluate(&Completer::Candle(&net), &views, |_| {}).unwrap();
+    let gain = 1.0 - model.depth_l1() / baseline.depth_l1();
+    assert!(
+        gain > 0.2,
+        "unobserved depth L1 {:.3} vs nearest-column {:.3}",
+        model.depth_l1(),
+        baseline.depth_l1()
+    );
+    assert!(model.normal_mean_deg() < baseline.normal_mean_deg());
+}
