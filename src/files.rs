@@ -24,6 +24,25 @@ fn temp_sibling(path: &Path) -> PathBuf {
     path.with_file_name(format!(".{name}.tmp{}", std::process::id()))
 }
 
+/// Gives `file` the permissions of a newly created file (the umask's), which writers that use
+/// their own private temporary files (safetensors: 0600) do not.
+fn usual_permissions(file: &Path) -> Result<()> {
+    static USUAL: std::sync::OnceLock<Option<std::fs::Permissions>> = std::sync::OnceLock::new();
+    let usual = USUAL.get_or_init(|| {
+        let probe = file.with_extension("perm-probe");
+        let perms = std::fs::File::create(&probe)
+            .and_then(|f| f.metadata())
+            .map(|m| m.permissions())
+            .ok();
+        let _ = std::fs::remove_file(&probe);
+        perms
+    });
+    match usual {
+        Some(p) => std::fs::set_permissions(file, p.clone()).map_err(|e| Error::io(file, e)),
+        None => Ok(()),
+    }
+}
+
 /// Calls `write` with a temporary path beside `path`, then renames it into place. On any error
 /// the temporary file is removed and `path` is untouched.
 pub fn write_atomic(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
@@ -31,8 +50,9 @@ pub fn write_atomic(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Res
         std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     }
     let tmp = temp_sibling(path);
-    let result =
-        write(&tmp).and_then(|()| std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e)));
+    let result = write(&tmp)
+        .and_then(|()| usual_permissions(&tmp))
+        .and_then(|()| std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e)));
     if result.is_err() {
         let _ = std::fs::remove_file(&tmp);
     }

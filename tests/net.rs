@@ -381,3 +381,17 @@ fn shipped_model_loads_and_beats_the_baseline_on_fresh_rooms() {
     );
     assert!(model.normal_mean_deg() < baseline.normal_mean_deg());
 }
+
+#[cfg(unix)]
+#[test]
+fn weight_files_get_the_usual_permissions() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = common::scratch("net_file_mode");
+    let net = CandleNet::init(tiny(), &Device::Cpu, 1).unwrap();
+    let path = dir.join("w.safetensors");
+    net.save_f16(&path).unwrap();
+    let plain = dir.join("plain");
+    std::fs::write(&plain, b"x").unwrap();
+    let mode = |p: &std::path::Path| std::fs::metadata(p).unwrap().permissions().mode() & 0o777;
+    assert_eq!(mode(&path), mode(&plain));
+}
