@@ -17,7 +17,7 @@ use crate::geom::cube::pixel_ray;
 use crate::gpu::Gpu;
 use crate::scan::Scan;
 use crate::synth::View;
-use crate::synth::dataset::{Split, read_view};
+use crate::synth::dataset::{Split, read_view, rooms_in_split};
 
 /// The network's answer for one cube map.
 #[derive(Clone, Debug)]
@@ -264,7 +264,7 @@ impl CompletionErrors {
 /// Up to `count` views of a split for evaluation: view k of every room, then view k + 1, ...
 /// so that they spread over all its rooms.
 pub fn evaluation_views(data: &Path, split: Split, count: usize) -> Result<Vec<View>> {
-    let rooms = super::train::rooms_of(data, split)?;
+    let rooms = rooms_in_split(data, split)?;
     let mut views = Vec::new();
     for k in 0.. {
         let before = views.len();

@@ -20,7 +20,7 @@ use crate::error::{Error, Result};
 use crate::geom::Pose;
 use crate::rng::Rng;
 use crate::synth::View;
-use crate::synth::dataset::{Manifest, Split, list_rooms, read_manifest, read_view};
+use crate::synth::dataset::{Manifest, Split, read_view, rooms_in_split};
 use crate::warp::{WarpSource, warp_cpu};
 
 #[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
@@ -233,24 +233,6 @@ pub fn perturbation(rng: &mut Rng, rotation_deg: f64, translation_m: f64) -> Pos
     Pose::from_axis_angle(axis, (rng.normal() * rotation_deg).to_radians(), t)
 }
 
-/// The training rooms of a dataset with their manifests.
-pub fn rooms_of(root: &Path, split: Split) -> Result<Vec<(PathBuf, Manifest)>> {
-    let mut out = Vec::new();
-    for dir in list_rooms(root)? {
-        let m = read_manifest(&dir)?;
-        if m.split == split {
-            out.push((dir, m));
-        }
-    }
-    if out.is_empty() {
-        return Err(Error::bad_file(
-            root,
-            format!("no rooms in the {split:?} split"),
-        ));
-    }
-    Ok(out)
-}
-
 fn stack(
     samples: &[Sample],
     get: impl Fn(&Sample) -> &[f32],
@@ -449,7 +431,7 @@ impl Trainer {
         let device = Device::Cpu;
         let spec = ModelSpec::new(opts.config)?;
         let net = CandleNet::init(spec, &device, opts.seed)?;
-        let rooms = rooms_of(data, Split::Train)?;
+        let rooms = rooms_in_split(data, Split::Train)?;
         if rooms[0].1.face_size != opts.config.face {
             return Err(Error::bad_file(
                 data,

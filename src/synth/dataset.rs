@@ -106,6 +106,25 @@ pub fn read_manifest(room_dir: &Path) -> Result<Manifest> {
     Ok(m)
 }
 
+/// The complete rooms of one split with their manifests, in order; an error names the
+/// dataset when the split has none.
+pub fn rooms_in_split(root: &Path, split: Split) -> Result<Vec<(PathBuf, Manifest)>> {
+    let mut out = Vec::new();
+    for dir in list_rooms(root)? {
+        let m = read_manifest(&dir)?;
+        if m.split == split {
+            out.push((dir, m));
+        }
+    }
+    if out.is_empty() {
+        return Err(Error::bad_file(
+            root,
+            format!("no rooms in the {split:?} split"),
+        ));
+    }
+    Ok(out)
+}
+
 /// The complete room folders of a dataset, in order.
 pub fn list_rooms(root: &Path) -> Result<Vec<PathBuf>> {
     let entries = std::fs::read_dir(root).map_err(|e| Error::io(root, e))?;

@@ -6,7 +6,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use super::camera::{BUCKETS, ObservedCloud, bucket_of};
-use super::dataset::{Split, list_rooms, read_manifest};
+use super::dataset::{Split, rooms_in_split};
 use crate::error::{Error, Result};
 use crate::files::read_exr;
 use crate::geom::Pose;
@@ -87,19 +87,7 @@ pub fn sample_pairs(
     seed: u64,
     mut progress: impl FnMut(usize, usize),
 ) -> Result<PairSet> {
-    let mut rooms = Vec::new();
-    for dir in list_rooms(root)? {
-        let m = read_manifest(&dir)?;
-        if m.split == split {
-            rooms.push((dir, m));
-        }
-    }
-    if rooms.is_empty() {
-        return Err(Error::bad_file(
-            root,
-            format!("no rooms in the {split:?} split"),
-        ));
-    }
+    let mut rooms = rooms_in_split(root, split)?;
     let face_size = rooms[0].1.face_size;
     let mut rng = Rng::new(seed);
     shuffle(&mut rooms, &mut rng);
