@@ -150,6 +150,13 @@ fn to_vec(t: &Tensor) -> Result<Vec<f32>> {
     t.flatten_all()?.to_vec1::<f32>()
 }
 
+/// The gradient of an op's input, shaped like it, when the input needs one.
+fn input_grad(wanted: bool, grad: Vec<f32>, input: &Tensor) -> Result<Option<Tensor>> {
+    wanted
+        .then(|| Tensor::from_vec(grad, input.shape(), input.device()))
+        .transpose()
+}
+
 fn dims4(l: &Layout, what: &str) -> Result<(usize, usize, usize, usize)> {
     match l.shape().dims() {
         &[a, b, c, d] => Ok((a, b, c, d)),
@@ -235,10 +242,10 @@ impl CustomOp2 for Conv {
                 win.scatter_add(&cols, &mut gx[i * c_in * h * w..][..c_in * h * w]);
             }
         }
-        let gx = want_gx
-            .then(|| Tensor::from_vec(gx, x_t.shape(), x_t.device()))
-            .transpose()?;
-        Ok((gx, Some(Tensor::from_vec(gw, w_t.shape(), w_t.device())?)))
+        Ok((
+            input_grad(want_gx, gx, x_t)?,
+            Some(Tensor::from_vec(gw, w_t.shape(), w_t.device())?),
+        ))
     }
 }
 
@@ -322,10 +329,10 @@ impl CustomOp2 for ConvTranspose {
                 gemm((c_in, rows, n), &wt, false, &cols, false, gx, false);
             }
         }
-        let gx = want_gx
-            .then(|| Tensor::from_vec(gx, x_t.shape(), x_t.device()))
-            .transpose()?;
-        Ok((gx, Some(Tensor::from_vec(gw, w_t.shape(), w_t.device())?)))
+        Ok((
+            input_grad(want_gx, gx, x_t)?,
+            Some(Tensor::from_vec(gw, w_t.shape(), w_t.device())?),
+        ))
     }
 }
 
@@ -459,12 +466,8 @@ impl CustomOp3 for GroupNormLeaky {
                 like.device(),
             )
         };
-        let gx = x_t
-            .track_op()
-            .then(|| Tensor::from_vec(gx, x_t.shape(), x_t.device()))
-            .transpose()?;
         Ok((
-            gx,
+            input_grad(x_t.track_op(), gx, x_t)?,
             Some(to_tensor(g_gamma, gamma_t)?),
             Some(to_tensor(g_beta, beta_t)?),
         ))
