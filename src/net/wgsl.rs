@@ -83,6 +83,19 @@ pub struct GpuTensor {
 pub mod ops {
     use super::*;
 
+    /// The signature [`conv`] and [`conv_transpose`] share: (gpu, recording, input, weight,
+    /// out channels, kernel, stride, padding).
+    pub type ConvOp = fn(
+        &Gpu,
+        &mut Recording,
+        &GpuTensor,
+        &GpuBuffer<f32>,
+        usize,
+        usize,
+        usize,
+        usize,
+    ) -> Result<GpuTensor>;
+
     /// Convolution with circular width padding: im2col + matmul (no bias).
     #[allow(clippy::too_many_arguments)]
     pub fn conv(
@@ -367,29 +380,21 @@ impl<'a> WgslNet<'a> {
                     l.tanh,
                 )?,
                 LayerKind::Conv | LayerKind::ConvTranspose => {
-                    let raw = if l.kind == LayerKind::Conv {
-                        ops::conv(
-                            gpu,
-                            &mut rec,
-                            x,
-                            weight,
-                            l.out_channels,
-                            l.kernel,
-                            l.stride,
-                            l.padding,
-                        )?
+                    let op = if l.kind == LayerKind::Conv {
+                        ops::conv
                     } else {
-                        ops::conv_transpose(
-                            gpu,
-                            &mut rec,
-                            x,
-                            weight,
-                            l.out_channels,
-                            l.kernel,
-                            l.stride,
-                            l.padding,
-                        )?
+                        ops::conv_transpose
                     };
+                    let raw = op(
+                        gpu,
+                        &mut rec,
+                        x,
+                        weight,
+                        l.out_channels,
+                        l.kernel,
+                        l.stride,
+                        l.padding,
+                    )?;
                     let out = GpuBuffer::<f32>::zeros(gpu, raw.data.len())?;
                     let (g, b) = (
                         self.param(&format!("{}.gamma", l.weights))?,
