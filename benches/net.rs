@@ -2,12 +2,12 @@
 //! beside candle on the CPU, in one run; then each convolution layer's GFLOP/s on the GPU as a
 //! fraction of the tiled-matmul roofline measured here too. `cargo bench --bench net`.
 
+mod common;
+
 use std::collections::HashMap;
 use std::time::Instant;
 
 use candle_core::{Device, Tensor};
-use relpose::Gpu;
-use relpose::gpu::matmul::roofline;
 use relpose::gpu::{GpuBuffer, Recording};
 use relpose::net::candle::CandleNet;
 use relpose::net::wgsl::{GpuTensor, WgslNet, ops};
@@ -15,11 +15,8 @@ use relpose::net::{LayerKind, ModelSpec, NetConfig};
 use relpose::rng::Rng;
 
 fn main() {
-    let gpu = Gpu::new().unwrap_or_else(|e| {
-        eprintln!("net bench: {e}");
-        std::process::exit(1)
-    });
-    let roof = roofline(&gpu, 1024, 3).expect("roofline");
+    let gpu = common::gpu_or_exit("net bench");
+    let roof = common::print_roofline(&gpu);
     let spec = ModelSpec::new(NetConfig::small()).unwrap();
     let net = CandleNet::init(spec.clone(), &Device::Cpu, 1).unwrap();
     let wgsl = WgslNet::from_candle(&gpu, &net).unwrap();
@@ -57,13 +54,6 @@ fn main() {
     let cpu_s = time(&mut || {
         net.forward(&tensors).unwrap();
     });
-    println!(
-        "adapter: {} ({:?}); roofline: matmul {:.2} GFLOP/s on it, {:.1} on the CPU",
-        gpu.info().name,
-        gpu.info().backend,
-        roof.gpu_gflops,
-        roof.cpu_gflops
-    );
     println!(
         "small net ({} parameters), one sample at {h}x{w}: WGSL {gpu_s:.3} s, candle CPU {cpu_s:.3} s, candle/WGSL {:.2}",
         spec.parameter_count(),
@@ -108,44 +98,27 @@ fn main() {
             ),
         )
         .unwrap();
-        let (flops, s) = match l.kind {
-            LayerKind::Conv => (
-                2.0 * (l.out_channels * l.in_channels * l.kernel * l.kernel * oh * ow) as f64,
-                time(&mut || {
-                    let mut rec = Recording::default();
-                    ops::conv(
-                        &gpu,
-                        &mut rec,
-                        &x,
-                        &weight,
-                        l.out_channels,
-                        l.kernel,
-                        l.stride,
-                        l.padding,
-                    )
-                    .unwrap();
-                    gpu.submit(rec).unwrap();
-                }),
-            ),
-            _ => (
-                2.0 * (l.out_channels * l.kernel * l.kernel * l.in_channels * ih * iw) as f64,
-                time(&mut || {
-                    let mut rec = Recording::default();
-                    ops::conv_transpose(
-                        &gpu,
-                        &mut rec,
-                        &x,
-                        &weight,
-                        l.out_channels,
-                        l.kernel,
-                        l.stride,
-                        l.padding,
-                    )
-                    .unwrap();
-                    gpu.submit(rec).unwrap();
-                }),
-            ),
+        // Multiply-adds: per output pixel for a convolution, per input pixel for a transposed one.
+        let (op, pixels) = match l.kind {
+            LayerKind::Conv => (ops::conv as ops::ConvOp, oh * ow),
+            _ => (ops::conv_transpose as ops::ConvOp, ih * iw),
         };
+        let flops = 2.0 * (l.out_channels * l.in_channels * l.kernel * l.kernel * pixels) as f64;
+        let s = time(&mut || {
+            let mut rec = Recording::default();
+            op(
+                &gpu,
+                &mut rec,
+                &x,
+                &weight,
+                l.out_channels,
+                l.kernel,
+                l.stride,
+                l.padding,
+            )
+            .unwrap();
+            gpu.submit(rec).unwrap();
+        });
         let shape = format!("{}x{}x{}->{}", l.in_channels, ih, iw, l.out_channels);
         println!(
             "{:<14} {:>16} {:>9.3} {:>9.4} {:>9.1}%",

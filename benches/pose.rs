@@ -3,11 +3,11 @@
 //! as a ratio, and the power iteration's GFLOP/s as a fraction of the matmul roofline measured
 //! here too. `cargo bench --bench pose`.
 
+mod common;
+
 use std::time::Instant;
 
-use relpose::Gpu;
 use relpose::gpu::GpuBuffer;
-use relpose::gpu::matmul::roofline;
 use relpose::pose::consistency::{consistency_cpu, consistency_gpu_into};
 use relpose::pose::spectral::{PowerIteration, SpectralGpu, power_iteration_cpu};
 use relpose::pose::{Candidate, Sigmas};
@@ -45,18 +45,8 @@ fn candidates(n: usize, rng: &mut Rng) -> Vec<Candidate> {
 }
 
 fn main() {
-    let gpu = Gpu::new().unwrap_or_else(|e| {
-        eprintln!("pose bench: {e}");
-        std::process::exit(1)
-    });
-    let roof = roofline(&gpu, 1024, 3).expect("roofline");
-    println!(
-        "adapter: {} ({:?}); roofline: matmul {:.2} GFLOP/s on it, {:.1} on the CPU",
-        gpu.info().name,
-        gpu.info().backend,
-        roof.gpu_gflops,
-        roof.cpu_gflops
-    );
+    let gpu = common::gpu_or_exit("pose bench");
+    let roof = common::print_roofline(&gpu);
     println!(
         "{:>5} | {:>10} {:>10} {:>7} | {:>10} {:>10} {:>7} {:>9}",
         "N", "W gpu s", "W cpu s", "cpu/gpu", "PI gpu s", "PI cpu s", "cpu/gpu", "%roofline"

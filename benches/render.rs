@@ -2,18 +2,16 @@
 //! readback included) beside the CPU ray-casting twin, at s = 64 and s = 160, in one run.
 //! `cargo bench --bench render`.
 
+mod common;
+
 use std::time::Instant;
 
-use relpose::Gpu;
 use relpose::rng::Rng;
 use relpose::synth::camera::sample_cameras;
 use relpose::synth::{Renderer, Room, RoomMesh, render_cpu};
 
 fn main() {
-    let gpu = Gpu::new().unwrap_or_else(|e| {
-        eprintln!("render bench: {e}");
-        std::process::exit(1)
-    });
+    let gpu = common::gpu_or_exit("render bench");
     println!("adapter: {} ({:?})", gpu.info().name, gpu.info().backend);
     println!(
         "{:>5} {:>14} {:>14} {:>9}",

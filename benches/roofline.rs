@@ -2,17 +2,12 @@
 //! this machine's adapter beside a native CPU GEMM (matrixmultiply, all cores) of the same size,
 //! measured in the same run. `cargo bench --bench roofline`.
 
-use relpose::Gpu;
+mod common;
+
 use relpose::gpu::matmul::roofline;
 
 fn main() {
-    let gpu = match Gpu::new() {
-        Ok(g) => g,
-        Err(e) => {
-            eprintln!("roofline: {e}");
-            std::process::exit(1);
-        }
-    };
+    let gpu = common::gpu_or_exit("roofline");
     let info = gpu.info();
     println!(
         "adapter: {} ({:?}, {:?})",
