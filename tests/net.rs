@@ -202,15 +202,7 @@ fn group_norm_leaky_and_heads_match_candle() {
 }
 
 fn tiny() -> ModelSpec {
-    ModelSpec::new(NetConfig {
-        face: 32,
-        ngf: 8,
-        descriptor_dim: 8,
-        classes: 15,
-        groups: 4,
-        descriptor_tanh: true,
-    })
-    .unwrap()
+    ModelSpec::new(common::tiny_net_config()).unwrap()
 }
 
 fn random_inputs(spec: &ModelSpec, rng: &mut Rng) -> HashMap<String, Vec<f32>> {
@@ -360,15 +352,15 @@ fn shipped_model_loads_and_beats_the_baseline_on_fresh_rooms() {
     // Rooms from a seed the model never saw (it trained on seed 2026's train split).
     let root = common::scratch("shipped_model_rooms");
     let seed = 99;
-    let train_rooms = (0..)
-        .scan(0, |count, i| {
-            *count += (dataset::split_of(dataset::room_seed(seed, i)) == Split::Train) as usize;
-            Some((i + 1, *count))
-        })
-        .find(|&(_, c)| c == 4)
-        .unwrap()
-        .0;
-    dataset::generate(gpu(), &root, train_rooms, 64, seed, |_, _| {}).unwrap();
+    dataset::generate(
+        gpu(),
+        &root,
+        common::rooms_for(seed, 4, 0),
+        64,
+        seed,
+        |_, _| {},
+    )
+    .unwrap();
     let views = evaluation_views(&root, Split::Train, 12).unwrap();
     assert_eq!(views.len(), 12);
     let (model, baseline) = evaluate(&Completer::Candle(&net), &views, |_| {}).unwrap();

@@ -4,21 +4,13 @@
 
 mod common;
 
-use relpose::net::NetConfig;
 use relpose::net::complete::{CompletionErrors, nearest_column};
 use relpose::net::train::{TrainOptions, Trainer, make_sample, perturbation};
 use relpose::rng::Rng;
 use relpose::synth::dataset;
 
 fn tiny_options(seed: u64) -> TrainOptions {
-    let mut o = TrainOptions::new(NetConfig {
-        face: 32,
-        ngf: 8,
-        descriptor_dim: 8,
-        classes: 15,
-        groups: 4,
-        descriptor_tanh: true,
-    });
+    let mut o = TrainOptions::new(common::tiny_net_config());
     o.seed = seed;
     o.pairs_per_batch = 1;
     o.descriptor_samples = 64;
@@ -188,12 +180,7 @@ fn train_eval_and_complete_commands() {
     // Two real steps of `small` with validation after each, then evaluation and completion
     // from the weights written.
     let data64 = common::scratch("train_cli_64");
-    let has = |n: usize, split: dataset::Split| {
-        (0..n).any(|i| dataset::split_of(dataset::room_seed(3, i)) == split)
-    };
-    let rooms = (1..)
-        .find(|&n| has(n, dataset::Split::Train) && has(n, dataset::Split::Val))
-        .unwrap();
+    let rooms = common::rooms_for(3, 1, 1);
     dataset::generate(common::gpu(), &data64, rooms, 64, 3, |_, _| {}).unwrap();
     let out = common::scratch("train_cli_64_out");
     let ok = run(&[

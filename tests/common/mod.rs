@@ -55,3 +55,33 @@ pub fn relpose(args: &[&str]) -> std::process::Output {
         .output()
         .unwrap()
 }
+
+/// The smallest network the tests train and run: 32 px faces, base width 8.
+pub fn tiny_net_config() -> relpose::net::NetConfig {
+    relpose::net::NetConfig {
+        face: 32,
+        ngf: 8,
+        descriptor_dim: 8,
+        classes: 15,
+        groups: 4,
+        descriptor_tanh: true,
+    }
+}
+
+/// How many rooms a dataset made from `seed` needs so that its first rooms include at least
+/// `train` rooms of the train split and `val` of the val split.
+pub fn rooms_for(seed: u64, train: usize, val: usize) -> usize {
+    use relpose::synth::dataset::{Split, room_seed, split_of};
+    let (mut t, mut v) = (0, 0);
+    for n in 0.. {
+        if t >= train && v >= val {
+            return n;
+        }
+        match split_of(room_seed(seed, n)) {
+            Split::Train => t += 1,
+            Split::Val => v += 1,
+            Split::Test => {}
+        }
+    }
+    unreachable!()
+}
