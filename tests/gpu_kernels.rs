@@ -86,10 +86,13 @@ use relpose::scan::{depth_jump, normals_cpu, normals_gpu_into, resample_cpu, res
 
 /// A random frame: random size and intrinsics (fields of view narrower and wider than the 90°
 /// face), depth with holes, jumps and sensor-like noise, random colours.
-fn random_frame(rng: &mut Rng) -> Frame {
+/// A random frame that puts something on a face of `size`: its narrower half field of view
+/// covers at least two rows (columns) of face pixel centres, 1.5 pixels = 3 / size in tangent.
+fn random_frame(rng: &mut Rng, size: u32) -> Frame {
     let width = 40 + rng.below(100);
     let height = 30 + rng.below(80);
-    let f = width as f64 * rng.range(0.35, 1.6);
+    let widest_focal = width.min(height) as f64 * size as f64 / 6.0 / 1.1;
+    let f = (width as f64 * rng.range(0.35, 1.6)).min(widest_focal);
     let intrinsics = Intrinsics {
         fx: f,
         fy: f * rng.range(0.9, 1.1),
@@ -136,8 +139,8 @@ fn resample_matches_twin_on_random_frames() {
     let mut pixels = 0;
     let mut mismatched = 0;
     for trial in 0..12 {
-        let frame = random_frame(&mut rng);
         let size = [8u32, 16, 30, 64][trial % 4];
+        let frame = random_frame(&mut rng, size);
         let n = (4 * size * size) as usize;
         let depth = GpuBuffer::filled(gpu, n, POISON).unwrap();
         let color = GpuBuffer::filled(gpu, 3 * n, POISON).unwrap();

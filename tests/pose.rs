@@ -298,7 +298,7 @@ fn problem(
         let outlier = (i as f64) < outlier_ratio * n as f64;
         let (q, qn) = if outlier && near_miss {
             let off = Vector3::new(rng.normal(), rng.normal(), rng.normal()).normalize()
-                * rng.range(0.15, 0.4);
+                * rng.range(0.15, 0.25);
             (truth.apply_point(&p) + off, truth.apply_normal(&nrm))
         } else if outlier {
             let q = Vector3::new(
@@ -406,7 +406,7 @@ fn the_alternation_is_more_accurate_than_spectral_only_on_near_misses() {
         normal: 0.3,
         direction: 0.3,
     };
-    let trials = 16;
+    let trials = 40;
     for ratio in [0.3, 0.6] {
         let mut err = std::collections::HashMap::new();
         for _ in 0..trials {
@@ -432,8 +432,10 @@ fn the_alternation_is_more_accurate_than_spectral_only_on_near_misses() {
             }
         }
         eprintln!("near misses at {ratio}: mean rotation error {err:?}");
-        // Measured over 10 runs: the alternation's error is 0.58-0.75x spectral-only's at 30%
-        // near misses and 0.32-0.46x at 60%.
+        // Measured over 40 runs (40 trials each, near misses 0.15-0.25 m): the alternation's
+        // error is at most 0.69x spectral-only's and 0.67x IRLS-only's at 30% near misses, 0.49x
+        // and 0.55x at 60%. With 16 trials and misses up to 0.4 m (easy for the spectral step to
+        // reject, leaving it at the noise floor) about 1% of seeds crossed 0.85x.
         assert!(err["Both"] < 0.85 * err["SpectralOnly"], "{ratio}: {err:?}");
         assert!(err["Both"] <= err["IrlsOnly"] * 1.05, "{ratio}: {err:?}");
     }

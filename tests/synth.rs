@@ -230,3 +230,28 @@ fn cameras_stay_on_the_floor_upright_and_out_of_furniture() {
         }
     }
 }
+
+#[test]
+fn a_room_without_a_free_spot_still_gets_cameras_inside_its_walls() {
+    let mut rng = common::rng("cameras_crowded");
+    let w = rng.range(3.0, 8.0) as f32;
+    let d = rng.range(3.0, 8.0) as f32;
+    let mut room = Room::empty_box(w, d, 2.6);
+    let (x0, z0, x1, z1) = room.bounds();
+    // Furniture everywhere: no spot is clear of it.
+    room.footprints.push(relpose::synth::room::Rect {
+        x0: x0 - 1.0,
+        z0: z0 - 1.0,
+        x1: x1 + 1.0,
+        z1: z1 + 1.0,
+    });
+    let cams = sample_cameras(&room, 25, &mut rng);
+    assert_eq!(cams.len(), 25);
+    for pose in cams {
+        let p = pose.t;
+        assert!(
+            room.inside(p.x as f32, p.z as f32, 0.09),
+            "camera at {p:?} outside the {w} x {d} room"
+        );
+    }
+}

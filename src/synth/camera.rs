@@ -42,9 +42,13 @@ pub fn sample_cameras(room: &Room, count: usize, rng: &mut Rng) -> Vec<Pose> {
         }
         let x = cx + (x1 - x0) * spread * rng.range(-1.0, 1.0) as f32;
         let z = cz + (z1 - z0) * spread * rng.range(-1.0, 1.0) as f32;
-        let clear = room.inside(x, z, 0.4)
-            && !room.footprints.iter().any(|f| f.contains(x, z, -0.3))
-            || tries > 20_000; // a room that leaves no free spot still gets cameras
+        // A room that leaves no free spot still gets cameras: after many tries, anywhere
+        // inside its walls (never outside them), furniture or not.
+        let clear = if tries <= 20_000 {
+            room.inside(x, z, 0.4) && !room.footprints.iter().any(|f| f.contains(x, z, -0.3))
+        } else {
+            room.inside(x, z, 0.1)
+        };
         if !clear {
             continue;
         }
