@@ -206,3 +206,20 @@ pub fn write_exr(
             .map_err(|e| Error::bad_file(path, format!("writing EXR: {e}")))
     })
 }
+
+/// Reads a text file of at most `max_bytes`, refusing anything that is not a regular file (a
+/// FIFO would block forever) and checking the size before reading.
+pub fn read_text_limited(path: &Path, max_bytes: u64) -> Result<String> {
+    let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
+    if !meta.is_file() {
+        return Err(Error::bad_file(path, "is not a regular file"));
+    }
+    if meta.len() > max_bytes {
+        return Err(Error::bad_file(
+            path,
+            format!("is {} bytes; at most {max_bytes} expected", meta.len()),
+        ));
+    }
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    String::from_utf8(bytes).map_err(|_| Error::bad_file(path, "is not UTF-8 text"))
+}

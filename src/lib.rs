@@ -12,12 +12,14 @@ pub mod net;
 pub mod pose;
 pub mod rng;
 
-pub use error::{Error, Result};
-pub use geom::Pose;
-pub use gpu::Gpu;
 pub mod files;
+pub mod pipeline;
 pub mod scan;
-
-pub use scan::{Compute, Frame, Scan};
 pub mod synth;
 pub mod warp;
+
+pub use error::{Error, Result};
+pub use geom::Pose;
+pub use gpu::{Compute, Gpu};
+pub use pipeline::{AlignOptions, Aligner, Alignment};
+pub use scan::{Frame, Scan};

@@ -125,7 +125,10 @@ fn module_failures_are_zero_confidence_or_typed_errors() {
     // A flat observed face has no DoG keypoints and nothing outside it to sample.
     let e = estimate(Compute::Cpu, &flat, &flat, &Matcher::default(), 0).unwrap();
     assert_eq!((e.pose, e.confidence), (Pose::identity(), 0.0));
-    assert!(e.failure.unwrap().contains("keypoints"));
+    assert!(matches!(
+        e.failure,
+        Some(relpose::pose::MatchFailure::TooFewKeypoints { .. })
+    ));
     let mut nan = feature_map(&view, OracleInput::OracleComplete);
     nan.descriptor[5] = f32::NAN;
     let ok = feature_map(&view, OracleInput::OracleComplete);

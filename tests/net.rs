@@ -260,9 +260,13 @@ fn completer_runs_either_path_and_auto_picks_candle_on_a_cpu_adapter() {
         Completer::Candle(_)
     ));
     let inputs = random_inputs(&spec, &mut rng);
-    let a = Completer::Candle(&net).complete(&inputs).unwrap();
+    let a = Completer::Candle(&net).complete_named(&inputs).unwrap();
+    // A missing input is an error on either path, not a panic.
+    let mut missing = inputs.clone();
+    missing.remove("warp.dm");
+    assert!(Completer::Candle(&net).complete_named(&missing).is_err());
     let b = Completer::Wgsl(WgslNet::from_candle(gpu(), &net).unwrap())
-        .complete(&inputs)
+        .complete_named(&inputs)
         .unwrap();
     assert!(max_rel(&b.depth, &a.depth) < 1e-4);
     assert!(max_rel(&b.descriptor, &a.descriptor) < 1e-4);

@@ -61,6 +61,16 @@ enum Command {
         out: PathBuf,
         #[arg(long, value_enum, default_value_t = DeviceChoice::Auto)]
         device: DeviceChoice,
+        /// Tune through the real pipeline (completions by the network of --weights, default the
+        /// shipped one) instead of on --input's oracle maps; writes pipeline parameters
+        #[arg(long)]
+        pipeline: bool,
+        /// Network weights for --pipeline; default: the shipped small model
+        #[arg(long)]
+        weights: Option<PathBuf>,
+        /// Descriptors for --pipeline (default: --start's, or the shipped parameters')
+        #[arg(long, value_enum)]
+        descriptors: Option<relpose::pipeline::Descriptors>,
     },
     /// Complete one frame into the 360° cube map with a trained network and write the
     /// panoramas: input colour, then completed colour, depth, normal and semantics
@@ -117,6 +127,39 @@ enum Command {
         #[arg(long)]
         resume: bool,
     },
+    /// Align two scans: the pose that maps points of A's camera frame into B's, with a
+    /// confidence. A and B: a 7-Scenes frame (DIR/frame-000010), a synthetic view
+    /// (DATA/room_00012/view_03), `tum=DIR[,index=N][,intrinsics=fx:fy:cx:cy]`, or
+    /// `color=C.png,depth=D.png,intrinsics=fx:fy:cx:cy[,scale=1000]`
+    Align {
+        /// Scan A
+        a: String,
+        /// Scan B
+        b: String,
+        #[command(flatten)]
+        pipeline: PipelineArgs,
+        /// Write the answer as JSON (pose as in pair files, confidence, hypotheses, steps, seconds)
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Write both scans' observed points in B's frame (A tinted orange, B blue) as PLY
+        #[arg(long)]
+        ply: Option<PathBuf>,
+        /// Write each step's completed panoramas of A and B (colour, depth, semantics) as PNG
+        #[arg(long)]
+        png: Option<PathBuf>,
+    },
+    /// Align every pair of a JSON Lines list ({"a": SCAN, "b": SCAN, "pose": ..., "id": ...,
+    /// "bucket": ...}, paths relative to the list) into a JSON Lines results file; rerun with the
+    /// same --out to continue. Exit code 2 when some pair failed
+    Batch {
+        /// The pair list
+        pairs: PathBuf,
+        /// Results (appended per pair; finished pairs are skipped on a rerun)
+        #[arg(long)]
+        out: PathBuf,
+        #[command(flatten)]
+        pipeline: PipelineArgs,
+    },
     /// Synthetic rooms: `relpose synth --rooms N --size S --seed K --out DIR` renders a dataset
     /// (resumable: rerun the same command to continue); `synth pairs` and `synth preview` read one
     #[command(args_conflicts_with_subcommands = true)]
@@ -144,8 +187,72 @@ struct SynthGenerate {
     out: Option<PathBuf>,
 }
 
+/// The alignment's network, parameters and switches (shipped defaults).
+#[derive(Args, Clone)]
+struct PipelineArgs {
+    /// Network weights (safetensors from `relpose train`); default: the shipped small model
+    #[arg(long)]
+    weights: Option<PathBuf>,
+    /// Network configuration of --weights
+    #[arg(long, default_value = "small")]
+    config: String,
+    /// Pipeline parameters (JSON from `relpose tune --pipeline`); default: the shipped ones
+    #[arg(long)]
+    params: Option<PathBuf>,
+    /// Descriptors to match (default: the parameter file's)
+    #[arg(long, value_enum)]
+    descriptors: Option<relpose::pipeline::Descriptors>,
+    /// Recurrent steps (1 = no recurrence)
+    #[arg(long, default_value_t = 3)]
+    steps: usize,
+    /// Skip the final ICP on the observed points
+    #[arg(long)]
+    no_refine: bool,
+    /// Where kernels run: auto = the GPU adapter if one opens (the network runs on candle when
+    /// that adapter is a CPU one, e.g. lavapipe)
+    #[arg(long, value_enum, default_value_t = DeviceChoice::Auto)]
+    device: DeviceChoice,
+}
+
 #[derive(Subcommand)]
 enum EvalCommand {
+    /// The paper's table from `relpose batch` results that carry ground truth
+    Table {
+        /// Results (JSON Lines from `relpose batch`)
+        results: PathBuf,
+        /// Method name in the table
+        #[arg(long, default_value = "ours")]
+        method: String,
+        /// Write the rows as JSON (DESIGN.md §6 format)
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// The whole pipeline on synthetic pairs: ours (3 steps + refinement), ours-nr (step 0
+    /// only), ours-nc (observed faces only, no completion), identity
+    Align {
+        /// Pairs from `relpose synth pairs`
+        pairs: PathBuf,
+        /// The dataset the pairs come from
+        #[arg(long)]
+        data: PathBuf,
+        /// Use at most this many pairs per overlap bucket
+        #[arg(long)]
+        per_bucket: Option<usize>,
+        /// Write the rows as JSON (DESIGN.md §6 format)
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Write every pair's result per method as JSON Lines (as `relpose batch` does)
+        #[arg(long)]
+        results: Option<PathBuf>,
+        /// Also run the matcher's ablations for ours (closed form, IRLS only, spectral only)
+        #[arg(long)]
+        ablations: bool,
+        /// Only these methods (comma-separated: ours, ours-nr, ours-nc, identity)
+        #[arg(long, value_delimiter = ',')]
+        methods: Option<Vec<String>>,
+        #[command(flatten)]
+        pipeline: PipelineArgs,
+    },
     /// The completion network on unobserved pixels (depth L1, normal angle, semantic accuracy,
     /// by angular distance from the observed face) beside the copy-nearest-column baseline
     Completion {
@@ -503,10 +610,9 @@ fn synth(command: &Option<SynthCommand>, generate: &SynthGenerate) -> Result<()>
     }
 }
 
+/// Matcher parameters from a file: a bare matcher, or the matcher of pipeline parameters.
 fn read_matcher(path: &std::path::Path) -> Result<relpose::pose::Matcher> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-    serde_json::from_str(&text)
-        .map_err(|e| Error::bad_file(path, format!("not matcher parameters: {e}")))
+    Ok(relpose::pipeline::PipelineParams::read(path)?.matcher)
 }
 
 /// The matcher for an oracle input: given parameters, or the reference's with g1 for the input.
@@ -629,13 +735,13 @@ fn complete(
     scale: u32,
     device: DeviceChoice,
 ) -> Result<()> {
-    use relpose::net::complete::scan_inputs;
+    use relpose::net::complete::{NetInput, Planes};
     let net = load_net(config, weights)?;
     let gpu = open_gpu(device)?;
     let completer = completer(&net, gpu.as_ref(), device)?;
     let frame = frame.source()?.load()?;
     let scan = Scan::from_frame(&frame, net.spec.config.face, Compute::Cpu)?;
-    let c = completer.complete(&scan_inputs(&scan))?;
+    let c = completer.complete(&NetInput::alone(Planes::of_scan(&scan)))?;
     let (near, far) = sheet::depth_range(&c.depth);
     let img = sheet::stack(
         c.size,
@@ -680,6 +786,32 @@ fn eval(command: &EvalCommand) -> Result<()> {
             params,
             device,
         } => (pairs, data, json, per_bucket, mode, params, device),
+        EvalCommand::Table {
+            results,
+            method,
+            json,
+        } => return eval_table(results, method, json),
+        EvalCommand::Align {
+            pairs,
+            data,
+            per_bucket,
+            json,
+            results,
+            ablations,
+            methods,
+            pipeline,
+        } => {
+            return eval_align(
+                pairs,
+                data,
+                *per_bucket,
+                json,
+                results,
+                *ablations,
+                methods,
+                pipeline,
+            );
+        }
     };
     let set = relpose::synth::pairs::PairSet::read(pairs)?;
     let loaded = load_pairs(data, &set, *per_bucket)?;
@@ -716,7 +848,6 @@ fn tune(
     out: &std::path::Path,
     device: DeviceChoice,
 ) -> Result<()> {
-    use relpose::pose::tune::{from_vec, minimise, to_vec};
     let set = relpose::synth::pairs::PairSet::read(pairs)?;
     let loaded = relpose::eval::oracle::load_pairs(data, &set, Some(per_bucket))?;
     let gpu = open_gpu(device)?;
@@ -733,41 +864,15 @@ fn tune(
         })
         .collect();
     // Without a completion network every recurrent step sees the same inputs, so the layers are
-    // fitted one after the other, each starting from the one before.
-    for step in 0..layers.min(matcher.steps.len()) {
-        let loss = |x: &[f64]| {
-            let mut m = matcher.clone();
-            m.steps[step] = from_vec(x);
-            let total: f64 = maps
-                .iter()
-                .map(
-                    |(a, b, truth)| match relpose::pose::estimate(compute, a, b, &m, step) {
-                        Ok(e) => {
-                            (e.pose.r - truth.r).norm_squared()
-                                + (e.pose.t - truth.t).norm_squared()
-                        }
-                        Err(_) => 8.0,
-                    },
-                )
-                .sum();
-            total / maps.len().max(1) as f64
-        };
-        let (best, trace) = minimise(loss, &to_vec(&matcher.steps[step]), iterations, 0.05, 0.5);
-        matcher.steps[step] = from_vec(&best);
-        println!(
-            "step {step}: loss {}",
-            trace
-                .losses
-                .iter()
-                .map(|l| format!("{l:.4}"))
-                .collect::<Vec<_>>()
-                .join(" -> ")
-        );
-        println!("  g = {:?}", matcher.steps[step]);
-        for later in step + 1..matcher.steps.len() {
-            matcher.steps[later] = matcher.steps[step];
-        }
-    }
+    // fitted one after the other on the same maps, each starting from the one before.
+    relpose::pose::tune::fit_layers(
+        compute,
+        &mut matcher,
+        layers,
+        iterations,
+        |_, _| Ok(maps.clone()),
+        print_trace,
+    )?;
     let json = serde_json::to_vec_pretty(&matcher).map_err(|e| Error::BadInput(e.to_string()))?;
     relpose::files::write_bytes_atomic(out, &json)?;
     println!("wrote {}", out.display());
@@ -787,92 +892,38 @@ fn train(
     lr_drop_at: Option<usize>,
     resume: bool,
 ) -> Result<()> {
-    use relpose::net::complete::{evaluate, evaluation_views};
-    use relpose::net::train::{TrainOptions, Trainer};
+    use relpose::net::train::{RunEvent, RunOptions, TrainOptions, run};
     let mut opts = TrainOptions::new(relpose::net::NetConfig::by_name(config)?);
     opts.steps = steps;
     opts.pairs_per_batch = pairs_per_batch.max(1);
     opts.seed = seed;
     opts.checkpoint_every = checkpoint_every.max(1);
     opts.lr_drop_at = lr_drop_at;
-    std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
-    let checkpoint = out.join("checkpoint.safetensors");
-    let mut trainer = if resume {
-        Trainer::resume(opts.clone(), data, &checkpoint)?
-    } else {
-        Trainer::new(opts.clone(), data)?
-    };
-    let options_json =
-        serde_json::to_vec_pretty(&opts).map_err(|e| Error::BadInput(e.to_string()))?;
-    relpose::files::write_bytes_atomic(&out.join("options.json"), &options_json)?;
-    println!(
-        "{} parameters; {} steps of {} samples; starting at step {}",
-        trainer.net.spec.parameter_count(),
-        steps,
-        2 * opts.pairs_per_batch,
-        trainer.step
-    );
+    let samples = 2 * opts.pairs_per_batch;
     let bar = progress_bar(steps, "steps");
-    bar.set_position(trainer.step as u64);
-    let log_path = out.join("train.log");
-    let mut log = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&log_path)
-        .map_err(|e| Error::io(&log_path, e))?;
-    let val_views = match validate_every {
-        0 => Vec::new(),
-        _ => match evaluation_views(data, relpose::synth::dataset::Split::Val, validate_views) {
-            Ok(v) => v,
-            Err(e) => {
-                eprintln!("relpose: {e}; training without validation");
-                Vec::new()
-            }
-        },
-    };
-    let validate_every = if val_views.is_empty() {
-        0
-    } else {
-        validate_every
-    };
-    use std::io::Write;
     let start = std::time::Instant::now();
-    let first = trainer.step;
-    while trainer.step < steps {
-        let (parts, total) = trainer.step()?;
-        let rate = 2.0 * opts.pairs_per_batch as f64 * (trainer.step - first) as f64
-            / start.elapsed().as_secs_f64();
-        bar.set_message(format!("loss {total:.4}, {rate:.2} samples/s"));
-        bar.set_position(trainer.step as u64);
-        let _ = writeln!(
-            log,
-            "step {} loss {total:.5} rgb {:.5} normal {:.5} depth {:.5} semantic {:.5} descriptor {:.5} samples/s {rate:.2}",
-            trainer.step, parts[0], parts[1], parts[2], parts[3], parts[4]
-        );
-        if trainer.step % opts.checkpoint_every == 0 || trainer.step == steps {
-            trainer.save_checkpoint(&checkpoint)?;
-            trainer.save_weights(&out.join("weights.safetensors"))?;
-            trainer.net.save_f16(&out.join("weights-f16.safetensors"))?;
+    let run_opts = RunOptions {
+        out: out.to_path_buf(),
+        resume,
+        validate_every,
+        validate_views,
+    };
+    let trainer = run(opts, data, &run_opts, |event| match event {
+        RunEvent::Started {
+            parameters,
+            first_step,
+        } => {
+            bar.println(format!(
+                "{parameters} parameters; {steps} steps of {samples} samples; starting at step {first_step}"
+            ));
+            bar.set_position(first_step as u64);
         }
-        if validate_every > 0 && (trainer.step % validate_every == 0 || trainer.step == steps) {
-            let completer = relpose::net::complete::Completer::Candle(&trainer.net);
-            let (model, baseline) = evaluate(&completer, &val_views, |_| {})?;
-            let line = format!(
-                "validation step {} views {} depth_l1 {:.4} (nearest-column {:.4}, {:.1}% below) normal_deg {:.2} ({:.2}) semantic_acc {:.1} ({:.1})",
-                trainer.step,
-                val_views.len(),
-                model.depth_l1(),
-                baseline.depth_l1(),
-                100.0 * (1.0 - model.depth_l1() / baseline.depth_l1()),
-                model.normal_mean_deg(),
-                baseline.normal_mean_deg(),
-                model.semantic_accuracy(),
-                baseline.semantic_accuracy()
-            );
-            bar.println(&line);
-            let _ = writeln!(log, "{line}");
+        RunEvent::Step { step, loss, rate } => {
+            bar.set_message(format!("loss {loss:.4}, {rate:.2} samples/s"));
+            bar.set_position(step as u64);
         }
-    }
+        RunEvent::Note(line) => bar.println(line),
+    })?;
     bar.finish();
     println!(
         "done at step {} in {:.0} s; wrote {}",
@@ -880,6 +931,494 @@ fn train(
         start.elapsed().as_secs_f64(),
         out.join("weights.safetensors").display()
     );
+    Ok(())
+}
+
+/// The network, the adapter and the parameters an alignment needs, loaded once.
+struct PipelineParts {
+    net: relpose::net::candle::CandleNet,
+    gpu: Option<Gpu>,
+    params: relpose::pipeline::PipelineParams,
+    weights_name: String,
+}
+
+impl PipelineArgs {
+    fn load(&self) -> Result<PipelineParts> {
+        use relpose::pipeline::{PipelineParams, shipped};
+        let (net, weights_name) = match &self.weights {
+            Some(w) => (load_net(&self.config, w)?, w.display().to_string()),
+            None => (shipped::net()?, shipped::WEIGHTS_NAME.to_string()),
+        };
+        let mut params = match &self.params {
+            Some(p) => PipelineParams::read(p)?,
+            None => shipped::params()?,
+        };
+        if let Some(d) = self.descriptors {
+            params.descriptors = d;
+        }
+        Ok(PipelineParts {
+            net,
+            gpu: open_gpu(self.device)?,
+            params,
+            weights_name,
+        })
+    }
+
+    fn options(&self, params: &relpose::pipeline::PipelineParams) -> relpose::AlignOptions {
+        let mut o = relpose::AlignOptions {
+            steps: self.steps,
+            descriptors: params.descriptors,
+            ..Default::default()
+        };
+        if self.no_refine {
+            o.refine = None;
+        }
+        o
+    }
+}
+
+impl PipelineParts {
+    fn aligner(&self, args: &PipelineArgs) -> Result<relpose::Aligner<'_>> {
+        let completer = completer(&self.net, self.gpu.as_ref(), args.device)?;
+        let compute = match args.device {
+            DeviceChoice::Auto => Compute::preferred(self.gpu.as_ref()),
+            _ => Compute::of(self.gpu.as_ref()),
+        };
+        let mut a = relpose::Aligner::new(completer, self.params.matcher.clone(), compute);
+        a.options = args.options(&self.params);
+        Ok(a)
+    }
+
+    fn describe(&self, aligner: &relpose::Aligner) -> String {
+        format!(
+            "completing with {} ({}), matching on {}",
+            aligner.completer.describe(),
+            self.weights_name,
+            match aligner.compute {
+                Compute::Gpu(g) => g.info().name.clone(),
+                Compute::Cpu => "the CPU".to_string(),
+            }
+        )
+    }
+}
+
+fn fmt_row(v: &[f64]) -> String {
+    v.iter()
+        .map(|x| format!("{x:>10.6}"))
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+fn angle_deg(p: &relpose::Pose) -> f64 {
+    relpose::geom::rotation_error_deg(p, &relpose::Pose::identity())
+}
+
+fn observed_centroid(scan: &Scan) -> nalgebra::Vector3<f64> {
+    let pts = scan.observed_points();
+    let sum = pts.iter().fold(nalgebra::Vector3::zeros(), |acc, p| {
+        acc + nalgebra::Vector3::new(p.x as f64, p.y as f64, p.z as f64)
+    });
+    sum / pts.len().max(1) as f64
+}
+
+fn align(
+    a: &str,
+    b: &str,
+    args: &PipelineArgs,
+    (json, ply, png): (&Option<PathBuf>, &Option<PathBuf>, &Option<PathBuf>),
+) -> Result<()> {
+    use relpose::pipeline::spec::ScanSpec;
+    let parts = args.load()?;
+    let mut aligner = parts.aligner(args)?;
+    aligner.options.keep_maps = png.is_some();
+    eprintln!("relpose: {}", parts.describe(&aligner));
+    let size = aligner.completer.face_size();
+    let here = std::path::Path::new("");
+    let compute = aligner.compute;
+    let la = ScanSpec::parse(a, here)?.load(size, compute)?;
+    let lb = ScanSpec::parse(b, here)?.load(size, compute)?;
+    let (ca, cb) = (la.cloud(), lb.cloud());
+    let r = aligner.align_with_clouds(&la.scan, &lb.scan, Some((&ca, &cb)))?;
+    let p = r.pose;
+    println!("A = {}", la.scan.source.display());
+    println!("B = {}", lb.scan.source.display());
+    println!(
+        "The pose maps points of A's camera frame into B's (OpenCV axes: x right, y down, z forward; metres): p_B = R p_A + t"
+    );
+    println!("matrix (4x4, row-major):");
+    for row in p.to_matrix4() {
+        println!("  {}", fmt_row(&row));
+    }
+    let q = p.quaternion();
+    println!(
+        "quaternion (w, x, y, z): {:.6} {:.6} {:.6} {:.6}",
+        q[0], q[1], q[2], q[3]
+    );
+    println!(
+        "translation (m): {:.4} {:.4} {:.4}  (|t| = {:.3} m, rotation {:.2}°)",
+        p.t.x,
+        p.t.y,
+        p.t.z,
+        p.t.norm(),
+        angle_deg(&p)
+    );
+    println!(
+        "confidence: {:.3} (agreement of each scan's observed points with the other's completion, 0-1)",
+        r.confidence
+    );
+    for st in &r.steps {
+        println!(
+            "step {}: rotation {:>7.2}°, |t| {:.3} m, matcher confidence {:.3}, score {:.3}, {:.2} s{}",
+            st.step,
+            angle_deg(&st.pose),
+            st.pose.t.norm(),
+            st.confidence,
+            st.score,
+            st.seconds,
+            st.failure
+                .as_ref()
+                .map_or(String::new(), |f| format!(" ({f})"))
+        );
+    }
+    println!("hypotheses (best first):");
+    for (k, h) in r.hypotheses.iter().enumerate() {
+        println!(
+            "  {}. score {:.3}, rotation {:>7.2}°, |t| {:.3} m ({})",
+            k + 1,
+            h.score,
+            angle_deg(&h.pose),
+            h.pose.t.norm(),
+            h.source
+        );
+    }
+    if let Some(f) = &r.refinement {
+        println!(
+            "refinement: {} (share of A's points with a partner in B within 3 cm: {:.1}% -> {:.1}%, {} iterations)",
+            if f.kept { "kept" } else { "not kept" },
+            100.0 * f.inliers_before,
+            100.0 * f.inliers_after,
+            f.iterations
+        );
+    }
+    if let (Some(ma), Some(mb)) = (la.camera_to_world, lb.camera_to_world) {
+        let truth = relpose::Pose::between_cameras(&ma, &mb);
+        println!(
+            "ground truth from the scans' poses: rotation error {:.2}°, translation error {:.3} m",
+            relpose::geom::rotation_error_deg(&p, &truth),
+            relpose::geom::translation_error(&p, &truth, &observed_centroid(&la.scan))
+        );
+    }
+    let t = &r.timings;
+    println!(
+        "time: {:.2} s (completion {:.2}, warp {:.2}, matching {:.2}, scoring {:.2}, refinement {:.2})",
+        r.seconds, t.completion, t.warp, t.matching, t.scoring, t.refinement
+    );
+    if let Some(path) = json {
+        let text = serde_json::to_vec_pretty(&r).map_err(|e| Error::BadInput(e.to_string()))?;
+        relpose::files::write_bytes_atomic(path, &text)?;
+        println!("wrote {}", path.display());
+    }
+    if let Some(path) = ply {
+        relpose::pipeline::show::write_ply(path, &ca, &cb, &p)?;
+        println!(
+            "wrote {} ({} points of A in B's frame, tinted orange; {} of B, tinted blue)",
+            path.display(),
+            ca.len(),
+            cb.len()
+        );
+    }
+    if let Some(path) = png {
+        relpose::files::write_png_rgb(path, &relpose::pipeline::show::steps_image(&r, 2)?)?;
+        println!(
+            "wrote {} (per step: A's colour, depth, semantics, then B's)",
+            path.display()
+        );
+    }
+    Ok(())
+}
+
+/// Exit code of a batch in which some pair failed.
+const SOME_PAIRS_FAILED: u8 = 2;
+
+fn batch(pairs: &std::path::Path, out: &std::path::Path, args: &PipelineArgs) -> Result<ExitCode> {
+    use relpose::pipeline::batch::{Outcome, run};
+    use relpose::pipeline::spec::ScanSpec;
+    // Read the list first: a bad list fails before the network loads.
+    relpose::pipeline::batch::read_pairs(pairs)?;
+    let parts = args.load()?;
+    let aligner = parts.aligner(args)?;
+    eprintln!("relpose: {}", parts.describe(&aligner));
+    let size = aligner.completer.face_size();
+    let compute = aligner.compute;
+    let bar = progress_bar(0, "pairs");
+    let summary = run(
+        pairs,
+        out,
+        |p, base| {
+            let la = ScanSpec::parse(&p.a, base)?.load(size, compute)?;
+            let lb = ScanSpec::parse(&p.b, base)?.load(size, compute)?;
+            let (ca, cb) = (la.cloud(), lb.cloud());
+            let r = aligner.align_with_clouds(&la.scan, &lb.scan, Some((&ca, &cb)))?;
+            Ok(Outcome {
+                pose: r.pose,
+                confidence: r.confidence,
+                seconds: r.seconds,
+                centroid_a: observed_centroid(&la.scan),
+            })
+        },
+        |done, total| {
+            bar.set_length(total as u64);
+            bar.set_position(done as u64);
+        },
+    )?;
+    bar.finish_and_clear();
+    println!(
+        "{} pairs: {} aligned, {} failed, {} done before; wrote {}",
+        summary.pairs,
+        summary.aligned,
+        summary.failed,
+        summary.skipped,
+        out.display()
+    );
+    Ok(if summary.failed > 0 {
+        ExitCode::from(SOME_PAIRS_FAILED)
+    } else {
+        ExitCode::SUCCESS
+    })
+}
+
+fn eval_table(results: &std::path::Path, method: &str, json: &Option<PathBuf>) -> Result<()> {
+    let (pairs, no_truth, failed) = relpose::pipeline::batch::read_results(results)?;
+    if pairs.is_empty() {
+        return Err(Error::bad_file(
+            results,
+            format!(
+                "no result carries ground truth (rot_err, trans_err); {no_truth} without, {failed} failed"
+            ),
+        ));
+    }
+    let rows = relpose::eval::rows(method, &pairs);
+    print!("{}", relpose::eval::print_table(&rows));
+    if no_truth + failed > 0 {
+        println!("left out: {no_truth} pairs without ground truth, {failed} failed pairs");
+    }
+    if let Some(path) = json {
+        relpose::eval::write_json(path, &rows)?;
+        println!("wrote {}", path.display());
+    }
+    Ok(())
+}
+
+/// `eval align`'s methods: the name, and how the options differ from ours.
+fn eval_methods(
+    base: &relpose::AlignOptions,
+    ablations: bool,
+) -> Vec<(
+    String,
+    relpose::AlignOptions,
+    Option<relpose::pose::MatchMode>,
+)> {
+    use relpose::pose::MatchMode;
+    let mut v = vec![
+        ("ours".to_string(), base.clone(), None),
+        (
+            "ours-nr".to_string(),
+            relpose::AlignOptions {
+                steps: 1,
+                ..base.clone()
+            },
+            None,
+        ),
+        (
+            "ours-nc".to_string(),
+            relpose::AlignOptions {
+                completion: false,
+                ..base.clone()
+            },
+            None,
+        ),
+    ];
+    if ablations {
+        for (name, mode) in [
+            ("ours-closed-form", MatchMode::ClosedForm),
+            ("ours-irls-only", MatchMode::IrlsOnly),
+            ("ours-spectral-only", MatchMode::SpectralOnly),
+        ] {
+            v.push((name.to_string(), base.clone(), Some(mode)));
+        }
+    }
+    v
+}
+
+#[allow(clippy::too_many_arguments)]
+fn eval_align(
+    pairs: &std::path::Path,
+    data: &std::path::Path,
+    per_bucket: Option<usize>,
+    json: &Option<PathBuf>,
+    results: &Option<PathBuf>,
+    ablations: bool,
+    methods: &Option<Vec<String>>,
+    args: &PipelineArgs,
+) -> Result<()> {
+    use relpose::eval::PairResult;
+    use relpose::geom::{rotation_error_deg, translation_error};
+    let set = relpose::synth::pairs::PairSet::read(pairs)?;
+    let loaded = relpose::eval::oracle::load_pairs(data, &set, per_bucket)?;
+    let chosen = relpose::eval::oracle::select(&set, per_bucket);
+    let parts = args.load()?;
+    let mut aligner = parts.aligner(args)?;
+    eprintln!("relpose: {}", parts.describe(&aligner));
+    let scans: Vec<(usize, Scan, Scan, relpose::Pose)> = loaded
+        .iter()
+        .map(|(k, a, b, t)| {
+            (
+                *k,
+                Scan::from_view(a, None, "view a".into()),
+                Scan::from_view(b, None, "view b".into()),
+                *t,
+            )
+        })
+        .collect();
+    let base = aligner.options.clone();
+    let base_matcher = aligner.matcher.clone();
+    let mut all_rows = Vec::new();
+    let mut lines = String::new();
+    let mut wanted = eval_methods(&base, ablations);
+    wanted.push(("identity".into(), base.clone(), None));
+    if let Some(m) = methods {
+        if let Some(bad) = m.iter().find(|n| !wanted.iter().any(|(w, _, _)| w == *n)) {
+            return Err(Error::BadInput(format!("--methods: no method `{bad}`")));
+        }
+        wanted.retain(|(w, _, _)| m.contains(w));
+    }
+    for (name, options, mode) in wanted {
+        aligner.options = options;
+        aligner.matcher = base_matcher.clone();
+        if let Some(mode) = mode {
+            aligner.matcher.mode = mode;
+        }
+        let bar = progress_bar(scans.len(), &format!("pairs ({name})"));
+        let mut out = Vec::new();
+        let mut stages = relpose::pipeline::Timings::default();
+        for (i, (bucket, a, b, truth)) in scans.iter().enumerate() {
+            let (pose, confidence, seconds, scores) = if name == "identity" {
+                (relpose::Pose::identity(), 0.0, 0.0, Vec::new())
+            } else {
+                let r = aligner.align(a, b)?;
+                stages.add(&r.timings);
+                let scores: Vec<f64> = r.hypotheses.iter().map(|h| h.score).collect();
+                (r.pose, r.confidence, r.seconds, scores)
+            };
+            let result = PairResult {
+                bucket: *bucket,
+                rot_err_deg: rotation_error_deg(&pose, truth),
+                trans_err_m: translation_error(&pose, truth, &observed_centroid(a)),
+                seconds,
+                confidence,
+            };
+            let p = &set.pairs[chosen[i]];
+            lines += &serde_json::json!({"method": name, "room": p.room, "a": p.a, "b": p.b,
+                "bucket": relpose::synth::camera::BUCKETS.get(*bucket), "overlap": p.overlap,
+                "rot_err": result.rot_err_deg, "trans_err": result.trans_err_m,
+                "confidence": confidence, "scores": scores, "seconds": seconds})
+            .to_string();
+            lines.push('\n');
+            out.push(result);
+            bar.set_position(i as u64 + 1);
+        }
+        bar.finish_and_clear();
+        let rows = relpose::eval::rows(&name, &out);
+        print!("{}", relpose::eval::print_table(&rows));
+        if name != "identity" {
+            print_confidence_split(&out);
+            let n = out.len().max(1) as f64;
+            println!(
+                "seconds per pair by stage: completion {:.3}, warp {:.3}, matching {:.3}, scoring {:.3}, refinement {:.3}",
+                stages.completion / n,
+                stages.warp / n,
+                stages.matching / n,
+                stages.scoring / n,
+                stages.refinement / n
+            );
+        }
+        all_rows.extend(rows);
+    }
+    if let Some(path) = json {
+        relpose::eval::write_json(path, &all_rows)?;
+        println!("wrote {}", path.display());
+    }
+    if let Some(path) = results {
+        relpose::files::write_bytes_atomic(path, lines.as_bytes())?;
+        println!("wrote {}", path.display());
+    }
+    Ok(())
+}
+
+/// Does confidence mean something: mean rotation error above and below the median confidence.
+fn print_confidence_split(results: &[relpose::eval::PairResult]) {
+    let mut c: Vec<f64> = results.iter().map(|r| r.confidence).collect();
+    if c.len() < 2 {
+        return;
+    }
+    c.sort_by(f64::total_cmp);
+    let median = c[c.len() / 2];
+    let mean = |f: &dyn Fn(&&relpose::eval::PairResult) -> bool| {
+        let v: Vec<f64> = results.iter().filter(f).map(|r| r.rot_err_deg).collect();
+        (v.iter().sum::<f64>() / v.len().max(1) as f64, v.len())
+    };
+    let (hi, nh) = mean(&|r| r.confidence >= median);
+    let (lo, nl) = mean(&|r| r.confidence < median);
+    println!(
+        "confidence: median {median:.3}; mean rotation error {hi:.2}° on the {nh} pairs at or above it, {lo:.2}° on the {nl} below"
+    );
+}
+
+/// One fitted step of `tune`: its losses and the g's it ended with.
+fn print_trace(step: usize, trace: &relpose::pose::tune::TuneTrace, m: &relpose::pose::Matcher) {
+    println!(
+        "step {step}: loss {}",
+        trace
+            .losses
+            .iter()
+            .map(|l| format!("{l:.4}"))
+            .collect::<Vec<_>>()
+            .join(" -> ")
+    );
+    println!("  g = {:?}", m.steps[step]);
+}
+
+fn tune_pipeline(
+    pairs: &std::path::Path,
+    data: &std::path::Path,
+    args: &PipelineArgs,
+    per_bucket: usize,
+    (iterations, layers): (usize, usize),
+    out: &std::path::Path,
+) -> Result<()> {
+    let set = relpose::synth::pairs::PairSet::read(pairs)?;
+    let loaded = relpose::eval::oracle::load_pairs(data, &set, Some(per_bucket))?;
+    let parts = args.load()?;
+    let mut aligner = parts.aligner(args)?;
+    eprintln!("relpose: {}", parts.describe(&aligner));
+    let scans: Vec<(Scan, Scan, relpose::Pose)> = loaded
+        .iter()
+        .map(|(_, a, b, t)| {
+            (
+                Scan::from_view(a, None, "view a".into()),
+                Scan::from_view(b, None, "view b".into()),
+                *t,
+            )
+        })
+        .collect();
+    relpose::pipeline::tune::tune(&mut aligner, &scans, layers, iterations, print_trace)?;
+    let params = relpose::pipeline::PipelineParams {
+        descriptors: aligner.options.descriptors,
+        matcher: aligner.matcher.clone(),
+    };
+    let json = serde_json::to_vec_pretty(&params).map_err(|e| Error::BadInput(e.to_string()))?;
+    relpose::files::write_bytes_atomic(out, &json)?;
+    println!("wrote {}", out.display());
     Ok(())
 }
 
@@ -898,6 +1437,22 @@ fn main() -> ExitCode {
                 },
         } => scan_show(frame, *size, out, *scale, *device),
         Command::Synth { command, generate } => synth(command, generate),
+        Command::Align {
+            a,
+            b,
+            pipeline,
+            json,
+            ply,
+            png,
+        } => align(a, b, pipeline, (json, ply, png)),
+        Command::Batch {
+            pairs,
+            out,
+            pipeline,
+        } => match batch(pairs, out, pipeline) {
+            Ok(code) => return code,
+            Err(e) => Err(e),
+        },
         Command::Eval { command } => eval(command),
         Command::Complete {
             frame,
@@ -934,6 +1489,35 @@ fn main() -> ExitCode {
         Command::Tune {
             pairs,
             data,
+            start,
+            per_bucket,
+            iterations,
+            layers,
+            out,
+            device,
+            pipeline: true,
+            weights,
+            descriptors,
+            ..
+        } => tune_pipeline(
+            pairs,
+            data,
+            &PipelineArgs {
+                weights: weights.clone(),
+                config: "small".into(),
+                params: start.clone(),
+                descriptors: *descriptors,
+                steps: 3,
+                no_refine: true,
+                device: *device,
+            },
+            *per_bucket,
+            (*iterations, *layers),
+            out,
+        ),
+        Command::Tune {
+            pairs,
+            data,
             input,
             start,
             per_bucket,
@@ -941,6 +1525,7 @@ fn main() -> ExitCode {
             layers,
             out,
             device,
+            ..
         } => tune(
             pairs,
             data,

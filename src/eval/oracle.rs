@@ -107,21 +107,31 @@ pub fn observed_centroid(view: &View) -> Vector3<f64> {
     sum / pts.len().max(1) as f64
 }
 
-/// Loads the two views of every pair once.
+/// Indices of the pairs used: all, or the first `limit` of each bucket.
+pub fn select(pairs: &PairSet, limit: Option<usize>) -> Vec<usize> {
+    let per_bucket = limit.unwrap_or(usize::MAX);
+    let mut counts = [0usize; 3];
+    let mut out = Vec::new();
+    for (i, p) in pairs.pairs.iter().enumerate() {
+        let k = BUCKETS.iter().position(|b| *b == p.bucket).unwrap_or(2);
+        if counts[k] < per_bucket {
+            counts[k] += 1;
+            out.push(i);
+        }
+    }
+    out
+}
+
+/// Loads the two views of every pair [`select`] picks, once.
 pub fn load_pairs(
     data: &Path,
     pairs: &PairSet,
     limit: Option<usize>,
 ) -> Result<Vec<(usize, View, View, crate::geom::Pose)>> {
     let mut out = Vec::new();
-    let per_bucket = limit.unwrap_or(usize::MAX);
-    let mut counts = [0usize; 3];
-    for p in &pairs.pairs {
+    for i in select(pairs, limit) {
+        let p = &pairs.pairs[i];
         let k = BUCKETS.iter().position(|b| *b == p.bucket).unwrap_or(2);
-        if counts[k] >= per_bucket {
-            continue;
-        }
-        counts[k] += 1;
         let dir = data.join(&p.room);
         let m = read_manifest(&dir)?;
         out.push((

@@ -82,6 +82,29 @@ pub struct Dispatch<'a> {
     pub workgroups: [u32; 3],
 }
 
+/// Where a computation runs: on a [`Gpu`] (WGSL kernels) or on the CPU (their Rust twins).
+#[derive(Clone, Copy, Debug)]
+pub enum Compute<'a> {
+    Gpu(&'a Gpu),
+    Cpu,
+}
+
+impl<'a> Compute<'a> {
+    /// The GPU when one is given, else the CPU.
+    pub fn of(gpu: Option<&'a Gpu>) -> Compute<'a> {
+        gpu.map_or(Compute::Cpu, Compute::Gpu)
+    }
+
+    /// The GPU unless there is none or it is a CPU adapter (lavapipe), where the kernels' Rust
+    /// twins are faster: matching the sample pair took 10.5 s on lavapipe, 1.5 s on the twins.
+    pub fn preferred(gpu: Option<&'a Gpu>) -> Compute<'a> {
+        match gpu {
+            Some(g) if g.info().device_type != wgpu::DeviceType::Cpu => Compute::Gpu(g),
+            _ => Compute::Cpu,
+        }
+    }
+}
+
 pub struct Gpu {
     pub device: wgpu::Device,
     pub queue: wgpu::Queue,

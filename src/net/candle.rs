@@ -243,6 +243,28 @@ impl CandleNet {
         }
         let loaded = candle_core::safetensors::load(path, device)
             .map_err(|e| Error::bad_file(path, format!("not a safetensors file: {e}")))?;
+        Self::from_tensors(spec, loaded, path, device)
+    }
+
+    /// Loads parameters from safetensors bytes (e.g. weights built into the binary); `name`
+    /// stands for the file in messages.
+    pub fn load_bytes(
+        spec: ModelSpec,
+        bytes: &[u8],
+        name: &Path,
+        device: &Device,
+    ) -> Result<CandleNet> {
+        let loaded = candle_core::safetensors::load_buffer(bytes, device)
+            .map_err(|e| Error::bad_file(name, format!("not a safetensors file: {e}")))?;
+        Self::from_tensors(spec, loaded, name, device)
+    }
+
+    fn from_tensors(
+        spec: ModelSpec,
+        loaded: HashMap<String, Tensor>,
+        path: &Path,
+        device: &Device,
+    ) -> Result<CandleNet> {
         let mut params = HashMap::new();
         for (name, shape) in spec.parameters() {
             let t = loaded

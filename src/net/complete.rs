@@ -10,14 +10,14 @@ use candle_core::{Device, Tensor};
 
 use super::candle::{CandleNet, net_err};
 use super::spec::DEPTH_UNIT_M;
-use super::train::input_planes;
 use super::wgsl::WgslNet;
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::geom::cube::pixel_ray;
 use crate::gpu::Gpu;
 use crate::scan::Scan;
 use crate::synth::View;
 use crate::synth::dataset::{Split, read_view, rooms_in_split};
+use crate::warp::Warped;
 
 /// The network's answer for one cube map.
 #[derive(Clone, Debug)]
@@ -62,30 +62,102 @@ pub fn split_output(out: &[f32], size: u32, classes: usize, descriptor_dim: usiz
     }
 }
 
-/// Inputs for a scan completed alone (no other scan warped in).
-pub fn alone_inputs(
-    color: &[[f32; 3]],
-    normal: &[[f32; 3]],
-    depth: &[f32],
-    mask: &[f32],
-) -> HashMap<String, Vec<f32>> {
-    let n = depth.len();
-    let mut m: HashMap<String, Vec<f32>> = input_planes("own", color, normal, depth, mask)
-        .into_iter()
-        .collect();
-    m.extend(input_planes(
-        "warp",
-        &vec![[0.0; 3]; n],
-        &vec![[0.0; 3]; n],
-        &vec![0.0; n],
-        &vec![0.0; n],
-    ));
-    m
+/// One partial cube map as the network reads it: colour, camera-frame normals and depth in
+/// metres, `s x 4s`; the mask is where depth is known (depth > 0).
+#[derive(Clone, Copy, Debug)]
+pub struct Planes<'a> {
+    pub color: &'a [[f32; 3]],
+    pub normal: &'a [[f32; 3]],
+    pub depth: &'a [f32],
 }
 
-pub fn scan_inputs(scan: &Scan) -> HashMap<String, Vec<f32>> {
-    let mask: Vec<f32> = scan.mask.iter().map(|&m| m as f32).collect();
-    alone_inputs(&scan.color, &scan.normal, &scan.depth, &mask)
+impl<'a> Planes<'a> {
+    /// A scan's observed pixels (its mask is where its depth is known).
+    pub fn of_scan(scan: &'a Scan) -> Planes<'a> {
+        Planes {
+            color: &scan.color,
+            normal: &scan.normal,
+            depth: &scan.depth,
+        }
+    }
+
+    /// Another scan warped into this cube map.
+    pub fn of_warped(w: &'a Warped) -> Planes<'a> {
+        Planes {
+            color: &w.color,
+            normal: &w.normal,
+            depth: &w.depth,
+        }
+    }
+}
+
+/// What the network completes: this scan's own observed cube map and, in the recurrent steps
+/// (and the training's pair samples), the other scan warped into it; `None` = completed alone.
+#[derive(Clone, Copy, Debug)]
+pub struct NetInput<'a> {
+    pub own: Planes<'a>,
+    pub warped: Option<Planes<'a>>,
+}
+
+impl<'a> NetInput<'a> {
+    pub fn alone(own: Planes<'a>) -> NetInput<'a> {
+        NetInput { own, warped: None }
+    }
+
+    /// The input tensors by the model spec's names, channels-first.
+    pub fn named(&self) -> Result<HashMap<String, Vec<f32>>> {
+        let n = self.own.depth.len();
+        let check = |what: &str, p: &Planes| {
+            if p.color.len() != n || p.normal.len() != n || p.depth.len() != n {
+                return Err(Error::BadInput(format!(
+                    "network input `{what}`: {} colours, {} normals, {} depths for {n} pixels",
+                    p.color.len(),
+                    p.normal.len(),
+                    p.depth.len()
+                )));
+            }
+            Ok(())
+        };
+        check("own", &self.own)?;
+        let zeros = (vec![[0.0; 3]; n], vec![0.0; n]);
+        let warped = match &self.warped {
+            Some(w) => {
+                check("warp", w)?;
+                *w
+            }
+            None => Planes {
+                color: &zeros.0,
+                normal: &zeros.0,
+                depth: &zeros.1,
+            },
+        };
+        Ok(input_planes("own", &self.own)
+            .into_iter()
+            .chain(input_planes("warp", &warped))
+            .collect())
+    }
+}
+
+/// Channels-first planes of per-pixel arrays.
+pub(crate) fn planes<const N: usize>(v: &[[f32; N]]) -> Vec<f32> {
+    (0..N).flat_map(|c| v.iter().map(move |p| p[c])).collect()
+}
+
+/// The three input tensors (rgb + mask, normal + mask, depth in [`DEPTH_UNIT_M`] + mask) of a
+/// partial cube map.
+pub fn input_planes(prefix: &str, p: &Planes) -> Vec<(String, Vec<f32>)> {
+    let mask: Vec<f32> = p.depth.iter().map(|d| (*d > 0.0) as u8 as f32).collect();
+    let mut rgbm = planes(p.color);
+    rgbm.extend_from_slice(&mask);
+    let mut nm = planes(p.normal);
+    nm.extend_from_slice(&mask);
+    let mut dm: Vec<f32> = p.depth.iter().map(|d| d / DEPTH_UNIT_M).collect();
+    dm.extend_from_slice(&mask);
+    vec![
+        (format!("{prefix}.rgbm"), rgbm),
+        (format!("{prefix}.nm"), nm),
+        (format!("{prefix}.dm"), dm),
+    ]
 }
 
 /// Where completion runs: the WGSL kernels on a GPU, or the candle model on the CPU.
@@ -115,8 +187,13 @@ impl<'a> Completer<'a> {
         }
     }
 
-    /// Completes one sample (inputs by name, channels x s x 4s).
-    pub fn complete(&self, inputs: &HashMap<String, Vec<f32>>) -> Result<Completion> {
+    /// Completes one scan (alone, or with the other scan warped in).
+    pub fn complete(&self, input: &NetInput) -> Result<Completion> {
+        self.complete_named(&input.named()?)
+    }
+
+    /// Completes one sample given as raw input tensors by name (channels x s x 4s).
+    pub fn complete_named(&self, inputs: &HashMap<String, Vec<f32>>) -> Result<Completion> {
         match self {
             Completer::Candle(net) => complete_cpu(net, inputs),
             Completer::Wgsl(net) => {
@@ -126,6 +203,14 @@ impl<'a> Completer<'a> {
             }
         }
     }
+
+    /// The face size the network completes.
+    pub fn face_size(&self) -> u32 {
+        match self {
+            Completer::Candle(net) => net.spec.config.face,
+            Completer::Wgsl(net) => net.spec.config.face,
+        }
+    }
 }
 
 /// Runs the candle model on one sample's inputs.
@@ -133,9 +218,18 @@ pub fn complete_cpu(net: &CandleNet, inputs: &HashMap<String, Vec<f32>>) -> Resu
     let s = net.spec.config.face as usize;
     let mut t = HashMap::new();
     for (name, channels) in &net.spec.inputs {
+        let plane = inputs
+            .get(name)
+            .filter(|v| v.len() == channels * s * 4 * s)
+            .ok_or_else(|| {
+                Error::BadInput(format!(
+                    "network input `{name}` is missing or not {channels} x {s} x {}",
+                    4 * s
+                ))
+            })?;
         t.insert(
             name.clone(),
-            Tensor::from_vec(inputs[name].clone(), (1, *channels, s, 4 * s), &Device::Cpu)
+            Tensor::from_vec(plane.clone(), (1, *channels, s, 4 * s), &Device::Cpu)
                 .map_err(net_err)?,
         );
     }
@@ -289,8 +383,8 @@ pub fn evaluate(
 ) -> Result<(CompletionErrors, CompletionErrors)> {
     let (mut model, mut baseline) = (CompletionErrors::new(), CompletionErrors::new());
     for (k, v) in views.iter().enumerate() {
-        let o = super::train::observed_part(v);
-        let c = net.complete(&alone_inputs(&o.color, &o.normal, &o.depth, &o.mask))?;
+        let o = Scan::from_view(v, None, "synthetic view".into());
+        let c = net.complete(&NetInput::alone(Planes::of_scan(&o)))?;
         model.add(v, &c.depth, &c.normal, &c.semantic);
         let (bd, bn, bs) = nearest_column(&v.depth, &v.normal, &v.semantic, v.size);
         baseline.add(v, &bd, &bn, &bs);

@@ -15,13 +15,16 @@ use candle_core::{DType, Device, Tensor, Var};
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 
 use super::candle::{CandleNet, net_err};
+use super::complete::{NetInput, Planes, planes};
 use super::spec::{DEPTH_UNIT_M, ModelSpec, NetConfig};
 use crate::error::{Error, Result};
 use crate::geom::Pose;
+use crate::gpu::Compute;
 use crate::rng::Rng;
+use crate::scan::Scan;
 use crate::synth::View;
 use crate::synth::dataset::{Manifest, Split, read_view, rooms_in_split};
-use crate::warp::{WarpSource, warp_cpu};
+use crate::warp::warp_scan;
 
 #[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct TrainOptions {
@@ -89,41 +92,6 @@ pub struct Sample {
     pub valid: Vec<f32>,
 }
 
-/// Channels-first planes of per-pixel arrays.
-fn planes<const N: usize>(v: &[[f32; N]]) -> Vec<f32> {
-    (0..N).flat_map(|c| v.iter().map(move |p| p[c])).collect()
-}
-
-/// The three input tensors (rgb + mask, normal + mask, depth in [`DEPTH_UNIT_M`] + mask) of a
-/// partial cube map.
-pub fn input_planes(
-    prefix: &str,
-    color: &[[f32; 3]],
-    normal: &[[f32; 3]],
-    depth: &[f32],
-    mask: &[f32],
-) -> Vec<(String, Vec<f32>)> {
-    let mut rgbm = planes(color);
-    rgbm.extend_from_slice(mask);
-    let mut nm = planes(normal);
-    nm.extend_from_slice(mask);
-    let mut dm: Vec<f32> = depth.iter().map(|d| d / DEPTH_UNIT_M).collect();
-    dm.extend_from_slice(mask);
-    vec![
-        (format!("{prefix}.rgbm"), rgbm),
-        (format!("{prefix}.nm"), nm),
-        (format!("{prefix}.dm"), dm),
-    ]
-}
-
-/// What a scan observed of a view: its front face, as full-panorama arrays (zeros elsewhere).
-pub struct Observed {
-    pub color: Vec<[f32; 3]>,
-    pub normal: Vec<[f32; 3]>,
-    pub depth: Vec<f32>,
-    pub mask: Vec<f32>,
-}
-
 /// Descriptor-loss correspondences of one pair: the two samples' batch indices, pixels of A,
 /// their positives in B and random negatives in B.
 pub struct PairCorrespondences {
@@ -134,82 +102,24 @@ pub struct PairCorrespondences {
     pub negatives: Vec<u32>,
 }
 
-/// The observed part of a rendered view: its front face.
-pub fn observed_part(view: &View) -> Observed {
-    let s = view.size as usize;
-    let front = |i: usize| (i % (4 * s)) / s == 1 && view.depth[i] > 0.0;
-    let n = view.depth.len();
-    let color = (0..n)
-        .map(|i| {
-            if front(i) {
-                view.color[i].map(|c| c as f32 / 255.0)
-            } else {
-                [0.0; 3]
-            }
-        })
-        .collect();
-    let normal = (0..n)
-        .map(|i| if front(i) { view.normal[i] } else { [0.0; 3] })
-        .collect();
-    let depth = (0..n)
-        .map(|i| if front(i) { view.depth[i] } else { 0.0 })
-        .collect();
-    let mask = (0..n).map(|i| front(i) as u8 as f32).collect();
-    Observed {
-        color,
-        normal,
-        depth,
-        mask,
-    }
-}
-
 /// One training sample: `view` observed on its front face, and optionally `other`'s observed
 /// face warped in by `other_to_view`.
 pub fn make_sample(view: &View, other: Option<(&View, &Pose)>) -> Result<Sample> {
-    let n = view.depth.len();
-    let o = observed_part(view);
-    let mut inputs: HashMap<String, Vec<f32>> =
-        input_planes("own", &o.color, &o.normal, &o.depth, &o.mask)
-            .into_iter()
-            .collect();
-    let warp = match other {
-        None => input_planes(
-            "warp",
-            &vec![[0.0; 3]; n],
-            &vec![[0.0; 3]; n],
-            &vec![0.0; n],
-            &vec![0.0; n],
-        ),
-        Some((o, pose)) => {
-            let s = o.size;
-            let w = 4 * s;
-            let idx: Vec<usize> = (0..n)
-                .filter(|&i| (i as u32 % w) / s == 1 && o.depth[i] > 0.0)
-                .collect();
-            let points: Vec<glam::Vec3> = idx
-                .iter()
-                .map(|&i| crate::geom::cube::pixel_point(i as u32 % w, i as u32 / w, o.depth[i], s))
-                .collect();
-            let normals: Vec<glam::Vec3> =
-                idx.iter().map(|&i| glam::Vec3::from(o.normal[i])).collect();
-            let colors: Vec<[f32; 3]> = idx
-                .iter()
-                .map(|&i| o.color[i].map(|c| c as f32 / 255.0))
-                .collect();
-            let warped = warp_cpu(
-                &WarpSource {
-                    points: &points,
-                    normals: &normals,
-                    colors: &colors,
-                },
-                pose,
-                view.size,
-            )?;
-            let m: Vec<f32> = warped.mask().iter().map(|&v| v as f32).collect();
-            input_planes("warp", &warped.color, &warped.normal, &warped.depth, &m)
-        }
+    let own = Scan::from_view(view, None, PathBuf::from("synthetic view"));
+    let warped = match other {
+        None => None,
+        Some((o, pose)) => Some(warp_scan(
+            Compute::Cpu,
+            &Scan::from_view(o, None, PathBuf::from("synthetic view")),
+            pose,
+            view.size,
+        )?),
     };
-    inputs.extend(warp);
+    let inputs = NetInput {
+        own: Planes::of_scan(&own),
+        warped: warped.as_ref().map(Planes::of_warped),
+    }
+    .named()?;
     Ok(Sample {
         inputs,
         rgb: planes(
@@ -617,4 +527,121 @@ impl Trainer {
     pub fn save_weights(&self, path: &Path) -> Result<()> {
         self.net.save(path)
     }
+}
+
+/// Where and how [`run`] trains.
+#[derive(Clone, Debug)]
+pub struct RunOptions {
+    /// Checkpoints, weights, `options.json` and `train.log` go here.
+    pub out: PathBuf,
+    /// Continue from `out/checkpoint.safetensors`.
+    pub resume: bool,
+    /// Validate on the val split every this many steps (0 = never).
+    pub validate_every: usize,
+    pub validate_views: usize,
+}
+
+/// What [`run`] reports as it goes.
+pub enum RunEvent {
+    Started {
+        parameters: usize,
+        first_step: usize,
+    },
+    Step {
+        step: usize,
+        loss: f64,
+        rate: f64,
+    },
+    /// A line for the person watching (validation results, a fallback taken).
+    Note(String),
+}
+
+/// A whole training run: every step logged to `train.log`, checkpoints and weights (f32 and
+/// f16) written atomically every `checkpoint_every` steps and at the end, validation against
+/// the nearest-column baseline every `validate_every` steps.
+pub fn run(
+    opts: TrainOptions,
+    data: &Path,
+    run: &RunOptions,
+    mut report: impl FnMut(RunEvent),
+) -> Result<Trainer> {
+    use super::complete::{Completer, evaluate, evaluation_views};
+    use std::io::Write;
+    let out = &run.out;
+    std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
+    let checkpoint = out.join("checkpoint.safetensors");
+    let mut trainer = if run.resume {
+        Trainer::resume(opts.clone(), data, &checkpoint)?
+    } else {
+        Trainer::new(opts.clone(), data)?
+    };
+    let options_json =
+        serde_json::to_vec_pretty(&opts).map_err(|e| Error::BadInput(e.to_string()))?;
+    crate::files::write_bytes_atomic(&out.join("options.json"), &options_json)?;
+    report(RunEvent::Started {
+        parameters: trainer.net.spec.parameter_count(),
+        first_step: trainer.step,
+    });
+    let log_path = out.join("train.log");
+    let mut log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&log_path)
+        .map_err(|e| Error::io(&log_path, e))?;
+    let val_views = match run.validate_every {
+        0 => Vec::new(),
+        _ => match evaluation_views(data, Split::Val, run.validate_views) {
+            Ok(v) => v,
+            Err(e) => {
+                report(RunEvent::Note(format!("{e}; training without validation")));
+                Vec::new()
+            }
+        },
+    };
+    let validate_every = if val_views.is_empty() {
+        0
+    } else {
+        run.validate_every
+    };
+    let start = std::time::Instant::now();
+    let first = trainer.step;
+    let samples = 2.0 * opts.pairs_per_batch as f64;
+    while trainer.step < opts.steps {
+        let (parts, total) = trainer.step()?;
+        let rate = samples * (trainer.step - first) as f64 / start.elapsed().as_secs_f64();
+        report(RunEvent::Step {
+            step: trainer.step,
+            loss: total,
+            rate,
+        });
+        let _ = writeln!(
+            log,
+            "step {} loss {total:.5} rgb {:.5} normal {:.5} depth {:.5} semantic {:.5} descriptor {:.5} samples/s {rate:.2}",
+            trainer.step, parts[0], parts[1], parts[2], parts[3], parts[4]
+        );
+        if trainer.step % opts.checkpoint_every == 0 || trainer.step == opts.steps {
+            trainer.save_checkpoint(&checkpoint)?;
+            trainer.save_weights(&out.join("weights.safetensors"))?;
+            trainer.net.save_f16(&out.join("weights-f16.safetensors"))?;
+        }
+        if validate_every > 0 && (trainer.step % validate_every == 0 || trainer.step == opts.steps)
+        {
+            let (model, baseline) = evaluate(&Completer::Candle(&trainer.net), &val_views, |_| {})?;
+            let line = format!(
+                "validation step {} views {} depth_l1 {:.4} (nearest-column {:.4}, {:.1}% below) normal_deg {:.2} ({:.2}) semantic_acc {:.1} ({:.1})",
+                trainer.step,
+                val_views.len(),
+                model.depth_l1(),
+                baseline.depth_l1(),
+                100.0 * (1.0 - model.depth_l1() / baseline.depth_l1()),
+                model.normal_mean_deg(),
+                baseline.normal_mean_deg(),
+                model.semantic_accuracy(),
+                baseline.semantic_accuracy()
+            );
+            let _ = writeln!(log, "{line}");
+            report(RunEvent::Note(line));
+        }
+    }
+    Ok(trainer)
 }

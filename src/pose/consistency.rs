@@ -54,12 +54,14 @@ fn angle(a: Vec3, b: Vec3) -> f32 {
 
 /// CPU twin: the row-major `n x n` matrix.
 pub fn consistency_cpu(c: &[Candidate], g: &Sigmas, min_sep: f32) -> Vec<f32> {
+    use rayon::prelude::*;
     let n = c.len();
     let mut w = vec![0f32; n * n];
-    for i in 0..n {
+    // Rows are independent: in parallel, with the same values as one thread.
+    w.par_chunks_mut(n.max(1)).enumerate().for_each(|(i, row)| {
         for j in 0..n {
             let (a, b) = (&c[i], &c[j]);
-            w[i * n + j] = if i == j {
+            row[j] = if i == j {
                 (-a.feat / (g.feat * g.feat)).exp()
             } else if a.source != b.source && a.target_pixel != b.target_pixel {
                 let (e1, e2) = (
@@ -88,7 +90,7 @@ pub fn consistency_cpu(c: &[Candidate], g: &Sigmas, min_sep: f32) -> Vec<f32> {
                 0.0
             };
         }
-    }
+    });
     w
 }
 

@@ -123,6 +123,10 @@ pub struct Matcher {
     pub min_separation: f32,
     /// A candidate with residual below this counts as an inlier for the confidence.
     pub inlier_residual: f64,
+    /// Candidates with a residual above this under one answer seed the next mode
+    /// ([`estimate_modes`]).
+    #[serde(default = "default_mode_residual")]
+    pub mode_residual: f64,
     pub power: PowerIteration,
     pub mode: MatchMode,
     pub seed: u64,
@@ -159,10 +163,88 @@ impl Default for Matcher {
             unobserved_weight: 0.5,
             min_separation: 0.12,
             inlier_residual: 0.02,
+            mode_residual: default_mode_residual(),
             power: PowerIteration::default(),
             mode: MatchMode::Both,
             seed: 0,
         }
+    }
+}
+
+fn default_mode_residual() -> f64 {
+    0.1
+}
+
+/// Upper bounds on the matcher's counts: a parameter file cannot make one alignment run for
+/// hours or allocate without bound.
+pub const MAX_ALTERNATIONS: usize = 100;
+pub const MAX_KEYPOINTS: usize = 20_000;
+pub const MAX_POWER_ITERATIONS: usize = 100_000;
+
+impl Matcher {
+    /// Checks values read from a file: every count positive and bounded, every scale finite
+    /// and positive, at least one step of g's.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |what: String| Err(Error::BadInput(format!("matcher parameters: {what}")));
+        if self.steps.is_empty() {
+            return bad("`steps` is empty; give at least one set of g's".into());
+        }
+        for (k, g) in self.steps.iter().enumerate() {
+            for (name, v) in [
+                ("feat", g.feat),
+                ("dist", g.dist),
+                ("normal", g.normal),
+                ("direction", g.direction),
+            ] {
+                if !(v.is_finite() && v > 0.0) {
+                    return bad(format!(
+                        "steps[{k}].{name} is {v}; it must be finite and > 0"
+                    ));
+                }
+            }
+        }
+        let counts = [
+            ("alternations", self.alternations, MAX_ALTERNATIONS),
+            ("irls_rounds", self.irls_rounds, MAX_ALTERNATIONS),
+            ("top_per_point", self.top_per_point, 1000),
+            ("max_keypoints", self.max_keypoints, MAX_KEYPOINTS),
+            ("random_keypoints", self.random_keypoints, MAX_KEYPOINTS),
+            (
+                "power.max_iterations",
+                self.power.max_iterations,
+                MAX_POWER_ITERATIONS,
+            ),
+            (
+                "power.check_every",
+                self.power.check_every,
+                MAX_POWER_ITERATIONS,
+            ),
+        ];
+        for (name, v, max) in counts {
+            let min = usize::from(name != "random_keypoints");
+            if v < min || v > max {
+                return bad(format!("`{name}` is {v}; expected {min} to {max}"));
+            }
+        }
+        let scales = [
+            ("delta", self.delta as f64),
+            ("eps", self.eps),
+            ("mu", self.mu),
+            ("min_affinity", self.min_affinity as f64),
+            ("contrast_threshold", self.contrast_threshold as f64),
+            ("suppression", self.suppression as f64),
+            ("unobserved_weight", self.unobserved_weight),
+            ("min_separation", self.min_separation as f64),
+            ("inlier_residual", self.inlier_residual),
+            ("mode_residual", self.mode_residual),
+            ("power.tolerance", self.power.tolerance as f64),
+        ];
+        for (name, v) in scales {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(format!("`{name}` is {v}; it must be finite and >= 0"));
+            }
+        }
+        Ok(())
     }
 }
 
@@ -190,17 +272,29 @@ pub struct PoseEstimate {
     pub spectral_score: f64,
     pub correspondences: Vec<Correspondence>,
     /// Why the module returned the identity with confidence 0, when it did.
-    pub failure: Option<String>,
+    pub failure: Option<MatchFailure>,
+}
+
+/// Why the module gave up on a pair (it then answers the identity with confidence 0).
+#[derive(Clone, Debug, PartialEq, Serialize, thiserror::Error)]
+#[serde(rename_all = "kebab-case")]
+pub enum MatchFailure {
+    #[error("too few keypoints ({a} in A, {b} in B)")]
+    TooFewKeypoints { a: usize, b: usize },
+    #[error("{0} candidate correspondences survive the affinity pruning")]
+    TooFewCandidates(usize),
+    #[error("the fit is degenerate: {0}")]
+    DegenerateFit(String),
 }
 
 impl PoseEstimate {
-    fn failed(why: impl Into<String>) -> PoseEstimate {
+    fn failed(why: MatchFailure) -> PoseEstimate {
         PoseEstimate {
             pose: Pose::identity(),
             confidence: 0.0,
             spectral_score: 0.0,
             correspondences: Vec::new(),
-            failure: Some(why.into()),
+            failure: Some(why),
         }
     }
 }
@@ -275,6 +369,22 @@ pub fn estimate(
     m: &Matcher,
     step: usize,
 ) -> Result<PoseEstimate> {
+    let mut modes = estimate_modes(compute, a, b, m, step, 1)?;
+    Ok(modes.remove(0))
+}
+
+/// Up to `modes` distinct answers (at least one): the first is [`estimate`]'s; each further one
+/// solves again on the candidates that the answers before it do not explain (residual above
+/// `mode_residual`), which is where a second reading of a symmetric room shows up.
+pub fn estimate_modes(
+    compute: Compute,
+    a: &FeatureMap,
+    b: &FeatureMap,
+    m: &Matcher,
+    step: usize,
+    modes: usize,
+) -> Result<Vec<PoseEstimate>> {
+    m.validate()?;
     a.validate("A")?;
     b.validate("B")?;
     if a.dim != b.dim || a.size != b.size {
@@ -293,11 +403,10 @@ pub fn estimate(
         keypoints(compute, b, m, &mut rng)?,
     );
     if ka.len() < 3 || kb.len() < 3 {
-        return Ok(PoseEstimate::failed(format!(
-            "too few keypoints ({} in A, {} in B)",
-            ka.len(),
-            kb.len()
-        )));
+        return Ok(vec![PoseEstimate::failed(MatchFailure::TooFewKeypoints {
+            a: ka.len(),
+            b: kb.len(),
+        })]);
     }
     // Candidates from both directions, keyed by (pixel in A, pixel in B).
     let mut raw: Vec<(usize, usize, f32)> = match_into(compute, a, &ka, b, m)?;
@@ -327,10 +436,9 @@ pub fn estimate(
         keep
     });
     if raw.len() < 3 {
-        return Ok(PoseEstimate::failed(format!(
-            "{} candidate correspondences survive the affinity pruning",
-            raw.len()
-        )));
+        return Ok(vec![PoseEstimate::failed(MatchFailure::TooFewCandidates(
+            raw.len(),
+        ))]);
     }
     let cands: Vec<Candidate> = raw
         .iter()
@@ -356,32 +464,51 @@ pub fn estimate(
                 }
         })
         .collect();
-    let solved = match solve(compute, &cands, &prior, m, &g) {
-        Ok(v) => v,
-        Err(Error::Degenerate(why)) => {
-            return Ok(PoseEstimate::failed(format!(
-                "the fit is degenerate: {why}"
-            )));
-        }
-        Err(e) => return Err(e),
-    };
-    Ok(PoseEstimate {
-        pose: solved.pose,
-        confidence: solved.confidence,
-        spectral_score: solved.spectral_score,
-        correspondences: raw
+    let mut out = Vec::new();
+    // Indices into `raw` still unexplained by the answers so far.
+    let mut left: Vec<usize> = (0..raw.len()).collect();
+    while out.len() < modes.max(1) {
+        let cands_left: Vec<Candidate> = left.iter().map(|&k| cands[k]).collect();
+        let prior_left: Vec<f64> = left.iter().map(|&k| prior[k]).collect();
+        let solved = match solve(compute, &cands_left, &prior_left, m, &g) {
+            Ok(v) => v,
+            Err(Error::Degenerate(why)) if out.is_empty() => {
+                return Ok(vec![PoseEstimate::failed(MatchFailure::DegenerateFit(why))]);
+            }
+            Err(Error::Degenerate(_)) => break,
+            Err(e) => return Err(e),
+        };
+        out.push(PoseEstimate {
+            pose: solved.pose,
+            confidence: solved.confidence,
+            spectral_score: solved.spectral_score,
+            correspondences: left
+                .iter()
+                .zip(solved.weights.iter().zip(&solved.residuals))
+                .map(|(&k, (&w, &res))| {
+                    let (pa, pb, d) = raw[k];
+                    Correspondence {
+                        pixel_a: pa,
+                        pixel_b: pb,
+                        affinity: affinity(d),
+                        weight: w,
+                        residual: res,
+                    }
+                })
+                .collect(),
+            failure: None,
+        });
+        left = left
             .iter()
-            .zip(solved.weights.iter().zip(&solved.residuals))
-            .map(|(&(pa, pb, d), (&w, &res))| Correspondence {
-                pixel_a: pa,
-                pixel_b: pb,
-                affinity: affinity(d),
-                weight: w,
-                residual: res,
-            })
-            .collect(),
-        failure: None,
-    })
+            .zip(&solved.residuals)
+            .filter(|(_, r)| **r > m.mode_residual)
+            .map(|(&k, _)| k)
+            .collect();
+        if left.len() < 3 {
+            break;
+        }
+    }
+    Ok(out)
 }
 
 /// The robust part of the module on given candidates.

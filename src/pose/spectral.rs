@@ -44,8 +44,11 @@ impl Default for PowerIteration {
 
 /// CPU twin of the matvec: `delta = None` is the plain `W x`.
 pub fn matvec_cpu(w: &[f32], r: &[f32], x: &[f32], delta: Option<f32>) -> Vec<f32> {
+    use rayon::prelude::*;
     let n = x.len();
+    // Rows in parallel; each row's sum runs in the same order as on one thread.
     (0..n)
+        .into_par_iter()
         .map(|i| {
             (0..n)
                 .map(|j| {

@@ -76,3 +76,67 @@ pub fn minimise(
     }
     (x, trace)
 }
+
+/// The loss of an erroring match: as far as a pose can be (||R - R*||^2 <= 8).
+const FAILED_LOSS: f64 = 8.0;
+
+/// Mean of ||R - R*||_F^2 + ||t - t*||^2 of `matcher` at `step` over maps with ground truth.
+pub fn pose_loss(
+    compute: crate::gpu::Compute,
+    maps: &[(super::FeatureMap, super::FeatureMap, crate::geom::Pose)],
+    matcher: &super::Matcher,
+    step: usize,
+) -> f64 {
+    let total: f64 = maps
+        .iter()
+        .map(
+            |(a, b, truth)| match super::estimate(compute, a, b, matcher, step) {
+                Ok(e) => (e.pose.r - truth.r).norm_squared() + (e.pose.t - truth.t).norm_squared(),
+                Err(_) => FAILED_LOSS,
+            },
+        )
+        .sum();
+    total / maps.len().max(1) as f64
+}
+
+/// Fits the g's of recurrent steps `0..layers` one after the other on [`pose_loss`], each
+/// starting from the one before; later steps copy the last one fitted. `maps_for(step,
+/// matcher)` gives the maps the matcher sees at that step with the parameters fitted so far;
+/// `report` is told each step's trace.
+pub fn fit_layers(
+    compute: crate::gpu::Compute,
+    matcher: &mut super::Matcher,
+    layers: usize,
+    iterations: usize,
+    mut maps_for: impl FnMut(
+        usize,
+        &super::Matcher,
+    ) -> crate::error::Result<
+        Vec<(super::FeatureMap, super::FeatureMap, crate::geom::Pose)>,
+    >,
+    mut report: impl FnMut(usize, &TuneTrace, &super::Matcher),
+) -> crate::error::Result<Vec<TuneTrace>> {
+    let mut traces = Vec::new();
+    for step in 0..layers.min(matcher.steps.len()) {
+        let maps = maps_for(step, matcher)?;
+        let base = matcher.clone();
+        let (best, trace) = minimise(
+            |x| {
+                let mut m = base.clone();
+                m.steps[step] = from_vec(x);
+                pose_loss(compute, &maps, &m, step)
+            },
+            &to_vec(&base.steps[step]),
+            iterations,
+            0.05,
+            0.5,
+        );
+        let g = from_vec(&best);
+        for later in step..matcher.steps.len() {
+            matcher.steps[later] = g;
+        }
+        report(step, &trace, matcher);
+        traces.push(trace);
+    }
+    Ok(traces)
+}

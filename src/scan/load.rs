@@ -16,7 +16,7 @@ pub const TUM_DEFAULT_INTRINSICS: Intrinsics = Intrinsics {
 };
 
 /// Where a frame comes from; `load` reads it.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, PartialEq)]
 pub enum FrameSource {
     /// `DIR/frame-NNNNNN` (or any of its `.color.jpg`, `.depth.png`, `.pose.txt` files).
     SevenScenes(PathBuf),

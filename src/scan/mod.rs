@@ -14,14 +14,8 @@ use std::path::PathBuf;
 
 use crate::error::{Error, Result};
 use crate::geom::{Intrinsics, Pose};
-use crate::gpu::Gpu;
 
-/// Where a computation runs: on a [`Gpu`] (WGSL kernels) or on the CPU (their Rust twins).
-#[derive(Clone, Copy, Debug)]
-pub enum Compute<'a> {
-    Gpu(&'a Gpu),
-    Cpu,
-}
+pub use crate::gpu::Compute;
 
 /// A pinhole RGB-D frame: colour and depth registered to the same `width x height` grid and
 /// intrinsics.

@@ -527,3 +527,38 @@ pub fn render_cpu(room: &Room, size: u32, camera_to_room: &Pose) -> View {
     }
     view
 }
+
+impl crate::scan::Scan {
+    /// What a camera of a synthetic view observes, as a scan: its front face (colour, depth,
+    /// normals), nothing elsewhere, and no semantics (a sensor gives none).
+    pub fn from_view(
+        view: &View,
+        camera_to_world: Option<Pose>,
+        source: std::path::PathBuf,
+    ) -> crate::scan::Scan {
+        let s = view.size as usize;
+        let n = view.depth.len();
+        let seen: Vec<bool> = (0..n)
+            .map(|i| (i % (4 * s)) / s == 1 && view.depth[i] > 0.0)
+            .collect();
+        crate::scan::Scan {
+            size: view.size,
+            color: (0..n)
+                .map(|i| match seen[i] {
+                    true => view.color[i].map(|c| c as f32 / 255.0),
+                    false => [0.0; 3],
+                })
+                .collect(),
+            depth: (0..n)
+                .map(|i| if seen[i] { view.depth[i] } else { 0.0 })
+                .collect(),
+            normal: (0..n)
+                .map(|i| if seen[i] { view.normal[i] } else { [0.0; 3] })
+                .collect(),
+            semantic: vec![255; n],
+            mask: seen.iter().map(|&b| b as u8).collect(),
+            camera_to_world,
+            source,
+        }
+    }
+}

@@ -1,0 +1,301 @@
+//! Batch alignment over a JSON Lines pair list (DESIGN.md §6): one pair a line,
+//! `{"a": SCAN, "b": SCAN, "pose": GT, "id": ..., "bucket": ...}` with scans named as in
+//! [`super::spec`] (paths relative to the list's folder) and the optional ground truth A→B as
+//! `{"matrix": 4x4}` or a bare row-major 4x4 list.
+//!
+//! Results are JSON Lines too: the input's fields, `"line"` (the pair's line in the list),
+//! `"estimate"`, `"confidence"`, `"seconds"`, and with ground truth `"rot_err"` (degrees) and
+//! `"trans_err"` (metres); or `"error"` with the message. Each line is appended and flushed as
+//! its pair finishes. Rerun with the same output, finished pairs are skipped: the file is first
+//! rewritten (atomically) with its complete, successful lines that still match the list, so a
+//! torn last line (a kill in the middle of a write) and failed pairs are done again.
+
+use std::collections::HashSet;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use nalgebra::Vector3;
+use serde_json::{Map, Value};
+
+use crate::error::{Error, Result};
+use crate::geom::{Pose, rotation_error_deg, translation_error};
+
+/// Longest pair list line read (a pair is a few hundred bytes).
+const MAX_LINE: usize = 1 << 20;
+/// Largest pair list or results file read.
+const MAX_LIST_BYTES: u64 = 4 << 30;
+/// Most pairs in one list.
+pub const MAX_PAIRS: usize = 10_000_000;
+
+/// One pair of the list.
+#[derive(Clone, Debug)]
+pub struct PairLine {
+    /// 1-based line number in the list.
+    pub line: usize,
+    /// The input's fields as given.
+    pub fields: Map<String, Value>,
+    pub a: String,
+    pub b: String,
+    /// Ground truth A→B.
+    pub truth: Option<Pose>,
+}
+
+/// A pose from a pair file: `{"matrix": [[4x4]]}` or a bare 4x4 list, row-major.
+pub fn pose_from_json(v: &Value) -> std::result::Result<Pose, String> {
+    let m = match v {
+        Value::Object(o) => o.get("matrix").ok_or("pose has no \"matrix\"")?,
+        other => other,
+    };
+    let m: [[f64; 4]; 4] = serde_json::from_value(m.clone())
+        .map_err(|e| format!("pose is not a 4x4 list of numbers: {e}"))?;
+    Pose::from_matrix4(&m).map_err(|e| e.to_string())
+}
+
+/// Parses one list line; `Err` carries the problem (the batch reports it for that pair).
+fn parse_line(line: usize, text: &str) -> std::result::Result<PairLine, String> {
+    let v: Value = serde_json::from_str(text).map_err(|e| format!("not JSON: {e}"))?;
+    let Value::Object(fields) = v else {
+        return Err("a pair line must be a JSON object".into());
+    };
+    let name = |k: &str| match fields.get(k) {
+        Some(Value::String(s)) if !s.trim().is_empty() => Ok(s.clone()),
+        Some(_) => Err(format!("\"{k}\" must be a non-empty string")),
+        None => Err(format!("no \"{k}\"")),
+    };
+    let (a, b) = (name("a")?, name("b")?);
+    let truth = match fields.get("pose") {
+        None | Some(Value::Null) => None,
+        Some(p) => Some(pose_from_json(p)?),
+    };
+    Ok(PairLine {
+        line,
+        fields,
+        a,
+        b,
+        truth,
+    })
+}
+
+/// The list's pairs, each parsed or with its problem, skipping blank lines and `#` comments.
+pub fn read_pairs(path: &Path) -> Result<Vec<(usize, std::result::Result<PairLine, String>)>> {
+    let text = crate::files::read_text_limited(path, MAX_LIST_BYTES)?;
+    let mut out = Vec::new();
+    for (k, l) in text.lines().enumerate() {
+        let t = l.trim();
+        if t.is_empty() || t.starts_with('#') {
+            continue;
+        }
+        if out.len() >= MAX_PAIRS {
+            return Err(Error::bad_file(
+                path,
+                format!("more than {MAX_PAIRS} pairs"),
+            ));
+        }
+        let parsed = if t.len() > MAX_LINE {
+            Err(format!("line longer than {MAX_LINE} bytes"))
+        } else {
+            parse_line(k + 1, t)
+        };
+        out.push((k + 1, parsed));
+    }
+    if out.is_empty() {
+        return Err(Error::bad_file(path, "lists no pairs"));
+    }
+    Ok(out)
+}
+
+/// What aligning one pair gave.
+pub struct Outcome {
+    pub pose: Pose,
+    pub confidence: f64,
+    pub seconds: f64,
+    /// Centroid of A's observed points (camera frame), for the translation error.
+    pub centroid_a: Vector3<f64>,
+}
+
+/// The result line of a pair.
+fn result_line(
+    line: usize,
+    fields: &Map<String, Value>,
+    outcome: std::result::Result<(&Outcome, Option<&Pose>), String>,
+) -> Value {
+    let mut o = fields.clone();
+    o.insert("line".into(), line.into());
+    match outcome {
+        Ok((r, truth)) => {
+            o.insert(
+                "estimate".into(),
+                serde_json::to_value(r.pose).unwrap_or(Value::Null),
+            );
+            o.insert("confidence".into(), r.confidence.into());
+            o.insert("seconds".into(), r.seconds.into());
+            if let Some(t) = truth {
+                o.insert("rot_err".into(), rotation_error_deg(&r.pose, t).into());
+                o.insert(
+                    "trans_err".into(),
+                    translation_error(&r.pose, t, &r.centroid_a).into(),
+                );
+            }
+        }
+        Err(e) => {
+            o.insert("error".into(), e.into());
+        }
+    }
+    Value::Object(o)
+}
+
+/// Keeps the complete, successful lines of an earlier run whose pair still matches the list
+/// (same line, same a and b), rewrites the file with just those (atomically), and returns
+/// their line numbers.
+pub fn resume(
+    out: &Path,
+    pairs: &[(usize, std::result::Result<PairLine, String>)],
+) -> Result<HashSet<usize>> {
+    let mut done = HashSet::new();
+    match std::fs::metadata(out) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(done),
+        Err(e) => return Err(Error::io(out, e)),
+        Ok(m) if !m.is_file() => return Err(Error::bad_file(out, "is not a regular file")),
+        Ok(_) => {}
+    }
+    let bytes = std::fs::read(out).map_err(|e| Error::io(out, e))?;
+    let text = String::from_utf8_lossy(&bytes);
+    let complete = match text.rfind('\n') {
+        Some(end) => &text[..end],
+        None => "",
+    };
+    let mut kept = String::new();
+    for l in complete.lines() {
+        let Ok(Value::Object(o)) = serde_json::from_str::<Value>(l) else {
+            continue;
+        };
+        if o.contains_key("error") {
+            continue;
+        }
+        let Some(line) = o.get("line").and_then(Value::as_u64).map(|v| v as usize) else {
+            continue;
+        };
+        let same = pairs.iter().any(|(k, p)| {
+            *k == line
+                && p.as_ref().is_ok_and(|p| {
+                    o.get("a").and_then(Value::as_str) == Some(p.a.as_str())
+                        && o.get("b").and_then(Value::as_str) == Some(p.b.as_str())
+                })
+        });
+        if same && o.contains_key("estimate") && done.insert(line) {
+            kept.push_str(l);
+            kept.push('\n');
+        }
+    }
+    if kept.len() != bytes.len() {
+        crate::files::write_bytes_atomic(out, kept.as_bytes())?;
+    }
+    Ok(done)
+}
+
+/// How a batch went.
+#[derive(Clone, Debug, Default)]
+pub struct Summary {
+    pub pairs: usize,
+    /// Finished in an earlier run.
+    pub skipped: usize,
+    pub aligned: usize,
+    pub failed: usize,
+}
+
+/// Aligns every pair of `list` not yet in `out` with `align` (given the pair and the list's
+/// folder), appending one result line per pair; `progress(done, total)` after each.
+pub fn run(
+    list: &Path,
+    out: &Path,
+    mut align: impl FnMut(&PairLine, &Path) -> Result<Outcome>,
+    mut progress: impl FnMut(usize, usize),
+) -> Result<Summary> {
+    let pairs = read_pairs(list)?;
+    let base: PathBuf = list.parent().map(Path::to_path_buf).unwrap_or_default();
+    let done = resume(out, &pairs)?;
+    let mut file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(out)
+        .map_err(|e| Error::io(out, e))?;
+    let mut summary = Summary {
+        pairs: pairs.len(),
+        skipped: done.len(),
+        ..Summary::default()
+    };
+    let mut finished = done.len();
+    progress(finished, pairs.len());
+    for (line, pair) in &pairs {
+        if done.contains(line) {
+            continue;
+        }
+        let value = match pair {
+            Err(problem) => {
+                summary.failed += 1;
+                let mut o = Map::new();
+                o.insert("line".into(), (*line).into());
+                o.insert(
+                    "error".into(),
+                    format!("{}: line {line}: {problem}", list.display()).into(),
+                );
+                Value::Object(o)
+            }
+            Ok(p) => match align(p, &base) {
+                Ok(r) => {
+                    summary.aligned += 1;
+                    result_line(*line, &p.fields, Ok((&r, p.truth.as_ref())))
+                }
+                Err(e) => {
+                    summary.failed += 1;
+                    result_line(*line, &p.fields, Err(e.to_string()))
+                }
+            },
+        };
+        let mut text = serde_json::to_string(&value).map_err(|e| Error::BadInput(e.to_string()))?;
+        text.push('\n');
+        file.write_all(text.as_bytes())
+            .and_then(|_| file.flush())
+            .map_err(|e| Error::io(out, e))?;
+        finished += 1;
+        progress(finished, pairs.len());
+    }
+    Ok(summary)
+}
+
+/// The evaluated pairs of a results file (lines with `rot_err` and `trans_err`), and how many
+/// lines had no ground truth or an error.
+pub fn read_results(path: &Path) -> Result<(Vec<crate::eval::PairResult>, usize, usize)> {
+    use crate::synth::camera::BUCKETS;
+    let text = crate::files::read_text_limited(path, MAX_LIST_BYTES)?;
+    let (mut out, mut no_truth, mut failed) = (Vec::new(), 0, 0);
+    for (k, l) in text.lines().enumerate() {
+        if l.trim().is_empty() {
+            continue;
+        }
+        let v: Value = serde_json::from_str(l)
+            .map_err(|e| Error::bad_file(path, format!("line {}: not JSON: {e}", k + 1)))?;
+        if v.get("error").is_some() {
+            failed += 1;
+            continue;
+        }
+        let num = |key: &str| v.get(key).and_then(Value::as_f64);
+        let (Some(rot), Some(trans)) = (num("rot_err"), num("trans_err")) else {
+            no_truth += 1;
+            continue;
+        };
+        let bucket = v
+            .get("bucket")
+            .and_then(Value::as_str)
+            .and_then(|b| BUCKETS.iter().position(|x| *x == b))
+            .unwrap_or(BUCKETS.len());
+        out.push(crate::eval::PairResult {
+            bucket,
+            rot_err_deg: rot,
+            trans_err_m: trans,
+            seconds: num("seconds").unwrap_or(0.0),
+            confidence: num("confidence").unwrap_or(0.0),
+        });
+    }
+    Ok((out, no_truth, failed))
+}

@@ -1,0 +1,613 @@
+//! The recurrent alignment (DESIGN.md §1 and §4, "Recurrent steps"): complete each scan,
+//! match the completions, warp each scan into the other's cube map by the current pose,
+//! complete again with both, match again; 3 steps in all, then an optional robust ICP on the
+//! observed points.
+//!
+//! Every step's matcher answers (two modes each, see [`crate::pose::estimate_modes`]) and a
+//! match of the observed faces alone are kept as hypotheses. Each is scored by how well it
+//! makes each scan's observed points agree with the other scan's step-0 completion (completed
+//! alone, so that no hypothesis has been copied into it); the best one is warped with in the
+//! next step and is the answer. The score is the confidence.
+
+pub mod batch;
+pub mod refine;
+pub mod show;
+pub mod spec;
+pub mod tune;
+
+use std::time::Instant;
+
+use nalgebra::Vector3;
+use serde::Serialize;
+
+use crate::error::{Error, Result};
+use crate::geom::cube::{pixel_point, project};
+use crate::geom::{Pose, rotation_error_deg};
+use crate::gpu::Compute;
+use crate::net::complete::{Completer, Completion, NetInput, Planes};
+use crate::pose::{FeatureMap, Matcher, estimate_modes};
+use crate::scan::Scan;
+use crate::warp::warp_scan;
+use refine::{Cloud, Refined, Refinement};
+
+/// Which per-pixel descriptor the matcher compares.
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, Serialize, serde::Deserialize, clap::ValueEnum, Default,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum Descriptors {
+    /// The completion's learned descriptor channels.
+    Learned,
+    /// Colour and the one-hot semantic class (halved), 18 values.
+    #[default]
+    ColorSemantic,
+    /// Both, concatenated.
+    Both,
+}
+
+/// What the alignment does beyond the matcher's parameters.
+#[derive(Clone, Debug, PartialEq, Serialize, serde::Deserialize)]
+pub struct AlignOptions {
+    /// Recurrent steps (1 = step 0 only, "ours-nr").
+    pub steps: usize,
+    /// Complete the scans; false matches the observed faces only ("ours-nc").
+    pub completion: bool,
+    pub descriptors: Descriptors,
+    /// Matcher modes kept per step.
+    pub modes: usize,
+    /// Also match the observed faces alone and keep that answer as a hypothesis.
+    pub observed_hypothesis: bool,
+    /// Hypotheses returned (distinct by at least `distinct_deg`).
+    pub hypotheses: usize,
+    pub distinct_deg: f64,
+    /// ICP on the observed points at the end; `None` = off.
+    pub refine: Option<Refinement>,
+    /// Keep each step's feature maps in the answer (for pictures).
+    pub keep_maps: bool,
+}
+
+impl Default for AlignOptions {
+    fn default() -> Self {
+        AlignOptions {
+            steps: 3,
+            completion: true,
+            descriptors: Descriptors::default(),
+            modes: 2,
+            observed_hypothesis: true,
+            hypotheses: 3,
+            distinct_deg: 10.0,
+            refine: Some(Refinement::default()),
+            keep_maps: false,
+        }
+    }
+}
+
+/// A candidate answer with its agreement score.
+#[derive(Clone, Debug, Serialize)]
+pub struct Hypothesis {
+    /// Maps points of A's camera frame into B's.
+    pub pose: Pose,
+    /// Agreement of each scan's observed points with the other's step-0 completion, in [0, 1].
+    pub score: f64,
+    /// Where it came from: "step K mode M", "observed mode M", with "+icp" when refined.
+    pub source: String,
+}
+
+/// One recurrent step's answer.
+#[derive(Clone, Debug, Serialize)]
+pub struct StepResult {
+    pub step: usize,
+    /// The matcher's first mode at this step.
+    pub pose: Pose,
+    /// The matcher's own confidence (weighted inlier share of its candidates).
+    pub confidence: f64,
+    /// The agreement score of that pose.
+    pub score: f64,
+    pub seconds: f64,
+    /// Why the matcher gave up at this step, if it did.
+    pub failure: Option<crate::pose::MatchFailure>,
+}
+
+/// Seconds spent per stage of one alignment.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct Timings {
+    pub completion: f64,
+    pub warp: f64,
+    pub matching: f64,
+    pub scoring: f64,
+    pub refinement: f64,
+}
+
+impl Timings {
+    /// Adds another alignment's times (for totals over many pairs).
+    pub fn add(&mut self, other: &Timings) {
+        self.completion += other.completion;
+        self.warp += other.warp;
+        self.matching += other.matching;
+        self.scoring += other.scoring;
+        self.refinement += other.refinement;
+    }
+}
+
+/// The maps the matcher saw at one step, for pictures.
+#[derive(Clone, Debug)]
+pub struct StepMaps {
+    pub a: FeatureMap,
+    pub b: FeatureMap,
+    pub semantic_a: Vec<u8>,
+    pub semantic_b: Vec<u8>,
+}
+
+/// The answer of [`Aligner::align`].
+#[derive(Clone, Debug, Serialize)]
+pub struct Alignment {
+    /// Maps points of A's camera frame into B's: `p_B = R p_A + t`.
+    pub pose: Pose,
+    /// The best hypothesis's score, in [0, 1].
+    pub confidence: f64,
+    /// Distinct hypotheses, best first (the first is `pose`).
+    pub hypotheses: Vec<Hypothesis>,
+    pub steps: Vec<StepResult>,
+    /// The refinement of the chosen pose, when it ran.
+    pub refinement: Option<Refined>,
+    pub seconds: f64,
+    pub timings: Timings,
+    #[serde(skip)]
+    pub maps: Vec<StepMaps>,
+}
+
+/// The recurrent pipeline: a completion network, the matcher's parameters (per step) and where
+/// the kernels run.
+pub struct Aligner<'a> {
+    pub completer: Completer<'a>,
+    pub matcher: Matcher,
+    pub compute: Compute<'a>,
+    pub options: AlignOptions,
+}
+
+impl<'a> Aligner<'a> {
+    /// With the default options (3 steps, refinement on).
+    pub fn new(completer: Completer<'a>, matcher: Matcher, compute: Compute<'a>) -> Aligner<'a> {
+        Aligner {
+            completer,
+            matcher,
+            compute,
+            options: AlignOptions::default(),
+        }
+    }
+
+    /// The pose mapping A's camera frame into B's, refined on the scans' observed points.
+    pub fn align(&self, a: &Scan, b: &Scan) -> Result<Alignment> {
+        self.align_with_clouds(a, b, None)
+    }
+
+    /// As [`Aligner::align`], refining on the given clouds (e.g. the frames at full resolution)
+    /// instead of the scans' observed pixels.
+    pub fn align_with_clouds(
+        &self,
+        a: &Scan,
+        b: &Scan,
+        clouds: Option<(&Cloud, &Cloud)>,
+    ) -> Result<Alignment> {
+        let start = Instant::now();
+        let o = &self.options;
+        self.matcher.validate()?;
+        if o.steps == 0 || o.steps > 16 {
+            return Err(Error::BadInput(format!(
+                "{} recurrent steps; expected 1 to 16",
+                o.steps
+            )));
+        }
+        let s = self.completer.face_size();
+        for (name, scan) in [("A", a), ("B", b)] {
+            if scan.size != s {
+                return Err(Error::bad_file(
+                    &scan.source,
+                    format!(
+                        "scan {name} has face size {}, the network completes {s}",
+                        scan.size
+                    ),
+                ));
+            }
+            if !scan.mask.contains(&1) {
+                return Err(Error::bad_file(&scan.source, "no observed pixel"));
+            }
+        }
+        let mut timings = Timings::default();
+        let mut hypotheses: Vec<Hypothesis> = Vec::new();
+        let mut steps = Vec::new();
+        let mut maps = Vec::new();
+        // Maps the hypotheses are scored against: the step-0 completions (observed faces
+        // without completion).
+        let mut judge: Option<(FeatureMap, FeatureMap)> = None;
+        let mut current: Option<Pose> = None;
+        let mut observed_done = !o.observed_hypothesis;
+        let step_count = if o.completion { o.steps } else { 1 };
+        for step in 0..step_count {
+            let t_step = Instant::now();
+            let (ca, cb) = if o.completion {
+                let t = Instant::now();
+                let warped = match current {
+                    Some(pose) if step > 0 => Some((
+                        warp_scan(self.compute, b, &pose.inverse(), s)?,
+                        warp_scan(self.compute, a, &pose, s)?,
+                    )),
+                    _ => None,
+                };
+                timings.warp += t.elapsed().as_secs_f64();
+                let t = Instant::now();
+                let complete = |scan: &Scan, w: Option<&crate::warp::Warped>| {
+                    self.completer.complete(&NetInput {
+                        own: Planes::of_scan(scan),
+                        warped: w.map(Planes::of_warped),
+                    })
+                };
+                let ca = complete(a, warped.as_ref().map(|w| &w.0))?;
+                let cb = complete(b, warped.as_ref().map(|w| &w.1))?;
+                timings.completion += t.elapsed().as_secs_f64();
+                (Some(ca), Some(cb))
+            } else {
+                (None, None)
+            };
+            let fa = feature_map(a, ca.as_ref(), o.descriptors);
+            let fb = feature_map(b, cb.as_ref(), o.descriptors);
+            if judge.is_none() {
+                judge = Some((fa.clone(), fb.clone()));
+            }
+            let (ja, jb) = judge.as_ref().expect("set above");
+            let t = Instant::now();
+            let modes = estimate_modes(self.compute, &fa, &fb, &self.matcher, step, o.modes)?;
+            let mut extra = Vec::new();
+            if !observed_done && o.completion {
+                observed_done = true;
+                let (oa, ob) = (
+                    feature_map(a, None, o.descriptors),
+                    feature_map(b, None, o.descriptors),
+                );
+                extra = estimate_modes(self.compute, &oa, &ob, &self.matcher, 0, o.modes)?;
+            }
+            timings.matching += t.elapsed().as_secs_f64();
+            let t = Instant::now();
+            let mut first_score = 0.0;
+            for (k, e) in modes.iter().enumerate() {
+                if e.failure.is_some() {
+                    continue;
+                }
+                let score = agreement(a, b, ja, jb, &e.pose);
+                if k == 0 {
+                    first_score = score;
+                }
+                hypotheses.push(Hypothesis {
+                    pose: e.pose,
+                    score,
+                    source: format!("step {step} mode {k}"),
+                });
+            }
+            for (k, e) in extra.iter().enumerate() {
+                if e.failure.is_none() {
+                    hypotheses.push(Hypothesis {
+                        pose: e.pose,
+                        score: agreement(a, b, ja, jb, &e.pose),
+                        source: format!("observed mode {k}"),
+                    });
+                }
+            }
+            timings.scoring += t.elapsed().as_secs_f64();
+            current = best(&hypotheses).map(|h| h.pose);
+            steps.push(StepResult {
+                step,
+                pose: modes[0].pose,
+                confidence: modes[0].confidence,
+                score: first_score,
+                seconds: t_step.elapsed().as_secs_f64(),
+                failure: modes[0].failure.clone(),
+            });
+            if o.keep_maps {
+                let unknown = vec![255u8; fa.pixels()];
+                maps.push(StepMaps {
+                    semantic_a: ca.as_ref().map_or(unknown.clone(), |c| c.semantic.clone()),
+                    semantic_b: cb.as_ref().map_or(unknown, |c| c.semantic.clone()),
+                    a: fa,
+                    b: fb,
+                });
+            }
+        }
+        let (ja, jb) = judge.expect("at least one step ran");
+        // Refine every answer that is not a near-repeat of a better-scored one: before
+        // refinement the scores of nearly right poses are low (observed surfaces agree only
+        // within centimetres).
+        let mut kept = if o.refine.is_some() {
+            distinct(hypotheses, REPEAT_DEG, MAX_REFINED)
+        } else {
+            distinct(hypotheses, o.distinct_deg, o.hypotheses.max(1))
+        };
+        let mut refinement = None;
+        if let (Some(opts), false) = (&o.refine, kept.is_empty()) {
+            let t = Instant::now();
+            let own;
+            let (ca, cb) = match clouds {
+                Some(c) => c,
+                None => {
+                    own = (Cloud::from_scan(a), Cloud::from_scan(b));
+                    (&own.0, &own.1)
+                }
+            };
+            let target = refine::Target::new(cb);
+            let mut refined_all = Vec::new();
+            for h in &mut kept {
+                let r = refine::refine(ca, &target, &h.pose, opts)?;
+                if r.kept {
+                    h.pose = r.pose;
+                    h.source += "+icp";
+                }
+                refined_all.push((h.pose, r));
+            }
+            timings.refinement += t.elapsed().as_secs_f64();
+            let t = Instant::now();
+            for h in &mut kept {
+                h.score = agreement(a, b, &ja, &jb, &h.pose);
+            }
+            timings.scoring += t.elapsed().as_secs_f64();
+            kept.sort_by(|x, y| y.score.total_cmp(&x.score));
+            refinement = refined_all
+                .into_iter()
+                .find(|(p, _)| *p == kept[0].pose)
+                .map(|(_, r)| r);
+            kept = distinct(kept, o.distinct_deg, o.hypotheses.max(1));
+        }
+        let (pose, confidence) = kept
+            .first()
+            .map_or((Pose::identity(), 0.0), |h| (h.pose, h.score));
+        Ok(Alignment {
+            pose,
+            confidence,
+            hypotheses: kept,
+            steps,
+            refinement,
+            seconds: start.elapsed().as_secs_f64(),
+            timings,
+            maps,
+        })
+    }
+}
+
+/// Hypotheses closer than this (degrees) are refined once.
+const REPEAT_DEG: f64 = 2.0;
+/// Most hypotheses refined per alignment.
+const MAX_REFINED: usize = 12;
+
+fn best(h: &[Hypothesis]) -> Option<&Hypothesis> {
+    h.iter().max_by(|x, y| x.score.total_cmp(&y.score))
+}
+
+/// The best-scored hypotheses, greedily, each more than `min_deg` of rotation from those kept.
+fn distinct(mut h: Vec<Hypothesis>, min_deg: f64, count: usize) -> Vec<Hypothesis> {
+    h.sort_by(|x, y| y.score.total_cmp(&x.score));
+    let mut out: Vec<Hypothesis> = Vec::new();
+    for x in h {
+        if out.len() == count {
+            break;
+        }
+        if out
+            .iter()
+            .all(|k| rotation_error_deg(&x.pose, &k.pose) > min_deg)
+        {
+            out.push(x);
+        }
+    }
+    out
+}
+
+/// The matcher's input for a scan and (optionally) its completion: observed pixels as
+/// observed, the rest from the completion; descriptors as chosen. Without a completion only
+/// the observed pixels have depth and semantics are unknown.
+pub fn feature_map(scan: &Scan, completion: Option<&Completion>, kind: Descriptors) -> FeatureMap {
+    let n = scan.depth.len();
+    let seen = |i: usize| scan.mask[i] == 1;
+    let pick = |i: usize, own: [f32; 3], done: Option<[f32; 3]>| match (seen(i), done) {
+        (false, Some(d)) => d,
+        (true, _) => own,
+        (false, None) => [0.0; 3],
+    };
+    let color: Vec<[f32; 3]> = (0..n)
+        .map(|i| pick(i, scan.color[i], completion.map(|c| c.color[i])))
+        .collect();
+    let normal: Vec<[f32; 3]> = (0..n)
+        .map(|i| pick(i, scan.normal[i], completion.map(|c| c.normal[i])))
+        .collect();
+    let depth: Vec<f32> = (0..n)
+        .map(|i| match (seen(i), completion) {
+            (true, _) => scan.depth[i],
+            (false, Some(c)) => c.depth[i],
+            (false, None) => 0.0,
+        })
+        .collect();
+    let semantic = |i: usize| completion.map_or(scan.semantic[i], |c| c.semantic[i]);
+    let plain = |i: usize, out: &mut Vec<f32>| {
+        out.extend(color[i]);
+        let class = semantic(i);
+        out.extend((0..15u8).map(|k| if class == k { 0.5 } else { 0.0 }));
+    };
+    let learned_dim = completion.map_or(0, |c| c.descriptor_dim);
+    let learned = |i: usize, out: &mut Vec<f32>| {
+        if let Some(c) = completion {
+            out.extend_from_slice(&c.descriptor[i * learned_dim..(i + 1) * learned_dim]);
+        }
+    };
+    // Without a completion there are no learned channels: colour + semantics stand in.
+    let kind = if completion.is_none() {
+        Descriptors::ColorSemantic
+    } else {
+        kind
+    };
+    let dim = match kind {
+        Descriptors::Learned => learned_dim,
+        Descriptors::ColorSemantic => 18,
+        Descriptors::Both => learned_dim + 18,
+    };
+    let mut descriptor = Vec::with_capacity(n * dim);
+    for i in 0..n {
+        match kind {
+            Descriptors::Learned => learned(i, &mut descriptor),
+            Descriptors::ColorSemantic => plain(i, &mut descriptor),
+            Descriptors::Both => {
+                plain(i, &mut descriptor);
+                learned(i, &mut descriptor);
+            }
+        }
+    }
+    FeatureMap {
+        size: scan.size,
+        color,
+        depth,
+        normal,
+        descriptor,
+        dim,
+        observed: scan.mask.clone(),
+    }
+}
+
+/// How far (metres) a point may sit from a surface and still agree with it: tight where the
+/// surface was observed, loose where it was completed (the completion's depth error is tens of
+/// centimetres).
+fn tolerance(z: f32, observed: bool) -> f32 {
+    if observed {
+        0.05 + 0.02 * z
+    } else {
+        0.15 + 0.1 * z
+    }
+}
+
+/// Colour distance scale of agreement: observed colours are exact, completed ones blurred.
+fn color_sigma(observed: bool) -> f32 {
+    if observed { 0.1 } else { 0.2 }
+}
+
+/// Points sampled per scan for scoring; enough for a stable share, few enough to be cheap.
+const SCORE_POINTS: usize = 1500;
+
+/// How well `from`'s observed points, moved by `pose`, agree with `into`'s surface: per point
+/// the product of depth agreement (within [`tolerance`]), colour agreement and normal agreement,
+/// and -1 for a point floating in front of a surface `into` observed (which it would have
+/// seen); the mean over the points, clamped to [0, 1]. Colour and normals are what tell a room
+/// from its mirror image under a half turn, which depth alone does not.
+fn one_way(from: &Scan, into: &FeatureMap, pose: &Pose) -> f64 {
+    let w = from.width();
+    let idx: Vec<usize> = (0..from.depth.len())
+        .filter(|&i| from.mask[i] == 1)
+        .collect();
+    if idx.is_empty() {
+        return 0.0;
+    }
+    let stride = idx.len().div_ceil(SCORE_POINTS);
+    let (mut sum, mut count) = (0.0f64, 0usize);
+    for &i in idx.iter().step_by(stride) {
+        count += 1;
+        let p = pixel_point(i as u32 % w, i as u32 / w, from.depth[i], from.size);
+        let q = pose.apply_point(&Vector3::new(p.x as f64, p.y as f64, p.z as f64));
+        let q = glam::Vec3::new(q.x as f32, q.y as f32, q.z as f32);
+        let Some(hit) = project(q, into.size) else {
+            continue;
+        };
+        let (col, row) = hit.pixel(into.size);
+        let k = (row * 4 * into.size + col) as usize;
+        let surface = into.depth[k];
+        if surface <= 0.0 {
+            continue;
+        }
+        let observed = into.observed[k] == 1;
+        let tol = tolerance(surface, observed);
+        let d = hit.depth - surface;
+        if observed && d < -3.0 * tol {
+            sum -= 1.0;
+            continue;
+        }
+        let geometry = (-0.5 * (d / tol).powi(2)).exp();
+        let dc = glam::Vec3::from(from.color[i]) - glam::Vec3::from(into.color[k]);
+        let color = (-0.5 * dc.length_squared() / color_sigma(observed).powi(2)).exp();
+        let n = from.normal[i];
+        let turned = pose.apply_normal(&Vector3::new(n[0] as f64, n[1] as f64, n[2] as f64));
+        let m = into.normal[k];
+        let facing =
+            (turned.x * m[0] as f64 + turned.y * m[1] as f64 + turned.z * m[2] as f64).max(0.0);
+        sum += (geometry * color) as f64 * facing;
+    }
+    (sum / count.max(1) as f64).clamp(0.0, 1.0)
+}
+
+/// The agreement score of a pose: the mean of both directions of [`one_way`], against the
+/// other scan's map `map_b` (for A's points) and `map_a` (for B's).
+pub fn agreement(a: &Scan, b: &Scan, map_a: &FeatureMap, map_b: &FeatureMap, pose: &Pose) -> f64 {
+    0.5 * (one_way(a, map_b, pose) + one_way(b, map_a, &pose.inverse()))
+}
+
+/// The pipeline's fitted parameters as one file: the descriptor choice and the matcher's
+/// parameters per recurrent step (`relpose tune --pipeline` writes it).
+#[derive(Clone, Debug, PartialEq, Serialize, serde::Deserialize)]
+pub struct PipelineParams {
+    pub descriptors: Descriptors,
+    pub matcher: Matcher,
+}
+
+impl PipelineParams {
+    /// Reads a parameter file: this struct, or a bare matcher (from `relpose tune` on oracle
+    /// inputs), which keeps the default descriptors.
+    pub fn read(path: &std::path::Path) -> Result<PipelineParams> {
+        let text = crate::files::read_text_limited(path, 1 << 20)?;
+        Self::parse(&text, path)
+    }
+
+    pub fn parse(text: &str, path: &std::path::Path) -> Result<PipelineParams> {
+        let p = match serde_json::from_str::<PipelineParams>(text) {
+            Ok(p) => p,
+            Err(first) => match serde_json::from_str::<Matcher>(text) {
+                Ok(matcher) => PipelineParams {
+                    descriptors: Descriptors::default(),
+                    matcher,
+                },
+                Err(_) => {
+                    return Err(Error::bad_file(
+                        path,
+                        format!("not pipeline parameters: {first}"),
+                    ));
+                }
+            },
+        };
+        p.matcher
+            .validate()
+            .map_err(|e| Error::bad_file(path, e.to_string()))?;
+        Ok(p)
+    }
+}
+
+/// What ships in `assets/model/`, built into the library so that the commands need no flag.
+pub mod shipped {
+    use std::path::Path;
+
+    use super::PipelineParams;
+    use crate::error::Result;
+    use crate::net::candle::CandleNet;
+    use crate::net::{ModelSpec, NetConfig};
+
+    /// The `small` completion network (f16 safetensors).
+    pub const WEIGHTS: &[u8] = include_bytes!("../../assets/model/small64-f16.safetensors");
+    pub const WEIGHTS_NAME: &str = "assets/model/small64-f16.safetensors";
+    /// The fitted pipeline parameters for it.
+    pub const PARAMS: &str = include_str!("../../assets/model/pipeline-small64.json");
+    pub const PARAMS_NAME: &str = "assets/model/pipeline-small64.json";
+
+    /// The shipped network on the CPU.
+    pub fn net() -> Result<CandleNet> {
+        let spec = ModelSpec::new(NetConfig::small())?;
+        CandleNet::load_bytes(
+            spec,
+            WEIGHTS,
+            Path::new(WEIGHTS_NAME),
+            &candle_core::Device::Cpu,
+        )
+    }
+
+    pub fn params() -> Result<PipelineParams> {
+        PipelineParams::parse(PARAMS, Path::new(PARAMS_NAME))
+    }
+}

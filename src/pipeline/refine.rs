@@ -1,0 +1,278 @@
+//! The final refinement: robust point-to-plane ICP of A's observed points onto B's, started
+//! from the matched pose, kept only when it raises the share of A's points with a partner in B
+//! within [`Refinement::inlier_distance`]. This is what makes high-overlap pairs exact; without
+//! overlap it finds no partners and leaves the pose alone.
+
+use kiddo::{ImmutableKdTree, SquaredEuclidean};
+use nalgebra::{Matrix6, Vector3, Vector6};
+use serde::Serialize;
+
+use crate::error::{Error, Result};
+use crate::geom::Pose;
+use crate::scan::{Frame, Scan};
+
+/// Points with unit normals in one camera frame, and a colour each (for the PLY overlay).
+#[derive(Clone, Debug, Default)]
+pub struct Cloud {
+    pub points: Vec<Vector3<f64>>,
+    pub normals: Vec<Vector3<f64>>,
+    pub colors: Vec<[u8; 3]>,
+}
+
+impl Cloud {
+    /// A scan's observed pixels that have a normal.
+    pub fn from_scan(scan: &Scan) -> Cloud {
+        let w = scan.width();
+        let mut c = Cloud::default();
+        for i in 0..scan.depth.len() {
+            let n = Vector3::from(scan.normal[i].map(|v| v as f64));
+            if scan.mask[i] != 1 || n.norm_squared() < 0.5 {
+                continue;
+            }
+            let p = crate::geom::cube::pixel_point(
+                i as u32 % w,
+                i as u32 / w,
+                scan.depth[i],
+                scan.size,
+            );
+            c.points
+                .push(Vector3::new(p.x as f64, p.y as f64, p.z as f64));
+            c.normals.push(n);
+            c.colors
+                .push(scan.color[i].map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8));
+        }
+        c
+    }
+
+    /// A frame's pixels on a grid of about `max_points`, normals from the neighbours two
+    /// pixels away (skipped across depth jumps), facing the camera.
+    pub fn from_frame(frame: &Frame, max_points: usize) -> Cloud {
+        let (w, h) = (frame.width, frame.height);
+        let k = frame.intrinsics;
+        let point = |u: usize, v: usize| -> Option<Vector3<f64>> {
+            let z = frame.depth[v * w + u] as f64;
+            (z > 0.0).then(|| {
+                Vector3::new(
+                    (u as f64 - k.cx) * z / k.fx,
+                    (v as f64 - k.cy) * z / k.fy,
+                    z,
+                )
+            })
+        };
+        let valid = frame.depth.iter().filter(|d| **d > 0.0).count();
+        let stride = ((valid as f64 / max_points.max(1) as f64).sqrt().ceil() as usize).max(1);
+        let mut c = Cloud::default();
+        const GAP: usize = 2;
+        for v in (GAP..h.saturating_sub(GAP)).step_by(stride) {
+            for u in (GAP..w.saturating_sub(GAP)).step_by(stride) {
+                let Some(p) = point(u, v) else { continue };
+                let near =
+                    |q: Option<Vector3<f64>>| q.filter(|q| (q.z - p.z).abs() < 0.05 + 0.05 * p.z);
+                let (Some(l), Some(r), Some(t), Some(b)) = (
+                    near(point(u - GAP, v)),
+                    near(point(u + GAP, v)),
+                    near(point(u, v - GAP)),
+                    near(point(u, v + GAP)),
+                ) else {
+                    continue;
+                };
+                let n = (r - l).cross(&(b - t));
+                if n.norm() < 1e-12 {
+                    continue;
+                }
+                let n = n.normalize();
+                c.points.push(p);
+                c.normals.push(if n.dot(&p) > 0.0 { -n } else { n });
+                c.colors.push(frame.color[v * w + u]);
+            }
+        }
+        c
+    }
+
+    pub fn len(&self) -> usize {
+        self.points.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.points.is_empty()
+    }
+
+    fn check(&self, what: &str) -> Result<()> {
+        let finite = |v: &Vector3<f64>| v.iter().all(|x| x.is_finite());
+        if self.normals.len() != self.points.len()
+            || !self.points.iter().all(finite)
+            || !self.normals.iter().all(finite)
+        {
+            return Err(Error::BadInput(format!(
+                "{what} cloud: {} points, {} normals, or a value that is not finite",
+                self.points.len(),
+                self.normals.len()
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// ICP settings.
+#[derive(Clone, Debug, PartialEq, Serialize, serde::Deserialize)]
+pub struct Refinement {
+    pub iterations: usize,
+    /// Pairs farther apart than this are ignored; shrinks linearly to `min_distance`.
+    pub max_distance: f64,
+    pub min_distance: f64,
+    /// Scale of the Cauchy weight on point-to-plane residuals, metres.
+    pub kernel: f64,
+    /// A point of A has a partner when B has a point this close (the acceptance share).
+    pub inlier_distance: f64,
+}
+
+impl Default for Refinement {
+    fn default() -> Self {
+        Refinement {
+            iterations: 30,
+            max_distance: 0.2,
+            min_distance: 0.04,
+            kernel: 0.02,
+            inlier_distance: 0.03,
+        }
+    }
+}
+
+/// What the refinement did.
+#[derive(Clone, Debug, Serialize)]
+pub struct Refined {
+    /// The refined pose if kept, else the starting one.
+    pub pose: Pose,
+    /// Share of A's points with a partner in B within the inlier distance, before and after.
+    pub inliers_before: f64,
+    pub inliers_after: f64,
+    pub kept: bool,
+    pub iterations: usize,
+}
+
+/// B's cloud with its k-d tree, built once for several starting poses.
+pub struct Target<'a> {
+    cloud: &'a Cloud,
+    tree: ImmutableKdTree<f64, 3>,
+}
+
+impl<'a> Target<'a> {
+    pub fn new(cloud: &'a Cloud) -> Target<'a> {
+        let pts: Vec<[f64; 3]> = cloud.points.iter().map(|p| [p.x, p.y, p.z]).collect();
+        Target {
+            cloud,
+            tree: ImmutableKdTree::new_from_slice(&pts),
+        }
+    }
+
+    /// Nearest point of B: (index, squared distance).
+    fn nearest(&self, q: &Vector3<f64>) -> (usize, f64) {
+        let nn = self.tree.nearest_one::<SquaredEuclidean>(&[q.x, q.y, q.z]);
+        (nn.item as usize, nn.distance)
+    }
+
+    fn inlier_share(&self, src: &Cloud, pose: &Pose, distance: f64) -> f64 {
+        let d2 = distance * distance;
+        let hits = src
+            .points
+            .iter()
+            .filter(|p| self.nearest(&pose.apply_point(p)).1 <= d2)
+            .count();
+        hits as f64 / src.len().max(1) as f64
+    }
+}
+
+/// Source points used per ICP iteration.
+const ICP_POINTS: usize = 3000;
+
+/// The rotation of the small-angle vector `w` (Rodrigues), exactly orthonormal.
+fn rotation(w: &Vector3<f64>) -> nalgebra::Matrix3<f64> {
+    *nalgebra::Rotation3::new(*w).matrix()
+}
+
+/// Point-to-plane ICP of `src` onto `target` from `start`, with Cauchy weights.
+pub fn refine(src: &Cloud, target: &Target, start: &Pose, opts: &Refinement) -> Result<Refined> {
+    src.check("source")?;
+    target.cloud.check("target")?;
+    if !(opts.max_distance.is_finite()
+        && opts.min_distance > 0.0
+        && opts.max_distance >= opts.min_distance
+        && opts.kernel > 0.0
+        && opts.inlier_distance > 0.0
+        && opts.iterations <= 1000)
+    {
+        return Err(Error::BadInput(format!("refinement settings {opts:?}")));
+    }
+    let before = if target.cloud.is_empty() {
+        0.0
+    } else {
+        target.inlier_share(src, start, opts.inlier_distance)
+    };
+    let unchanged = Refined {
+        pose: *start,
+        inliers_before: before,
+        inliers_after: before,
+        kept: false,
+        iterations: 0,
+    };
+    if src.len() < 6 || target.cloud.len() < 6 {
+        return Ok(unchanged);
+    }
+    // The iterations use an even subset of the source; the acceptance share uses all of it.
+    let stride = src.len().div_ceil(ICP_POINTS);
+    let mut pose = *start;
+    let mut done = 0;
+    for it in 0..opts.iterations {
+        let f = it as f64 / (opts.iterations.max(2) - 1) as f64;
+        let max_d = opts.max_distance + f * (opts.min_distance - opts.max_distance);
+        let (mut jtj, mut jtr) = (Matrix6::<f64>::zeros(), Vector6::<f64>::zeros());
+        let mut pairs = 0;
+        for p in src.points.iter().step_by(stride) {
+            let q = pose.apply_point(p);
+            let (k, d2) = target.nearest(&q);
+            if d2 > max_d * max_d {
+                continue;
+            }
+            let (b, n) = (target.cloud.points[k], target.cloud.normals[k]);
+            let r = n.dot(&(q - b));
+            let w = 1.0 / (1.0 + (r / opts.kernel).powi(2));
+            let c = q.cross(&n);
+            let j = Vector6::new(c.x, c.y, c.z, n.x, n.y, n.z);
+            jtj += w * j * j.transpose();
+            jtr += w * r * j;
+            pairs += 1;
+        }
+        done = it + 1;
+        if pairs < 6 {
+            break;
+        }
+        // A little damping keeps planar scenes (a floor and one wall) from sliding freely.
+        let damped = jtj + Matrix6::identity() * (1e-6 * jtj.trace().max(1e-12));
+        let Some(x) = damped.cholesky().map(|c| c.solve(&(-jtr))) else {
+            break;
+        };
+        let step = Pose::new(
+            rotation(&Vector3::new(x[0], x[1], x[2])),
+            Vector3::new(x[3], x[4], x[5]),
+        );
+        pose = step.compose(&pose);
+        if x.norm() < 1e-7 {
+            break;
+        }
+    }
+    let after = target.inlier_share(src, &pose, opts.inlier_distance);
+    if after > before {
+        Ok(Refined {
+            pose,
+            inliers_before: before,
+            inliers_after: after,
+            kept: true,
+            iterations: done,
+        })
+    } else {
+        Ok(Refined {
+            iterations: done,
+            ..unchanged
+        })
+    }
+}

@@ -1,0 +1,203 @@
+//! Naming a scan on the command line or in a batch file, and loading it.
+//!
+//! Forms (one string each, so that either side of a pair can be any of them):
+//! - `DIR/frame-000010` (or any of its files): a 7-Scenes-style frame;
+//! - `DATA/room_00012/view_03`: a view of a `relpose synth` dataset (its observed face);
+//! - `tum=DIR[,index=N][,intrinsics=fx:fy:cx:cy]`: a TUM RGB-D sequence's N-th frame;
+//! - `color=C.png,depth=D.png,intrinsics=fx:fy:cx:cy[,scale=1000]`: a generic colour + depth
+//!   pair (depth: 16-bit PNG or float EXR; metres = value / scale).
+//!
+//! Relative paths are resolved against a base folder (a batch file's folder).
+
+use std::path::{Path, PathBuf};
+
+use super::refine::Cloud;
+use crate::error::{Error, Result};
+use crate::geom::{Intrinsics, Pose};
+use crate::gpu::Compute;
+use crate::scan::{Frame, FrameSource, Scan, TUM_DEFAULT_INTRINSICS};
+use crate::synth::dataset::{read_manifest, read_view};
+
+/// Points at most in a frame's refinement cloud (a 640x480 frame has 307,200 pixels).
+pub const FRAME_CLOUD_POINTS: usize = 20_000;
+
+/// Where a scan comes from.
+#[derive(Clone, Debug, PartialEq)]
+pub enum ScanSpec {
+    Frame(FrameSource),
+    /// A view of a synthetic dataset: the room folder and the view's file stem.
+    Synthetic {
+        room: PathBuf,
+        view: String,
+    },
+}
+
+/// A loaded scan with what else its source gives.
+pub struct Loaded {
+    pub scan: Scan,
+    /// The frame at full resolution, for real frames.
+    pub frame: Option<Frame>,
+    /// Camera-to-world (or camera-to-room) pose, when the source has ground truth.
+    pub camera_to_world: Option<Pose>,
+}
+
+impl Loaded {
+    /// The refinement cloud: the frame at (sub-sampled) full resolution, else the scan's
+    /// observed pixels.
+    pub fn cloud(&self) -> Cloud {
+        match &self.frame {
+            Some(f) => Cloud::from_frame(f, FRAME_CLOUD_POINTS),
+            None => Cloud::from_scan(&self.scan),
+        }
+    }
+}
+
+fn parse_intrinsics(s: &str, what: &str) -> Result<Intrinsics> {
+    let v: Vec<f64> = s
+        .split(':')
+        .map(|w| w.trim().parse::<f64>())
+        .collect::<std::result::Result<_, _>>()
+        .map_err(|_| Error::BadInput(format!("{what}: intrinsics `{s}` are not numbers")))?;
+    match v[..] {
+        [fx, fy, cx, cy]
+            if fx > 0.0
+                && fy > 0.0
+                && fx.is_finite()
+                && fy.is_finite()
+                && cx.is_finite()
+                && cy.is_finite() =>
+        {
+            Ok(Intrinsics { fx, fy, cx, cy })
+        }
+        _ => Err(Error::BadInput(format!(
+            "{what}: intrinsics `{s}`: expected fx:fy:cx:cy with fx, fy > 0"
+        ))),
+    }
+}
+
+impl ScanSpec {
+    /// Parses one of the forms in the module's doc; relative paths are joined to `base`.
+    pub fn parse(text: &str, base: &Path) -> Result<ScanSpec> {
+        let text = text.trim();
+        if text.is_empty() {
+            return Err(Error::BadInput("empty scan name".into()));
+        }
+        let join = |p: &str| base.join(p);
+        if text.starts_with("tum=") || text.starts_with("color=") {
+            let mut keys = std::collections::BTreeMap::new();
+            for part in text.split(',') {
+                let (k, v) = part.split_once('=').ok_or_else(|| {
+                    Error::BadInput(format!("scan `{text}`: `{part}` is not key=value"))
+                })?;
+                if keys.insert(k.trim(), v.trim()).is_some() {
+                    return Err(Error::BadInput(format!("scan `{text}`: `{k}` given twice")));
+                }
+            }
+            let allowed: &[&str] = if keys.contains_key("tum") {
+                &["tum", "index", "intrinsics"]
+            } else {
+                &["color", "depth", "intrinsics", "scale"]
+            };
+            if let Some(k) = keys.keys().find(|k| !allowed.contains(k)) {
+                return Err(Error::BadInput(format!(
+                    "scan `{text}`: unknown key `{k}` (expected {})",
+                    allowed.join(", ")
+                )));
+            }
+            let intrinsics = keys
+                .get("intrinsics")
+                .map(|s| parse_intrinsics(s, text))
+                .transpose()?;
+            if let Some(dir) = keys.get("tum") {
+                let index = match keys.get("index") {
+                    Some(i) => i.parse::<usize>().map_err(|_| {
+                        Error::BadInput(format!("scan `{text}`: index `{i}` is not a count"))
+                    })?,
+                    None => 0,
+                };
+                return Ok(ScanSpec::Frame(FrameSource::Tum {
+                    dir: join(dir),
+                    index,
+                    intrinsics: intrinsics.unwrap_or(TUM_DEFAULT_INTRINSICS),
+                }));
+            }
+            let (Some(color), Some(depth), Some(intrinsics)) =
+                (keys.get("color"), keys.get("depth"), intrinsics)
+            else {
+                return Err(Error::BadInput(format!(
+                    "scan `{text}`: a colour + depth scan needs color=, depth= and intrinsics="
+                )));
+            };
+            let scale = match keys.get("scale") {
+                Some(s) => s
+                    .parse::<f64>()
+                    .ok()
+                    .filter(|v| v.is_finite() && *v > 0.0)
+                    .ok_or_else(|| {
+                        Error::BadInput(format!("scan `{text}`: scale `{s}` must be > 0"))
+                    })?,
+                None => 1000.0,
+            };
+            return Ok(ScanSpec::Frame(FrameSource::Generic {
+                color: join(color),
+                depth: join(depth),
+                intrinsics,
+                depth_scale: scale,
+            }));
+        }
+        let path = join(text);
+        if let (Some(room), Some(view)) = (path.parent(), path.file_name()) {
+            if room.join("manifest.json").is_file() {
+                return Ok(ScanSpec::Synthetic {
+                    room: room.to_path_buf(),
+                    view: view.to_string_lossy().into_owned(),
+                });
+            }
+        }
+        Ok(ScanSpec::Frame(FrameSource::SevenScenes(path)))
+    }
+
+    /// Loads the scan at face size `size` (the network's).
+    pub fn load(&self, size: u32, compute: Compute) -> Result<Loaded> {
+        match self {
+            ScanSpec::Synthetic { room, view } => {
+                let manifest = read_manifest(room)?;
+                let index = manifest
+                    .views
+                    .iter()
+                    .position(|v| &v.name == view)
+                    .ok_or_else(|| {
+                        Error::bad_file(
+                            room.join("manifest.json"),
+                            format!("lists no view `{view}`"),
+                        )
+                    })?;
+                if manifest.face_size != size {
+                    return Err(Error::bad_file(
+                        room.join("manifest.json"),
+                        format!(
+                            "views have face size {}, the network completes {size}",
+                            manifest.face_size
+                        ),
+                    ));
+                }
+                let v = read_view(room, &manifest, index)?;
+                let pose = manifest.views[index].camera_to_room;
+                Ok(Loaded {
+                    scan: Scan::from_view(&v, Some(pose), room.join(view)),
+                    frame: None,
+                    camera_to_world: Some(pose),
+                })
+            }
+            ScanSpec::Frame(f) => {
+                let frame = f.load()?;
+                let scan = Scan::from_frame(&frame, size, compute)?;
+                Ok(Loaded {
+                    camera_to_world: frame.camera_to_world,
+                    scan,
+                    frame: Some(frame),
+                })
+            }
+        }
+    }
+}

@@ -1,0 +1,620 @@
+//! The recurrent pipeline: feature maps from scans and completions, the agreement score, the
+//! ICP refinement, the aligner's answer on rendered rooms, batch runs with resume and bad
+//! pairs, and the commands around them.
+
+mod common;
+
+use candle_core::Device;
+use common::{gpu, relpose, rng, scratch, tiny_net_config};
+use nalgebra::Vector3;
+use relpose::net::ModelSpec;
+use relpose::net::candle::CandleNet;
+use relpose::net::complete::{Completer, Completion};
+use relpose::pipeline::batch::{Outcome, read_results, run};
+use relpose::pipeline::refine::{Cloud, Refinement, Target, refine};
+use relpose::pipeline::spec::ScanSpec;
+use relpose::pipeline::{Aligner, Descriptors, agreement, feature_map};
+use relpose::pose::Matcher;
+use relpose::rng::Rng;
+use relpose::synth::camera::sample_cameras;
+use relpose::synth::{Room, View, render_cpu};
+use relpose::{Compute, Pose, Scan};
+
+fn two_views(rng: &mut Rng, size: u32) -> (View, View, Pose) {
+    let room = Room::generate(rng.next_u64());
+    let cams = sample_cameras(&room, 2, rng);
+    let (a, b) = (
+        render_cpu(&room, size, &cams[0]),
+        render_cpu(&room, size, &cams[1]),
+    );
+    (a, b, Pose::between_cameras(&cams[0], &cams[1]))
+}
+
+/// A rendered view as a perfect completion (descriptors: colour).
+fn perfect_completion(v: &View) -> Completion {
+    Completion {
+        size: v.size,
+        color: v
+            .color
+            .iter()
+            .map(|c| c.map(|x| x as f32 / 255.0))
+            .collect(),
+        normal: v.normal.clone(),
+        depth: v.depth.clone(),
+        semantic: v.semantic.clone(),
+        descriptor: v
+            .color
+            .iter()
+            .flat_map(|c| c.map(|x| x as f32 / 255.0))
+            .collect(),
+        descriptor_dim: 3,
+    }
+}
+
+#[test]
+fn feature_maps_keep_observed_pixels_and_fill_the_rest_from_the_completion() {
+    let mut rng = rng("pipeline_feature_map");
+    let (va, _, _) = two_views(&mut rng, 16);
+    let scan = Scan::from_view(&va, None, "a".into());
+    let mut c = perfect_completion(&va);
+    // A completion that is wrong everywhere: observed pixels must not take its values.
+    for d in &mut c.depth {
+        *d += 1.0;
+    }
+    for (kind, dim) in [
+        (Descriptors::Learned, 3),
+        (Descriptors::ColorSemantic, 18),
+        (Descriptors::Both, 21),
+    ] {
+        let m = feature_map(&scan, Some(&c), kind);
+        assert_eq!(m.dim, dim);
+        assert_eq!(m.descriptor.len(), m.pixels() * dim);
+        for i in 0..m.pixels() {
+            if scan.mask[i] == 1 {
+                assert_eq!(m.depth[i], scan.depth[i]);
+                assert_eq!(m.observed[i], 1);
+            } else {
+                assert_eq!(m.depth[i], c.depth[i]);
+                assert_eq!(m.observed[i], 0);
+            }
+        }
+    }
+    let bare = feature_map(&scan, None, Descriptors::Learned);
+    assert_eq!(
+        bare.dim, 18,
+        "without a completion, colour + semantics stand in"
+    );
+    assert!(
+        (0..bare.pixels()).all(|i| (bare.depth[i] > 0.0) == (scan.mask[i] == 1)),
+        "without a completion only observed pixels have depth"
+    );
+}
+
+#[test]
+fn the_true_pose_agrees_better_than_wrong_ones() {
+    let mut rng = rng("pipeline_agreement");
+    let mut wins = 0;
+    let trials = 6;
+    for _ in 0..trials {
+        let (va, vb, truth) = two_views(&mut rng, 32);
+        let (a, b) = (
+            Scan::from_view(&va, None, "a".into()),
+            Scan::from_view(&vb, None, "b".into()),
+        );
+        let ma = feature_map(
+            &a,
+            Some(&perfect_completion(&va)),
+            Descriptors::ColorSemantic,
+        );
+        let mb = feature_map(
+            &b,
+            Some(&perfect_completion(&vb)),
+            Descriptors::ColorSemantic,
+        );
+        let right = agreement(&a, &b, &ma, &mb, &truth);
+        assert!((0.0..=1.0).contains(&right));
+        let wrong = (0..4)
+            .map(|k| {
+                let turn = Pose::from_axis_angle(
+                    Vector3::y(),
+                    (0.5 + k as f64) * std::f64::consts::FRAC_PI_2,
+                    Vector3::new(rng.range(-1.0, 1.0), 0.0, rng.range(-1.0, 1.0)),
+                );
+                agreement(&a, &b, &ma, &mb, &turn.compose(&truth))
+            })
+            .fold(0.0f64, f64::max);
+        eprintln!("agreement: truth {right:.3}, best wrong {wrong:.3}");
+        assert!(
+            right > 0.5,
+            "perfect completions agree with the truth: {right}"
+        );
+        wins += (right > wrong) as usize;
+    }
+    assert_eq!(wins, trials);
+}
+
+#[test]
+fn icp_recovers_a_small_error_and_leaves_disjoint_clouds_alone() {
+    let mut rng = rng("pipeline_icp");
+    let room = Room::generate(rng.next_u64());
+    let cam = sample_cameras(&room, 1, &mut rng)[0];
+    let view = render_cpu(&room, 64, &cam);
+    // Pose A -> B with B = A: the truth is the identity; start a few degrees and cm off.
+    let scan = Scan::from_view(&view, None, "v".into());
+    let cloud = Cloud::from_scan(&scan);
+    assert!(cloud.len() > 1000);
+    let target = Target::new(&cloud);
+    let start = Pose::from_axis_angle(
+        Vector3::new(rng.normal(), rng.normal(), rng.normal()),
+        rng.range(2.0, 4.0).to_radians(),
+        Vector3::new(
+            rng.range(-0.05, 0.05),
+            rng.range(-0.05, 0.05),
+            rng.range(-0.05, 0.05),
+        ),
+    );
+    let r = refine(&cloud, &target, &start, &Refinement::default()).unwrap();
+    let err = relpose::geom::rotation_error_deg(&r.pose, &Pose::identity());
+    eprintln!(
+        "icp: {:.2}° -> {err:.3}°, inliers {:.2} -> {:.2}",
+        relpose::geom::rotation_error_deg(&start, &Pose::identity()),
+        r.inliers_before,
+        r.inliers_after
+    );
+    assert!(r.kept && err < 0.3 && r.pose.t.norm() < 0.02, "{r:?}");
+    assert!(r.inliers_after > 0.95);
+    // Far apart: no partners, nothing kept.
+    let far = Pose::new(nalgebra::Matrix3::identity(), Vector3::new(50.0, 0.0, 0.0));
+    let r = refine(&cloud, &target, &far, &Refinement::default()).unwrap();
+    assert!(!r.kept && r.pose == far && r.inliers_after == 0.0);
+}
+
+#[test]
+fn frame_clouds_have_camera_facing_normals_and_bounded_size() {
+    let frame = relpose::scan::load_7scenes("assets/sample/frame-000010".as_ref()).unwrap();
+    let c = Cloud::from_frame(&frame, 5000);
+    assert!(c.len() > 1000 && c.len() <= 5000 * 2, "{} points", c.len());
+    for (p, n) in c.points.iter().zip(&c.normals) {
+        assert!((n.norm() - 1.0).abs() < 1e-6);
+        assert!(n.dot(p) <= 0.0, "normals face the camera");
+    }
+}
+
+fn tiny_completer_net(rng: &mut Rng) -> CandleNet {
+    let spec = ModelSpec::new(tiny_net_config()).unwrap();
+    CandleNet::init(spec, &Device::Cpu, rng.next_u64()).unwrap()
+}
+
+#[test]
+fn the_aligner_runs_every_step_and_returns_distinct_scored_hypotheses() {
+    let mut rng = rng("pipeline_aligner");
+    let net = tiny_completer_net(&mut rng);
+    let (va, vb, truth) = two_views(&mut rng, 32);
+    let (a, b) = (
+        Scan::from_view(&va, None, "a".into()),
+        Scan::from_view(&vb, None, "b".into()),
+    );
+    for compute in [Compute::Cpu, Compute::Gpu(gpu())] {
+        let mut al = Aligner::new(Completer::Candle(&net), Matcher::default(), compute);
+        al.options.keep_maps = true;
+        let r = al.align(&a, &b).unwrap();
+        assert_eq!(r.steps.len(), 3);
+        assert_eq!(r.maps.len(), 3);
+        assert!((0.0..=1.0).contains(&r.confidence));
+        assert!(!r.hypotheses.is_empty() && r.hypotheses.len() <= 3);
+        assert_eq!(r.hypotheses[0].pose, r.pose);
+        assert_eq!(r.hypotheses[0].score, r.confidence);
+        for (i, x) in r.hypotheses.iter().enumerate() {
+            for y in &r.hypotheses[i + 1..] {
+                assert!(relpose::geom::rotation_error_deg(&x.pose, &y.pose) > 10.0);
+                assert!(x.score >= y.score);
+            }
+        }
+        let t = &r.timings;
+        assert!(t.completion > 0.0 && t.matching > 0.0);
+        eprintln!(
+            "tiny random net: rotation error {:.1}°",
+            relpose::geom::rotation_error_deg(&r.pose, &truth)
+        );
+        // Without completion there is one step and no network time.
+        al.options.completion = false;
+        let r = al.align(&a, &b).unwrap();
+        assert_eq!(r.steps.len(), 1);
+        assert_eq!(r.timings.completion, 0.0);
+    }
+    // A scan at another face size than the network's is an error, not a panic.
+    let (v64, _, _) = two_views(&mut rng, 16);
+    let small = Scan::from_view(&v64, None, "sixteen".into());
+    let al = Aligner::new(Completer::Candle(&net), Matcher::default(), Compute::Cpu);
+    let e = al.align(&small, &b).unwrap_err().to_string();
+    assert!(e.contains("sixteen") && e.contains("face size"), "{e}");
+}
+
+#[test]
+fn scan_names_parse_into_their_forms() {
+    let base = std::path::Path::new("/data");
+    let s = ScanSpec::parse("frames/frame-000010", base).unwrap();
+    assert!(
+        matches!(s, ScanSpec::Frame(relpose::scan::FrameSource::SevenScenes(p)) if p == base.join("frames/frame-000010"))
+    );
+    let s = ScanSpec::parse("tum=seq,index=4", base).unwrap();
+    assert!(
+        matches!(s, ScanSpec::Frame(relpose::scan::FrameSource::Tum { index: 4, ref dir, .. }) if *dir == base.join("seq"))
+    );
+    let s = ScanSpec::parse(
+        "color=c.png,depth=d.png,intrinsics=500:500:320:240,scale=5000",
+        base,
+    )
+    .unwrap();
+    assert!(matches!(
+        s,
+        ScanSpec::Frame(relpose::scan::FrameSource::Generic { depth_scale, .. }) if depth_scale == 5000.0
+    ));
+    for bad in [
+        "",
+        "color=c.png,depth=d.png",
+        "color=c.png,depth=d.png,intrinsics=1:2:3",
+        "color=c.png,depth=d.png,intrinsics=0:1:2:3",
+        "color=c.png,depth=d.png,intrinsics=1:1:1:1,scale=-1",
+        "tum=seq,index=x",
+        "tum=seq,colour=x",
+        "tum=seq,tum=other",
+    ] {
+        assert!(ScanSpec::parse(bad, base).is_err(), "`{bad}` parsed");
+    }
+}
+
+fn fake_outcome(seed: u64) -> Outcome {
+    Outcome {
+        pose: Pose::from_axis_angle(Vector3::y(), 0.01 * seed as f64, Vector3::zeros()),
+        confidence: 0.5,
+        seconds: 0.1,
+        centroid_a: Vector3::new(0.0, 0.0, 2.0),
+    }
+}
+
+fn lines(path: &std::path::Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+#[test]
+fn batch_reports_bad_pairs_resumes_and_redoes_a_torn_line() {
+    let dir = scratch("batch_resume");
+    let list = dir.join("pairs.jsonl");
+    let out = dir.join("results.jsonl");
+    let identity = "[[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]";
+    std::fs::write(
+        &list,
+        format!(
+            "{{\"a\": \"x1\", \"b\": \"y1\", \"id\": \"one\", \"bucket\": \"[0.5,1]\", \"pose\": {{\"matrix\": {identity}}}}}\n\
+             # a comment\n\
+             {{\"a\": \"x2\", \"b\": \"missing\"}}\n\
+             not json\n\
+             {{\"a\": \"x3\", \"b\": \"y3\", \"pose\": {identity}}}\n\
+             {{\"a\": \"x4\", \"b\": \"y4\", \"pose\": [[2,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}}\n"
+        ),
+    )
+    .unwrap();
+    let calls = std::cell::RefCell::new(Vec::new());
+    let align = |p: &relpose::pipeline::batch::PairLine, base: &std::path::Path| {
+        assert_eq!(base, dir.as_path());
+        calls.borrow_mut().push(p.line);
+        if p.b == "missing" {
+            Err(relpose::Error::io(
+                base.join("missing"),
+                std::io::ErrorKind::NotFound.into(),
+            ))
+        } else {
+            Ok(fake_outcome(p.line as u64))
+        }
+    };
+    let s = run(&list, &out, align, |_, _| {}).unwrap();
+    assert_eq!((s.pairs, s.aligned, s.failed, s.skipped), (5, 2, 3, 0));
+    assert_eq!(
+        *calls.borrow(),
+        vec![1, 3, 5],
+        "lines 4 and 6 fail before aligning"
+    );
+    let got = lines(&out);
+    assert_eq!(got.len(), 5);
+    assert_eq!(got[0]["id"], "one");
+    assert!(got[0]["rot_err"].as_f64().unwrap() < 1.0);
+    assert!(got[0]["estimate"]["matrix"].is_array());
+    assert!(got[1]["error"].as_str().unwrap().contains("missing"));
+    assert!(got[2]["error"].as_str().unwrap().contains("line 4"));
+    assert!(
+        got[3]["trans_err"].is_number(),
+        "a bare 4x4 pose is ground truth too"
+    );
+    assert!(
+        got[4]["error"].as_str().unwrap().contains("rotation"),
+        "{}",
+        got[4]
+    );
+    // The table reads what has ground truth.
+    let (results, no_truth, failed) = read_results(&out).unwrap();
+    assert_eq!((results.len(), no_truth, failed), (2, 0, 3));
+    assert_eq!(results[0].bucket, 0);
+    // Rerun: finished pairs are skipped, failed ones tried again.
+    calls.borrow_mut().clear();
+    let s = run(&list, &out, align, |_, _| {}).unwrap();
+    assert_eq!((s.skipped, s.aligned, s.failed), (2, 0, 3));
+    assert_eq!(*calls.borrow(), vec![3]);
+    assert_eq!(lines(&out).len(), 5);
+    // A torn last line (killed mid-write) is dropped and its pair done again.
+    let mut text = std::fs::read_to_string(&out).unwrap();
+    let keep: Vec<&str> = text.lines().filter(|l| !l.contains("error")).collect();
+    let torn = &keep[1][..keep[1].len() / 2];
+    text = format!("{}\n{torn}", keep[0]);
+    std::fs::write(&out, &text).unwrap();
+    calls.borrow_mut().clear();
+    let s = run(&list, &out, align, |_, _| {}).unwrap();
+    assert_eq!(s.skipped, 1);
+    assert_eq!(*calls.borrow(), vec![3, 5]);
+    let got = lines(&out);
+    assert_eq!(got.len(), 5);
+    let mut done: Vec<u64> = got.iter().map(|v| v["line"].as_u64().unwrap()).collect();
+    done.sort();
+    assert_eq!(done, vec![1, 3, 4, 5, 6], "every pair once");
+}
+
+#[test]
+fn batch_of_a_list_that_is_not_one_is_an_error_naming_it() {
+    let dir = scratch("batch_bad_list");
+    for (name, content) in [("empty.jsonl", ""), ("comments.jsonl", "# nothing\n\n")] {
+        let p = dir.join(name);
+        std::fs::write(&p, content).unwrap();
+        let e = run(
+            &p,
+            &dir.join("o.jsonl"),
+            |_, _| Ok(fake_outcome(0)),
+            |_, _| {},
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains(name), "{e}");
+    }
+    let e = run(
+        &dir,
+        &dir.join("o.jsonl"),
+        |_, _| Ok(fake_outcome(0)),
+        |_, _| {},
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("not a regular file"), "{e}");
+}
+
+#[test]
+fn align_command_on_the_sample_pair_prints_the_pose_and_writes_its_files() {
+    let dir = scratch("align_cli");
+    let (json, ply, png) = (dir.join("a.json"), dir.join("a.ply"), dir.join("a.png"));
+    let out = relpose(&[
+        "align",
+        "assets/sample/frame-000010",
+        "assets/sample/frame-000050",
+        "--json",
+        json.to_str().unwrap(),
+        "--ply",
+        ply.to_str().unwrap(),
+        "--png",
+        png.to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for words in [
+        "into B's",
+        "matrix",
+        "quaternion",
+        "confidence",
+        "step 2",
+        "ground truth",
+    ] {
+        assert!(stdout.contains(words), "`{words}` missing:\n{stdout}");
+    }
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    for key in ["pose", "confidence", "hypotheses", "steps", "seconds"] {
+        assert!(v.get(key).is_some(), "{key} missing");
+    }
+    let m: [[f64; 4]; 4] = serde_json::from_value(v["pose"]["matrix"].clone()).unwrap();
+    Pose::from_matrix4(&m).unwrap();
+    let ply_text = std::fs::read_to_string(&ply).unwrap();
+    let count: usize = ply_text
+        .lines()
+        .find_map(|l| l.strip_prefix("element vertex "))
+        .unwrap()
+        .parse()
+        .unwrap();
+    let body = ply_text.split("end_header\n").nth(1).unwrap();
+    assert_eq!(body.lines().count(), count);
+    let img = image::open(&png).unwrap();
+    assert_eq!(img.width(), 2 * 4 * 64 + 8);
+    // A bad side names its file.
+    let out = relpose(&["align", "assets/sample/frame-000010", "assets/sample/nope"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("nope"), "{err}");
+}
+
+#[test]
+fn batch_and_table_commands_on_the_sample_pair() {
+    let dir = scratch("batch_cli");
+    let sample = std::fs::canonicalize("assets/sample").unwrap();
+    let pose_a = relpose::scan::load_7scenes(&sample.join("frame-000010")).unwrap();
+    let pose_b = relpose::scan::load_7scenes(&sample.join("frame-000050")).unwrap();
+    let truth = Pose::between_cameras(
+        &pose_a.camera_to_world.unwrap(),
+        &pose_b.camera_to_world.unwrap(),
+    );
+    let list = dir.join("pairs.jsonl");
+    let good = serde_json::json!({"a": sample.join("frame-000010"), "b": sample.join("frame-000050"),
+        "pose": truth, "bucket": "[0.1,0.5)", "id": "sample"});
+    std::fs::write(
+        &list,
+        format!(
+            "{good}\n{}\n",
+            serde_json::json!({"a": sample.join("frame-000010"), "b": "no-such-frame"})
+        ),
+    )
+    .unwrap();
+    let out = dir.join("results.jsonl");
+    let run = relpose(&[
+        "batch",
+        list.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(
+        run.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let got = lines(&out);
+    assert_eq!(got.len(), 2);
+    assert_eq!(got[0]["id"], "sample");
+    assert!(got[0]["rot_err"].is_number() && got[0]["confidence"].is_number());
+    assert!(got[1]["error"].as_str().unwrap().contains("no-such-frame"));
+    let json = dir.join("table.json");
+    let table = relpose(&[
+        "eval",
+        "table",
+        out.to_str().unwrap(),
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    let text = String::from_utf8_lossy(&table.stdout);
+    assert!(
+        table.status.success() && text.contains("[0.1,0.5)") && text.contains("1 failed"),
+        "{text}"
+    );
+    let rows: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(rows["rows"][1]["pairs"], 1);
+}
+
+#[test]
+fn parameter_files_are_validated_when_read() {
+    let dir = scratch("params");
+    let good = relpose::pipeline::shipped::params().unwrap();
+    let text = serde_json::to_value(&good).unwrap();
+    for (path, value) in [
+        ("/matcher/power/check_every", serde_json::json!(0)),
+        ("/matcher/alternations", serde_json::json!(1_000_000_000u64)),
+        ("/matcher/steps", serde_json::json!([])),
+        ("/matcher/max_keypoints", serde_json::json!(0)),
+        ("/matcher/delta", serde_json::json!(-1.0)),
+    ] {
+        let mut v = text.clone();
+        *v.pointer_mut(path).unwrap() = value;
+        let file = dir.join("bad.json");
+        std::fs::write(&file, v.to_string()).unwrap();
+        let e = relpose::pipeline::PipelineParams::read(&file)
+            .unwrap_err()
+            .to_string();
+        let key = path.rsplit('/').next().unwrap();
+        assert!(e.contains("bad.json") && e.contains(key), "{path}: {e}");
+    }
+    // A matcher built in code is checked too before it runs.
+    let mut m = good.matcher.clone();
+    m.power.check_every = 0;
+    let (va, vb, _) = two_views(&mut Rng::new(1), 16);
+    let map = |v: &View| {
+        feature_map(
+            &Scan::from_view(v, None, "v".into()),
+            None,
+            Descriptors::ColorSemantic,
+        )
+    };
+    let e = relpose::pose::estimate(Compute::Cpu, &map(&va), &map(&vb), &m, 0).unwrap_err();
+    assert!(e.to_string().contains("check_every"), "{e}");
+    // The CLI says which file.
+    let mut v = text.clone();
+    *v.pointer_mut("/matcher/power/check_every").unwrap() = serde_json::json!(0);
+    let file = dir.join("zero.json");
+    std::fs::write(&file, v.to_string()).unwrap();
+    let out = relpose(&[
+        "align",
+        "assets/sample/frame-000010",
+        "assets/sample/frame-000050",
+        "--params",
+        file.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("zero.json"), "{err}");
+}
+
+#[test]
+fn a_batch_killed_mid_run_loses_at_most_the_pair_in_flight() {
+    let dir = scratch("batch_kill");
+    let sample = std::fs::canonicalize("assets/sample").unwrap();
+    let list = dir.join("pairs.jsonl");
+    let pairs = 4;
+    let text: String = (0..pairs)
+        .map(|k| {
+            format!(
+                "{}\n",
+                serde_json::json!({"a": sample.join("frame-000010"), "b": sample.join("frame-000050"), "id": k})
+            )
+        })
+        .collect();
+    std::fs::write(&list, text).unwrap();
+    let out = dir.join("results.jsonl");
+    let args = [
+        "batch",
+        list.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--steps",
+        "1",
+        "--no-refine",
+    ];
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_relpose"))
+        .args(args)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // Kill it as soon as the first pair is written (SIGKILL: no clean-up runs).
+    let start = std::time::Instant::now();
+    loop {
+        let written = std::fs::read_to_string(&out).unwrap_or_default();
+        if written.lines().count() >= 1 || start.elapsed().as_secs() > 300 {
+            break;
+        }
+        if let Some(status) = child.try_wait().unwrap() {
+            panic!("batch ended before the kill: {status}");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let before = std::fs::read_to_string(&out).unwrap().lines().count();
+    assert!(
+        (1..pairs).contains(&before),
+        "{before} pairs written before the kill"
+    );
+    let rerun = relpose(&args);
+    assert!(
+        rerun.status.success(),
+        "{}",
+        String::from_utf8_lossy(&rerun.stderr)
+    );
+    let got = lines(&out);
+    let mut ids: Vec<u64> = got.iter().map(|v| v["id"].as_u64().unwrap()).collect();
+    ids.sort();
+    assert_eq!(
+        ids,
+        (0..pairs as u64).collect::<Vec<_>>(),
+        "every pair exactly once"
+    );
+    assert!(got.iter().all(|v| v.get("estimate").is_some()));
+}
