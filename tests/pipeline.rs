@@ -203,7 +203,8 @@ fn the_aligner_runs_every_step_and_returns_distinct_scored_hypotheses() {
         assert!((0.0..=1.0).contains(&r.confidence));
         assert!(!r.hypotheses.is_empty() && r.hypotheses.len() <= 3);
         assert_eq!(r.hypotheses[0].pose, r.pose);
-        assert_eq!(r.hypotheses[0].score, r.confidence);
+        let runner_up = r.hypotheses.get(1).map_or(0.0, |h| h.score);
+        assert_eq!(r.confidence, (r.hypotheses[0].score - runner_up).max(0.0));
         for (i, x) in r.hypotheses.iter().enumerate() {
             for y in &r.hypotheses[i + 1..] {
                 assert!(relpose::geom::rotation_error_deg(&x.pose, &y.pose) > 10.0);

@@ -1063,7 +1063,7 @@ fn align(
         angle_deg(&p)
     );
     println!(
-        "confidence: {:.3} (agreement of each scan's observed points with the other's completion, 0-1)",
+        "confidence: {:.3} (0-1: how much better each scan's observed points agree with the other's completion under this pose than under the best distinct alternative)",
         r.confidence
     );
     for st in &r.steps {
@@ -1083,7 +1083,7 @@ fn align(
     println!("hypotheses (best first):");
     for (k, h) in r.hypotheses.iter().enumerate() {
         println!(
-            "  {}. score {:.3}, rotation {:>7.2}°, |t| {:.3} m ({})",
+            "  {}. agreement {:.3}, rotation {:>7.2}°, |t| {:.3} m ({})",
             k + 1,
             h.score,
             angle_deg(&h.pose),

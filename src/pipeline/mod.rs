@@ -143,7 +143,8 @@ pub struct StepMaps {
 pub struct Alignment {
     /// Maps points of A's camera frame into B's: `p_B = R p_A + t`.
     pub pose: Pose,
-    /// The best hypothesis's score, in [0, 1].
+    /// In [0, 1]: the best hypothesis's score minus the best distinct alternative's (its score
+    /// when there is none).
     pub confidence: f64,
     /// Distinct hypotheses, best first (the first is `pose`).
     pub hypotheses: Vec<Hypothesis>,
@@ -355,9 +356,13 @@ impl<'a> Aligner<'a> {
                 .map(|(_, r)| r);
             kept = distinct(kept, o.distinct_deg, o.hypotheses.max(1));
         }
-        let (pose, confidence) = kept
-            .first()
-            .map_or((Pose::identity(), 0.0), |h| (h.pose, h.score));
+        // Confidence: how much better the answer agrees than the best distinct alternative.
+        // A room that reads as well under another pose (a symmetric one) is not a sure answer.
+        let (pose, confidence) = match kept.as_slice() {
+            [] => (Pose::identity(), 0.0),
+            [only] => (only.pose, only.score),
+            [first, second, ..] => (first.pose, (first.score - second.score).max(0.0)),
+        };
         Ok(Alignment {
             pose,
             confidence,

@@ -171,19 +171,24 @@ impl<'a> Target<'a> {
         (nn.item as usize, nn.distance)
     }
 
+    /// Share of (an even subset of at most [`SHARE_POINTS`] of) `src`'s points with a point
+    /// of B within `distance` under `pose`.
     fn inlier_share(&self, src: &Cloud, pose: &Pose, distance: f64) -> f64 {
         let d2 = distance * distance;
-        let hits = src
-            .points
-            .iter()
-            .filter(|p| self.nearest(&pose.apply_point(p)).1 <= d2)
-            .count();
-        hits as f64 / src.len().max(1) as f64
+        let stride = src.len().div_ceil(SHARE_POINTS).max(1);
+        let (mut hits, mut count) = (0usize, 0usize);
+        for p in src.points.iter().step_by(stride) {
+            count += 1;
+            hits += (self.nearest(&pose.apply_point(p)).1 <= d2) as usize;
+        }
+        hits as f64 / count.max(1) as f64
     }
 }
 
 /// Source points used per ICP iteration.
-const ICP_POINTS: usize = 3000;
+const ICP_POINTS: usize = 1500;
+/// Source points used for the acceptance share.
+const SHARE_POINTS: usize = 4000;
 
 /// The rotation of the small-angle vector `w` (Rodrigues), exactly orthonormal.
 fn rotation(w: &Vector3<f64>) -> nalgebra::Matrix3<f64> {
@@ -256,7 +261,8 @@ pub fn refine(src: &Cloud, target: &Target, start: &Pose, opts: &Refinement) -> 
             Vector3::new(x[3], x[4], x[5]),
         );
         pose = step.compose(&pose);
-        if x.norm() < 1e-7 {
+        // Converged: the update moves points by well under a millimetre.
+        if x.norm() < 1e-5 {
             break;
         }
     }

@@ -31,11 +31,13 @@ pub const NONE: Exclusion = [0.0, 0.0, -1.0, 0.0];
 /// CPU twin of the kernel: per query (index, squared distance) of the nearest allowed pixel;
 /// index u32::MAX when none is allowed.
 pub fn nearest_cpu(queries: &[f32], map: &DescriptorMap, exclude: &[Exclusion]) -> Vec<(u32, f32)> {
+    use rayon::prelude::*;
     let dim = map.dim;
     let w = map.width as i64;
+    // Queries in parallel: each scans the pixels in the same order as on one thread.
     queries
-        .chunks_exact(dim)
-        .zip(exclude)
+        .par_chunks_exact(dim)
+        .zip(exclude.par_iter())
         .map(|(q, ex)| {
             let (mut bd, mut bi) = (f32::MAX, u32::MAX);
             for p in 0..map.weights.len() {
