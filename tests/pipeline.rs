@@ -124,8 +124,10 @@ fn the_true_pose_agrees_better_than_wrong_ones() {
             })
             .fold(0.0f64, f64::max);
         eprintln!("agreement: truth {right:.3}, best wrong {wrong:.3}");
+        // Over 76 random pairs the truth scored 0.26-0.92 (occlusions and points beyond the
+        // cube's side faces lower it) and the best wrong pose at most 0.55x the truth's.
         assert!(
-            right > 0.5,
+            right > 0.15,
             "perfect completions agree with the truth: {right}"
         );
         wins += (right > wrong) as usize;

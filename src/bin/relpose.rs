@@ -1141,18 +1141,19 @@ fn align(
 const SOME_PAIRS_FAILED: u8 = 2;
 
 fn batch(pairs: &std::path::Path, out: &std::path::Path, args: &PipelineArgs) -> Result<ExitCode> {
-    use relpose::pipeline::batch::{Outcome, run};
+    use relpose::pipeline::batch::Outcome;
     use relpose::pipeline::spec::ScanSpec;
     // Read the list first: a bad list fails before the network loads.
-    relpose::pipeline::batch::read_pairs(pairs)?;
+    let list = relpose::pipeline::batch::read_pairs(pairs)?;
     let parts = args.load()?;
     let aligner = parts.aligner(args)?;
     eprintln!("relpose: {}", parts.describe(&aligner));
     let size = aligner.completer.face_size();
     let compute = aligner.compute;
     let bar = progress_bar(0, "pairs");
-    let summary = run(
+    let summary = relpose::pipeline::batch::run_pairs(
         pairs,
+        &list,
         out,
         |p, base| {
             let la = ScanSpec::parse(&p.a, base)?.load(size, compute)?;
@@ -1207,6 +1208,34 @@ fn eval_table(results: &std::path::Path, method: &str, json: &Option<PathBuf>) -
         println!("wrote {}", path.display());
     }
     Ok(())
+}
+
+/// What the cameras of loaded synthetic pairs observe, as scans named `ROOM/view N` (with
+/// the bucket index and the ground truth); `chosen` are the pairs' indices in `set`.
+fn pair_scans(
+    set: &relpose::synth::pairs::PairSet,
+    chosen: &[usize],
+    loaded: &[(
+        usize,
+        relpose::synth::View,
+        relpose::synth::View,
+        relpose::Pose,
+    )],
+) -> Vec<(usize, Scan, Scan, relpose::Pose)> {
+    chosen
+        .iter()
+        .zip(loaded)
+        .map(|(&i, (k, a, b, t))| {
+            let p = &set.pairs[i];
+            let name = |v: usize| PathBuf::from(format!("{}/view {v}", p.room));
+            (
+                *k,
+                Scan::from_view(a, None, name(p.a)),
+                Scan::from_view(b, None, name(p.b)),
+                *t,
+            )
+        })
+        .collect()
 }
 
 /// `eval align`'s methods: the name, and how the options differ from ours.
@@ -1269,17 +1298,7 @@ fn eval_align(
     let parts = args.load()?;
     let mut aligner = parts.aligner(args)?;
     eprintln!("relpose: {}", parts.describe(&aligner));
-    let scans: Vec<(usize, Scan, Scan, relpose::Pose)> = loaded
-        .iter()
-        .map(|(k, a, b, t)| {
-            (
-                *k,
-                Scan::from_view(a, None, "view a".into()),
-                Scan::from_view(b, None, "view b".into()),
-                *t,
-            )
-        })
-        .collect();
+    let scans = pair_scans(&set, &chosen, &loaded);
     let base = aligner.options.clone();
     let base_matcher = aligner.matcher.clone();
     let mut all_rows = Vec::new();
@@ -1401,15 +1420,10 @@ fn tune_pipeline(
     let parts = args.load()?;
     let mut aligner = parts.aligner(args)?;
     eprintln!("relpose: {}", parts.describe(&aligner));
-    let scans: Vec<(Scan, Scan, relpose::Pose)> = loaded
-        .iter()
-        .map(|(_, a, b, t)| {
-            (
-                Scan::from_view(a, None, "view a".into()),
-                Scan::from_view(b, None, "view b".into()),
-                *t,
-            )
-        })
+    let chosen = relpose::eval::oracle::select(&set, Some(per_bucket));
+    let scans: Vec<(Scan, Scan, relpose::Pose)> = pair_scans(&set, &chosen, &loaded)
+        .into_iter()
+        .map(|(_, a, b, t)| (a, b, t))
         .collect();
     relpose::pipeline::tune::tune(&mut aligner, &scans, layers, iterations, print_trace)?;
     let params = relpose::pipeline::PipelineParams {

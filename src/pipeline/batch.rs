@@ -77,7 +77,7 @@ fn parse_line(line: usize, text: &str) -> std::result::Result<PairLine, String> 
 }
 
 /// The list's pairs, each parsed or with its problem, skipping blank lines and `#` comments.
-pub fn read_pairs(path: &Path) -> Result<Vec<(usize, std::result::Result<PairLine, String>)>> {
+pub fn read_pairs(path: &Path) -> Result<PairList> {
     let text = crate::files::read_text_limited(path, MAX_LIST_BYTES)?;
     let mut out = Vec::new();
     for (k, l) in text.lines().enumerate() {
@@ -103,6 +103,9 @@ pub fn read_pairs(path: &Path) -> Result<Vec<(usize, std::result::Result<PairLin
     }
     Ok(out)
 }
+
+/// A list's pairs by line number, each parsed or with its problem.
+pub type PairList = Vec<(usize, std::result::Result<PairLine, String>)>;
 
 /// What aligning one pair gave.
 pub struct Outcome {
@@ -147,10 +150,7 @@ fn result_line(
 /// Keeps the complete, successful lines of an earlier run whose pair still matches the list
 /// (same line, same a and b), rewrites the file with just those (atomically), and returns
 /// their line numbers.
-pub fn resume(
-    out: &Path,
-    pairs: &[(usize, std::result::Result<PairLine, String>)],
-) -> Result<HashSet<usize>> {
+pub fn resume(out: &Path, pairs: &PairList) -> Result<HashSet<usize>> {
     let mut done = HashSet::new();
     match std::fs::metadata(out) {
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(done),
@@ -208,12 +208,22 @@ pub struct Summary {
 pub fn run(
     list: &Path,
     out: &Path,
+    align: impl FnMut(&PairLine, &Path) -> Result<Outcome>,
+    progress: impl FnMut(usize, usize),
+) -> Result<Summary> {
+    run_pairs(list, &read_pairs(list)?, out, align, progress)
+}
+
+/// [`run`] on the pairs already read from `list`.
+pub fn run_pairs(
+    list: &Path,
+    pairs: &PairList,
+    out: &Path,
     mut align: impl FnMut(&PairLine, &Path) -> Result<Outcome>,
     mut progress: impl FnMut(usize, usize),
 ) -> Result<Summary> {
-    let pairs = read_pairs(list)?;
     let base: PathBuf = list.parent().map(Path::to_path_buf).unwrap_or_default();
-    let done = resume(out, &pairs)?;
+    let done = resume(out, pairs)?;
     let mut file = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
@@ -226,7 +236,7 @@ pub fn run(
     };
     let mut finished = done.len();
     progress(finished, pairs.len());
-    for (line, pair) in &pairs {
+    for (line, pair) in pairs {
         if done.contains(line) {
             continue;
         }

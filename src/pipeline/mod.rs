@@ -91,6 +91,9 @@ pub struct Hypothesis {
     pub score: f64,
     /// Where it came from: "step K mode M", "observed mode M", with "+icp" when refined.
     pub source: String,
+    /// What the refinement did to it, when it ran.
+    #[serde(skip)]
+    pub refinement: Option<Refined>,
 }
 
 /// One recurrent step's answer.
@@ -282,6 +285,7 @@ impl<'a> Aligner<'a> {
                     pose: e.pose,
                     score,
                     source: format!("step {step} mode {k}"),
+                    refinement: None,
                 });
             }
             for (k, e) in extra.iter().enumerate() {
@@ -290,6 +294,7 @@ impl<'a> Aligner<'a> {
                         pose: e.pose,
                         score: agreement(a, b, ja, jb, &e.pose),
                         source: format!("observed mode {k}"),
+                        refinement: None,
                     });
                 }
             }
@@ -322,7 +327,6 @@ impl<'a> Aligner<'a> {
         } else {
             distinct(hypotheses, o.distinct_deg, o.hypotheses.max(1))
         };
-        let mut refinement = None;
         if let (Some(opts), false) = (&o.refine, kept.is_empty()) {
             let t = Instant::now();
             let own;
@@ -334,14 +338,13 @@ impl<'a> Aligner<'a> {
                 }
             };
             let target = refine::Target::new(cb);
-            let mut refined_all = Vec::new();
             for h in &mut kept {
                 let r = refine::refine(ca, &target, &h.pose, opts)?;
                 if r.kept {
                     h.pose = r.pose;
                     h.source += "+icp";
                 }
-                refined_all.push((h.pose, r));
+                h.refinement = Some(r);
             }
             timings.refinement += t.elapsed().as_secs_f64();
             let t = Instant::now();
@@ -349,11 +352,6 @@ impl<'a> Aligner<'a> {
                 h.score = agreement(a, b, &ja, &jb, &h.pose);
             }
             timings.scoring += t.elapsed().as_secs_f64();
-            kept.sort_by(|x, y| y.score.total_cmp(&x.score));
-            refinement = refined_all
-                .into_iter()
-                .find(|(p, _)| *p == kept[0].pose)
-                .map(|(_, r)| r);
             kept = distinct(kept, o.distinct_deg, o.hypotheses.max(1));
         }
         // Confidence: how much better the answer agrees than the best distinct alternative.
@@ -366,9 +364,9 @@ impl<'a> Aligner<'a> {
         Ok(Alignment {
             pose,
             confidence,
+            refinement: kept.first().and_then(|h| h.refinement.clone()),
             hypotheses: kept,
             steps,
-            refinement,
             seconds: start.elapsed().as_secs_f64(),
             timings,
             maps,

@@ -629,7 +629,12 @@ pub fn solve(
         .sum();
     Ok(Solved {
         pose,
-        confidence: if total > 0.0 { inliers / total } else { 0.0 },
+        // abs: a sum of weights that are all -0.0 would print as -0.000.
+        confidence: if total > 0.0 {
+            (inliers / total).abs()
+        } else {
+            0.0
+        },
         residuals,
         weights,
         spectral_score,
