@@ -30,6 +30,26 @@ fn two_views(rng: &mut Rng, size: u32) -> (View, View, Pose) {
     (a, b, Pose::between_cameras(&cams[0], &cams[1]))
 }
 
+/// Two views from nearby cameras (the second turned up to 60° about the room's up axis and
+/// moved up to 0.3 m), so that what A observes is mostly in B's four faces and not hidden:
+/// where that is so, a perfect completion of B can vouch for the true pose.
+fn nearby_views(rng: &mut Rng, size: u32) -> (View, View, Pose) {
+    let room = Room::generate(rng.next_u64());
+    let a = sample_cameras(&room, 1, rng)[0];
+    let step = Pose::from_axis_angle(
+        Vector3::y(),
+        rng.range(-60.0, 60.0).to_radians(),
+        Vector3::new(rng.range(-0.3, 0.3), 0.0, rng.range(-0.3, 0.3)),
+    );
+    // Turn and move in the room frame, about the camera's own position.
+    let b = Pose::new(step.r * a.r, a.t + step.t);
+    (
+        render_cpu(&room, size, &a),
+        render_cpu(&room, size, &b),
+        Pose::between_cameras(&a, &b),
+    )
+}
+
 /// A rendered view as a perfect completion (descriptors: colour).
 fn perfect_completion(v: &View) -> Completion {
     Completion {
@@ -96,7 +116,7 @@ fn the_true_pose_agrees_better_than_wrong_ones() {
     let mut wins = 0;
     let trials = 6;
     for _ in 0..trials {
-        let (va, vb, truth) = two_views(&mut rng, 32);
+        let (va, vb, truth) = nearby_views(&mut rng, 32);
         let (a, b) = (
             Scan::from_view(&va, None, "a".into()),
             Scan::from_view(&vb, None, "b".into()),
@@ -124,10 +144,10 @@ fn the_true_pose_agrees_better_than_wrong_ones() {
             })
             .fold(0.0f64, f64::max);
         eprintln!("agreement: truth {right:.3}, best wrong {wrong:.3}");
-        // Over 76 random pairs the truth scored 0.26-0.92 (occlusions and points beyond the
-        // cube's side faces lower it) and the best wrong pose at most 0.55x the truth's.
+        // Over 180 such pairs the truth scored 0.57 or more, the best wrong pose at most 0.67x
+        // the truth's.
         assert!(
-            right > 0.15,
+            right > 0.4,
             "perfect completions agree with the truth: {right}"
         );
         wins += (right > wrong) as usize;
@@ -141,8 +161,18 @@ fn icp_recovers_a_small_error_and_leaves_disjoint_clouds_alone() {
     let room = Room::generate(rng.next_u64());
     let cam = sample_cameras(&room, 1, &mut rng)[0];
     let view = render_cpu(&room, 64, &cam);
-    // Pose A -> B with B = A: the truth is the identity; start a few degrees and cm off.
-    let scan = Scan::from_view(&view, None, "v".into());
+    // Pose A -> B with B = A: the truth is the identity; start a few degrees and cm off. The
+    // whole cube map, not one face: a face that sees only a wall and the floor lets
+    // point-to-plane ICP slide along both (seen: 12.7 cm), which no refinement can fix.
+    let mut scan = Scan::from_view(&view, None, "v".into());
+    scan.depth = view.depth.clone();
+    scan.normal = view.normal.clone();
+    scan.color = view
+        .color
+        .iter()
+        .map(|c| c.map(|x| x as f32 / 255.0))
+        .collect();
+    scan.mask = view.depth.iter().map(|d| (*d > 0.0) as u8).collect();
     let cloud = Cloud::from_scan(&scan);
     assert!(cloud.len() > 1000);
     let target = Target::new(&cloud);
