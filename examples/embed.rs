@@ -25,7 +25,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let net = shipped::net()?;
     let params = shipped::params()?;
     let completer = Completer::auto(&net, Some(&gpu))?;
-    let mut aligner = Aligner::new(completer, params.matcher, Compute::Gpu(&gpu));
+    // The matcher's kernels on the GPU; on a CPU adapter (lavapipe) their Rust twins, which are
+    // faster there.
+    let mut aligner = Aligner::new(completer, params.matcher, Compute::preferred(Some(&gpu)));
     aligner.options.descriptors = params.descriptors;
 
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/sample");
