@@ -1100,7 +1100,8 @@ fn align(
             f.iterations
         );
     }
-    if let (Some(ma), Some(mb)) = (la.camera_to_world, lb.camera_to_world) {
+    // Camera-to-world (or camera-to-room) poses, where the sources have ground truth.
+    if let (Some(ma), Some(mb)) = (la.scan.camera_to_world, lb.scan.camera_to_world) {
         let truth = relpose::Pose::between_cameras(&ma, &mb);
         println!(
             "ground truth from the scans' poses: rotation error {:.2}°, translation error {:.3} m",

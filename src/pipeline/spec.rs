@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 
 use super::refine::Cloud;
 use crate::error::{Error, Result};
-use crate::geom::{Intrinsics, Pose};
+use crate::geom::Intrinsics;
 use crate::gpu::Compute;
 use crate::scan::{Frame, FrameSource, Scan, TUM_DEFAULT_INTRINSICS};
 use crate::synth::dataset::{read_manifest, read_view};
@@ -37,8 +37,6 @@ pub struct Loaded {
     pub scan: Scan,
     /// The frame at full resolution, for real frames.
     pub frame: Option<Frame>,
-    /// Camera-to-world (or camera-to-room) pose, when the source has ground truth.
-    pub camera_to_world: Option<Pose>,
 }
 
 impl Loaded {
@@ -186,14 +184,12 @@ impl ScanSpec {
                 Ok(Loaded {
                     scan: Scan::from_view(&v, Some(pose), room.join(view)),
                     frame: None,
-                    camera_to_world: Some(pose),
                 })
             }
             ScanSpec::Frame(f) => {
                 let frame = f.load()?;
                 let scan = Scan::from_frame(&frame, size, compute)?;
                 Ok(Loaded {
-                    camera_to_world: frame.camera_to_world,
                     scan,
                     frame: Some(frame),
                 })
