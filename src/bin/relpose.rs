@@ -1014,11 +1014,7 @@ fn angle_deg(p: &relpose::Pose) -> f64 {
 }
 
 fn observed_centroid(scan: &Scan) -> nalgebra::Vector3<f64> {
-    let pts = scan.observed_points();
-    let sum = pts.iter().fold(nalgebra::Vector3::zeros(), |acc, p| {
-        acc + nalgebra::Vector3::new(p.x as f64, p.y as f64, p.z as f64)
-    });
-    sum / pts.len().max(1) as f64
+    relpose::geom::metrics::centroid(&scan.observed_points())
 }
 
 fn align(

@@ -100,11 +100,10 @@ pub fn feature_map(view: &View, input: OracleInput) -> FeatureMap {
 
 /// The centroid of scan A's observed points (face 1), for the translation error.
 pub fn observed_centroid(view: &View) -> Vector3<f64> {
-    let pts = crate::synth::camera::observed_points(&view.depth, view.size);
-    let sum = pts.iter().fold(Vector3::zeros(), |acc, p| {
-        acc + Vector3::new(p.x as f64, p.y as f64, p.z as f64)
-    });
-    sum / pts.len().max(1) as f64
+    crate::geom::metrics::centroid(&crate::synth::camera::observed_points(
+        &view.depth,
+        view.size,
+    ))
 }
 
 /// Indices of the pairs used: all, or the first `limit` of each bucket.

@@ -15,3 +15,12 @@ pub fn rotation_error_deg(estimate: &Pose, truth: &Pose) -> f64 {
 pub fn translation_error(estimate: &Pose, truth: &Pose, centroid_a: &Vector3<f64>) -> f64 {
     (estimate.t - truth.t + (estimate.r - truth.r) * centroid_a).norm()
 }
+
+/// The mean of camera-frame points (the origin when there are none): the centroid `c` of the
+/// translation error.
+pub fn centroid(points: &[glam::Vec3]) -> Vector3<f64> {
+    let sum = points.iter().fold(Vector3::zeros(), |acc, p| {
+        acc + Vector3::new(p.x as f64, p.y as f64, p.z as f64)
+    });
+    sum / points.len().max(1) as f64
+}
