@@ -79,7 +79,7 @@ fn oracle_module_recovers_rendered_pairs_on_gpu_and_cpu() {
     let loaded = load_pairs(&root, &set, Some(2)).unwrap();
     assert!(!loaded.is_empty());
     let mut m = Matcher::default();
-    for g in &mut m.steps {
+    for g in &mut m.consistency.steps {
         g.feat = OracleInput::OracleComplete.default_feat_sigma();
         g.dist = 0.08; // s = 32: points are twice as far apart as at 64
     }
@@ -245,7 +245,7 @@ fn eval_and_tune_commands_run_and_write_json() {
         String::from_utf8_lossy(&out.stderr)
     );
     let m: Matcher = serde_json::from_slice(&std::fs::read(&tuned).unwrap()).unwrap();
-    assert_eq!(m.steps.len(), 3);
+    assert_eq!(m.consistency.steps.len(), 3);
     let again = run(&[
         "eval",
         "oracle",

@@ -540,11 +540,11 @@ fn parameter_files_are_validated_when_read() {
     let good = relpose::pipeline::shipped::params().unwrap();
     let text = serde_json::to_value(&good).unwrap();
     for (path, value) in [
-        ("/matcher/power/check_every", serde_json::json!(0)),
-        ("/matcher/alternations", serde_json::json!(1_000_000_000u64)),
-        ("/matcher/steps", serde_json::json!([])),
-        ("/matcher/max_keypoints", serde_json::json!(0)),
-        ("/matcher/delta", serde_json::json!(-1.0)),
+        ("/matcher/spectral/power/check_every", serde_json::json!(0)),
+        ("/matcher/fit/alternations", serde_json::json!(1_000_000_000u64)),
+        ("/matcher/consistency/steps", serde_json::json!([])),
+        ("/matcher/keypoints/max_keypoints", serde_json::json!(0)),
+        ("/matcher/spectral/delta", serde_json::json!(-1.0)),
     ] {
         let mut v = text.clone();
         *v.pointer_mut(path).unwrap() = value;
@@ -556,9 +556,19 @@ fn parameter_files_are_validated_when_read() {
         let key = path.rsplit('/').next().unwrap();
         assert!(e.contains("bad.json") && e.contains(key), "{path}: {e}");
     }
+    // A misspelt or misplaced key is refused, not silently replaced by a default: here the
+    // flat layout of the matcher that predates its named parts.
+    let mut v = text.clone();
+    v["matcher"]["fit"]["delta"] = serde_json::json!(50.0);
+    let file = dir.join("misplaced.json");
+    std::fs::write(&file, v.to_string()).unwrap();
+    let e = relpose::pipeline::PipelineParams::read(&file)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("misplaced.json") && e.contains("delta"), "{e}");
     // A matcher built in code is checked too before it runs.
     let mut m = good.matcher.clone();
-    m.power.check_every = 0;
+    m.spectral.power.check_every = 0;
     let (va, vb, _) = two_views(&mut Rng::new(1), 16);
     let map = |v: &View| {
         feature_map(
@@ -571,7 +581,7 @@ fn parameter_files_are_validated_when_read() {
     assert!(e.to_string().contains("check_every"), "{e}");
     // The CLI says which file.
     let mut v = text.clone();
-    *v.pointer_mut("/matcher/power/check_every").unwrap() = serde_json::json!(0);
+    *v.pointer_mut("/matcher/spectral/power/check_every").unwrap() = serde_json::json!(0);
     let file = dir.join("zero.json");
     std::fs::write(&file, v.to_string()).unwrap();
     let out = relpose(&[

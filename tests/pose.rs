@@ -360,10 +360,8 @@ fn the_alternation_recovers_poses_where_spectral_or_irls_alone_fail() {
                 MatchMode::SpectralOnly,
                 MatchMode::Both,
             ] {
-                let m = Matcher {
-                    mode,
-                    ..Matcher::default()
-                };
+                let mut m = Matcher::default();
+                m.fit.mode = mode;
                 let ok = solve(Compute::Cpu, &cands, &prior, &m, &g)
                     .map(|s| {
                         relpose::geom::rotation_error_deg(&s.pose, &truth) < 3.0
@@ -422,10 +420,8 @@ fn the_alternation_is_more_accurate_than_spectral_only_on_near_misses() {
                 MatchMode::IrlsOnly,
                 MatchMode::Both,
             ] {
-                let m = Matcher {
-                    mode,
-                    ..Matcher::default()
-                };
+                let mut m = Matcher::default();
+                m.fit.mode = mode;
                 let s = solve(Compute::Cpu, &cands, &prior, &m, &g).unwrap();
                 *err.entry(format!("{mode:?}")).or_insert(0.0) +=
                     relpose::geom::rotation_error_deg(&s.pose, &truth) / trials as f64;

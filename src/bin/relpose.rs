@@ -624,7 +624,7 @@ fn matcher_for(
         Some(p) => read_matcher(p),
         None => {
             let mut m = relpose::pose::Matcher::default();
-            for g in &mut m.steps {
+            for g in &mut m.consistency.steps {
                 g.feat = input.default_feat_sigma();
             }
             Ok(m)
@@ -820,7 +820,7 @@ fn eval(command: &EvalCommand) -> Result<()> {
     let mut all_rows = Vec::new();
     for input in OracleInput::ALL {
         let mut matcher = matcher_for(input, params)?;
-        matcher.mode = *mode;
+        matcher.fit.mode = *mode;
         let bar = progress_bar(loaded.len(), &format!("pairs ({})", input.name()));
         let results = run(compute, &loaded, input, &matcher, |i| {
             bar.set_position(i as u64)
@@ -1312,7 +1312,7 @@ fn eval_align(
         aligner.options = options;
         aligner.matcher = base_matcher.clone();
         if let Some(mode) = mode {
-            aligner.matcher.mode = mode;
+            aligner.matcher.fit.mode = mode;
         }
         let bar = progress_bar(scans.len(), &format!("pairs ({name})"));
         let mut out = Vec::new();
@@ -1401,7 +1401,7 @@ fn print_trace(step: usize, trace: &relpose::pose::tune::TuneTrace, m: &relpose:
             .collect::<Vec<_>>()
             .join(" -> ")
     );
-    println!("  g = {:?}", m.steps[step]);
+    println!("  g = {:?}", m.consistency.steps[step]);
 }
 
 fn tune_pipeline(

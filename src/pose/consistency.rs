@@ -24,6 +24,7 @@ pub struct Candidate {
 
 /// The g's of DESIGN.md §4.3 and the separation gate.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Sigmas {
     /// g1: descriptor distance, in descriptor units.
     pub feat: f32,
@@ -121,4 +122,66 @@ pub fn consistency_gpu_into(
         buffers: &[&c.buffer, &w.buffer, &p.buffer],
         workgroups: [n.div_ceil(16), n.div_ceil(16), 1],
     }])
+}
+
+/// The consistency matrix's parameters: one set of g's per recurrent step (the last repeats
+/// for later steps) and the separation gate.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ConsistencyTerms {
+    pub steps: Vec<Sigmas>,
+    /// Pairs of candidates whose points are closer than this (metres) do not constrain each other.
+    pub min_separation: f32,
+}
+
+impl Default for ConsistencyTerms {
+    /// The reference's values for SUNCG (DESIGN.md §4.6; its sigma_feat was in units of the
+    /// descriptor / 100 and divided by 5, hence the factor 20 here).
+    #[allow(clippy::approx_constant)] // 0.318 is the reference's fitted value, not 1/pi
+    fn default() -> Self {
+        let step = |a1: f32, a2: f32, d: f32, f: f32| Sigmas {
+            feat: f * 20.0,
+            dist: d,
+            normal: a1,
+            direction: a2,
+        };
+        ConsistencyTerms {
+            steps: vec![
+                step(1.297, 0.318, 0.0355, 0.00872),
+                step(0.266, 0.273, 0.0402, 0.00908),
+                step(0.241, 0.219, 0.0416, 0.00957),
+            ],
+            min_separation: 0.12,
+        }
+    }
+}
+
+impl ConsistencyTerms {
+    /// The g's of recurrent step `step`; `None` when there are none at all.
+    pub fn at(&self, step: usize) -> Option<Sigmas> {
+        self.steps
+            .get(step.min(self.steps.len().saturating_sub(1)))
+            .copied()
+    }
+
+    pub(super) fn check(&self) -> std::result::Result<(), String> {
+        if self.steps.is_empty() {
+            return Err("`consistency.steps` is empty; give at least one set of g's".into());
+        }
+        for (k, g) in self.steps.iter().enumerate() {
+            for (name, v) in [
+                ("feat", g.feat),
+                ("dist", g.dist),
+                ("normal", g.normal),
+                ("direction", g.direction),
+            ] {
+                if !(v.is_finite() && v > 0.0) {
+                    return Err(format!(
+                        "`consistency.steps[{k}].{name}` is {v}; it must be finite and > 0"
+                    ));
+                }
+            }
+        }
+        super::check_scale("consistency.min_separation", self.min_separation as f64)
+    }
 }

@@ -276,3 +276,77 @@ pub fn dog_keypoints(
         .map(|(_, i)| (i % width, i / width))
         .collect())
 }
+
+/// Which pixels of a feature map become keypoints (DESIGN.md §4.1).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct KeypointParams {
+    /// SIFT's contrast threshold on the observed face's grey values.
+    pub contrast_threshold: f32,
+    /// At most this many DoG keypoints, the strongest.
+    pub max_keypoints: usize,
+    /// Random pixels with depth outside the observed face added as keypoints.
+    pub random_keypoints: usize,
+}
+
+/// Upper bound on both keypoint counts: a parameter file cannot make the candidate set grow
+/// without bound.
+pub const MAX_KEYPOINTS: usize = 20_000;
+
+impl Default for KeypointParams {
+    fn default() -> Self {
+        KeypointParams {
+            contrast_threshold: 0.02,
+            max_keypoints: 200,
+            random_keypoints: 100,
+        }
+    }
+}
+
+impl KeypointParams {
+    pub(super) fn check(&self) -> std::result::Result<(), String> {
+        super::check_count("keypoints.max_keypoints", self.max_keypoints, 1, MAX_KEYPOINTS)?;
+        super::check_count(
+            "keypoints.random_keypoints",
+            self.random_keypoints,
+            0,
+            MAX_KEYPOINTS,
+        )?;
+        super::check_scale("keypoints.contrast_threshold", self.contrast_threshold as f64)
+    }
+
+    /// The keypoints of a map as pixel indices, sorted: DoG extrema on the observed face that
+    /// have depth, then random pixels with depth outside the observed face.
+    pub fn detect(
+        &self,
+        compute: Compute,
+        map: &super::FeatureMap,
+        rng: &mut crate::rng::Rng,
+    ) -> Result<Vec<usize>> {
+        let s = map.size as usize;
+        let w = 4 * s;
+        let grey: Vec<f32> = (0..s * s)
+            .map(|i| {
+                let c = map.color[(i / s) * w + s + i % s];
+                (c[0] + c[1] + c[2]) / 3.0
+            })
+            .collect();
+        let mut out: Vec<usize> =
+            dog_keypoints(compute, &grey, s, s, self.contrast_threshold, self.max_keypoints)?
+                .into_iter()
+                .map(|(x, y)| y * w + s + x)
+                .filter(|&i| map.depth[i] > 0.0)
+                .collect();
+        let outside: Vec<usize> = (0..map.pixels())
+            .filter(|&i| map.depth[i] > 0.0 && (i % w) / s != 1)
+            .collect();
+        if !outside.is_empty() {
+            for _ in 0..self.random_keypoints {
+                out.push(outside[rng.below(outside.len())]);
+            }
+        }
+        out.sort_unstable();
+        out.dedup();
+        Ok(out)
+    }
+}

@@ -3,6 +3,7 @@
 
 use crate::error::Result;
 use crate::gpu::{Dispatch, Gpu, GpuBuffer, Uniform};
+use super::{Candidate, FeatureMap};
 use crate::scan::Compute;
 
 #[repr(C)]
@@ -155,4 +156,161 @@ pub fn top_two(
         .zip(second)
         .map(|(a, b)| [a, b].into_iter().filter(|(i, _)| *i != u32::MAX).collect())
         .collect())
+}
+
+/// Which descriptor matches become candidate correspondences, and with what prior weight
+/// (DESIGN.md §4.2): both directions' top-2 peaks, pruned by affinity and capped per point.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CandidateFilter {
+    /// Non-max suppression box half-size between the two peaks, as a fraction of s (15/160).
+    pub suppression: f32,
+    /// Candidates at or below this affinity are dropped.
+    pub min_affinity: f32,
+    /// At most this many candidates per point (the best by affinity).
+    pub top_per_point: usize,
+    /// Prior weight of candidates with a point outside the observed regions.
+    pub unobserved_weight: f64,
+}
+
+impl Default for CandidateFilter {
+    fn default() -> Self {
+        CandidateFilter {
+            suppression: 15.0 / 160.0,
+            min_affinity: 1e-2,
+            top_per_point: 5,
+            unobserved_weight: 0.5,
+        }
+    }
+}
+
+/// Candidate correspondences between two feature maps, in the kernels' layout, with the
+/// pixels they come from and their prior weights.
+#[derive(Clone, Debug, Default)]
+pub struct Candidates {
+    /// (pixel in A, pixel in B, |f_A - f_B|^2) per candidate.
+    pub pixels: Vec<(usize, usize, f32)>,
+    pub candidates: Vec<Candidate>,
+    /// Affinity, lowered by `unobserved_weight` where a point was completed.
+    pub prior: Vec<f64>,
+}
+
+impl Candidates {
+    pub fn len(&self) -> usize {
+        self.pixels.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.pixels.is_empty()
+    }
+}
+
+/// The affinity exp(-|df|^2 / (2 g1^2)) of a descriptor distance.
+pub fn affinity(feat_distance: f32, g_feat: f32) -> f32 {
+    (-feat_distance / (2.0 * g_feat * g_feat)).exp()
+}
+
+impl CandidateFilter {
+    pub(super) fn check(&self) -> std::result::Result<(), String> {
+        super::check_count("candidates.top_per_point", self.top_per_point, 1, 1000)?;
+        for (name, v) in [
+            ("candidates.suppression", self.suppression as f64),
+            ("candidates.min_affinity", self.min_affinity as f64),
+            ("candidates.unobserved_weight", self.unobserved_weight),
+        ] {
+            super::check_scale(name, v)?;
+        }
+        Ok(())
+    }
+
+    /// Matches A's keypoints into B and B's into A, keeps distinct pairs whose affinity under
+    /// `g_feat` is above `min_affinity`, at most `top_per_point` per point of either side.
+    pub fn candidates(
+        &self,
+        compute: Compute,
+        a: &FeatureMap,
+        keys_a: &[usize],
+        b: &FeatureMap,
+        keys_b: &[usize],
+        g_feat: f32,
+    ) -> Result<Candidates> {
+        let mut raw = self.match_into(compute, a, keys_a, b)?;
+        raw.extend(
+            self.match_into(compute, b, keys_b, a)?
+                .into_iter()
+                .map(|(pb, pa, d)| (pa, pb, d)),
+        );
+        raw.sort_by_key(|x| (x.0, x.1));
+        raw.dedup_by(|x, y| x.0 == y.0 && x.1 == y.1);
+        raw.retain(|c| affinity(c.2, g_feat) > self.min_affinity);
+        // The best by descriptor distance first, so that the cap keeps them.
+        raw.sort_by(|x, y| x.2.total_cmp(&y.2).then((x.0, x.1).cmp(&(y.0, y.1))));
+        let mut per_a = std::collections::HashMap::new();
+        let mut per_b = std::collections::HashMap::new();
+        raw.retain(|c| {
+            let (na, nb) = (
+                per_a.entry(c.0).or_insert(0usize),
+                per_b.entry(c.1).or_insert(0usize),
+            );
+            let keep = *na < self.top_per_point && *nb < self.top_per_point;
+            if keep {
+                *na += 1;
+                *nb += 1;
+            }
+            keep
+        });
+        let candidates = raw
+            .iter()
+            .map(|&(pa, pb, d)| Candidate {
+                p1: a.point(pa).to_array(),
+                source: pa as u32,
+                n1: a.normal[pa],
+                target_pixel: pb as u32,
+                p2: b.point(pb).to_array(),
+                feat: d,
+                n2: b.normal[pb],
+                _pad: 0.0,
+            })
+            .collect();
+        let prior = raw
+            .iter()
+            .map(|&(pa, pb, d)| {
+                let seen = a.observed[pa] == 1 && b.observed[pb] == 1;
+                affinity(d, g_feat) as f64 * if seen { 1.0 } else { self.unobserved_weight }
+            })
+            .collect();
+        Ok(Candidates {
+            pixels: raw,
+            candidates,
+            prior,
+        })
+    }
+
+    /// Top-2 matches of `from`'s keypoints into `into`, as (pixel in from, pixel in into, |df|^2).
+    fn match_into(
+        &self,
+        compute: Compute,
+        from: &FeatureMap,
+        keys: &[usize],
+        into: &FeatureMap,
+    ) -> Result<Vec<(usize, usize, f32)>> {
+        let queries: Vec<f32> = keys
+            .iter()
+            .flat_map(|&k| from.descriptor_of(k).iter().copied())
+            .collect();
+        let weights: Vec<f32> = into.depth.iter().map(|d| (*d > 0.0) as u8 as f32).collect();
+        let map = DescriptorMap {
+            descriptors: &into.descriptor,
+            weights: &weights,
+            dim: into.dim,
+            width: 4 * into.size as usize,
+        };
+        let suppression = (self.suppression * into.size as f32).round().max(1.0);
+        let peaks = top_two(compute, &queries, &map, suppression)?;
+        Ok(keys
+            .iter()
+            .zip(peaks)
+            .flat_map(|(&k, p)| p.into_iter().map(move |(i, d)| (k, i as usize, d)))
+            .collect())
+    }
 }

@@ -24,6 +24,7 @@ struct NormParams {
 
 /// How the power iteration stops.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct PowerIteration {
     pub max_iterations: usize,
     /// Stop when |x_new - x|^2 falls below this.
@@ -249,5 +250,117 @@ impl<'a> SpectralGpu<'a> {
             workgroups: [1, 1, 1],
         }])?;
         Ok((self.x.read(self.gpu)?, self.stats.read(self.gpu)?))
+    }
+}
+
+/// The spectral step's parameters (DESIGN.md §4.4): the residual clip of W and how the
+/// power iteration stops.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SpectralStep {
+    /// W_ij is clipped to max(0, W_ij (delta - r_i - r_j)).
+    pub delta: f32,
+    pub power: PowerIteration,
+}
+
+/// Upper bound on power-iteration counts from a parameter file.
+pub const MAX_POWER_ITERATIONS: usize = 100_000;
+
+impl Default for SpectralStep {
+    fn default() -> Self {
+        SpectralStep {
+            delta: 50.0,
+            power: PowerIteration::default(),
+        }
+    }
+}
+
+impl SpectralStep {
+    pub(super) fn check(&self) -> std::result::Result<(), String> {
+        use super::{check_count, check_scale};
+        check_count(
+            "spectral.power.max_iterations",
+            self.power.max_iterations,
+            1,
+            MAX_POWER_ITERATIONS,
+        )?;
+        check_count(
+            "spectral.power.check_every",
+            self.power.check_every,
+            1,
+            MAX_POWER_ITERATIONS,
+        )?;
+        check_scale("spectral.delta", self.delta as f64)?;
+        check_scale("spectral.power.tolerance", self.power.tolerance as f64)
+    }
+}
+
+/// The consistency matrix of one problem, on the GPU or the CPU, ready for spectral steps.
+pub(super) enum SpectralWeights<'a> {
+    Cpu {
+        w: Vec<f32>,
+    },
+    Gpu {
+        gpu: &'a Gpu,
+        w: GpuBuffer<f32>,
+        n: usize,
+    },
+}
+
+impl<'a> SpectralWeights<'a> {
+    pub(super) fn new(
+        compute: crate::scan::Compute<'a>,
+        cands: &[super::Candidate],
+        g: &super::Sigmas,
+        min_sep: f32,
+    ) -> Result<Self> {
+        use super::consistency::{consistency_cpu, consistency_gpu_into};
+        Ok(match compute {
+            crate::scan::Compute::Cpu => SpectralWeights::Cpu {
+                w: consistency_cpu(cands, g, min_sep),
+            },
+            crate::scan::Compute::Gpu(gpu) => {
+                let c = GpuBuffer::from_slice(gpu, cands)?;
+                let w = GpuBuffer::<f32>::zeros(gpu, cands.len() * cands.len())?;
+                consistency_gpu_into(gpu, &c, g, min_sep, &w)?;
+                SpectralWeights::Gpu {
+                    gpu,
+                    w,
+                    n: cands.len(),
+                }
+            }
+        })
+    }
+
+    /// The spectral weights a_c = prior_c x_c (W x)_c of DESIGN.md §4.4 under residuals `r`,
+    /// and the leading eigenvalue per candidate.
+    pub(super) fn weights(
+        &self,
+        r: &[f64],
+        p: &SpectralStep,
+        prior: &[f64],
+    ) -> Result<(Vec<f64>, f64)> {
+        let r32: Vec<f32> = r.iter().map(|v| *v as f32).collect();
+        let (eigen, wx) = match self {
+            SpectralWeights::Cpu { w } => {
+                let e = power_iteration_cpu(w, &r32, p.delta, &p.power);
+                let wx = matvec_cpu(w, &r32, &e.vector, None);
+                (e, wx)
+            }
+            SpectralWeights::Gpu { gpu, w, n } => {
+                let s = SpectralGpu::new(gpu, w, *n)?;
+                let e = s.power_iteration(&r32, p.delta, &p.power)?;
+                let wx = s.matvec(&r32, &e.vector, None)?;
+                (e, wx)
+            }
+        };
+        let a: Vec<f64> = eigen
+            .vector
+            .iter()
+            .zip(&wx)
+            .zip(prior)
+            .map(|((x, y), p)| (x.max(0.0) as f64) * (y.max(0.0) as f64) * p)
+            .collect();
+        Ok((a, eigen.value as f64 / r.len() as f64))
     }
 }

@@ -117,23 +117,23 @@ pub fn fit_layers(
     mut report: impl FnMut(usize, &TuneTrace, &super::Matcher),
 ) -> crate::error::Result<Vec<TuneTrace>> {
     let mut traces = Vec::new();
-    for step in 0..layers.min(matcher.steps.len()) {
+    for step in 0..layers.min(matcher.consistency.steps.len()) {
         let maps = maps_for(step, matcher)?;
         let base = matcher.clone();
         let (best, trace) = minimise(
             |x| {
                 let mut m = base.clone();
-                m.steps[step] = from_vec(x);
+                m.consistency.steps[step] = from_vec(x);
                 pose_loss(compute, &maps, &m, step)
             },
-            &to_vec(&base.steps[step]),
+            &to_vec(&base.consistency.steps[step]),
             iterations,
             0.05,
             0.5,
         );
         let g = from_vec(&best);
-        for later in step..matcher.steps.len() {
-            matcher.steps[later] = g;
+        for later in step..matcher.consistency.steps.len() {
+            matcher.consistency.steps[later] = g;
         }
         report(step, &trace, matcher);
         traces.push(trace);
