@@ -541,7 +541,10 @@ fn parameter_files_are_validated_when_read() {
     let text = serde_json::to_value(&good).unwrap();
     for (path, value) in [
         ("/matcher/spectral/power/check_every", serde_json::json!(0)),
-        ("/matcher/fit/alternations", serde_json::json!(1_000_000_000u64)),
+        (
+            "/matcher/fit/alternations",
+            serde_json::json!(1_000_000_000u64),
+        ),
         ("/matcher/consistency/steps", serde_json::json!([])),
         ("/matcher/keypoints/max_keypoints", serde_json::json!(0)),
         ("/matcher/spectral/delta", serde_json::json!(-1.0)),
@@ -581,7 +584,8 @@ fn parameter_files_are_validated_when_read() {
     assert!(e.to_string().contains("check_every"), "{e}");
     // The CLI says which file.
     let mut v = text.clone();
-    *v.pointer_mut("/matcher/spectral/power/check_every").unwrap() = serde_json::json!(0);
+    *v.pointer_mut("/matcher/spectral/power/check_every")
+        .unwrap() = serde_json::json!(0);
     let file = dir.join("zero.json");
     std::fs::write(&file, v.to_string()).unwrap();
     let out = relpose(&[

@@ -125,6 +125,43 @@ fn descriptor_matching_matches_twin_with_exclusions() {
     }
 }
 
+/// The CPU path's one-pass top two is the same answer as the kernel's two passes (nearest,
+/// then nearest outside the suppression box), on the GPU and on the twin.
+#[test]
+fn one_pass_top_two_equals_two_passes_of_the_kernel() {
+    let mut rng = rng("top_two");
+    let (width, rows, dim, queries) = (48, 12, 7, 29);
+    let pixels = width * rows;
+    let descriptors = rng.vec_f32(pixels * dim, -1.0, 1.0);
+    // Some queries see only a few allowed pixels, so that a second peak can be missing.
+    let sparse = rng.f64() < 0.5;
+    let weights: Vec<f32> = (0..pixels)
+        .map(|_| {
+            let p = if sparse { 0.995 } else { 0.2 };
+            if rng.f64() < p { 0.0 } else { 1.0 }
+        })
+        .collect();
+    let q = rng.vec_f32(queries * dim, -1.0, 1.0);
+    let map = DescriptorMap {
+        descriptors: &descriptors,
+        weights: &weights,
+        dim,
+        width,
+    };
+    let suppression = rng.below(8) as f32 + 1.0;
+    let one = relpose::pose::matching::top_two_cpu(&q, &map, suppression);
+    let two = relpose::pose::matching::top_two(Compute::Gpu(gpu()), &q, &map, suppression).unwrap();
+    let first = nearest_cpu(&q, &map, &vec![NONE; queries]);
+    for k in 0..queries {
+        let g: Vec<u32> = two[k].iter().map(|p| p.0).collect();
+        let c: Vec<u32> = one[k].iter().map(|p| p.0).collect();
+        assert_eq!(c, g, "query {k}");
+        if first[k].0 != u32::MAX {
+            assert_eq!(one[k][0], first[k], "query {k}");
+        }
+    }
+}
+
 fn random_candidates(rng: &mut Rng, n: usize) -> Vec<Candidate> {
     let v = |rng: &mut Rng| {
         [
@@ -225,6 +262,34 @@ fn matvec_and_normalize_match_twins() {
     let (norm, change) = normalize_cpu(&y, &mut cx);
     assert_close("normalize", &gx, &cx, 1e-6, 1e-5);
     assert_close("stats", &stats, &[norm, change], 1e-5, 1e-4);
+}
+
+/// The CPU power iteration clips W once and runs over its columns; its iterates must be
+/// exactly those of the twin's matvec (the clip per entry, row by row) and normalisation.
+#[test]
+fn cpu_power_iteration_repeats_the_twin_matvec_exactly() {
+    let mut rng = rng("power_exact");
+    // Sizes that are and are not multiples of the CPU path's row block.
+    let n = [1, 63, 64, 65, 130][rng.below(5)];
+    let w = random_symmetric(&mut rng, n);
+    let r = rng.vec_f32(n, 0.0, 10.0);
+    let delta = 30.0;
+    let iterations = 1 + rng.below(12);
+    let opts = PowerIteration {
+        max_iterations: iterations,
+        tolerance: 0.0,
+        check_every: 1,
+    };
+    let fast = power_iteration_cpu(&w, &r, delta, &opts);
+    let mut x = vec![1.0 / (n as f32).sqrt(); n];
+    let mut value = 0.0;
+    for _ in 0..iterations {
+        let y = matvec_cpu(&w, &r, &x, Some(delta));
+        value = normalize_cpu(&y, &mut x).0;
+    }
+    assert_eq!(fast.iterations, iterations);
+    assert_eq!(fast.vector, x, "n = {n}");
+    assert_eq!(fast.value, value);
 }
 
 #[test]

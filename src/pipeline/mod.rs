@@ -338,14 +338,17 @@ impl<'a> Aligner<'a> {
                 }
             };
             let target = refine::Target::new(cb);
-            for h in &mut kept {
+            // Each hypothesis alone, so in parallel with the same answers as one by one.
+            use rayon::prelude::*;
+            kept.par_iter_mut().try_for_each(|h| -> Result<()> {
                 let r = refine::refine(ca, &target, &h.pose, opts)?;
                 if r.kept {
                     h.pose = r.pose;
                     h.source += "+icp";
                 }
                 h.refinement = Some(r);
-            }
+                Ok(())
+            })?;
             timings.refinement += t.elapsed().as_secs_f64();
             let t = Instant::now();
             for h in &mut kept {

@@ -41,12 +41,16 @@ struct DogParams {
 /// CPU twin of one `blur.wgsl` pass.
 pub fn blur_cpu(src: &[f32], width: usize, height: usize, sigma: f32, direction: u32) -> Vec<f32> {
     let radius = (3.0 * sigma).ceil() as i64;
+    // The taps once, not per pixel: the same values in the same order.
+    let taps: Vec<f32> = (-radius..=radius)
+        .map(|k| (-((k * k) as f32) / (2.0 * sigma * sigma)).exp())
+        .collect();
     let mut out = vec![0f32; src.len()];
     for y in 0..height as i64 {
         for x in 0..width as i64 {
             let (mut sum, mut norm) = (0f32, 0f32);
             for k in -radius..=radius {
-                let wk = (-((k * k) as f32) / (2.0 * sigma * sigma)).exp();
+                let wk = taps[(k + radius) as usize];
                 let (sx, sy) = if direction == 0 {
                     ((x + k).clamp(0, width as i64 - 1), y)
                 } else {
@@ -305,14 +309,22 @@ impl Default for KeypointParams {
 
 impl KeypointParams {
     pub(super) fn check(&self) -> std::result::Result<(), String> {
-        super::check_count("keypoints.max_keypoints", self.max_keypoints, 1, MAX_KEYPOINTS)?;
+        super::check_count(
+            "keypoints.max_keypoints",
+            self.max_keypoints,
+            1,
+            MAX_KEYPOINTS,
+        )?;
         super::check_count(
             "keypoints.random_keypoints",
             self.random_keypoints,
             0,
             MAX_KEYPOINTS,
         )?;
-        super::check_scale("keypoints.contrast_threshold", self.contrast_threshold as f64)
+        super::check_scale(
+            "keypoints.contrast_threshold",
+            self.contrast_threshold as f64,
+        )
     }
 
     /// The keypoints of a map as pixel indices, sorted: DoG extrema on the observed face that
@@ -331,12 +343,18 @@ impl KeypointParams {
                 (c[0] + c[1] + c[2]) / 3.0
             })
             .collect();
-        let mut out: Vec<usize> =
-            dog_keypoints(compute, &grey, s, s, self.contrast_threshold, self.max_keypoints)?
-                .into_iter()
-                .map(|(x, y)| y * w + s + x)
-                .filter(|&i| map.depth[i] > 0.0)
-                .collect();
+        let mut out: Vec<usize> = dog_keypoints(
+            compute,
+            &grey,
+            s,
+            s,
+            self.contrast_threshold,
+            self.max_keypoints,
+        )?
+        .into_iter()
+        .map(|(x, y)| y * w + s + x)
+        .filter(|&i| map.depth[i] > 0.0)
+        .collect();
         let outside: Vec<usize> = (0..map.pixels())
             .filter(|&i| map.depth[i] > 0.0 && (i % w) / s != 1)
             .collect();

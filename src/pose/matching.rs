@@ -1,9 +1,9 @@
 //! Descriptor matching of keypoints into the other cube map: the nearest descriptor, twice,
 //! with non-max suppression between the two peaks (`shaders/match_descriptors.wgsl`).
 
+use super::{Candidate, FeatureMap};
 use crate::error::Result;
 use crate::gpu::{Dispatch, Gpu, GpuBuffer, Uniform};
-use super::{Candidate, FeatureMap};
 use crate::scan::Compute;
 
 #[repr(C)]
@@ -63,6 +63,73 @@ pub fn nearest_cpu(queries: &[f32], map: &DescriptorMap, exclude: &[Exclusion]) 
                 }
             }
             (bi, bd)
+        })
+        .collect()
+}
+
+/// [`top_two`] on the CPU in one pass over the pixels per query: the same distances, in the
+/// same order, as two passes of [`nearest_cpu`] (so the same peaks), at half the cost.
+pub fn top_two_cpu(queries: &[f32], map: &DescriptorMap, suppression: f32) -> Vec<Vec<(u32, f32)>> {
+    use rayon::prelude::*;
+    let dim = map.dim;
+    let w = map.width as i64;
+    let pixels = map.weights.len();
+    // Descriptors channel-major, so that one query's distances to all pixels accumulate
+    // channel by channel across contiguous pixels (vectorised), each pixel's sum still in
+    // channel order: the same values as pixel by pixel.
+    let mut by_channel = vec![0f32; dim * pixels];
+    for (p, d) in map.descriptors.chunks_exact(dim).enumerate() {
+        for (k, v) in d.iter().enumerate() {
+            by_channel[k * pixels + p] = *v;
+        }
+    }
+    queries
+        .par_chunks_exact(dim)
+        .map(|q| {
+            let mut row = vec![0f32; pixels];
+            for (k, &qk) in q.iter().enumerate() {
+                for (d, b) in row
+                    .iter_mut()
+                    .zip(&by_channel[k * pixels..(k + 1) * pixels])
+                {
+                    *d += (qk - b) * (qk - b);
+                }
+            }
+            let (mut bd, mut bi) = (f32::MAX, u32::MAX);
+            for (p, &d) in row.iter().enumerate() {
+                if map.weights[p] <= 0.0 {
+                    continue;
+                }
+                if d < bd {
+                    bd = d;
+                    bi = p as u32;
+                }
+            }
+            if bi == u32::MAX {
+                return Vec::new();
+            }
+            let (c0, r0) = (bi as i64 % w, bi as i64 / w);
+            let (mut sd, mut si) = (f32::MAX, u32::MAX);
+            for (p, &d) in row.iter().enumerate() {
+                if map.weights[p] <= 0.0 {
+                    continue;
+                }
+                let dc0 = ((p as i64 % w) - c0).abs();
+                let dc = dc0.min(w - dc0);
+                let dr = ((p as i64 / w) - r0).abs();
+                if dc.max(dr) as f32 <= suppression {
+                    continue;
+                }
+                if d < sd {
+                    sd = d;
+                    si = p as u32;
+                }
+            }
+            let mut peaks = vec![(bi, bd)];
+            if si != u32::MAX {
+                peaks.push((si, sd));
+            }
+            peaks
         })
         .collect()
 }
@@ -133,6 +200,9 @@ pub fn top_two(
     let n = queries.len() / map.dim;
     if n == 0 {
         return Ok(Vec::new());
+    }
+    if let Compute::Cpu = compute {
+        return Ok(top_two_cpu(queries, map, suppression));
     }
     let first = nearest(compute, queries, map, &vec![NONE; n])?;
     let exclude: Vec<Exclusion> = first

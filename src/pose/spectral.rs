@@ -90,11 +90,35 @@ pub struct Eigen {
 /// Power iteration on the CPU; starts from the uniform positive vector (A is non-negative, so
 /// the Perron vector is reached and stays non-negative).
 pub fn power_iteration_cpu(w: &[f32], r: &[f32], delta: f32, opts: &PowerIteration) -> Eigen {
+    use rayon::prelude::*;
     let n = r.len();
+    // The clipped matrix once (r is fixed during the iteration), transposed: y = sum_j x_j
+    // column_j then runs over contiguous entries (vectorised), each y_i still summed in j
+    // order with the entries matvec_cpu computes, so the iterates are the same.
+    let mut columns = vec![0f32; n * n];
+    for (i, row) in w.chunks_exact(n.max(1)).enumerate() {
+        for (j, a) in row.iter().enumerate() {
+            columns[j * n + i] = (a * (delta - r[i] - r[j])).max(0.0);
+        }
+    }
+    const BLOCK: usize = 64;
+    let matvec = |x: &[f32]| -> Vec<f32> {
+        let mut y = vec![0f32; n];
+        y.par_chunks_mut(BLOCK).enumerate().for_each(|(b, out)| {
+            let i0 = b * BLOCK;
+            for (j, xj) in x.iter().enumerate() {
+                let col = &columns[j * n + i0..j * n + i0 + out.len()];
+                for (yi, a) in out.iter_mut().zip(col) {
+                    *yi += a * xj;
+                }
+            }
+        });
+        y
+    };
     let mut x = vec![1.0 / (n as f32).sqrt(); n];
     let mut value = 0.0;
     for it in 1..=opts.max_iterations {
-        let y = matvec_cpu(w, r, &x, Some(delta));
+        let y = matvec(&x);
         let (norm, change) = normalize_cpu(&y, &mut x);
         value = norm;
         if it % opts.check_every == 0 && change < opts.tolerance {
