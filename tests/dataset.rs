@@ -8,6 +8,7 @@ use std::path::Path;
 
 use relpose::Pose;
 use relpose::synth::dataset::{self, Split, list_rooms, read_manifest, read_view};
+use relpose::synth::observe::Observation;
 use relpose::synth::pairs::{PairSet, sample_pairs};
 use relpose::synth::{Renderer, RoomMesh};
 
@@ -126,7 +127,7 @@ fn pairs_fill_buckets_with_consistent_poses() {
         .iter()
         .map(|d| read_manifest(d).unwrap().split)
         .collect();
-    let set = sample_pairs(&root, 4, splits[0], 1, |_, _| {}).unwrap();
+    let set = sample_pairs(&root, 4, splits[0], 1, Observation::Full, |_, _| {}).unwrap();
     assert!(!set.pairs.is_empty());
     for k in 0..3 {
         assert!(set.count(k) <= 4);
@@ -143,7 +144,7 @@ fn pairs_fill_buckets_with_consistent_poses() {
         assert!((0.0..=1.0).contains(&p.overlap));
     }
     assert_eq!(
-        sample_pairs(&root, 4, splits[0], 1, |_, _| {}).unwrap(),
+        sample_pairs(&root, 4, splits[0], 1, Observation::Full, |_, _| {}).unwrap(),
         set,
         "seeded sampling is repeatable"
     );
@@ -154,6 +155,44 @@ fn pairs_fill_buckets_with_consistent_poses() {
         set,
         "pair files round-trip exactly"
     );
+}
+
+/// Pairs drawn under a sensor window: the list says so, and each overlap is that of the
+/// windowed points of the two views, observed with their own seeds.
+#[test]
+fn pairs_under_a_kinect_window_measure_overlap_on_the_window() {
+    use relpose::synth::camera::ObservedCloud;
+    let gpu = common::gpu();
+    let root = common::scratch("ds_pairs_kinect");
+    dataset::generate(gpu, &root, 3, 16, 12, |_, _| {}).unwrap();
+    let split = read_manifest(&list_rooms(&root).unwrap()[0]).unwrap().split;
+    let set = sample_pairs(&root, 3, split, 2, Observation::Kinect, |_, _| {}).unwrap();
+    assert_eq!(set.observation, Observation::Kinect);
+    assert!(!set.pairs.is_empty());
+    for p in &set.pairs {
+        let dir = root.join(&p.room);
+        let m = read_manifest(&dir).unwrap();
+        let cloud = |k: usize| {
+            let v = dataset::read_view(&dir, &m, k).unwrap();
+            let scan = Observation::Kinect
+                .observe_view(&v, &p.room, k, "v".into())
+                .unwrap();
+            let depth: Vec<f32> = (0..v.depth.len())
+                .map(|i| if scan.mask[i] == 1 { v.depth[i] } else { 0.0 })
+                .collect();
+            ObservedCloud::new(&depth, m.face_size, &m.views[k].camera_to_room)
+        };
+        assert_eq!(
+            cloud(p.a).overlap(&cloud(p.b)),
+            p.overlap,
+            "{}/{}-{}",
+            p.room,
+            p.a,
+            p.b
+        );
+    }
+    let text = serde_json::to_string(&set).unwrap();
+    assert!(text.contains("\"observation\":\"kinect\""), "{text}");
 }
 
 #[test]

@@ -9,6 +9,7 @@ use relpose::geom::rotation_error_deg;
 use relpose::pose::tune::minimise;
 use relpose::pose::{Matcher, estimate};
 use relpose::synth::dataset;
+use relpose::synth::observe::Observation;
 use relpose::synth::pairs::sample_pairs;
 use relpose::{Compute, Pose};
 
@@ -75,7 +76,7 @@ fn oracle_module_recovers_rendered_pairs_on_gpu_and_cpu() {
     let split = dataset::read_manifest(&root.join("room_00000"))
         .unwrap()
         .split;
-    let set = sample_pairs(&root, 2, split, 3, |_, _| {}).unwrap();
+    let set = sample_pairs(&root, 2, split, 3, Observation::Full, |_, _| {}).unwrap();
     let loaded = load_pairs(&root, &set, Some(2)).unwrap();
     assert!(!loaded.is_empty());
     let mut m = Matcher::default();

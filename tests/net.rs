@@ -367,7 +367,13 @@ fn shipped_model_loads_and_beats_the_baseline_on_fresh_rooms() {
     .unwrap();
     let views = evaluation_views(&root, Split::Train, 12).unwrap();
     assert_eq!(views.len(), 12);
-    let (model, baseline) = evaluate(&Completer::Candle(&net), &views, |_| {}).unwrap();
+    let (model, baseline) = evaluate(
+        &Completer::Candle(&net),
+        &views,
+        relpose::synth::observe::Observation::Full,
+        |_| {},
+    )
+    .unwrap();
     let gain = 1.0 - model.depth_l1() / baseline.depth_l1();
     assert!(
         gain > 0.2,

@@ -665,3 +665,99 @@ fn a_batch_killed_mid_run_loses_at_most_the_pair_in_flight() {
     );
     assert!(got.iter().all(|v| v.get("estimate").is_some()));
 }
+
+/// `relpose pairs` on a folder of the two sample frames and a copy of one: three pairs, the
+/// copy at full overlap with the identity, paths relative to the list that batch can follow.
+#[test]
+fn pairs_of_a_frame_folder_are_sorted_into_buckets_with_their_ground_truth() {
+    let dir = scratch("frame_pairs");
+    let frames = dir.join("frames");
+    std::fs::create_dir_all(&frames).unwrap();
+    for f in std::fs::read_dir("assets/sample").unwrap() {
+        let f = f.unwrap().path();
+        std::fs::copy(&f, frames.join(f.file_name().unwrap())).unwrap();
+    }
+    for ext in ["color.jpg", "depth.png", "pose.txt"] {
+        std::fs::copy(
+            frames.join(format!("frame-000010.{ext}")),
+            frames.join(format!("frame-000011.{ext}")),
+        )
+        .unwrap();
+    }
+    let found = relpose::pipeline::pairs::frame_pairs(&frames, 10, 0, |_, _| {}).unwrap();
+    assert_eq!(found.len(), 3);
+    let copy = found
+        .iter()
+        .find(|p| p.b.ends_with("frame-000011"))
+        .unwrap();
+    assert!(copy.overlap > 0.99 && copy.bucket == 0, "{}", copy.overlap);
+    assert!(relpose::geom::rotation_error_deg(&copy.pose, &relpose::Pose::identity()) < 1e-6);
+    // The list lives in another folder; its paths lead back to the frames.
+    let list = dir.join("lists").join("pairs.jsonl");
+    std::fs::create_dir_all(list.parent().unwrap()).unwrap();
+    let out = relpose(&[
+        "pairs",
+        frames.to_str().unwrap(),
+        "--per-bucket",
+        "1",
+        "--out",
+        list.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = std::fs::read_to_string(&list).unwrap();
+    let lines: Vec<serde_json::Value> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    // At most one per bucket; the copy's pair and the real pair fall in different buckets or
+    // the same, but never more than one each.
+    let mut buckets: Vec<&str> = lines
+        .iter()
+        .map(|l| l["bucket"].as_str().unwrap())
+        .collect();
+    buckets.sort();
+    buckets.dedup();
+    assert_eq!(buckets.len(), lines.len());
+    for l in &lines {
+        for side in ["a", "b"] {
+            let stem = list.parent().unwrap().join(l[side].as_str().unwrap());
+            assert!(
+                stem.with_file_name(format!(
+                    "{}.depth.png",
+                    stem.file_name().unwrap().to_string_lossy()
+                ))
+                .exists(),
+                "{stem:?}"
+            );
+        }
+        relpose::pipeline::batch::pose_from_json(&l["pose"]).unwrap();
+    }
+    // A folder with one frame, and a frame without its pose, are errors that say so.
+    let lonely = dir.join("lonely");
+    std::fs::create_dir_all(&lonely).unwrap();
+    for ext in ["color.jpg", "depth.png", "pose.txt"] {
+        std::fs::copy(
+            frames.join(format!("frame-000010.{ext}")),
+            lonely.join(format!("frame-000010.{ext}")),
+        )
+        .unwrap();
+    }
+    std::fs::copy(
+        frames.join("camera-intrinsics.txt"),
+        lonely.join("camera-intrinsics.txt"),
+    )
+    .unwrap();
+    let e = relpose::pipeline::pairs::frame_pairs(&lonely, 10, 0, |_, _| {})
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("lonely") && e.contains("a pair needs 2"), "{e}");
+    std::fs::remove_file(frames.join("frame-000050.pose.txt")).unwrap();
+    let e = relpose::pipeline::pairs::frame_pairs(&frames, 10, 0, |_, _| {})
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("frame-000050"), "{e}");
+}

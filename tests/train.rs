@@ -8,6 +8,7 @@ use relpose::net::complete::{CompletionErrors, nearest_column};
 use relpose::net::train::{TrainOptions, Trainer, make_sample, perturbation};
 use relpose::rng::Rng;
 use relpose::synth::dataset;
+use relpose::synth::observe::Observation;
 
 fn tiny_options(seed: u64) -> TrainOptions {
     let mut o = TrainOptions::new(common::tiny_net_config());
@@ -93,7 +94,8 @@ fn samples_baseline_and_metrics() {
         dataset::read_view(dir, &m, 0).unwrap(),
         dataset::read_view(dir, &m, 1).unwrap(),
     );
-    let alone = make_sample(&a, None).unwrap();
+    let mut rng = Rng::new(3);
+    let alone = make_sample(&a, None, Observation::Full, &mut rng).unwrap();
     assert!(alone.inputs["warp.dm"].iter().all(|v| *v == 0.0));
     let n = a.depth.len();
     // The own mask covers the front face only.
@@ -105,7 +107,7 @@ fn samples_baseline_and_metrics() {
     );
     let to_a =
         relpose::Pose::between_cameras(&m.views[1].camera_to_room, &m.views[0].camera_to_room);
-    let paired = make_sample(&a, Some((&b, &to_a))).unwrap();
+    let paired = make_sample(&a, Some((&b, &to_a)), Observation::Full, &mut rng).unwrap();
     assert!(
         paired.inputs["warp.dm"][n..].contains(&1.0),
         "the other view lands somewhere"
@@ -122,7 +124,8 @@ fn samples_baseline_and_metrics() {
     let rms = (angles.iter().map(|a| a * a).sum::<f64>() / angles.len() as f64).sqrt();
     assert!((rms - 18.0).abs() < 1.5, "rotation noise rms {rms}");
     // The baseline copies the observed face's edge columns; on the front face it is exact.
-    let (bd, bn, bs) = nearest_column(&a.depth, &a.normal, &a.semantic, a.size);
+    let scan = relpose::Scan::from_view(&a, None, "a".into());
+    let (bd, bn, bs) = nearest_column(&scan, &a.semantic);
     for row in 0..32usize {
         assert_eq!(bd[row * 128 + 40], a.depth[row * 128 + 40]);
         assert_eq!(
@@ -137,13 +140,13 @@ fn samples_baseline_and_metrics() {
         );
     }
     let mut perfect = CompletionErrors::new();
-    perfect.add(&a, &a.depth, &a.normal, &a.semantic);
+    perfect.add(&a, &scan.mask, &a.depth, &a.normal, &a.semantic);
     assert!(
         perfect.pixels > 0 && perfect.depth_l1() == 0.0 && perfect.semantic_accuracy() == 100.0
     );
     assert!(perfect.normal_mean_deg() < 0.1);
     let mut base = CompletionErrors::new();
-    base.add(&a, &bd, &bn, &bs);
+    base.add(&a, &scan.mask, &bd, &bn, &bs);
     assert!(base.depth_l1() > 0.0);
 }
 
@@ -203,7 +206,10 @@ fn train_eval_and_complete_commands() {
     );
     let log = std::fs::read_to_string(out.join("train.log")).unwrap();
     assert!(log.contains("step 2 loss"), "{log}");
-    assert!(log.contains("validation step 2 views 2 depth_l1"), "{log}");
+    assert!(
+        log.contains("validation step 2 observation Full views 2 depth_l1"),
+        "{log}"
+    );
     let weights = out.join("weights-f16.safetensors");
     let json = out.join("completion.json");
     let eval = run(&[

@@ -126,6 +126,13 @@ enum Command {
         /// Continue from OUT/checkpoint.safetensors
         #[arg(long)]
         resume: bool,
+        /// Start from these weights instead of a random initialisation (fine-tuning)
+        #[arg(long, conflicts_with = "resume")]
+        init: Option<PathBuf>,
+        /// What each sample observes: the whole face (full), a Kinect window with its noise
+        /// (kinect), or drawn sensors with the whole face now and then (sensor)
+        #[arg(long, value_enum, default_value_t = relpose::synth::observe::Observation::Full)]
+        observe: relpose::synth::observe::Observation,
     },
     /// Align two scans: the pose that maps points of A's camera frame into B's, with a
     /// confidence. A and B: a 7-Scenes frame (DIR/frame-000010), a synthetic view
@@ -159,6 +166,21 @@ enum Command {
         out: PathBuf,
         #[command(flatten)]
         pipeline: PipelineArgs,
+    },
+    /// Pairs of a folder of posed real frames (7-Scenes layout: frame-XXXXXX.color.{jpg,png},
+    /// .depth.png, .pose.txt camera-to-world, camera-intrinsics.txt), sorted into the overlap
+    /// buckets, as a `relpose batch` list with the ground-truth pose and bucket
+    Pairs {
+        /// The folder of frames
+        dir: PathBuf,
+        /// Pairs wanted in each overlap bucket (as many as exist, up to this)
+        #[arg(long, default_value_t = 20)]
+        per_bucket: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// The JSON Lines pair list
+        #[arg(long)]
+        out: PathBuf,
     },
     /// Synthetic rooms: `relpose synth --rooms N --size S --seed K --out DIR` renders a dataset
     /// (resumable: rerun the same command to continue); `synth pairs` and `synth preview` read one
@@ -270,6 +292,10 @@ enum EvalCommand {
         /// Views evaluated (the first of each room, then the second, ...)
         #[arg(long, default_value_t = 100)]
         views: usize,
+        /// What each view's scan observes: the whole face, a Kinect window with its noise, or
+        /// drawn sensors (the same per view on every run)
+        #[arg(long, value_enum, default_value_t = relpose::synth::observe::Observation::Full)]
+        observe: relpose::synth::observe::Observation,
         /// Write the rows as JSON
         #[arg(long)]
         json: Option<PathBuf>,
@@ -319,6 +345,11 @@ enum SynthCommand {
         split: relpose::synth::dataset::Split,
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// What each view's scan observes: the whole face, a Kinect window with its noise, or
+        /// drawn sensors; overlaps are of the observed points, and `eval align` observes the
+        /// same way
+        #[arg(long, value_enum, default_value_t = relpose::synth::observe::Observation::Full)]
+        observe: relpose::synth::observe::Observation,
         /// Output JSON
         #[arg(long)]
         out: PathBuf,
@@ -568,13 +599,15 @@ fn synth(command: &Option<SynthCommand>, generate: &SynthGenerate) -> Result<()>
             per_bucket,
             split,
             seed,
+            observe,
             out,
         }) => {
             let bar = progress_bar(0, "rooms");
-            let set = pairs::sample_pairs(dir, *per_bucket, *split, *seed, |done, total| {
-                bar.set_length(total as u64);
-                bar.set_position(done as u64);
-            })?;
+            let set =
+                pairs::sample_pairs(dir, *per_bucket, *split, *seed, *observe, |done, total| {
+                    bar.set_length(total as u64);
+                    bar.set_position(done as u64);
+                })?;
             bar.finish_and_clear();
             let json =
                 serde_json::to_vec_pretty(&set).map_err(|e| Error::BadInput(e.to_string()))?;
@@ -661,6 +694,7 @@ fn eval_completion(
     config: &str,
     split: relpose::synth::dataset::Split,
     views: usize,
+    observe: relpose::synth::observe::Observation,
     json: &Option<PathBuf>,
     device: DeviceChoice,
 ) -> Result<()> {
@@ -671,11 +705,12 @@ fn eval_completion(
     eprintln!("completing with {}", completer.describe());
     let loaded = relpose::net::complete::evaluation_views(data, split, views)?;
     let bar = progress_bar(loaded.len(), "views");
-    let (model, baseline) = evaluate(&completer, &loaded, |i| bar.set_position(i as u64))?;
+    let (model, baseline) = evaluate(&completer, &loaded, observe, |i| bar.set_position(i as u64))?;
     bar.finish_and_clear();
     println!(
-        "{} views of the {split:?} split, {} unobserved pixels",
-        loaded.len(),
+        "{} views of the {split:?} split observed as {observe:?} ({} skipped: the sensor saw nothing), {} unobserved pixels",
+        model.views,
+        loaded.len() - model.views,
         model.pixels
     );
     println!(
@@ -772,10 +807,13 @@ fn eval(command: &EvalCommand) -> Result<()> {
             config,
             split,
             views,
+            observe,
             json,
             device,
         } => {
-            return eval_completion(weights, data, config, *split, *views, json, *device);
+            return eval_completion(
+                weights, data, config, *split, *views, *observe, json, *device,
+            );
         }
         EvalCommand::Oracle {
             pairs,
@@ -890,7 +928,8 @@ fn train(
     checkpoint_every: usize,
     (validate_every, validate_views): (usize, usize),
     lr_drop_at: Option<usize>,
-    resume: bool,
+    (resume, init): (bool, Option<PathBuf>),
+    observation: relpose::synth::observe::Observation,
 ) -> Result<()> {
     use relpose::net::train::{RunEvent, RunOptions, TrainOptions, run};
     let mut opts = TrainOptions::new(relpose::net::NetConfig::by_name(config)?);
@@ -899,12 +938,14 @@ fn train(
     opts.seed = seed;
     opts.checkpoint_every = checkpoint_every.max(1);
     opts.lr_drop_at = lr_drop_at;
+    opts.observation = observation;
     let samples = 2 * opts.pairs_per_batch;
     let bar = progress_bar(steps, "steps");
     let start = std::time::Instant::now();
     let run_opts = RunOptions {
         out: out.to_path_buf(),
         resume,
+        init,
         validate_every,
         validate_views,
     };
@@ -1207,6 +1248,39 @@ fn eval_table(results: &std::path::Path, method: &str, json: &Option<PathBuf>) -
     Ok(())
 }
 
+/// `relpose pairs`: a batch list of a folder's frame pairs, with a count per bucket.
+fn frame_pairs(
+    dir: &std::path::Path,
+    per_bucket: usize,
+    seed: u64,
+    out: &std::path::Path,
+) -> Result<()> {
+    use relpose::pipeline::pairs;
+    let bar = progress_bar(0, "frames");
+    let found = pairs::frame_pairs(dir, per_bucket, seed, |done, total| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+    })?;
+    bar.finish_and_clear();
+    let list_dir = match out.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    let text = pairs::batch_lines(&found, &list_dir)?;
+    relpose::files::write_bytes_atomic(out, text.as_bytes())?;
+    for (k, name) in relpose::synth::camera::BUCKETS.iter().enumerate() {
+        let n = found.iter().filter(|p| p.bucket == k).count();
+        let note = if n < per_bucket {
+            " (the folder has no more)"
+        } else {
+            ""
+        };
+        println!("{name:<10} {n} pairs{note}");
+    }
+    println!("wrote {}", out.display());
+    Ok(())
+}
+
 /// What the cameras of loaded synthetic pairs observe, as scans named `ROOM/view N` (with
 /// the bucket index and the ground truth); `chosen` are the pairs' indices in `set`.
 fn pair_scans(
@@ -1218,19 +1292,18 @@ fn pair_scans(
         relpose::synth::View,
         relpose::Pose,
     )],
-) -> Vec<(usize, Scan, Scan, relpose::Pose)> {
+) -> Result<Vec<(usize, Scan, Scan, relpose::Pose)>> {
     chosen
         .iter()
         .zip(loaded)
         .map(|(&i, (k, a, b, t))| {
             let p = &set.pairs[i];
             let name = |v: usize| PathBuf::from(format!("{}/view {v}", p.room));
-            (
-                *k,
-                Scan::from_view(a, None, name(p.a)),
-                Scan::from_view(b, None, name(p.b)),
-                *t,
-            )
+            let observe = |view, index| {
+                set.observation
+                    .observe_view(view, &p.room, index, name(index))
+            };
+            Ok((*k, observe(a, p.a)?, observe(b, p.b)?, *t))
         })
         .collect()
 }
@@ -1295,7 +1368,11 @@ fn eval_align(
     let parts = args.load()?;
     let mut aligner = parts.aligner(args)?;
     eprintln!("relpose: {}", parts.describe(&aligner));
-    let scans = pair_scans(&set, &chosen, &loaded);
+    eprintln!(
+        "relpose: scans observed as {:?} (from the pair list)",
+        set.observation
+    );
+    let scans = pair_scans(&set, &chosen, &loaded)?;
     let base = aligner.options.clone();
     let base_matcher = aligner.matcher.clone();
     let mut all_rows = Vec::new();
@@ -1418,7 +1495,7 @@ fn tune_pipeline(
     let mut aligner = parts.aligner(args)?;
     eprintln!("relpose: {}", parts.describe(&aligner));
     let chosen = relpose::eval::oracle::select(&set, Some(per_bucket));
-    let scans: Vec<(Scan, Scan, relpose::Pose)> = pair_scans(&set, &chosen, &loaded)
+    let scans: Vec<(Scan, Scan, relpose::Pose)> = pair_scans(&set, &chosen, &loaded)?
         .into_iter()
         .map(|(_, a, b, t)| (a, b, t))
         .collect();
@@ -1464,6 +1541,12 @@ fn main() -> ExitCode {
             Ok(code) => return code,
             Err(e) => Err(e),
         },
+        Command::Pairs {
+            dir,
+            per_bucket,
+            seed,
+            out,
+        } => frame_pairs(dir, *per_bucket, *seed, out),
         Command::Eval { command } => eval(command),
         Command::Complete {
             frame,
@@ -1485,6 +1568,8 @@ fn main() -> ExitCode {
             validate_views,
             lr_drop_at,
             resume,
+            init,
+            observe,
         } => train(
             data,
             config,
@@ -1495,7 +1580,8 @@ fn main() -> ExitCode {
             *checkpoint_every,
             (*validate_every, *validate_views),
             *lr_drop_at,
-            *resume,
+            (*resume, init.clone()),
+            *observe,
         ),
         Command::Tune {
             pairs,

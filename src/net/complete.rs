@@ -17,6 +17,7 @@ use crate::gpu::Gpu;
 use crate::scan::Scan;
 use crate::synth::View;
 use crate::synth::dataset::{Split, read_view, rooms_in_split};
+use crate::synth::observe::Observation;
 use crate::warp::Warped;
 
 /// The network's answer for one cube map.
@@ -242,35 +243,43 @@ pub fn complete_cpu(net: &CandleNet, inputs: &HashMap<String, Vec<f32>>) -> Resu
     Ok(split_output(&out, c.face, c.classes, c.descriptor_dim))
 }
 
-/// The nearest-column baseline: each column outside the observed face copies the nearer edge
-/// column of the observed face (circularly), row by row.
-pub fn nearest_column(
-    view_depth: &[f32],
-    view_normal: &[[f32; 3]],
-    view_semantic: &[u8],
-    size: u32,
-) -> (Vec<f32>, Vec<[f32; 3]>, Vec<u8>) {
-    let (s, w) = (size as i64, 4 * size as i64);
-    let source = |col: i64| -> i64 {
-        if (s..2 * s).contains(&col) {
-            return col;
-        }
-        let dist = |a: i64, b: i64| ((a - b).rem_euclid(w)).min((b - a).rem_euclid(w));
-        if dist(col, s) <= dist(col, 2 * s - 1) {
-            s
-        } else {
-            2 * s - 1
-        }
-    };
-    let n = view_depth.len();
+/// The nearest-column baseline: each pixel the scan did not observe copies the observed pixel
+/// of its row nearest in (circular) column distance, from the nearest row with an observed
+/// pixel when its own has none. Depth and normal are the scan's (as observed, noise and all),
+/// the class the ground truth's there. On the whole observed face this copies the face's edge
+/// columns.
+pub fn nearest_column(scan: &Scan, truth_semantic: &[u8]) -> (Vec<f32>, Vec<[f32; 3]>, Vec<u8>) {
+    let w = 4 * scan.size as usize;
+    let h = scan.size as usize;
+    let rows: Vec<Vec<usize>> = (0..h)
+        .map(|r| (0..w).filter(|&c| scan.mask[r * w + c] == 1).collect())
+        .collect();
+    let with_obs: Vec<usize> = (0..h).filter(|&r| !rows[r].is_empty()).collect();
+    let n = scan.depth.len();
     let from = |i: usize| -> usize {
-        let (row, col) = (i as i64 / w, i as i64 % w);
-        (row * w + source(col)) as usize
+        if scan.mask[i] == 1 || with_obs.is_empty() {
+            return i;
+        }
+        let (row, col) = (i / w, i % w);
+        let r = *with_obs
+            .iter()
+            .min_by_key(|&&r| (r as i64 - row as i64).abs())
+            .expect("not empty");
+        let dist = |c: usize| {
+            let d = (c as i64 - col as i64).rem_euclid(w as i64) as usize;
+            d.min(w - d)
+        };
+        r * w
+            + *rows[r]
+                .iter()
+                .min_by_key(|&&c| dist(c))
+                .expect("row has one")
     };
+    let source: Vec<usize> = (0..n).map(from).collect();
     (
-        (0..n).map(|i| view_depth[from(i)]).collect(),
-        (0..n).map(|i| view_normal[from(i)]).collect(),
-        (0..n).map(|i| view_semantic[from(i)]).collect(),
+        source.iter().map(|&k| scan.depth[k]).collect(),
+        source.iter().map(|&k| scan.normal[k]).collect(),
+        source.iter().map(|&k| truth_semantic[k]).collect(),
     )
 }
 
@@ -278,6 +287,8 @@ pub fn nearest_column(
 /// distance from the observed face (9 bins, 0-135°).
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct CompletionErrors {
+    /// Views added.
+    pub views: usize,
     pub pixels: usize,
     pub depth_abs: f64,
     pub normal_deg: f64,
@@ -298,6 +309,7 @@ impl CompletionErrors {
     /// No pixels yet, with the angle bins laid out.
     pub fn new() -> Self {
         CompletionErrors {
+            views: 0,
             pixels: 0,
             depth_abs: 0.0,
             normal_deg: 0.0,
@@ -307,12 +319,21 @@ impl CompletionErrors {
         }
     }
 
-    /// Adds one view: predicted (depth, normal, semantic) against the ground truth.
-    pub fn add(&mut self, truth: &View, depth: &[f32], normal: &[[f32; 3]], semantic: &[u8]) {
+    /// Adds one view: predicted (depth, normal, semantic) against the ground truth, over the
+    /// pixels that have ground-truth depth and that the scan did not observe (`observed` 1).
+    pub fn add(
+        &mut self,
+        truth: &View,
+        observed: &[u8],
+        depth: &[f32],
+        normal: &[[f32; 3]],
+        semantic: &[u8],
+    ) {
         let s = truth.size;
+        self.views += 1;
         for i in 0..truth.depth.len() {
             let (col, row) = (i as u32 % (4 * s), i as u32 / (4 * s));
-            if col / s == 1 || truth.depth[i] <= 0.0 {
+            if observed[i] == 1 || truth.depth[i] <= 0.0 {
                 continue;
             }
             let ray = pixel_ray(col, row, s);
@@ -375,20 +396,31 @@ pub fn evaluation_views(data: &Path, split: Split, count: usize) -> Result<Vec<V
     Ok(views)
 }
 
-/// Completion errors of the model and of the baseline over views of a dataset.
+/// Completion errors of the model and of the baseline over views of a dataset, each view
+/// observed under `observation` (view k's sensor drawn from seed k, so every model and run sees
+/// the same scans).
 pub fn evaluate(
     net: &Completer,
     views: &[View],
+    observation: Observation,
     mut progress: impl FnMut(usize),
 ) -> Result<(CompletionErrors, CompletionErrors)> {
     let (mut model, mut baseline) = (CompletionErrors::new(), CompletionErrors::new());
     for (k, v) in views.iter().enumerate() {
-        let o = Scan::from_view(v, None, "synthetic view".into());
+        let mut rng = crate::rng::Rng::new(EVALUATION_SEED ^ k as u64);
+        // A sensor that sees nothing of the view (all beyond its range, say) skips it.
+        let Ok(o) = observation.observe(v, &mut rng, format!("view {k}").into()) else {
+            progress(k + 1);
+            continue;
+        };
         let c = net.complete(&NetInput::alone(Planes::of_scan(&o)))?;
-        model.add(v, &c.depth, &c.normal, &c.semantic);
-        let (bd, bn, bs) = nearest_column(&v.depth, &v.normal, &v.semantic, v.size);
-        baseline.add(v, &bd, &bn, &bs);
+        model.add(v, &o.mask, &c.depth, &c.normal, &c.semantic);
+        let (bd, bn, bs) = nearest_column(&o, &v.semantic);
+        baseline.add(v, &o.mask, &bd, &bn, &bs);
         progress(k + 1);
     }
     Ok((model, baseline))
 }
+
+/// Seeds the sensors drawn for evaluation views.
+pub const EVALUATION_SEED: u64 = 0x0B5E_4E00;

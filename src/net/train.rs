@@ -24,6 +24,7 @@ use crate::rng::Rng;
 use crate::scan::Scan;
 use crate::synth::View;
 use crate::synth::dataset::{Manifest, Split, read_view, rooms_in_split};
+use crate::synth::observe::Observation;
 use crate::warp::warp_scan;
 
 #[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
@@ -51,6 +52,9 @@ pub struct TrainOptions {
     pub lr_drop_at: Option<usize>,
     #[serde(default = "default_lr_drop_factor")]
     pub lr_drop_factor: f64,
+    /// What each sample observes of its view (and of the other view warped in).
+    #[serde(default)]
+    pub observation: Observation,
 }
 
 fn default_lr_drop_factor() -> f64 {
@@ -77,6 +81,7 @@ impl TrainOptions {
             checkpoint_every: 100,
             lr_drop_at: None,
             lr_drop_factor: default_lr_drop_factor(),
+            observation: Observation::Full,
         }
     }
 }
@@ -102,18 +107,24 @@ pub struct PairCorrespondences {
     pub negatives: Vec<u32>,
 }
 
-/// One training sample: `view` observed on its front face, and optionally `other`'s observed
-/// face warped in by `other_to_view`.
-pub fn make_sample(view: &View, other: Option<(&View, &Pose)>) -> Result<Sample> {
-    let own = Scan::from_view(view, None, PathBuf::from("synthetic view"));
+/// One training sample: `view` as `observation` sees it, and optionally `other`'s observation
+/// warped in by `other_to_view`. A drawn sensor that sees nothing falls back to the whole face.
+pub fn make_sample(
+    view: &View,
+    other: Option<(&View, &Pose)>,
+    observation: Observation,
+    rng: &mut Rng,
+) -> Result<Sample> {
+    let mut observe = |v: &View| {
+        let source = PathBuf::from("synthetic view");
+        observation
+            .observe(v, rng, source.clone())
+            .unwrap_or_else(|_| Scan::from_view(v, None, source))
+    };
+    let own = observe(view);
     let warped = match other {
         None => None,
-        Some((o, pose)) => Some(warp_scan(
-            Compute::Cpu,
-            &Scan::from_view(o, None, PathBuf::from("synthetic view")),
-            pose,
-            view.size,
-        )?),
+        Some((o, pose)) => Some(warp_scan(Compute::Cpu, &observe(o), pose, view.size)?),
     };
     let inputs = NetInput {
         own: Planes::of_scan(&own),
@@ -401,7 +412,12 @@ impl Trainer {
                     self.opts.translation_noise_m,
                 )
                 .compose(&to_own);
-                samples.push(make_sample(own, paired.then_some((other, &noisy)))?);
+                samples.push(make_sample(
+                    own,
+                    paired.then_some((other, &noisy)),
+                    self.opts.observation,
+                    &mut self.rng,
+                )?);
             }
             let (pa, pb, neg) =
                 correspondences(&va, &vb, self.opts.descriptor_samples, &mut self.rng);
@@ -523,6 +539,31 @@ impl Trainer {
         Ok(t)
     }
 
+    /// Replaces the parameters by those of a weights file of the same network (f32 or f16),
+    /// keeping Adam's moments at zero: the start of a fine-tuning run.
+    pub fn load_weights(&mut self, path: &Path) -> Result<()> {
+        let loaded = candle_core::safetensors::load(path, &self.device)
+            .map_err(|e| Error::bad_file(path, format!("not a weights file: {e}")))?;
+        for (name, p, _, _) in &self.vars {
+            let src = loaded
+                .get(name)
+                .ok_or_else(|| Error::bad_file(path, format!("has no tensor {name}")))?;
+            if src.dims() != p.as_tensor().dims() {
+                return Err(Error::bad_file(
+                    path,
+                    format!(
+                        "tensor {name} has shape {:?}, expected {:?}",
+                        src.dims(),
+                        p.as_tensor().dims()
+                    ),
+                ));
+            }
+            p.set(&src.to_dtype(DType::F32).map_err(net_err)?)
+                .map_err(net_err)?;
+        }
+        Ok(())
+    }
+
     /// The trained weights alone (what ships), as safetensors.
     pub fn save_weights(&self, path: &Path) -> Result<()> {
         self.net.save(path)
@@ -536,6 +577,8 @@ pub struct RunOptions {
     pub out: PathBuf,
     /// Continue from `out/checkpoint.safetensors`.
     pub resume: bool,
+    /// Start a new run from these weights instead of a random initialisation (fine-tuning).
+    pub init: Option<PathBuf>,
     /// Validate on the val split every this many steps (0 = never).
     pub validate_every: usize,
     pub validate_views: usize,
@@ -573,7 +616,11 @@ pub fn run(
     let mut trainer = if run.resume {
         Trainer::resume(opts.clone(), data, &checkpoint)?
     } else {
-        Trainer::new(opts.clone(), data)?
+        let mut t = Trainer::new(opts.clone(), data)?;
+        if let Some(init) = &run.init {
+            t.load_weights(init)?;
+        }
+        t
     };
     let options_json =
         serde_json::to_vec_pretty(&opts).map_err(|e| Error::BadInput(e.to_string()))?;
@@ -626,21 +673,33 @@ pub fn run(
         }
         if validate_every > 0 && (trainer.step % validate_every == 0 || trainer.step == opts.steps)
         {
-            let (model, baseline) = evaluate(&Completer::Candle(&trainer.net), &val_views, |_| {})?;
-            let line = format!(
-                "validation step {} views {} depth_l1 {:.4} (nearest-column {:.4}, {:.1}% below) normal_deg {:.2} ({:.2}) semantic_acc {:.1} ({:.1})",
-                trainer.step,
-                val_views.len(),
-                model.depth_l1(),
-                baseline.depth_l1(),
-                100.0 * (1.0 - model.depth_l1() / baseline.depth_l1()),
-                model.normal_mean_deg(),
-                baseline.normal_mean_deg(),
-                model.semantic_accuracy(),
-                baseline.semantic_accuracy()
-            );
-            let _ = writeln!(log, "{line}");
-            report(RunEvent::Note(line));
+            // The whole face always; a sensor window too when training sees windows.
+            let mut observations = vec![Observation::Full];
+            if opts.observation != Observation::Full {
+                observations.push(Observation::Kinect);
+            }
+            for observation in observations {
+                let (model, baseline) = evaluate(
+                    &Completer::Candle(&trainer.net),
+                    &val_views,
+                    observation,
+                    |_| {},
+                )?;
+                let line = format!(
+                    "validation step {} observation {observation:?} views {} depth_l1 {:.4} (nearest-column {:.4}, {:.1}% below) normal_deg {:.2} ({:.2}) semantic_acc {:.1} ({:.1})",
+                    trainer.step,
+                    model.views,
+                    model.depth_l1(),
+                    baseline.depth_l1(),
+                    100.0 * (1.0 - model.depth_l1() / baseline.depth_l1()),
+                    model.normal_mean_deg(),
+                    baseline.normal_mean_deg(),
+                    model.semantic_accuracy(),
+                    baseline.semantic_accuracy()
+                );
+                let _ = writeln!(log, "{line}");
+                report(RunEvent::Note(line));
+            }
         }
     }
     Ok(trainer)

@@ -10,6 +10,7 @@
 //! next step and is the answer. The score is the confidence.
 
 pub mod batch;
+pub mod pairs;
 pub mod refine;
 pub mod show;
 pub mod spec;

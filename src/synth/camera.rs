@@ -105,7 +105,11 @@ pub struct ObservedCloud {
 
 impl ObservedCloud {
     pub fn new(depth: &[f32], size: u32, camera_to_room: &Pose) -> ObservedCloud {
-        let points = to_room(&observed_points(depth, size), camera_to_room);
+        ObservedCloud::from_points(to_room(&observed_points(depth, size), camera_to_room))
+    }
+
+    /// A cloud of points already in the room (or world) frame, such as a real frame's.
+    pub fn from_points(points: Vec<[f32; 3]>) -> ObservedCloud {
         let tree = ImmutableKdTree::new_from_slice(&points);
         ObservedCloud { points, tree }
     }

@@ -4,6 +4,7 @@
 pub mod camera;
 pub mod dataset;
 pub mod material;
+pub mod observe;
 pub mod pairs;
 pub mod preview;
 pub mod render;

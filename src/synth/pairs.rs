@@ -6,7 +6,8 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use super::camera::{BUCKETS, ObservedCloud, bucket_of};
-use super::dataset::{Split, rooms_in_split};
+use super::dataset::{Split, read_view, rooms_in_split};
+use super::observe::Observation;
 use crate::error::{Error, Result};
 use crate::files::read_exr;
 use crate::geom::Pose;
@@ -31,6 +32,9 @@ pub struct PairSet {
     pub face_size: u32,
     pub split: Split,
     pub seed: u64,
+    /// What each view's scan observes (overlaps are of the observed points).
+    #[serde(default)]
+    pub observation: Observation,
     pub pairs: Vec<Pair>,
 }
 
@@ -56,7 +60,37 @@ fn shuffle<T>(v: &mut [T], rng: &mut Rng) {
 }
 
 /// The observed clouds of all views of a room, for overlap queries.
-fn room_clouds(dir: &Path, m: &super::dataset::Manifest) -> Result<Vec<ObservedCloud>> {
+/// Each view's observed points in the room frame; `None` for a view that the observation
+/// sees nothing of (such views make no pairs).
+fn room_clouds(
+    dir: &Path,
+    m: &super::dataset::Manifest,
+    observation: Observation,
+) -> Result<Vec<Option<ObservedCloud>>> {
+    if observation != Observation::Full {
+        let room = dir.file_name().unwrap_or_default().to_string_lossy();
+        return (0..m.views.len())
+            .map(|k| {
+                let view = read_view(dir, m, k)?;
+                let source = dir.join(&m.views[k].name);
+                let Ok(scan) = observation.observe_view(&view, &room, k, source) else {
+                    return Ok(None);
+                };
+                // The windowed pixels' rendered depth: where the sensor looked, not its noise.
+                let depth: Vec<f32> = (0..view.depth.len())
+                    .map(|i| {
+                        if scan.mask[i] == 1 {
+                            view.depth[i]
+                        } else {
+                            0.0
+                        }
+                    })
+                    .collect();
+                let pose = &m.views[k].camera_to_room;
+                Ok(Some(ObservedCloud::new(&depth, m.face_size, pose)))
+            })
+            .collect();
+    }
     m.views
         .iter()
         .map(|v| {
@@ -71,7 +105,11 @@ fn room_clouds(dir: &Path, m: &super::dataset::Manifest) -> Result<Vec<ObservedC
                     "size differs from the manifest's face size",
                 ));
             }
-            Ok(ObservedCloud::new(depth, m.face_size, &v.camera_to_room))
+            Ok(Some(ObservedCloud::new(
+                depth,
+                m.face_size,
+                &v.camera_to_room,
+            )))
         })
         .collect()
 }
@@ -85,6 +123,7 @@ pub fn sample_pairs(
     per_bucket: usize,
     split: Split,
     seed: u64,
+    observation: Observation,
     mut progress: impl FnMut(usize, usize),
 ) -> Result<PairSet> {
     let mut rooms = rooms_in_split(root, split)?;
@@ -114,7 +153,7 @@ pub fn sample_pairs(
             if full(&counts) {
                 break;
             }
-            let clouds = room_clouds(dir, m)?;
+            let clouds = room_clouds(dir, m, observation)?;
             let mut taken = [0usize; 3];
             cands.retain(|&(a, b)| {
                 let room_full = taken
@@ -124,7 +163,10 @@ pub fn sample_pairs(
                 if room_full {
                     return true;
                 }
-                let overlap = clouds[a].overlap(&clouds[b]);
+                let (Some(ca), Some(cb)) = (&clouds[a], &clouds[b]) else {
+                    return true;
+                };
+                let overlap = ca.overlap(cb);
                 let k = bucket_of(overlap);
                 if counts[k] >= per_bucket || taken[k] >= cap {
                     return true;
@@ -152,6 +194,7 @@ pub fn sample_pairs(
         face_size,
         split,
         seed,
+        observation,
         pairs,
     })
 }
