@@ -761,3 +761,27 @@ fn pairs_of_a_frame_folder_are_sorted_into_buckets_with_their_ground_truth() {
         .to_string();
     assert!(e.contains("frame-000050"), "{e}");
 }
+
+/// The identity is a hypothesis like the matcher's answers, scored the same way: with a
+/// matcher that can find nothing (too few keypoints) it is the only answer, and a confident
+/// one for a scan aligned with itself; turned off, nothing is left.
+#[test]
+fn the_identity_is_kept_as_a_hypothesis_unless_turned_off() {
+    let mut rng = rng("pipeline_identity");
+    let net = tiny_completer_net(&mut rng);
+    let (va, _, _) = two_views(&mut rng, 32);
+    let a = Scan::from_view(&va, None, "a".into());
+    let mut blind = Matcher::default();
+    blind.keypoints.max_keypoints = 1;
+    blind.keypoints.random_keypoints = 0;
+    let mut al = Aligner::new(Completer::Candle(&net), blind, Compute::Cpu);
+    al.options.refine = None;
+    let r = al.align(&a, &a).unwrap();
+    assert!(r.steps.iter().all(|s| s.failure.is_some()));
+    assert_eq!(r.hypotheses.len(), 1);
+    assert_eq!(r.hypotheses[0].source, "identity");
+    assert!(r.confidence > 0.5, "{}", r.confidence);
+    al.options.identity_hypothesis = false;
+    let r = al.align(&a, &a).unwrap();
+    assert!(r.hypotheses.is_empty() && r.confidence == 0.0);
+}

@@ -230,6 +230,9 @@ struct PipelineArgs {
     /// Skip the final ICP on the observed points
     #[arg(long)]
     no_refine: bool,
+    /// Do not keep "the scans did not move" (the identity) as a hypothesis
+    #[arg(long)]
+    no_identity: bool,
     /// Where kernels run: auto = the GPU adapter if one opens (the network runs on candle when
     /// that adapter is a CPU one, e.g. lavapipe)
     #[arg(long, value_enum, default_value_t = DeviceChoice::Auto)]
@@ -1014,6 +1017,7 @@ impl PipelineArgs {
         if self.no_refine {
             o.refine = None;
         }
+        o.identity_hypothesis = !self.no_identity;
         o
     }
 }
@@ -1606,6 +1610,7 @@ fn main() -> ExitCode {
                 descriptors: *descriptors,
                 steps: 3,
                 no_refine: true,
+                no_identity: false,
                 device: *device,
             },
             *per_bucket,

@@ -3,8 +3,8 @@
 //! complete again with both, match again; 3 steps in all, then an optional robust ICP on the
 //! observed points.
 //!
-//! Every step's matcher answers (two modes each, see [`crate::pose::estimate_modes`]) and a
-//! match of the observed faces alone are kept as hypotheses. Each is scored by how well it
+//! Every step's matcher answers (two modes each, see [`crate::pose::estimate_modes`]), a
+//! match of the observed faces alone and the identity are kept as hypotheses. Each is scored by how well it
 //! makes each scan's observed points agree with the other scan's step-0 completion (completed
 //! alone, so that no hypothesis has been copied into it); the best one is warped with in the
 //! next step and is the answer. The score is the confidence.
@@ -58,6 +58,10 @@ pub struct AlignOptions {
     pub modes: usize,
     /// Also match the observed faces alone and keep that answer as a hypothesis.
     pub observed_hypothesis: bool,
+    /// Keep the identity (the scans did not move) as a hypothesis, scored and refined like
+    /// the matcher's answers: frames of one sequence are often close.
+    #[serde(default = "yes")]
+    pub identity_hypothesis: bool,
     /// Hypotheses returned (distinct by at least `distinct_deg`).
     pub hypotheses: usize,
     pub distinct_deg: f64,
@@ -75,6 +79,7 @@ impl Default for AlignOptions {
             descriptors: Descriptors::default(),
             modes: 2,
             observed_hypothesis: true,
+            identity_hypothesis: true,
             hypotheses: 3,
             distinct_deg: 10.0,
             refine: Some(Refinement::default()),
@@ -90,7 +95,8 @@ pub struct Hypothesis {
     pub pose: Pose,
     /// Agreement of each scan's observed points with the other's step-0 completion, in [0, 1].
     pub score: f64,
-    /// Where it came from: "step K mode M", "observed mode M", with "+icp" when refined.
+    /// Where it came from: "step K mode M", "observed mode M", "identity", with "+icp" when
+    /// refined.
     pub source: String,
     /// What the refinement did to it, when it ran.
     #[serde(skip)]
@@ -320,6 +326,16 @@ impl<'a> Aligner<'a> {
             }
         }
         let (ja, jb) = judge.expect("at least one step ran");
+        if o.identity_hypothesis {
+            let t = Instant::now();
+            hypotheses.push(Hypothesis {
+                pose: Pose::identity(),
+                score: agreement(a, b, &ja, &jb, &Pose::identity()),
+                source: "identity".into(),
+                refinement: None,
+            });
+            timings.scoring += t.elapsed().as_secs_f64();
+        }
         // Refine every answer that is not a near-repeat of a better-scored one: before
         // refinement the scores of nearly right poses are low (observed surfaces agree only
         // within centimetres).
@@ -376,6 +392,10 @@ impl<'a> Aligner<'a> {
             maps,
         })
     }
+}
+
+fn yes() -> bool {
+    true
 }
 
 /// Hypotheses closer than this (degrees) are refined once.
