@@ -785,3 +785,48 @@ fn the_identity_is_kept_as_a_hypothesis_unless_turned_off() {
     let r = al.align(&a, &a).unwrap();
     assert!(r.hypotheses.is_empty() && r.confidence == 0.0);
 }
+
+/// A real frame's keypoints come from its own image at the sensor's resolution: far more than
+/// the face's DoG finds in the window, each a face-1 pixel with depth, once; and the matcher
+/// takes them in place of the face's DoG.
+#[test]
+fn real_frames_carry_keypoints_found_at_the_sensors_resolution() {
+    let frame =
+        relpose::scan::load_7scenes(std::path::Path::new("assets/sample/frame-000010")).unwrap();
+    let scan = Scan::from_frame(&frame, 64, Compute::Cpu).unwrap();
+    let (s, w) = (64usize, 256usize);
+    assert!(scan.keypoints.len() >= 50, "{}", scan.keypoints.len());
+    let mut unique = scan.keypoints.clone();
+    unique.sort_unstable();
+    unique.dedup();
+    assert_eq!(unique.len(), scan.keypoints.len());
+    for &k in &scan.keypoints {
+        let k = k as usize;
+        assert!((k % w) / s == 1 && scan.depth[k] > 0.0 && scan.mask[k] == 1);
+    }
+    let map = feature_map(&scan, None, Descriptors::ColorSemantic);
+    let mut m = relpose::pose::KeypointParams::default();
+    m.random_keypoints = 0;
+    let keys = m.detect(Compute::Cpu, &map, &mut Rng::new(1)).unwrap();
+    let mut want: Vec<usize> = scan
+        .keypoints
+        .iter()
+        .take(m.max_keypoints)
+        .map(|&k| k as usize)
+        .collect();
+    want.sort_unstable();
+    assert_eq!(keys, want);
+    // The face's own DoG, at 64 px, finds a handful in the same window.
+    let mut plain = map.clone();
+    plain.sensor_keypoints.clear();
+    let face = m.detect(Compute::Cpu, &plain, &mut Rng::new(1)).unwrap();
+    assert!(
+        face.len() * 5 < keys.len(),
+        "{} vs {}",
+        face.len(),
+        keys.len()
+    );
+    // A synthetic view of the whole face has none: its face DoG is at full resolution.
+    let (va, _, _) = two_views(&mut rng("sensor_keys"), 16);
+    assert!(Scan::from_view(&va, None, "v".into()).keypoints.is_empty());
+}

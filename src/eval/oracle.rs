@@ -82,6 +82,7 @@ pub fn feature_map(view: &View, input: OracleInput) -> FeatureMap {
         }
     };
     FeatureMap {
+        sensor_keypoints: Vec::new(),
         size: view.size,
         color: view
             .color

@@ -491,6 +491,7 @@ pub fn feature_map(scan: &Scan, completion: Option<&Completion>, kind: Descripto
         descriptor,
         dim,
         observed: scan.mask.clone(),
+        sensor_keypoints: scan.keypoints.clone(),
     }
 }
 

@@ -327,8 +327,9 @@ impl KeypointParams {
         )
     }
 
-    /// The keypoints of a map as pixel indices, sorted: DoG extrema on the observed face that
-    /// have depth, then random pixels with depth outside the observed face.
+    /// The keypoints of a map as pixel indices, sorted: the sensor image's keypoints when the
+    /// map has them, else DoG extrema on the observed face, those with depth; then random
+    /// pixels with depth outside the observed face.
     pub fn detect(
         &self,
         compute: Compute,
@@ -343,18 +344,27 @@ impl KeypointParams {
                 (c[0] + c[1] + c[2]) / 3.0
             })
             .collect();
-        let mut out: Vec<usize> = dog_keypoints(
-            compute,
-            &grey,
-            s,
-            s,
-            self.contrast_threshold,
-            self.max_keypoints,
-        )?
-        .into_iter()
-        .map(|(x, y)| y * w + s + x)
-        .filter(|&i| map.depth[i] > 0.0)
-        .collect();
+        let mut out: Vec<usize> = if map.sensor_keypoints.is_empty() {
+            dog_keypoints(
+                compute,
+                &grey,
+                s,
+                s,
+                self.contrast_threshold,
+                self.max_keypoints,
+            )?
+            .into_iter()
+            .map(|(x, y)| y * w + s + x)
+            .filter(|&i| map.depth[i] > 0.0)
+            .collect()
+        } else {
+            map.sensor_keypoints
+                .iter()
+                .map(|&i| i as usize)
+                .filter(|&i| i < map.pixels() && map.depth[i] > 0.0)
+                .take(self.max_keypoints)
+                .collect()
+        };
         let outside: Vec<usize> = (0..map.pixels())
             .filter(|&i| map.depth[i] > 0.0 && (i % w) / s != 1)
             .collect();

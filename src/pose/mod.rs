@@ -39,6 +39,9 @@ pub struct FeatureMap {
     pub dim: usize,
     /// 1 where the scan observed the pixel (as opposed to completed it).
     pub observed: Vec<u8>,
+    /// Keypoints found on the sensor image ([`crate::Scan::keypoints`]); when there are any
+    /// they replace the DoG of the observed face.
+    pub sensor_keypoints: Vec<u32>,
 }
 
 impl FeatureMap {

@@ -88,9 +88,18 @@ pub struct Scan {
     pub semantic: Vec<u8>,
     /// 1 where depth was observed.
     pub mask: Vec<u8>,
+    /// Keypoints found on the sensor image at its own resolution, as panorama pixels with
+    /// depth, strongest first (empty for a synthetic view of the whole face, whose face DoG
+    /// is already at full resolution).
+    pub keypoints: Vec<u32>,
     pub camera_to_world: Option<Pose>,
     pub source: PathBuf,
 }
+
+/// Most sensor keypoints a scan keeps.
+pub const SENSOR_KEYPOINTS: usize = 400;
+/// SIFT's contrast threshold for the sensor image's DoG.
+pub const SENSOR_CONTRAST: f32 = 0.02;
 
 /// Face sizes accepted for scans.
 pub const MIN_FACE: u32 = 8;
@@ -103,6 +112,47 @@ pub fn check_face_size(size: u32) -> Result<()> {
         )));
     }
     Ok(())
+}
+
+/// DoG keypoints of a frame's grey image at the sensor's resolution (a Kinect frame covers
+/// about 40 x 30 pixels of a 64-pixel face, where the face's own DoG finds a handful), mapped
+/// to the face-1 pixels they fall on; pixels without depth are dropped, repeats kept once.
+fn sensor_keypoints(frame: &Frame, size: u32, depth: &[f32], compute: Compute) -> Result<Vec<u32>> {
+    let (w, h) = (frame.width, frame.height);
+    let grey: Vec<f32> = frame
+        .color
+        .iter()
+        .map(|c| (c[0] as f32 + c[1] as f32 + c[2] as f32) / (3.0 * 255.0))
+        .collect();
+    let found = crate::pose::keypoints::dog_keypoints(
+        compute,
+        &grey,
+        w,
+        h,
+        SENSOR_CONTRAST,
+        4 * SENSOR_KEYPOINTS,
+    )?;
+    let k = frame.intrinsics;
+    let s = size as usize;
+    let half = 0.5 * s as f64;
+    let mut seen = std::collections::HashSet::new();
+    let mut out = Vec::new();
+    for (u, v) in found {
+        let x = (u as f64 + 0.5 - k.cx) / k.fx;
+        let y = (v as f64 + 0.5 - k.cy) / k.fy;
+        let (fu, fv) = (half * (1.0 + x), half * (1.0 + y));
+        if !(0.0..s as f64).contains(&fu) || !(0.0..s as f64).contains(&fv) {
+            continue;
+        }
+        let p = fv as usize * 4 * s + s + fu as usize;
+        if depth[p] > 0.0 && seen.insert(p) {
+            out.push(p as u32);
+            if out.len() == SENSOR_KEYPOINTS {
+                break;
+            }
+        }
+    }
+    Ok(out)
 }
 
 impl Scan {
@@ -126,6 +176,7 @@ impl Scan {
                 "no valid depth falls inside the 90° face (check the intrinsics)",
             ));
         }
+        let keypoints = sensor_keypoints(frame, size, &depth, compute)?;
         Ok(Scan {
             size,
             color: color.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
@@ -133,6 +184,7 @@ impl Scan {
             normal: normal.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
             semantic: vec![255; pixels],
             mask,
+            keypoints,
             camera_to_world: frame.camera_to_world,
             source: frame.source.clone(),
         })

@@ -557,6 +557,7 @@ impl crate::scan::Scan {
                 .collect(),
             semantic: vec![255; n],
             mask: seen.iter().map(|&b| b as u8).collect(),
+            keypoints: Vec::new(),
             camera_to_world,
             source,
         }
