@@ -805,8 +805,10 @@ fn real_frames_carry_keypoints_found_at_the_sensors_resolution() {
         assert!((k % w) / s == 1 && scan.depth[k] > 0.0 && scan.mask[k] == 1);
     }
     let map = feature_map(&scan, None, Descriptors::ColorSemantic);
-    let mut m = relpose::pose::KeypointParams::default();
-    m.random_keypoints = 0;
+    let m = relpose::pose::KeypointParams {
+        random_keypoints: 0,
+        ..Default::default()
+    };
     let keys = m.detect(Compute::Cpu, &map, &mut Rng::new(1)).unwrap();
     let mut want: Vec<usize> = scan
         .keypoints
