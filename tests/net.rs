@@ -382,6 +382,32 @@ fn shipped_model_loads_and_beats_the_baseline_on_fresh_rooms() {
         baseline.depth_l1()
     );
     assert!(model.normal_mean_deg() < baseline.normal_mean_deg());
+    // The sensor model, on the same views seen through a Kinect window and whole: below the
+    // baseline on both (val: 49% and 34%), and far better than the shipped model on windows.
+    let sensor_path = path.with_file_name("small64-sensor-f16.safetensors");
+    let sensor = CandleNet::load(
+        ModelSpec::new(NetConfig::small()).unwrap(),
+        &sensor_path,
+        &Device::Cpu,
+    )
+    .unwrap();
+    use relpose::synth::observe::Observation;
+    let run = |net: &CandleNet, o: Observation| {
+        let (m, b) = evaluate(&Completer::Candle(net), &views, o, |_| {}).unwrap();
+        (m.depth_l1(), b.depth_l1())
+    };
+    let (window, window_base) = run(&sensor, Observation::Kinect);
+    let (whole, whole_base) = run(&sensor, Observation::Full);
+    let (shipped_window, _) = run(&net, Observation::Kinect);
+    assert!(
+        window < 0.75 * window_base,
+        "{window:.3} vs {window_base:.3}"
+    );
+    assert!(whole < 0.8 * whole_base, "{whole:.3} vs {whole_base:.3}");
+    assert!(
+        window < 0.75 * shipped_window,
+        "{window:.3} vs {shipped_window:.3}"
+    );
 }
 
 #[cfg(unix)]
