@@ -234,3 +234,57 @@ fn train_eval_and_complete_commands() {
     assert_eq!(rows["rows"][1]["method"], "nearest-column");
     assert!(rows["rows"][0]["depth_l1"].as_f64().unwrap() > 0.0);
 }
+
+/// Options that would train nothing or exhaust memory are refused before the run starts, and
+/// a run whose loss stops being finite ends with an error naming the step, its last good
+/// checkpoint left in place.
+#[test]
+fn bad_training_options_and_a_diverged_run_are_errors() {
+    use relpose::net::train::{RunOptions, run};
+    let data = tiny_dataset("train_bad_options");
+    let out = common::scratch("train_bad_options_out");
+    let run_opts = RunOptions {
+        out: out.clone(),
+        resume: false,
+        init: None,
+        validate_every: 0,
+        validate_views: 0,
+    };
+    for (field, change) in [
+        (
+            "pairs_per_batch",
+            Box::new(|o: &mut TrainOptions| o.pairs_per_batch = 0)
+                as Box<dyn Fn(&mut TrainOptions)>,
+        ),
+        (
+            "pairs_per_batch",
+            Box::new(|o: &mut TrainOptions| o.pairs_per_batch = 100_000),
+        ),
+        ("steps", Box::new(|o: &mut TrainOptions| o.steps = 0)),
+        (
+            "checkpoint_every",
+            Box::new(|o: &mut TrainOptions| o.checkpoint_every = 0),
+        ),
+        ("lr", Box::new(|o: &mut TrainOptions| o.lr = f64::NAN)),
+    ] {
+        let mut o = tiny_options(1);
+        change(&mut o);
+        let e = run(o, &data, &run_opts, |_| {})
+            .err()
+            .expect(field)
+            .to_string();
+        assert!(e.contains(field), "{field}: {e}");
+    }
+    assert!(!out.join("weights.safetensors").exists());
+    // A learning rate this large sends the loss to infinity within a few steps.
+    let mut o = tiny_options(2);
+    o.lr = 1e30;
+    o.steps = 40;
+    o.checkpoint_every = 1;
+    let e = run(o, &data, &run_opts, |_| {})
+        .err()
+        .expect("diverges")
+        .to_string();
+    assert!(e.contains("diverged") && e.contains("at step"), "{e}");
+    assert!(e.contains("checkpoint.safetensors"), "{e}");
+}

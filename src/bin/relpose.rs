@@ -937,9 +937,9 @@ fn train(
     use relpose::net::train::{RunEvent, RunOptions, TrainOptions, run};
     let mut opts = TrainOptions::new(relpose::net::NetConfig::by_name(config)?);
     opts.steps = steps;
-    opts.pairs_per_batch = pairs_per_batch.max(1);
+    opts.pairs_per_batch = pairs_per_batch;
     opts.seed = seed;
-    opts.checkpoint_every = checkpoint_every.max(1);
+    opts.checkpoint_every = checkpoint_every;
     opts.lr_drop_at = lr_drop_at;
     opts.observation = observation;
     let samples = 2 * opts.pairs_per_batch;

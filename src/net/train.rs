@@ -61,7 +61,32 @@ fn default_lr_drop_factor() -> f64 {
     0.1
 }
 
+/// Most view pairs per batch: each pair is two samples held in memory with their gradients.
+pub const MAX_PAIRS_PER_BATCH: usize = 16;
+
 impl TrainOptions {
+    /// Counts in range, rates finite: a run that would do nothing, or exhaust memory, is an
+    /// error before it starts.
+    pub fn check(&self) -> Result<()> {
+        let bad = |what: String| Err(Error::BadInput(format!("training options: {what}")));
+        if !(1..=MAX_PAIRS_PER_BATCH).contains(&self.pairs_per_batch) {
+            return bad(format!(
+                "pairs_per_batch is {}; expected 1 to {MAX_PAIRS_PER_BATCH}",
+                self.pairs_per_batch
+            ));
+        }
+        if self.steps == 0 {
+            return bad("steps is 0: nothing to train".into());
+        }
+        if self.checkpoint_every == 0 {
+            return bad("checkpoint_every is 0; expected at least 1".into());
+        }
+        if !(self.lr.is_finite() && self.lr > 0.0) {
+            return bad(format!("lr is {}; expected a finite rate > 0", self.lr));
+        }
+        Ok(())
+    }
+
     pub fn new(config: NetConfig) -> Self {
         TrainOptions {
             config,
@@ -610,6 +635,7 @@ pub fn run(
 ) -> Result<Trainer> {
     use super::complete::{Completer, evaluate, evaluation_views};
     use std::io::Write;
+    opts.check()?;
     let out = &run.out;
     std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
     let checkpoint = out.join("checkpoint.safetensors");
@@ -655,6 +681,14 @@ pub fn run(
     let samples = 2.0 * opts.pairs_per_batch as f64;
     while trainer.step < opts.steps {
         let (parts, total) = trainer.step()?;
+        // A diverged run stops before it overwrites the last good checkpoint.
+        if !total.is_finite() {
+            return Err(Error::BadInput(format!(
+                "training diverged: the loss is {total} at step {}; {} holds the last good state",
+                trainer.step,
+                checkpoint.display()
+            )));
+        }
         let rate = samples * (trainer.step - first) as f64 / start.elapsed().as_secs_f64();
         report(RunEvent::Step {
             step: trainer.step,
