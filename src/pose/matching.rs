@@ -172,21 +172,18 @@ pub fn nearest_gpu_into(
     }])
 }
 
-fn nearest(
-    compute: Compute,
+/// The kernel's answers for `queries` (the GPU half of [`top_two`]; its CPU half is
+/// [`top_two_cpu`]).
+fn nearest_gpu(
+    gpu: &Gpu,
     queries: &[f32],
     map: &DescriptorMap,
     exclude: &[Exclusion],
 ) -> Result<Vec<(u32, f32)>> {
-    match compute {
-        Compute::Cpu => Ok(nearest_cpu(queries, map, exclude)),
-        Compute::Gpu(gpu) => {
-            let idx = GpuBuffer::<u32>::zeros(gpu, exclude.len())?;
-            let dist = GpuBuffer::<f32>::zeros(gpu, exclude.len())?;
-            nearest_gpu_into(gpu, queries, map, exclude, &idx, &dist)?;
-            Ok(idx.read(gpu)?.into_iter().zip(dist.read(gpu)?).collect())
-        }
-    }
+    let idx = GpuBuffer::<u32>::zeros(gpu, exclude.len())?;
+    let dist = GpuBuffer::<f32>::zeros(gpu, exclude.len())?;
+    nearest_gpu_into(gpu, queries, map, exclude, &idx, &dist)?;
+    Ok(idx.read(gpu)?.into_iter().zip(dist.read(gpu)?).collect())
 }
 
 /// The top 2 peaks per query: the nearest pixel, then the nearest outside a box of
@@ -201,10 +198,11 @@ pub fn top_two(
     if n == 0 {
         return Ok(Vec::new());
     }
-    if let Compute::Cpu = compute {
-        return Ok(top_two_cpu(queries, map, suppression));
-    }
-    let first = nearest(compute, queries, map, &vec![NONE; n])?;
+    let gpu = match compute {
+        Compute::Cpu => return Ok(top_two_cpu(queries, map, suppression)),
+        Compute::Gpu(gpu) => gpu,
+    };
+    let first = nearest_gpu(gpu, queries, map, &vec![NONE; n])?;
     let exclude: Vec<Exclusion> = first
         .iter()
         .map(|&(i, _)| {
@@ -220,7 +218,7 @@ pub fn top_two(
             }
         })
         .collect();
-    let second = nearest(compute, queries, map, &exclude)?;
+    let second = nearest_gpu(gpu, queries, map, &exclude)?;
     Ok(first
         .into_iter()
         .zip(second)

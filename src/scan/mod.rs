@@ -114,6 +114,21 @@ pub fn check_face_size(size: u32) -> Result<()> {
     Ok(())
 }
 
+/// The panorama pixel of face 1 (face size `size`) that the centre of sensor pixel (u, v)
+/// falls on, nearest, for a pinhole camera with intrinsics `k` looking along face 1's axis;
+/// `None` outside the face.
+pub fn face_pixel(k: &Intrinsics, u: usize, v: usize, size: u32) -> Option<usize> {
+    let s = size as usize;
+    let half = 0.5 * s as f64;
+    let x = (u as f64 + 0.5 - k.cx) / k.fx;
+    let y = (v as f64 + 0.5 - k.cy) / k.fy;
+    let (fu, fv) = (half * (1.0 + x), half * (1.0 + y));
+    if !(0.0..s as f64).contains(&fu) || !(0.0..s as f64).contains(&fv) {
+        return None;
+    }
+    Some(fv as usize * 4 * s + s + fu as usize)
+}
+
 /// DoG keypoints of a frame's grey image at the sensor's resolution (a Kinect frame covers
 /// about 40 x 30 pixels of a 64-pixel face, where the face's own DoG finds a handful), mapped
 /// to the face-1 pixels they fall on; pixels without depth are dropped, repeats kept once.
@@ -132,19 +147,12 @@ fn sensor_keypoints(frame: &Frame, size: u32, depth: &[f32], compute: Compute) -
         SENSOR_CONTRAST,
         4 * SENSOR_KEYPOINTS,
     )?;
-    let k = frame.intrinsics;
-    let s = size as usize;
-    let half = 0.5 * s as f64;
     let mut seen = std::collections::HashSet::new();
     let mut out = Vec::new();
     for (u, v) in found {
-        let x = (u as f64 + 0.5 - k.cx) / k.fx;
-        let y = (v as f64 + 0.5 - k.cy) / k.fy;
-        let (fu, fv) = (half * (1.0 + x), half * (1.0 + y));
-        if !(0.0..s as f64).contains(&fu) || !(0.0..s as f64).contains(&fv) {
+        let Some(p) = face_pixel(&frame.intrinsics, u, v, size) else {
             continue;
-        }
-        let p = fv as usize * 4 * s + s + fu as usize;
+        };
         if depth[p] > 0.0 && seen.insert(p) {
             out.push(p as u32);
             if out.len() == SENSOR_KEYPOINTS {

@@ -13,7 +13,7 @@ use crate::error::Result;
 use crate::geom::Intrinsics;
 use crate::gpu::Compute;
 use crate::rng::Rng;
-use crate::scan::{Frame, Scan};
+use crate::scan::{Frame, Scan, face_pixel};
 
 /// Which observation of a view the network and the matcher get.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -148,23 +148,11 @@ impl Sensor {
     pub fn frame(&self, view: &View, rng: &mut Rng, source: std::path::PathBuf) -> Frame {
         let (w, h) = (self.width, self.height());
         let k = self.intrinsics();
-        let s = view.size as usize;
-        let half = 0.5 * s as f64;
-        // Nearest face pixel per sensor pixel (rays with z = 1; face 1 looks along +z).
-        let face_pixel = |u: usize, v: usize| -> Option<usize> {
-            let x = (u as f64 + 0.5 - k.cx) / k.fx;
-            let y = (v as f64 + 0.5 - k.cy) / k.fy;
-            let (fu, fv) = (half * (1.0 + x), half * (1.0 + y));
-            if !(0.0..s as f64).contains(&fu) || !(0.0..s as f64).contains(&fv) {
-                return None;
-            }
-            Some(fv as usize * 4 * s + s + fu as usize)
-        };
         let mut depth = vec![0f32; w * h];
         let mut color = vec![[0f32; 3]; w * h];
         for v in 0..h {
             for u in 0..w {
-                if let Some(p) = face_pixel(u, v) {
+                if let Some(p) = face_pixel(&k, u, v, view.size) {
                     depth[v * w + u] = view.depth[p];
                     color[v * w + u] = view.color[p].map(|c| c as f32 / 255.0);
                 }
