@@ -10,10 +10,8 @@ use exr::prelude::{
 
 use crate::error::{Error, Result};
 
-/// Images wider or taller than this are refused before decoding.
-pub const MAX_IMAGE_SIDE: u32 = 16384;
-/// ... and so are images smaller than this on either side.
-pub const MIN_IMAGE_SIDE: u32 = 16;
+use crate::limits::{MAX_IMAGE_FILE_BYTES, MAX_IMAGE_PIXELS};
+pub use crate::limits::{MAX_IMAGE_SIDE, MIN_IMAGE_SIDE};
 
 /// The temporary sibling of `path` that [`write_atomic`] writes first.
 fn temp_sibling(path: &Path) -> PathBuf {
@@ -46,6 +44,15 @@ fn usual_permissions(file: &Path) -> Result<()> {
 /// Calls `write` with a temporary path beside `path`, then renames it into place. On any error
 /// the temporary file is removed and `path` is untouched.
 pub fn write_atomic(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+    // The rename would replace whatever is there: a FIFO, a device node, a directory's entry.
+    if let Ok(meta) = std::fs::metadata(path)
+        && !meta.is_file()
+    {
+        return Err(Error::bad_file(
+            path,
+            "exists and is not a regular file; relpose only replaces regular files",
+        ));
+    }
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     }
@@ -73,23 +80,114 @@ pub fn write_png_rgb(path: &Path, img: &image::RgbImage) -> Result<()> {
     })
 }
 
-/// Opens an image, checks its dimensions from the header (before allocating), then decodes it.
+/// Whether `name`, read from a list or manifest, is a relative path that stays inside the
+/// folder it is joined to: not absolute, no `..`, no empty or hidden components.
+pub fn is_relative_inside(name: &str) -> bool {
+    let path = Path::new(name);
+    !name.is_empty()
+        && !name.contains('\\')
+        && path.components().all(|c| match c {
+            std::path::Component::Normal(part) => !part.to_string_lossy().starts_with('.'),
+            _ => false,
+        })
+}
+
+/// Whether anything is at `path` (a broken or looping symlink counts: reading it then says why).
+pub fn present(path: &Path) -> bool {
+    std::fs::symlink_metadata(path).is_ok()
+}
+
+/// Checks that `path` is a regular file of at most `max_bytes` and returns its size. Anything
+/// else is refused before it is opened: a FIFO would block forever, a device never end.
+pub fn check_regular_file(path: &Path, max_bytes: u64) -> Result<u64> {
+    let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
+    if meta.is_dir() {
+        return Err(Error::bad_file(path, "is a directory, not a file"));
+    }
+    if !meta.is_file() {
+        return Err(Error::bad_file(
+            path,
+            "is not a regular file (a FIFO, socket or device)",
+        ));
+    }
+    if meta.len() > max_bytes {
+        return Err(Error::bad_file(
+            path,
+            format!("is {} bytes; at most {max_bytes} are read", meta.len()),
+        ));
+    }
+    Ok(meta.len())
+}
+
+/// The bytes of a regular file of at most `max_bytes` (checked before reading, and again while
+/// reading, in case it grows).
+pub fn read_bytes_limited(path: &Path, max_bytes: u64) -> Result<Vec<u8>> {
+    use std::io::Read;
+    let len = check_regular_file(path, max_bytes)?;
+    let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let mut bytes = Vec::with_capacity(len as usize);
+    file.take(max_bytes + 1)
+        .read_to_end(&mut bytes)
+        .map_err(|e| Error::io(path, e))?;
+    if bytes.len() as u64 > max_bytes {
+        return Err(Error::bad_file(
+            path,
+            format!("grew past {max_bytes} bytes while being read"),
+        ));
+    }
+    Ok(bytes)
+}
+
+/// Reads an image file (PNG or JPEG).
 pub fn read_image(path: &Path) -> Result<image::DynamicImage> {
-    let open = || {
-        image::ImageReader::open(path)
-            .map_err(|e| Error::io(path, e))?
+    decode_image(&read_bytes_limited(path, MAX_IMAGE_FILE_BYTES)?, path)
+}
+
+/// Decodes an image from its bytes: dimensions from the header first (checked before any
+/// allocation), then the pixels; a torn JPEG is an error, not grey pixels. `path` names the
+/// input in messages.
+pub fn decode_image(bytes: &[u8], path: &Path) -> Result<image::DynamicImage> {
+    let reader = || {
+        image::ImageReader::new(std::io::Cursor::new(bytes))
             .with_guessed_format()
             .map_err(|e| Error::io(path, e))
     };
-    let (w, h) = open()?
+    let probe = reader()?;
+    let format = probe.format();
+    let (w, h) = probe
         .into_dimensions()
         .map_err(|e| Error::bad_file(path, format!("not a readable image: {e}")))?;
     check_dimensions(path, w, h)?;
-    open()?
+    if format == Some(image::ImageFormat::Jpeg) && !jpeg_is_whole(bytes) {
+        return Err(Error::bad_file(
+            path,
+            "JPEG ends before its image data does (torn or truncated file)",
+        ));
+    }
+    let mut limits = image::Limits::default();
+    limits.max_image_width = Some(MAX_IMAGE_SIDE);
+    limits.max_image_height = Some(MAX_IMAGE_SIDE);
+    // Four 16-bit channels per pixel, and the decoder's working copy.
+    limits.max_alloc = Some(2 * 8 * w as u64 * h as u64 + (16 << 20));
+    let mut decoder = reader()?;
+    decoder.limits(limits);
+    decoder
         .decode()
         .map_err(|e| Error::bad_file(path, format!("cannot decode image: {e}")))
 }
 
+/// Whether a JPEG's last scan is followed by its end-of-image marker. Inside entropy-coded
+/// data a 0xFF byte is always stuffed or a restart marker, so an EOI after the last start of
+/// scan is the real end; decoders fill a torn file's missing blocks with grey instead.
+fn jpeg_is_whole(bytes: &[u8]) -> bool {
+    let marker = |m: u8| bytes.windows(2).rposition(|w| w == [0xFF, m]);
+    match (marker(0xDA), marker(0xD9)) {
+        (Some(sos), Some(eoi)) => eoi > sos,
+        _ => false,
+    }
+}
+
+/// Checks an image's sides and pixel count against the limits (relpose::limits).
 pub fn check_dimensions(path: &Path, w: u32, h: u32) -> Result<()> {
     if !(MIN_IMAGE_SIDE..=MAX_IMAGE_SIDE).contains(&w)
         || !(MIN_IMAGE_SIDE..=MAX_IMAGE_SIDE).contains(&h)
@@ -99,6 +197,12 @@ pub fn check_dimensions(path: &Path, w: u32, h: u32) -> Result<()> {
             format!(
                 "image is {w}x{h}; relpose accepts sides of {MIN_IMAGE_SIDE} to {MAX_IMAGE_SIDE} pixels"
             ),
+        ));
+    }
+    if w as u64 * h as u64 > MAX_IMAGE_PIXELS {
+        return Err(Error::bad_file(
+            path,
+            format!("image is {w}x{h}; relpose accepts at most {MAX_IMAGE_PIXELS} pixels"),
         ));
     }
     Ok(())
@@ -120,9 +224,41 @@ impl ExrChannels {
     }
 }
 
+/// Most channels of an EXR layer read.
+const MAX_EXR_CHANNELS: usize = 16;
+
 pub fn read_exr(path: &Path) -> Result<ExrChannels> {
-    if !path.exists() {
-        return Err(Error::io(path, std::io::ErrorKind::NotFound.into()));
+    decode_exr(&read_bytes_limited(path, MAX_IMAGE_FILE_BYTES)?, path)
+}
+
+/// Decodes an EXR from its bytes: every layer's size and channel count are checked from the
+/// headers before the pixels are decoded. `path` names the input in messages.
+pub fn decode_exr(bytes: &[u8], path: &Path) -> Result<ExrChannels> {
+    let bad = |e: exr::error::Error| Error::bad_file(path, format!("cannot read EXR: {e}"));
+    let meta =
+        exr::meta::MetaData::read_from_buffered(std::io::Cursor::new(bytes), false).map_err(bad)?;
+    for header in meta.headers.iter() {
+        let size = header.layer_size;
+        let side = |v: usize| u32::try_from(v).unwrap_or(u32::MAX);
+        check_dimensions(path, side(size.0), side(size.1))?;
+        if header.channels.list.len() > MAX_EXR_CHANNELS {
+            return Err(Error::bad_file(
+                path,
+                format!(
+                    "EXR layer has {} channels; at most {MAX_EXR_CHANNELS} are read",
+                    header.channels.list.len()
+                ),
+            ));
+        }
+    }
+    if meta.headers.len() > MAX_EXR_CHANNELS {
+        return Err(Error::bad_file(
+            path,
+            format!(
+                "EXR has {} layers; at most {MAX_EXR_CHANNELS} are read",
+                meta.headers.len()
+            ),
+        ));
     }
     let image = exr::prelude::read()
         .no_deep_data()
@@ -131,8 +267,8 @@ pub fn read_exr(path: &Path) -> Result<ExrChannels> {
         .first_valid_layer()
         .all_attributes()
         .non_parallel()
-        .from_file(path)
-        .map_err(|e| Error::bad_file(path, format!("cannot read EXR: {e}")))?;
+        .from_buffered(std::io::Cursor::new(bytes))
+        .map_err(bad)?;
     let layer = image.layer_data;
     check_dimensions(path, layer.size.0 as u32, layer.size.1 as u32)?;
     let channels = layer
@@ -210,16 +346,6 @@ pub fn write_exr(
 /// Reads a text file of at most `max_bytes`, refusing anything that is not a regular file (a
 /// FIFO would block forever) and checking the size before reading.
 pub fn read_text_limited(path: &Path, max_bytes: u64) -> Result<String> {
-    let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
-    if !meta.is_file() {
-        return Err(Error::bad_file(path, "is not a regular file"));
-    }
-    if meta.len() > max_bytes {
-        return Err(Error::bad_file(
-            path,
-            format!("is {} bytes; at most {max_bytes} expected", meta.len()),
-        ));
-    }
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bytes = read_bytes_limited(path, max_bytes)?;
     String::from_utf8(bytes).map_err(|_| Error::bad_file(path, "is not UTF-8 text"))
 }

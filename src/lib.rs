@@ -13,6 +13,7 @@ pub mod pose;
 pub mod rng;
 
 pub mod files;
+pub mod limits;
 pub mod pipeline;
 pub mod scan;
 pub mod synth;

@@ -419,7 +419,7 @@ fn batch_of_a_list_that_is_not_one_is_an_error_naming_it() {
     )
     .unwrap_err()
     .to_string();
-    assert!(e.contains("not a regular file"), "{e}");
+    assert!(e.contains("is a directory"), "{e}");
 }
 
 #[test]

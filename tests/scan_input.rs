@@ -167,7 +167,13 @@ fn tum_sequence_associates_by_time_and_reads_ground_truth() {
         format!("# tx ty tz qx qy qz qw\n1.0 0 0 0 0 0 0 1\n2.001 1 2 3 0 0 {h} {h}\n"),
     )
     .unwrap();
-    let f0 = load_tum(&dir, 0, TUM_DEFAULT_INTRINSICS).unwrap();
+    // TUM's default intrinsics are for 640x480: on these 64x48 images the principal point is
+    // off the image, which is refused.
+    let off = load_tum(&dir, 0, TUM_DEFAULT_INTRINSICS)
+        .unwrap_err()
+        .to_string();
+    assert!(off.contains("principal point"), "{off}");
+    let f0 = load_tum(&dir, 0, K).unwrap();
     assert!(f0.depth.iter().all(|d| (*d - 2.0).abs() < 1e-6));
     assert_eq!(f0.camera_to_world.unwrap(), Pose::identity());
     let f1 = FrameSource::Tum {
@@ -261,7 +267,7 @@ fn bad_inputs_are_typed_errors_naming_the_file() {
     assert_names(
         generic("c.png", "zero.png"),
         &p("zero.png"),
-        "zero everywhere",
+        "only 0 of 3072 pixels",
     );
 
     let mut nan = vec![1.0f32; 64 * 48];

@@ -167,7 +167,7 @@ fn train_eval_and_complete_commands() {
     ]);
     assert_eq!(bad.status.code(), Some(1));
     assert!(
-        String::from_utf8_lossy(&bad.stderr).contains("face size"),
+        String::from_utf8_lossy(&bad.stderr).contains("32-pixel faces"),
         "{}",
         String::from_utf8_lossy(&bad.stderr)
     );

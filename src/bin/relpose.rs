@@ -49,7 +49,7 @@ enum Command {
         #[arg(long)]
         start: Option<PathBuf>,
         /// Pairs used per overlap bucket
-        #[arg(long, default_value_t = 10)]
+        #[arg(long, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..), default_value_t = 10)]
         per_bucket: usize,
         /// Gradient steps per recurrent step
         #[arg(long, default_value_t = 5)]
@@ -84,7 +84,7 @@ enum Command {
         config: String,
         #[arg(long)]
         out: PathBuf,
-        #[arg(long, default_value_t = 2)]
+        #[arg(long, value_parser = clap::builder::RangedU64ValueParser::<u32>::new().range(1..), default_value_t = 2)]
         scale: u32,
         /// Where the network runs: auto = WGSL on a real GPU, candle on the CPU otherwise
         /// (also on lavapipe, where candle is faster)
@@ -118,7 +118,7 @@ enum Command {
         #[arg(long, default_value_t = 500)]
         validate_every: usize,
         /// Views of the val split used for validation
-        #[arg(long, default_value_t = 40)]
+        #[arg(long, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..), default_value_t = 40)]
         validate_views: usize,
         /// Steps after this one use a tenth of the learning rate
         #[arg(long)]
@@ -174,7 +174,7 @@ enum Command {
         /// The folder of frames
         dir: PathBuf,
         /// Pairs wanted in each overlap bucket (as many as exist, up to this)
-        #[arg(long, default_value_t = 20)]
+        #[arg(long, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..), default_value_t = 20)]
         per_bucket: usize,
         #[arg(long, default_value_t = 0)]
         seed: u64,
@@ -196,7 +196,7 @@ enum Command {
 #[derive(Args)]
 struct SynthGenerate {
     /// Number of rooms (25 views each)
-    #[arg(long)]
+    #[arg(long, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
     rooms: Option<usize>,
     /// Cube-map face size s in pixels (even, 8-1024)
     #[arg(long, default_value_t = 64)]
@@ -261,7 +261,7 @@ enum EvalCommand {
         #[arg(long)]
         data: PathBuf,
         /// Use at most this many pairs per overlap bucket
-        #[arg(long)]
+        #[arg(long, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
         per_bucket: Option<usize>,
         /// Write the rows as JSON (DESIGN.md §6 format)
         #[arg(long)]
@@ -293,7 +293,7 @@ enum EvalCommand {
         #[arg(long, default_value = "val")]
         split: relpose::synth::dataset::Split,
         /// Views evaluated (the first of each room, then the second, ...)
-        #[arg(long, default_value_t = 100)]
+        #[arg(long, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..), default_value_t = 100)]
         views: usize,
         /// What each view's scan observes: the whole face, a Kinect window with its noise, or
         /// drawn sensors (the same per view on every run)
@@ -320,7 +320,7 @@ enum EvalCommand {
         #[arg(long)]
         json: Option<PathBuf>,
         /// Use at most this many pairs per overlap bucket
-        #[arg(long)]
+        #[arg(long, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
         per_bucket: Option<usize>,
         /// Matching mode (the appendix's ablations)
         #[arg(long, value_enum, default_value_t = relpose::pose::MatchMode::Both)]
@@ -341,7 +341,7 @@ enum SynthCommand {
         /// Dataset folder made by `relpose synth`
         dir: PathBuf,
         /// Pairs wanted in each overlap bucket
-        #[arg(long, default_value_t = 100)]
+        #[arg(long, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..), default_value_t = 100)]
         per_bucket: usize,
         /// Which rooms to draw from: train, val or test
         #[arg(long, default_value = "test")]
@@ -364,10 +364,10 @@ enum SynthCommand {
         #[arg(long)]
         out: PathBuf,
         /// Number of views shown (first views of the first rooms)
-        #[arg(long, default_value_t = 6)]
+        #[arg(long, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..), default_value_t = 6)]
         views: usize,
         /// Integer up-scaling
-        #[arg(long, default_value_t = 1)]
+        #[arg(long, value_parser = clap::builder::RangedU64ValueParser::<u32>::new().range(1..), default_value_t = 1)]
         scale: u32,
     },
 }
@@ -386,7 +386,7 @@ enum ScanCommand {
         #[arg(long)]
         out: PathBuf,
         /// Integer up-scaling of the sheet (default: enough for a width of about 1024 px)
-        #[arg(long)]
+        #[arg(long, value_parser = clap::builder::RangedU64ValueParser::<u32>::new().range(1..))]
         scale: Option<u32>,
         #[arg(long, value_enum, default_value_t = DeviceChoice::Auto)]
         device: DeviceChoice,
@@ -526,11 +526,14 @@ fn scan_show(
     scale: Option<u32>,
     device: DeviceChoice,
 ) -> Result<()> {
+    relpose::scan::check_face_size(size)?;
+    let scale = scale.unwrap_or((1024 / (4 * size)).max(1));
+    let (w, h) = sheet::stack_sides(size, 4, scale);
+    sheet::check_picture(w, h)?;
     let frame = frame.source()?.load()?;
     let gpu = open_gpu(device)?;
     let compute = gpu.as_ref().map_or(Compute::Cpu, Compute::Gpu);
     let scan = Scan::from_frame(&frame, size, compute)?;
-    let scale = scale.unwrap_or((1024 / scan.width()).max(1));
     relpose::files::write_png_rgb(out, &sheet::contact_sheet(&scan, scale))?;
     let observed = scan.mask.iter().filter(|m| **m == 1).count();
     let face = (size * size) as f64;
@@ -668,6 +671,24 @@ fn matcher_for(
     }
 }
 
+/// Weights and data made at different face sizes cannot meet: say which and where.
+fn check_face_sizes(
+    net: &relpose::net::candle::CandleNet,
+    weights: &std::path::Path,
+    data_face: Option<u32>,
+    data: &std::path::Path,
+) -> Result<()> {
+    let face = net.spec.config.face;
+    match data_face {
+        Some(s) if s != face => Err(Error::BadInput(format!(
+            "weights {} complete {face}-pixel faces, but {} has {s}-pixel faces",
+            weights.display(),
+            data.display()
+        ))),
+        _ => Ok(()),
+    }
+}
+
 fn load_net(config: &str, weights: &std::path::Path) -> Result<relpose::net::candle::CandleNet> {
     let spec = relpose::net::ModelSpec::new(relpose::net::NetConfig::by_name(config)?)?;
     relpose::net::candle::CandleNet::load(spec, weights, &candle_core::Device::Cpu)
@@ -706,7 +727,11 @@ fn eval_completion(
     let gpu = open_gpu(device)?;
     let completer = completer(&net, gpu.as_ref(), device)?;
     eprintln!("completing with {}", completer.describe());
+    if views == 0 {
+        return Err(Error::BadInput("--views must be at least 1".into()));
+    }
     let loaded = relpose::net::complete::evaluation_views(data, split, views)?;
+    check_face_sizes(&net, weights, loaded.first().map(|v| v.size), data)?;
     let bar = progress_bar(loaded.len(), "views");
     let (model, baseline) = evaluate(&completer, &loaded, observe, |i| bar.set_position(i as u64))?;
     bar.finish_and_clear();
@@ -775,6 +800,8 @@ fn complete(
 ) -> Result<()> {
     use relpose::net::complete::{NetInput, Planes};
     let net = load_net(config, weights)?;
+    let (w, h) = sheet::stack_sides(net.spec.config.face, 5, scale);
+    sheet::check_picture(w, h)?;
     let gpu = open_gpu(device)?;
     let completer = completer(&net, gpu.as_ref(), device)?;
     let frame = frame.source()?.load()?;
@@ -1370,6 +1397,12 @@ fn eval_align(
     let loaded = relpose::eval::oracle::load_pairs(data, &set, per_bucket)?;
     let chosen = relpose::eval::oracle::select(&set, per_bucket);
     let parts = args.load()?;
+    check_face_sizes(
+        &parts.net,
+        std::path::Path::new(&parts.weights_name),
+        loaded.first().map(|p| p.1.size),
+        data,
+    )?;
     let mut aligner = parts.aligner(args)?;
     eprintln!("relpose: {}", parts.describe(&aligner));
     eprintln!(

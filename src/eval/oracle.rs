@@ -13,7 +13,6 @@ use crate::geom::{rotation_error_deg, translation_error};
 use crate::pose::{FeatureMap, Matcher, estimate};
 use crate::scan::Compute;
 use crate::synth::View;
-use crate::synth::camera::BUCKETS;
 use crate::synth::dataset::{read_manifest, read_view};
 use crate::synth::pairs::PairSet;
 
@@ -113,7 +112,7 @@ pub fn select(pairs: &PairSet, limit: Option<usize>) -> Vec<usize> {
     let mut counts = [0usize; 3];
     let mut out = Vec::new();
     for (i, p) in pairs.pairs.iter().enumerate() {
-        let k = BUCKETS.iter().position(|b| *b == p.bucket).unwrap_or(2);
+        let k = PairSet::bucket_index(p);
         if counts[k] < per_bucket {
             counts[k] += 1;
             out.push(i);
@@ -131,7 +130,7 @@ pub fn load_pairs(
     let mut out = Vec::new();
     for i in select(pairs, limit) {
         let p = &pairs.pairs[i];
-        let k = BUCKETS.iter().position(|b| *b == p.bucket).unwrap_or(2);
+        let k = PairSet::bucket_index(p);
         let dir = data.join(&p.room);
         let m = read_manifest(&dir)?;
         out.push((

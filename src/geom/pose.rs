@@ -1,6 +1,7 @@
 use nalgebra::{Matrix3, Matrix4, Rotation3, UnitQuaternion, Vector3};
 
 use crate::error::{Error, Result};
+use crate::limits::MAX_TRANSLATION_M;
 
 /// A rigid transform that maps a point of scan A's camera frame into scan B's:
 /// `p_B = r * p_A + t`. With camera-to-world matrices `M_A`, `M_B` it is `M_B^-1 M_A`
@@ -90,6 +91,14 @@ impl Pose {
                 "pose matrix last row is {last:?}, expected [0, 0, 0, 1]"
             )));
         }
+        if let Some(t) = (0..3)
+            .map(|i| m[i][3])
+            .find(|t| t.abs() > MAX_TRANSLATION_M)
+        {
+            return Err(Error::BadInput(format!(
+                "pose translation {t} m is beyond the {MAX_TRANSLATION_M} m relpose accepts"
+            )));
+        }
         let r = Matrix3::from_fn(|i, j| m[i][j]);
         let off = (r.transpose() * r - Matrix3::identity()).abs().max();
         if off > 1e-3 || r.determinant() < 0.0 {
@@ -168,8 +177,21 @@ impl<'de> serde::Deserialize<'de> for Pose {
         #[derive(serde::Deserialize)]
         struct Raw {
             matrix: [[f64; 4]; 4],
+            /// Written beside the matrix for people; when present it must say the same.
+            quaternion_wxyz: Option<[f64; 4]>,
         }
         let raw = Raw::deserialize(d)?;
-        Pose::from_matrix4(&raw.matrix).map_err(serde::de::Error::custom)
+        let pose = Pose::from_matrix4(&raw.matrix).map_err(serde::de::Error::custom)?;
+        if let Some(q) = raw.quaternion_wxyz {
+            let other = Pose::from_quaternion(q, [0.0; 3]).map_err(serde::de::Error::custom)?;
+            let angle = (other.r.transpose() * pose.r).trace();
+            let deg = ((angle - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees();
+            if deg > 0.05 {
+                return Err(serde::de::Error::custom(format!(
+                    "quaternion_wxyz {q:?} is {deg:.2}° from the matrix's rotation"
+                )));
+            }
+        }
+        Ok(pose)
     }
 }

@@ -19,6 +19,39 @@ pub(crate) fn net_err(e: candle_core::Error) -> Error {
     Error::BadInput(format!("network: {e}"))
 }
 
+/// The tensors of a safetensors file (weights or checkpoint), read only if it is a regular
+/// file within [`MAX_WEIGHTS_BYTES`](crate::limits::MAX_WEIGHTS_BYTES).
+pub fn read_tensors(path: &Path, device: &Device) -> Result<HashMap<String, Tensor>> {
+    let bytes = crate::files::read_bytes_limited(path, crate::limits::MAX_WEIGHTS_BYTES)?;
+    candle_core::safetensors::load_buffer(&bytes, device)
+        .map_err(|e| Error::bad_file(path, format!("not a safetensors file: {e}")))
+}
+
+/// A parameter read from `path` as f32, checked: stored as floats, every value finite.
+pub fn checked_parameter(path: &Path, name: &str, t: &Tensor) -> Result<Tensor> {
+    if !matches!(
+        t.dtype(),
+        DType::F16 | DType::BF16 | DType::F32 | DType::F64
+    ) {
+        return Err(Error::bad_file(
+            path,
+            format!(
+                "tensor {name} is of dtype {:?}; parameters are floats",
+                t.dtype()
+            ),
+        ));
+    }
+    let t = t.to_dtype(DType::F32).map_err(net_err)?;
+    let values: Vec<f32> = t.flatten_all().and_then(|v| v.to_vec1()).map_err(net_err)?;
+    if let Some(v) = values.iter().find(|v| !v.is_finite()) {
+        return Err(Error::bad_file(
+            path,
+            format!("tensor {name} holds {v}; every parameter must be finite"),
+        ));
+    }
+    Ok(t)
+}
+
 /// Pads the width circularly by `p` on both sides (the panorama wraps around).
 pub fn pad_circular_width(x: &Tensor, p: usize) -> candle_core::Result<Tensor> {
     if p == 0 {
@@ -238,12 +271,7 @@ impl CandleNet {
 
     /// Loads parameters for `spec`, checking every name and shape.
     pub fn load(spec: ModelSpec, path: &Path, device: &Device) -> Result<CandleNet> {
-        if !path.exists() {
-            return Err(Error::io(path, std::io::ErrorKind::NotFound.into()));
-        }
-        let loaded = candle_core::safetensors::load(path, device)
-            .map_err(|e| Error::bad_file(path, format!("not a safetensors file: {e}")))?;
-        Self::from_tensors(spec, loaded, path, device)
+        Self::from_tensors(spec, read_tensors(path, device)?, path, device)
     }
 
     /// Loads parameters from safetensors bytes (e.g. weights built into the binary); `name`
@@ -279,7 +307,7 @@ impl CandleNet {
                     ),
                 ));
             }
-            params.insert(name, t.to_dtype(DType::F32).map_err(net_err)?);
+            params.insert(name.clone(), checked_parameter(path, &name, t)?);
         }
         Ok(CandleNet {
             spec,

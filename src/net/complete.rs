@@ -190,6 +190,14 @@ impl<'a> Completer<'a> {
 
     /// Completes one scan (alone, or with the other scan warped in).
     pub fn complete(&self, input: &NetInput) -> Result<Completion> {
+        let (n, s) = (input.own.depth.len(), self.face_size() as usize);
+        if n != 4 * s * s {
+            return Err(Error::BadInput(format!(
+                "a scan of {n} pixels given to a network for {s}-pixel faces ({} pixels): the \
+                 weights and the data were made at different face sizes",
+                4 * s * s
+            )));
+        }
         self.complete_named(&input.named()?)
     }
 

@@ -62,7 +62,7 @@ fn default_lr_drop_factor() -> f64 {
 }
 
 /// Most view pairs per batch: each pair is two samples held in memory with their gradients.
-pub const MAX_PAIRS_PER_BATCH: usize = 16;
+pub use crate::limits::MAX_PAIRS_PER_BATCH;
 
 impl TrainOptions {
     /// Counts in range, rates finite: a run that would do nothing, or exhaust memory, is an
@@ -378,14 +378,21 @@ impl Trainer {
         let spec = ModelSpec::new(opts.config)?;
         let net = CandleNet::init(spec, &device, opts.seed)?;
         let rooms = rooms_in_split(data, Split::Train)?;
-        if rooms[0].1.face_size != opts.config.face {
-            return Err(Error::bad_file(
-                data,
+        for (dir, m) in &rooms {
+            let problem = if m.face_size != opts.config.face {
                 format!(
-                    "dataset face size {} differs from the network's {}",
-                    rooms[0].1.face_size, opts.config.face
-                ),
-            ));
+                    "has {}-pixel faces; the network's configuration is for {}",
+                    m.face_size, opts.config.face
+                )
+            } else if m.views.len() < 2 {
+                format!(
+                    "lists {} view; training pairs two views of a room",
+                    m.views.len()
+                )
+            } else {
+                continue;
+            };
+            return Err(Error::bad_file(dir.join("manifest.json"), problem));
         }
         let mut t = Trainer {
             rng: Rng::new(opts.seed ^ 0x7A11),
@@ -531,8 +538,7 @@ impl Trainer {
     /// Continues from a checkpoint written by [`Trainer::save_checkpoint`].
     pub fn resume(opts: TrainOptions, data: &Path, path: &Path) -> Result<Trainer> {
         let mut t = Trainer::new(opts, data)?;
-        let loaded = candle_core::safetensors::load(path, &t.device)
-            .map_err(|e| Error::bad_file(path, format!("not a checkpoint: {e}")))?;
+        let loaded = super::candle::read_tensors(path, &t.device)?;
         let get = |k: &str| {
             loaded
                 .get(k)
@@ -555,10 +561,20 @@ impl Trainer {
                         ),
                     ));
                 }
-                var.set(src).map_err(net_err)?;
+                let value = super::candle::checked_parameter(path, &key, src)?;
+                var.set(&value).map_err(net_err)?;
             }
         }
-        let meta: Vec<u32> = get("meta.step_rng")?.to_vec1().map_err(net_err)?;
+        let meta = get("meta.step_rng")?;
+        let meta: Vec<u32> = match (meta.dtype(), meta.dims()) {
+            (DType::U32, [3]) => meta.to_vec1().map_err(net_err)?,
+            (dtype, dims) => {
+                return Err(Error::bad_file(
+                    path,
+                    format!("meta.step_rng is {dtype:?} {dims:?}; a checkpoint has 3 u32 values"),
+                ));
+            }
+        };
         t.step = meta[0] as usize;
         t.rng = Rng::from_state(meta[1] as u64 | (meta[2] as u64) << 32);
         Ok(t)
@@ -567,8 +583,7 @@ impl Trainer {
     /// Replaces the parameters by those of a weights file of the same network (f32 or f16),
     /// keeping Adam's moments at zero: the start of a fine-tuning run.
     pub fn load_weights(&mut self, path: &Path) -> Result<()> {
-        let loaded = candle_core::safetensors::load(path, &self.device)
-            .map_err(|e| Error::bad_file(path, format!("not a weights file: {e}")))?;
+        let loaded = super::candle::read_tensors(path, &self.device)?;
         for (name, p, _, _) in &self.vars {
             let src = loaded
                 .get(name)
@@ -583,7 +598,7 @@ impl Trainer {
                     ),
                 ));
             }
-            p.set(&src.to_dtype(DType::F32).map_err(net_err)?)
+            p.set(&super::candle::checked_parameter(path, name, src)?)
                 .map_err(net_err)?;
         }
         Ok(())

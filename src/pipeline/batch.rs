@@ -20,12 +20,9 @@ use serde_json::{Map, Value};
 use crate::error::{Error, Result};
 use crate::geom::{Pose, rotation_error_deg, translation_error};
 
-/// Longest pair list line read (a pair is a few hundred bytes).
-const MAX_LINE: usize = 1 << 20;
-/// Largest pair list or results file read.
-const MAX_LIST_BYTES: u64 = 4 << 30;
-/// Most pairs in one list.
-pub const MAX_PAIRS: usize = 10_000_000;
+pub use crate::limits::MAX_PAIRS;
+use crate::limits::{MAX_LINE_BYTES as MAX_LINE, MAX_LIST_BYTES};
+use crate::synth::camera::BUCKETS;
 
 /// One pair of the list.
 #[derive(Clone, Debug)]
@@ -63,6 +60,15 @@ fn parse_line(line: usize, text: &str) -> std::result::Result<PairLine, String> 
         None => Err(format!("no \"{k}\"")),
     };
     let (a, b) = (name("a")?, name("b")?);
+    match fields.get("bucket") {
+        None | Some(Value::Null) => {}
+        Some(Value::String(s)) if BUCKETS.contains(&s.as_str()) => {}
+        Some(other) => {
+            return Err(format!(
+                "\"bucket\" is {other}; expected one of {BUCKETS:?} or none"
+            ));
+        }
+    }
     let truth = match fields.get("pose") {
         None | Some(Value::Null) => None,
         Some(p) => Some(pose_from_json(p)?),
@@ -78,7 +84,14 @@ fn parse_line(line: usize, text: &str) -> std::result::Result<PairLine, String> 
 
 /// The list's pairs, each parsed or with its problem, skipping blank lines and `#` comments.
 pub fn read_pairs(path: &Path) -> Result<PairList> {
-    let text = crate::files::read_text_limited(path, MAX_LIST_BYTES)?;
+    parse_pairs(
+        &crate::files::read_text_limited(path, MAX_LIST_BYTES)?,
+        path,
+    )
+}
+
+/// [`read_pairs`] on the list's text; `path` names it in messages.
+pub fn parse_pairs(text: &str, path: &Path) -> Result<PairList> {
     let mut out = Vec::new();
     for (k, l) in text.lines().enumerate() {
         let t = l.trim();
@@ -276,7 +289,6 @@ pub fn run_pairs(
 /// The evaluated pairs of a results file (lines with `rot_err` and `trans_err`), and how many
 /// lines had no ground truth or an error.
 pub fn read_results(path: &Path) -> Result<(Vec<crate::eval::PairResult>, usize, usize)> {
-    use crate::synth::camera::BUCKETS;
     let text = crate::files::read_text_limited(path, MAX_LIST_BYTES)?;
     let (mut out, mut no_truth, mut failed) = (Vec::new(), 0, 0);
     for (k, l) in text.lines().enumerate() {
@@ -294,6 +306,15 @@ pub fn read_results(path: &Path) -> Result<(Vec<crate::eval::PairResult>, usize,
             no_truth += 1;
             continue;
         };
+        if !((0.0..=180.0).contains(&rot) && trans >= 0.0) {
+            return Err(Error::bad_file(
+                path,
+                format!(
+                    "line {}: rot_err {rot} and trans_err {trans} are not errors (0-180°, >= 0 m)",
+                    k + 1
+                ),
+            ));
+        }
         let bucket = v
             .get("bucket")
             .and_then(Value::as_str)

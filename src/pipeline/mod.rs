@@ -200,6 +200,24 @@ impl<'a> Aligner<'a> {
         b: &Scan,
         clouds: Option<(&Cloud, &Cloud)>,
     ) -> Result<Alignment> {
+        // A problem found deep inside (a non-finite descriptor, a point the warp cannot take)
+        // names the scans it came from.
+        self.align_inner(a, b, clouds).map_err(|e| match e {
+            Error::BadInput(p) => Error::BadInput(format!(
+                "aligning {} with {}: {p}",
+                a.source.display(),
+                b.source.display()
+            )),
+            other => other,
+        })
+    }
+
+    fn align_inner(
+        &self,
+        a: &Scan,
+        b: &Scan,
+        clouds: Option<(&Cloud, &Cloud)>,
+    ) -> Result<Alignment> {
         let start = Instant::now();
         let o = &self.options;
         self.matcher.validate()?;
@@ -581,7 +599,7 @@ impl PipelineParams {
     /// Reads a parameter file: this struct, or a bare matcher (from `relpose tune` on oracle
     /// inputs), which keeps the default descriptors.
     pub fn read(path: &std::path::Path) -> Result<PipelineParams> {
-        let text = crate::files::read_text_limited(path, 1 << 20)?;
+        let text = crate::files::read_text_limited(path, crate::limits::MAX_TEXT_BYTES)?;
         Self::parse(&text, path)
     }
 

@@ -45,7 +45,7 @@ pub struct RobustFit {
 }
 
 /// Upper bound on the alternation and IRLS counts from a parameter file.
-pub const MAX_ALTERNATIONS: usize = 100;
+pub use crate::limits::MAX_ALTERNATIONS;
 
 impl Default for RobustFit {
     fn default() -> Self {
@@ -63,7 +63,7 @@ impl Default for RobustFit {
 
 impl RobustFit {
     pub(super) fn check(&self) -> std::result::Result<(), String> {
-        use super::{check_count, check_scale};
+        use super::{check_count, check_positive};
         check_count("fit.alternations", self.alternations, 1, MAX_ALTERNATIONS)?;
         check_count("fit.irls_rounds", self.irls_rounds, 1, MAX_ALTERNATIONS)?;
         for (name, v) in [
@@ -72,7 +72,7 @@ impl RobustFit {
             ("fit.inlier_residual", self.inlier_residual),
             ("fit.mode_residual", self.mode_residual),
         ] {
-            check_scale(name, v)?;
+            check_positive(name, v)?;
         }
         Ok(())
     }

@@ -295,7 +295,7 @@ pub struct KeypointParams {
 
 /// Upper bound on both keypoint counts: a parameter file cannot make the candidate set grow
 /// without bound.
-pub const MAX_KEYPOINTS: usize = 20_000;
+pub use crate::limits::MAX_KEYPOINTS;
 
 impl Default for KeypointParams {
     fn default() -> Self {

@@ -281,14 +281,9 @@ pub fn affinity(feat_distance: f32, g_feat: f32) -> f32 {
 impl CandidateFilter {
     pub(super) fn check(&self) -> std::result::Result<(), String> {
         super::check_count("candidates.top_per_point", self.top_per_point, 1, 1000)?;
-        for (name, v) in [
-            ("candidates.suppression", self.suppression as f64),
-            ("candidates.min_affinity", self.min_affinity as f64),
-            ("candidates.unobserved_weight", self.unobserved_weight),
-        ] {
-            super::check_scale(name, v)?;
-        }
-        Ok(())
+        super::check_scale("candidates.suppression", self.suppression as f64)?;
+        super::check_unit("candidates.min_affinity", self.min_affinity as f64)?;
+        super::check_unit("candidates.unobserved_weight", self.unobserved_weight)
     }
 
     /// Matches A's keypoints into B and B's into A, keeps distinct pairs whose affinity under

@@ -122,6 +122,22 @@ pub(crate) fn check_scale(name: &str, v: f64) -> std::result::Result<(), String>
     Ok(())
 }
 
+/// `Err` naming `name` unless `v` is finite and > 0 (a scale something is divided by).
+pub(crate) fn check_positive(name: &str, v: f64) -> std::result::Result<(), String> {
+    if !(v.is_finite() && v > 0.0) {
+        return Err(format!("`{name}` is {v}; it must be finite and > 0"));
+    }
+    Ok(())
+}
+
+/// `Err` naming `name` unless `v` is in [0, 1] (a weight or a share).
+pub(crate) fn check_unit(name: &str, v: f64) -> std::result::Result<(), String> {
+    if !(0.0..=1.0).contains(&v) {
+        return Err(format!("`{name}` is {v}; it must be in [0, 1]"));
+    }
+    Ok(())
+}
+
 impl Matcher {
     /// Checks values read from a file: every count positive and bounded, every scale finite
     /// and non-negative, at least one step of g's. The message names the offending key.

@@ -288,7 +288,7 @@ pub struct SpectralStep {
 }
 
 /// Upper bound on power-iteration counts from a parameter file.
-pub const MAX_POWER_ITERATIONS: usize = 100_000;
+pub use crate::limits::MAX_POWER_ITERATIONS;
 
 impl Default for SpectralStep {
     fn default() -> Self {

@@ -4,8 +4,11 @@ use std::path::{Path, PathBuf};
 
 use super::Frame;
 use crate::error::{Error, Result};
-use crate::files::read_image;
+use crate::files::{
+    decode_image, is_relative_inside, present, read_bytes_limited, read_image, read_text_limited,
+};
 use crate::geom::{Intrinsics, Pose};
+use crate::limits::{MAX_IMAGE_FILE_BYTES, MAX_LIST_BYTES, MAX_TEXT_BYTES};
 
 /// Intrinsics TUM recommends for sequences without calibration of their own.
 pub const TUM_DEFAULT_INTRINSICS: Intrinsics = Intrinsics {
@@ -54,19 +57,47 @@ impl FrameSource {
     }
 }
 
-fn read_text(path: &Path) -> Result<String> {
-    std::fs::read_to_string(path).map_err(|e| Error::io(path, e))
-}
-
-/// Whitespace-separated numbers of a text file.
+/// Whitespace-separated finite numbers of a small text file.
 fn read_numbers(path: &Path) -> Result<Vec<f64>> {
-    read_text(path)?
+    read_text_limited(path, MAX_TEXT_BYTES)?
         .split_whitespace()
-        .map(|w| {
-            w.parse::<f64>()
-                .map_err(|_| Error::bad_file(path, format!("`{w}` is not a number")))
+        .map(|w| match w.parse::<f64>() {
+            Ok(v) if v.is_finite() => Ok(v),
+            _ => Err(Error::bad_file(
+                path,
+                format!("`{w}` is not a finite number"),
+            )),
         })
         .collect()
+}
+
+/// Intrinsics from a 3x3 K (row-major): no skew beyond rounding, third row `0 0 1`.
+fn read_intrinsics_matrix(path: &Path) -> Result<Intrinsics> {
+    let k = read_numbers(path)?;
+    if k.len() != 9 {
+        return Err(Error::bad_file(
+            path,
+            format!(
+                "expected a 3x3 intrinsics matrix K (9 numbers), found {}",
+                k.len()
+            ),
+        ));
+    }
+    if k[3] != 0.0 || k[6] != 0.0 || k[7] != 0.0 || k[8] != 1.0 || k[1].abs() > 1e-3 * k[0].abs() {
+        return Err(Error::bad_file(
+            path,
+            format!(
+                "K must be [fx 0 cx; 0 fy cy; 0 0 1] (no skew), found [{} {} {}; {} {} {}; {} {} {}]",
+                k[0], k[1], k[2], k[3], k[4], k[5], k[6], k[7], k[8]
+            ),
+        ));
+    }
+    Ok(Intrinsics {
+        fx: k[0],
+        fy: k[4],
+        cx: k[2],
+        cy: k[5],
+    })
 }
 
 fn read_matrix4(path: &Path) -> Result<Pose> {
@@ -88,18 +119,34 @@ fn read_color(path: &Path) -> Result<(usize, usize, Vec<[u8; 3]>)> {
 }
 
 /// Depth in metres from a 16-bit PNG (value / scale; 0 and 65535 = no reading) or an EXR
-/// (channel Z, Y, R or depth, or its only channel; value / scale; 0 = no reading).
+/// (channel Z, Y, R or depth, or its only channel; value / scale; 0 = no reading). Readings
+/// outside the plausible range become holes (see [`Frame::drop_implausible_depth`]).
 fn read_depth(path: &Path, scale: f64) -> Result<(usize, usize, Vec<f32>)> {
+    let is_exr = path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("exr"));
+    decode_depth(
+        &read_bytes_limited(path, MAX_IMAGE_FILE_BYTES)?,
+        is_exr,
+        scale,
+        path,
+    )
+}
+
+/// [`read_depth`] on a file's bytes; `path` names it in messages.
+pub fn decode_depth(
+    bytes: &[u8],
+    is_exr: bool,
+    scale: f64,
+    path: &Path,
+) -> Result<(usize, usize, Vec<f32>)> {
     if !(scale.is_finite() && scale > 0.0) {
         return Err(Error::BadInput(format!(
             "depth scale {scale} must be positive"
         )));
     }
-    let is_exr = path
-        .extension()
-        .is_some_and(|e| e.eq_ignore_ascii_case("exr"));
     if is_exr {
-        let exr = crate::files::read_exr(path)?;
+        let exr = crate::files::decode_exr(bytes, path)?;
         let values = ["Z", "depth", "Y", "R"]
             .iter()
             .find_map(|n| exr.get(n))
@@ -111,10 +158,21 @@ fn read_depth(path: &Path, scale: f64) -> Result<(usize, usize, Vec<f32>)> {
                     format!("no depth channel (Z, depth, Y or R) among {names:?}"),
                 )
             })?;
+        if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+            return Err(Error::bad_file(
+                path,
+                format!(
+                    "depth at pixel ({}, {}) is {}; EXR depth must be finite (0 = no reading)",
+                    i % exr.width,
+                    i / exr.width,
+                    values[i]
+                ),
+            ));
+        }
         let depth = values.iter().map(|v| (*v as f64 / scale) as f32).collect();
         return Ok((exr.width, exr.height, depth));
     }
-    let img = read_image(path)?;
+    let img = decode_image(bytes, path)?;
     let (w, h) = (img.width() as usize, img.height() as usize);
     match img {
         image::DynamicImage::ImageLuma16(buf) => Ok((
@@ -152,6 +210,7 @@ fn assemble(
     color_path: &Path,
     depth_path: &Path,
     intrinsics: Intrinsics,
+    intrinsics_from: Option<&Path>,
     depth_scale: f64,
     camera_to_world: Option<Pose>,
 ) -> Result<Frame> {
@@ -166,7 +225,11 @@ fn assemble(
             ),
         ));
     }
-    let frame = Frame {
+    crate::scan::check_intrinsics(&intrinsics, dw, dh).map_err(|p| match intrinsics_from {
+        Some(file) => Error::bad_file(file, p),
+        None => Error::BadInput(p),
+    })?;
+    let mut frame = Frame {
         width: dw,
         height: dh,
         intrinsics,
@@ -175,6 +238,7 @@ fn assemble(
         camera_to_world,
         source: depth_path.to_path_buf(),
     };
+    frame.drop_implausible_depth();
     frame.validate()?;
     Ok(frame)
 }
@@ -186,7 +250,7 @@ pub fn load_generic(
     intrinsics: Intrinsics,
     depth_scale: f64,
 ) -> Result<Frame> {
-    assemble(color, depth, intrinsics, depth_scale, None)
+    assemble(color, depth, intrinsics, None, depth_scale, None)
 }
 
 /// A frame of a 7-Scenes-style folder: `frame-NNNNNN.color.{jpg,png}`, `frame-NNNNNN.depth.png`
@@ -203,42 +267,36 @@ pub fn load_7scenes(path: &Path) -> Result<Frame> {
         .find_map(|suffix| name.strip_suffix(suffix))
         .unwrap_or(&name)
         .to_string();
+    if path.is_dir() {
+        return Err(Error::bad_file(
+            path,
+            "is a directory; name a frame in it, as DIR/frame-000010 (or one of its files)",
+        ));
+    }
     let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
     let file = |suffix: &str| dir.join(format!("{stem}{suffix}"));
     let depth = file(".depth.png");
-    if !depth.exists() {
+    if !present(&depth) {
         return Err(Error::io(&depth, std::io::ErrorKind::NotFound.into()));
     }
     let color = [file(".color.jpg"), file(".color.png")]
         .into_iter()
-        .find(|p| p.exists())
+        .find(|p| present(p))
         .ok_or_else(|| Error::io(file(".color.jpg"), std::io::ErrorKind::NotFound.into()))?;
     let k_path = dir.join("camera-intrinsics.txt");
-    let k = read_numbers(&k_path)?;
-    if k.len() != 9 || k[0] <= 0.0 || k[4] <= 0.0 {
-        return Err(Error::bad_file(
-            &k_path,
-            "expected a 3x3 intrinsics matrix K (9 numbers, fx, fy > 0)",
-        ));
-    }
-    let intrinsics = Intrinsics {
-        fx: k[0],
-        fy: k[4],
-        cx: k[2],
-        cy: k[5],
-    };
+    let intrinsics = read_intrinsics_matrix(&k_path)?;
     let pose_path = file(".pose.txt");
-    let pose = if pose_path.exists() {
+    let pose = if present(&pose_path) {
         Some(read_matrix4(&pose_path)?)
     } else {
         None
     };
-    assemble(&color, &depth, intrinsics, 1000.0, pose)
+    assemble(&color, &depth, intrinsics, Some(&k_path), 1000.0, pose)
 }
 
 /// `timestamp value...` lines of a TUM list file, comments (#) skipped.
 fn read_tum_list(path: &Path) -> Result<Vec<(f64, Vec<String>)>> {
-    read_text(path)?
+    read_text_limited(path, MAX_LIST_BYTES)?
         .lines()
         .enumerate()
         .filter(|(_, l)| !l.trim().is_empty() && !l.trim_start().starts_with('#'))
@@ -247,6 +305,7 @@ fn read_tum_list(path: &Path) -> Result<Vec<(f64, Vec<String>)>> {
             let t = words
                 .next()
                 .and_then(|w| w.parse::<f64>().ok())
+                .filter(|t| t.is_finite())
                 .ok_or_else(|| Error::bad_file(path, format!("line {}: no timestamp", n + 1)))?;
             Ok((t, words.map(str::to_string).collect()))
         })
@@ -274,11 +333,16 @@ pub fn load_tum(dir: &Path, index: usize, intrinsics: Intrinsics) -> Result<Fram
             ),
         )
     })?;
-    let entry_file = |list: &str, words: &[String]| {
-        words
-            .first()
-            .map(|f| dir.join(f))
-            .ok_or_else(|| Error::bad_file(dir.join(list), format!("entry at {t} names no file")))
+    let entry_file = |list: &str, words: &[String]| match words.first() {
+        Some(f) if is_relative_inside(f) => Ok(dir.join(f)),
+        Some(f) => Err(Error::bad_file(
+            dir.join(list),
+            format!("entry at {t} names `{f}`, which is not a path inside the sequence folder"),
+        )),
+        None => Err(Error::bad_file(
+            dir.join(list),
+            format!("entry at {t} names no file"),
+        )),
     };
     let color = entry_file("rgb.txt", rgb)?;
     let (_, depth_words) = nearest(&depth_list, *t, 0.02).ok_or_else(|| {
@@ -289,12 +353,16 @@ pub fn load_tum(dir: &Path, index: usize, intrinsics: Intrinsics) -> Result<Fram
     })?;
     let depth = entry_file("depth.txt", depth_words)?;
     let gt_path = dir.join("groundtruth.txt");
-    let pose = if gt_path.exists() {
+    let pose = if present(&gt_path) {
         let gt = read_tum_list(&gt_path)?;
         match nearest(&gt, *t, 0.02) {
             Some((_, v)) => {
-                let n: Vec<f64> = v.iter().filter_map(|w| w.parse().ok()).collect();
-                if n.len() != 7 {
+                let n: Vec<f64> = v
+                    .iter()
+                    .filter_map(|w| w.parse().ok())
+                    .filter(|x: &f64| x.is_finite())
+                    .collect();
+                if n.len() != 7 || v.len() != 7 {
                     return Err(Error::bad_file(
                         &gt_path,
                         format!("pose at {t}: expected tx ty tz qx qy qz qw"),
@@ -310,5 +378,5 @@ pub fn load_tum(dir: &Path, index: usize, intrinsics: Intrinsics) -> Result<Fram
     } else {
         None
     };
-    assemble(&color, &depth, intrinsics, 5000.0, pose)
+    assemble(&color, &depth, intrinsics, None, 5000.0, pose)
 }

@@ -6,7 +6,9 @@ mod normals;
 mod resample;
 pub mod sheet;
 
-pub use load::{FrameSource, TUM_DEFAULT_INTRINSICS, load_7scenes, load_generic, load_tum};
+pub use load::{
+    FrameSource, TUM_DEFAULT_INTRINSICS, decode_depth, load_7scenes, load_generic, load_tum,
+};
 pub use normals::{depth_jump, normals_cpu, normals_gpu, normals_gpu_into};
 pub use resample::{resample_cpu, resample_gpu, resample_gpu_into, taps_for};
 
@@ -14,6 +16,7 @@ use std::path::PathBuf;
 
 use crate::error::{Error, Result};
 use crate::geom::{Intrinsics, Pose};
+use crate::limits::{MAX_DEPTH_M, MAX_FOV_DEG, MIN_DEPTH_M, MIN_DEPTH_SHARE, MIN_FOV_DEG};
 
 pub use crate::gpu::Compute;
 
@@ -35,7 +38,7 @@ pub struct Frame {
 
 impl Frame {
     /// Checks a frame assembled by hand or by a loader: sizes agree, intrinsics are usable,
-    /// depth is finite, non-negative and not all zero.
+    /// depth is 0 or in the plausible range, with enough readings.
     pub fn validate(&self) -> Result<()> {
         let bad = |p: String| Err(Error::bad_file(&self.source, p));
         let n = self.width * self.height;
@@ -48,29 +51,73 @@ impl Frame {
                 self.color.len()
             ));
         }
-        let k = self.intrinsics;
-        if !(k.fx > 0.0
-            && k.fy > 0.0
-            && k.fx.is_finite()
-            && k.fy.is_finite()
-            && k.cx.is_finite()
-            && k.cy.is_finite())
+        check_intrinsics(&self.intrinsics, self.width, self.height)
+            .map_err(|p| Error::bad_file(&self.source, p))?;
+        let (lo, hi) = (MIN_DEPTH_M as f32, MAX_DEPTH_M as f32);
+        if let Some(i) = self
+            .depth
+            .iter()
+            .position(|d| !(*d == 0.0 || (lo..=hi).contains(d)))
         {
-            return bad(format!("unusable intrinsics {k:?}"));
-        }
-        if let Some(i) = self.depth.iter().position(|d| !d.is_finite() || *d < 0.0) {
             return bad(format!(
-                "depth at pixel ({}, {}) is {}; depth must be finite and >= 0 (0 = no reading)",
+                "depth at pixel ({}, {}) is {}; a reading is 0 (none) or {MIN_DEPTH_M} to {MAX_DEPTH_M} m",
                 i % self.width,
                 i / self.width,
                 self.depth[i]
             ));
         }
-        if !self.depth.iter().any(|d| *d > 0.0) {
-            return bad("depth is zero everywhere (no valid reading)".into());
+        let readings = self.depth.iter().filter(|d| **d > 0.0).count();
+        if (readings as f64) < MIN_DEPTH_SHARE * n as f64 {
+            return bad(format!(
+                "only {readings} of {n} pixels have a depth reading from {MIN_DEPTH_M} to {MAX_DEPTH_M} m \
+                 (at least {:.0}% needed; is the depth scale right?)",
+                100.0 * MIN_DEPTH_SHARE
+            ));
         }
         Ok(())
     }
+
+    /// Turns readings outside the plausible range (relpose::limits) into holes, as a sensor
+    /// reports them; the loaders call it before [`Frame::validate`].
+    pub fn drop_implausible_depth(&mut self) {
+        let (lo, hi) = (MIN_DEPTH_M as f32, MAX_DEPTH_M as f32);
+        for d in &mut self.depth {
+            if d.is_finite() && *d > 0.0 && !(lo..=hi).contains(d) {
+                *d = 0.0;
+            }
+        }
+    }
+}
+
+/// Checks pinhole intrinsics for a `width x height` image: finite, a field of view on both
+/// axes within the limits, the principal point on the image. The problem in words otherwise.
+pub fn check_intrinsics(
+    k: &Intrinsics,
+    width: usize,
+    height: usize,
+) -> std::result::Result<(), String> {
+    let values = [k.fx, k.fy, k.cx, k.cy];
+    if values.iter().any(|v| !v.is_finite()) || k.fx <= 0.0 || k.fy <= 0.0 {
+        return Err(format!(
+            "intrinsics {k:?}: fx and fy must be positive, all four finite"
+        ));
+    }
+    let fov = |f: f64, side: usize| 2.0 * (side as f64 / (2.0 * f)).atan().to_degrees();
+    for (axis, f, side) in [("horizontal", k.fx, width), ("vertical", k.fy, height)] {
+        let deg = fov(f, side);
+        if !(MIN_FOV_DEG..=MAX_FOV_DEG).contains(&deg) {
+            return Err(format!(
+                "intrinsics {k:?} give a {axis} field of view of {deg:.3}° for {width}x{height} \
+                 pixels; relpose accepts {MIN_FOV_DEG}° to {MAX_FOV_DEG}°"
+            ));
+        }
+    }
+    if !(0.0..=width as f64).contains(&k.cx) || !(0.0..=height as f64).contains(&k.cy) {
+        return Err(format!(
+            "intrinsics {k:?}: the principal point is off the {width}x{height} image"
+        ));
+    }
+    Ok(())
 }
 
 /// A scan as the method sees it: an `s x 4s` panorama, row-major (row, then column 0..4s).
@@ -102,16 +149,16 @@ pub const SENSOR_KEYPOINTS: usize = 400;
 pub const SENSOR_CONTRAST: f32 = 0.02;
 
 /// Face sizes accepted for scans.
-pub const MIN_FACE: u32 = 8;
-pub const MAX_FACE: u32 = 1024;
+pub use crate::limits::{MAX_FACE, MIN_FACE};
 
 pub fn check_face_size(size: u32) -> Result<()> {
-    if !(MIN_FACE..=MAX_FACE).contains(&size) || size % 2 != 0 {
-        return Err(Error::BadInput(format!(
-            "face size {size}: expected an even number from {MIN_FACE} to {MAX_FACE}"
-        )));
-    }
-    Ok(())
+    face_size_problem(size).map_or(Ok(()), |p| Err(Error::BadInput(p)))
+}
+
+/// What is wrong with a face size, if anything (for messages that name a file).
+pub fn face_size_problem(size: u32) -> Option<String> {
+    (!(MIN_FACE..=MAX_FACE).contains(&size) || size % 2 != 0)
+        .then(|| format!("face size {size}: expected an even number from {MIN_FACE} to {MAX_FACE}"))
 }
 
 /// The panorama pixel of face 1 (face size `size`) that the centre of sensor pixel (u, v)

@@ -4,6 +4,8 @@
 use image::{Rgb, RgbImage};
 
 use super::Scan;
+use crate::error::{Error, Result};
+use crate::limits::MAX_PICTURE_SIDE;
 
 const GAP: u32 = 4;
 const BACKGROUND: Rgb<u8> = Rgb([48, 48, 48]);
@@ -55,6 +57,23 @@ pub fn depth_range(depth: &[f32]) -> (f32, f32) {
         .iter()
         .filter(|d| **d > 0.0)
         .fold((f32::MAX, 0.0f32), |(a, b), d| (a.min(*d), b.max(*d)))
+}
+
+/// The sides of what [`stack`] draws for `rows` panoramas of face size `size` at `scale`.
+pub fn stack_sides(size: u32, rows: u32, scale: u32) -> (u64, u64) {
+    let (s, n, scale) = (size as u64, rows.max(1) as u64, scale.max(1) as u64);
+    (4 * s * scale, (n * s + (n - 1) * GAP as u64) * scale)
+}
+
+/// Refuses a picture larger than [`MAX_PICTURE_SIDE`] on either side, before it is drawn.
+pub fn check_picture(width: u64, height: u64) -> Result<()> {
+    if width > MAX_PICTURE_SIDE || height > MAX_PICTURE_SIDE {
+        return Err(Error::BadInput(format!(
+            "the picture would be {width}x{height} pixels; at most {MAX_PICTURE_SIDE} a side \
+             (lower --scale)"
+        )));
+    }
+    Ok(())
 }
 
 /// Panoramas of face size `size`, one per row function (pixel index -> RGB), top to bottom.

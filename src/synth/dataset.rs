@@ -13,11 +13,13 @@ use super::render::{Renderer, RoomMesh, View};
 use super::room::Room;
 use crate::error::{Error, Result};
 use crate::files::{
-    ExrPrecision, read_exr, read_image, write_atomic, write_bytes_atomic, write_exr,
+    ExrPrecision, read_exr, read_image, read_text_limited, write_atomic, write_bytes_atomic,
+    write_exr,
 };
 use crate::geom::cube::pixel_point;
 use crate::geom::{Intrinsics, Pose};
 use crate::gpu::Gpu;
+use crate::limits::{MAX_MANIFEST_BYTES, MAX_VIEWS_PER_ROOM};
 use crate::rng::Rng;
 
 pub const FORMAT_VERSION: u32 = 1;
@@ -82,15 +84,33 @@ pub fn split_of(room_seed: u64) -> Split {
     }
 }
 
+/// A name that is one file or folder stem: letters, digits, `_` and `-` only, so that joined to
+/// a folder it stays inside it.
+pub fn is_plain_name(name: &str) -> bool {
+    !name.is_empty()
+        && name.len() <= 255
+        && name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+}
+
 pub fn room_dir(root: &Path, index: usize) -> PathBuf {
     root.join(format!("room_{index:05}"))
 }
 
 pub fn read_manifest(room_dir: &Path) -> Result<Manifest> {
     let path = room_dir.join(MANIFEST);
-    let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
-    let m: Manifest = serde_json::from_str(&text)
-        .map_err(|e| Error::bad_file(&path, format!("not a room manifest: {e}")))?;
+    parse_manifest(&read_text_limited(&path, MAX_MANIFEST_BYTES)?, &path)
+}
+
+/// A manifest from its text, checked: the format version, a face size within the limits and
+/// the face intrinsics it implies, 1 to [`MAX_VIEWS_PER_ROOM`] views whose names are plain file
+/// stems in the room's folder (nothing outside the dataset is ever read), finite room numbers.
+/// `path` names the file in messages.
+pub fn parse_manifest(text: &str, path: &Path) -> Result<Manifest> {
+    let m: Manifest = serde_json::from_str(text)
+        .map_err(|e| Error::bad_file(path, format!("not a room manifest: {e}")))?;
+    let path = path.to_path_buf();
     if m.format_version != FORMAT_VERSION {
         return Err(Error::bad_file(
             &path,
@@ -100,8 +120,44 @@ pub fn read_manifest(room_dir: &Path) -> Result<Manifest> {
             ),
         ));
     }
-    if m.views.is_empty() || m.face_size == 0 {
-        return Err(Error::bad_file(&path, "manifest lists no views"));
+    let bad = |p: String| Err(Error::bad_file(&path, p));
+    let s = m.face_size;
+    if let Some(p) = crate::scan::face_size_problem(s) {
+        return bad(p);
+    }
+    let half = s as f64 / 2.0;
+    let k = m.face_intrinsics;
+    if [k.fx, k.fy, k.cx, k.cy].iter().any(|v| *v != half) {
+        return bad(format!(
+            "face_intrinsics {k:?}: a {s}-pixel face has fx = fy = cx = cy = {half}"
+        ));
+    }
+    if m.views.is_empty() || m.views.len() > MAX_VIEWS_PER_ROOM {
+        return bad(format!(
+            "lists {} views; a room has 1 to {MAX_VIEWS_PER_ROOM}",
+            m.views.len()
+        ));
+    }
+    if let Some(v) = m.views.iter().find(|v| !is_plain_name(&v.name)) {
+        return bad(format!(
+            "view name `{}` is not a plain file stem (letters, digits, `_`, `-`)",
+            v.name
+        ));
+    }
+    let room = &m.room;
+    let finite = room.height.is_finite()
+        && room.height > 0.0
+        && room
+            .floor
+            .iter()
+            .chain(&room.footprints)
+            .all(|r| [r.x0, r.z0, r.x1, r.z1].iter().all(|v| v.is_finite()))
+        && room
+            .parts
+            .iter()
+            .all(|p| p.min.iter().chain(&p.max).all(|v| v.is_finite()));
+    if !finite {
+        return bad("the room's geometry has a non-finite number or no height".into());
     }
     Ok(m)
 }
@@ -189,9 +245,44 @@ fn write_view(dir: &Path, name: &str, view: &View) -> Result<()> {
     )
 }
 
-/// Reads one view of a room back; `classes` maps instance ids to classes (from the manifest).
-pub fn read_view(room_dir: &Path, manifest: &Manifest, index: usize) -> Result<View> {
-    let entry = manifest.views.get(index).ok_or_else(|| {
+/// The rendered depth of one view (its `depth.exr`, channel Z), checked: the manifest's size,
+/// every value 0 (no surface) or a depth within the limits.
+pub fn read_view_depth(room_dir: &Path, manifest: &Manifest, index: usize) -> Result<Vec<f32>> {
+    let entry = view_entry(room_dir, manifest, index)?;
+    let path = room_dir.join(format!("{}.depth.exr", entry.name));
+    let s = manifest.face_size as usize;
+    let exr = read_exr(&path)?;
+    if (exr.width, exr.height) != (4 * s, s) {
+        return Err(Error::bad_file(
+            &path,
+            format!(
+                "is {}x{}, the manifest says {}x{s}",
+                exr.width,
+                exr.height,
+                4 * s
+            ),
+        ));
+    }
+    let depth = exr
+        .get("Z")
+        .ok_or_else(|| Error::bad_file(&path, "has no channel Z"))?;
+    let max_depth = crate::limits::MAX_DEPTH_M as f32;
+    if let Some(i) = depth.iter().position(|d| !(0.0..=max_depth).contains(d)) {
+        return Err(Error::bad_file(
+            &path,
+            format!(
+                "depth at pixel ({}, {}) is {}; a view's depth is 0 to {max_depth} m",
+                i % (4 * s),
+                i / (4 * s),
+                depth[i]
+            ),
+        ));
+    }
+    Ok(depth.to_vec())
+}
+
+fn view_entry<'m>(room_dir: &Path, manifest: &'m Manifest, index: usize) -> Result<&'m ViewEntry> {
+    manifest.views.get(index).ok_or_else(|| {
         Error::bad_file(
             room_dir.join(MANIFEST),
             format!(
@@ -199,7 +290,12 @@ pub fn read_view(room_dir: &Path, manifest: &Manifest, index: usize) -> Result<V
                 manifest.views.len()
             ),
         )
-    })?;
+    })
+}
+
+/// Reads one view of a room back; `classes` maps instance ids to classes (from the manifest).
+pub fn read_view(room_dir: &Path, manifest: &Manifest, index: usize) -> Result<View> {
+    let entry = view_entry(room_dir, manifest, index)?;
     let s = manifest.face_size;
     let (w, h) = (4 * s as usize, s as usize);
     let file = |kind: &str| room_dir.join(format!("{}.{kind}", entry.name));
@@ -240,8 +336,18 @@ pub fn read_view(room_dir: &Path, manifest: &Manifest, index: usize) -> Result<V
             })
             .collect()
     };
-    let depth = channels("depth.exr", &["Z"])?.remove(0);
+    let depth = read_view_depth(room_dir, manifest, index)?;
     let n = channels("normal.exr", &["X", "Y", "Z"])?;
+    if let Some(i) = n.iter().flatten().position(|v| !v.is_finite()) {
+        return Err(Error::bad_file(
+            file("normal.exr"),
+            format!(
+                "normal at pixel ({}, {}) is not finite",
+                (i % (w * h)) % w,
+                (i % (w * h)) / w
+            ),
+        ));
+    }
     let count = w * h;
     let surface = (0..count)
         .map(|i| {

@@ -6,11 +6,13 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use super::camera::{BUCKETS, ObservedCloud, bucket_of};
-use super::dataset::{Split, read_view, rooms_in_split};
+use super::dataset::is_plain_name;
+use super::dataset::{Split, read_view, read_view_depth, rooms_in_split};
 use super::observe::Observation;
 use crate::error::{Error, Result};
-use crate::files::read_exr;
+use crate::files::read_text_limited;
 use crate::geom::Pose;
+use crate::limits::{MAX_LIST_BYTES, MAX_PAIRS, MAX_VIEWS_PER_ROOM};
 use crate::rng::Rng;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -38,11 +40,67 @@ pub struct PairSet {
     pub pairs: Vec<Pair>,
 }
 
+/// The pair-list format this relpose reads and writes.
+pub const PAIRS_FORMAT_VERSION: u32 = 1;
+
 impl PairSet {
     pub fn read(path: &Path) -> Result<PairSet> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-        serde_json::from_str(&text)
-            .map_err(|e| Error::bad_file(path, format!("not a pair list: {e}")))
+        PairSet::parse(&read_text_limited(path, MAX_LIST_BYTES)?, path)
+    }
+
+    /// A pair list from its text, checked: the format version, a face size within the limits,
+    /// 1 to [`MAX_PAIRS`] pairs, each of two different views of a room named by a plain folder
+    /// name (so nothing outside the dataset is read), an overlap in [0, 1] and the bucket it
+    /// falls in. `path` names the file in messages.
+    pub fn parse(text: &str, path: &Path) -> Result<PairSet> {
+        let set: PairSet = serde_json::from_str(text)
+            .map_err(|e| Error::bad_file(path, format!("not a pair list: {e}")))?;
+        let bad = |p: String| Err(Error::bad_file(path, p));
+        if set.format_version != PAIRS_FORMAT_VERSION {
+            return bad(format!(
+                "format version {} (this relpose reads {PAIRS_FORMAT_VERSION})",
+                set.format_version
+            ));
+        }
+        let s = set.face_size;
+        if let Some(p) = crate::scan::face_size_problem(s) {
+            return bad(p);
+        }
+        if set.pairs.is_empty() || set.pairs.len() > MAX_PAIRS {
+            return bad(format!(
+                "lists {} pairs; a pair list has 1 to {MAX_PAIRS}",
+                set.pairs.len()
+            ));
+        }
+        for (k, p) in set.pairs.iter().enumerate() {
+            let problem = if !is_plain_name(&p.room) {
+                Some(format!("room `{}` is not a plain folder name", p.room))
+            } else if p.a == p.b {
+                Some(format!("pairs view {} with itself", p.a))
+            } else if p.a >= MAX_VIEWS_PER_ROOM || p.b >= MAX_VIEWS_PER_ROOM {
+                Some(format!("view index beyond {MAX_VIEWS_PER_ROOM}"))
+            } else if !(0.0..=1.0).contains(&p.overlap) {
+                Some(format!("overlap {} is not in [0, 1]", p.overlap))
+            } else if p.bucket != BUCKETS[bucket_of(p.overlap)] {
+                Some(format!(
+                    "bucket `{}` is not the bucket of overlap {} ({})",
+                    p.bucket,
+                    p.overlap,
+                    BUCKETS[bucket_of(p.overlap)]
+                ))
+            } else {
+                None
+            };
+            if let Some(problem) = problem {
+                return bad(format!("pair {k} ({} {}-{}): {problem}", p.room, p.a, p.b));
+            }
+        }
+        Ok(set)
+    }
+
+    /// Index of pair `p`'s bucket in [`BUCKETS`] ([`PairSet::parse`] checked that it is one).
+    pub fn bucket_index(p: &Pair) -> usize {
+        bucket_of(p.overlap)
     }
 
     pub fn count(&self, bucket: usize) -> usize {
@@ -91,24 +149,13 @@ fn room_clouds(
             })
             .collect();
     }
-    m.views
-        .iter()
-        .map(|v| {
-            let path = dir.join(format!("{}.depth.exr", v.name));
-            let exr = read_exr(&path)?;
-            let depth = exr
-                .get("Z")
-                .ok_or_else(|| Error::bad_file(&path, "has no channel Z"))?;
-            if depth.len() != (4 * m.face_size * m.face_size) as usize {
-                return Err(Error::bad_file(
-                    &path,
-                    "size differs from the manifest's face size",
-                ));
-            }
+    (0..m.views.len())
+        .map(|k| {
+            let depth = read_view_depth(dir, m, k)?;
             Ok(Some(ObservedCloud::new(
-                depth,
+                &depth,
                 m.face_size,
-                &v.camera_to_room,
+                &m.views[k].camera_to_room,
             )))
         })
         .collect()
@@ -190,7 +237,7 @@ pub fn sample_pairs(
     }
     pairs.sort_by(|p, q| (&p.bucket, &p.room, p.a, p.b).cmp(&(&q.bucket, &q.room, q.a, q.b)));
     Ok(PairSet {
-        format_version: 1,
+        format_version: PAIRS_FORMAT_VERSION,
         face_size,
         split,
         seed,

@@ -6,12 +6,23 @@ use std::path::Path;
 use image::RgbImage;
 
 use super::dataset::{list_rooms, read_manifest, read_view};
-use crate::error::Result;
-use crate::scan::sheet::{depth_color, depth_range, grid, normal_color, semantic_color, stack};
+use crate::error::{Error, Result};
+use crate::scan::sheet::{
+    check_picture, depth_color, depth_range, grid, normal_color, semantic_color, stack, stack_sides,
+};
 
 /// One block per view: `views` views, taken round-robin from the rooms in order.
 pub fn preview(root: &Path, views: usize, scale: u32) -> Result<RgbImage> {
     let rooms = list_rooms(root)?;
+    if views == 0 {
+        return Err(Error::BadInput("--views must be at least 1".into()));
+    }
+    if let Some(first) = rooms.first() {
+        let m = read_manifest(first)?;
+        let shown = views.min(rooms.len() * m.views.len()) as u64;
+        let (w, h) = stack_sides(m.face_size, 4, scale);
+        check_picture(2 * (w + 8), shown.div_ceil(2) * (h + 8))?;
+    }
     let mut blocks = Vec::new();
     'outer: for k in 0.. {
         for dir in &rooms {
