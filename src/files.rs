@@ -41,18 +41,34 @@ fn usual_permissions(file: &Path) -> Result<()> {
     }
 }
 
+/// Makes the output folder `dir` (and its parents); a file in its place is named as such.
+pub fn create_out_dir(dir: &Path) -> Result<()> {
+    if std::fs::metadata(dir).is_ok_and(|m| !m.is_dir()) {
+        return Err(Error::bad_file(
+            dir,
+            "exists and is not a folder; the output here is a folder",
+        ));
+    }
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))
+}
+
+/// Refuses an output path that holds something other than a regular file: the atomic rename
+/// would replace whatever is there, a FIFO or a device node included. Commands call it before
+/// their work, [`write_atomic`] again before writing.
+pub fn check_out(path: &Path) -> Result<()> {
+    match std::fs::metadata(path) {
+        Ok(meta) if !meta.is_file() => Err(Error::bad_file(
+            path,
+            "exists and is not a regular file; relpose only replaces regular files",
+        )),
+        _ => Ok(()),
+    }
+}
+
 /// Calls `write` with a temporary path beside `path`, then renames it into place. On any error
 /// the temporary file is removed and `path` is untouched.
 pub fn write_atomic(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
-    // The rename would replace whatever is there: a FIFO, a device node, a directory's entry.
-    if let Ok(meta) = std::fs::metadata(path)
-        && !meta.is_file()
-    {
-        return Err(Error::bad_file(
-            path,
-            "exists and is not a regular file; relpose only replaces regular files",
-        ));
-    }
+    check_out(path)?;
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     }

@@ -51,9 +51,18 @@ pub const MAX_PAIRS: usize = 10_000_000;
 pub const MAX_VIEWS_PER_ROOM: usize = 10_000;
 /// View pairs in one training batch.
 pub const MAX_PAIRS_PER_BATCH: usize = 16;
-/// Keypoints per scan a matcher may ask for.
-pub const MAX_KEYPOINTS: usize = 20_000;
+/// Keypoints per scan a matcher may ask for (detected, and random ones).
+pub const MAX_KEYPOINTS: usize = 4_000;
+/// Candidate correspondences kept for the consistency matrix, the best by descriptor distance
+/// (its n x n f32 entries stay within one GPU storage binding; the shipped parameters give at
+/// most 2 per keypoint, under 2000).
+pub const MAX_CANDIDATES: usize = 4_096;
 /// Power iterations of the spectral step.
-pub const MAX_POWER_ITERATIONS: usize = 100_000;
+pub const MAX_POWER_ITERATIONS: usize = 1_000;
+/// Recurrent steps of the pipeline, and sets of g's in a parameter file.
+pub const MAX_STEPS: usize = 16;
 /// Alternations of spectral matching and robust fitting, and IRLS rounds.
-pub const MAX_ALTERNATIONS: usize = 100;
+pub const MAX_ALTERNATIONS: usize = 20;
+/// Power iterations of one matching, over all its alternations (about 15 s on this project's
+/// 2-core machine with 2000 candidates).
+pub const MAX_POWER_WORK: usize = 5_000;

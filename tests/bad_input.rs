@@ -109,9 +109,49 @@ fn torn_and_implausible_frames_are_refused_naming_the_file() {
     write_depth16(&depth, 2500, 2500, 1000);
     assert_says(load_7scenes(&frame), &depth, "pixels");
 
+    write_depth16(&depth, 640, 480, 1000);
+    assert!(load_7scenes(&frame).is_ok());
+
+    // A depth image given as the colour image.
+    std::fs::remove_file(&color).unwrap();
+    let color_png = sibling(&frame, ".color.png");
+    write_depth16(&color_png, 640, 480, 1000);
+    assert_says(load_7scenes(&frame), &color_png, "16-bit grey");
+
     // A folder given as a frame.
     let dir = frame.parent().unwrap();
     assert_says(load_7scenes(dir), dir, "is a directory");
+}
+
+#[test]
+fn tum_lists_that_leave_the_sequence_or_place_the_camera_far_away_are_refused() {
+    let dir = common::scratch("bad_tum");
+    std::fs::create_dir_all(dir.join("rgb")).unwrap();
+    image::RgbImage::from_pixel(64, 48, image::Rgb([90, 100, 110]))
+        .save(dir.join("rgb/1.png"))
+        .unwrap();
+    write_depth16(&dir.join("d.png"), 64, 48, 10_000);
+    std::fs::write(dir.join("depth.txt"), "1.0 d.png\n").unwrap();
+    let k = relpose::geom::Intrinsics {
+        fx: 60.0,
+        fy: 60.0,
+        cx: 32.0,
+        cy: 24.0,
+    };
+    let rgb = dir.join("rgb.txt");
+    for entry in ["/etc/passwd", "../outside.png"] {
+        std::fs::write(&rgb, format!("1.0 {entry}\n")).unwrap();
+        assert_says(
+            relpose::scan::load_tum(&dir, 0, k),
+            &rgb,
+            "not a path inside",
+        );
+    }
+    std::fs::write(&rgb, "1.0 rgb/1.png\n").unwrap();
+    assert!(relpose::scan::load_tum(&dir, 0, k).is_ok());
+    let gt = dir.join("groundtruth.txt");
+    std::fs::write(&gt, "1.0 1e300 0 0 0 0 0 1\n").unwrap();
+    assert_says(relpose::scan::load_tum(&dir, 0, k), &gt, "translation");
 }
 
 #[test]
@@ -495,6 +535,24 @@ fn pair_lists_that_are_empty_or_inconsistent_are_refused() {
     let lines = relpose::pipeline::batch::read_pairs(&batch).unwrap();
     assert!(lines[0].1.as_ref().unwrap_err().contains("bucket"));
     assert!(lines[1].1.is_ok());
+
+    // Results written over the list itself, or over a file that holds something else, would
+    // destroy it: both are refused and the file is left as it was.
+    use relpose::pipeline::batch::{Outcome, PairLine};
+    let never =
+        |_: &PairLine, _: &Path| -> relpose::Result<Outcome> { panic!("nothing may be aligned") };
+    let before = std::fs::read(&batch).unwrap();
+    let r = relpose::pipeline::batch::run(&batch, &batch, never, |_, _| {});
+    assert_says(r, &batch, "pair list itself");
+    let notes = dir.join("notes.txt");
+    std::fs::write(&notes, "my notes\nmore notes\n").unwrap();
+    let r = relpose::pipeline::batch::run(&batch, &notes, never, |_, _| {});
+    assert_says(r, &notes, "not a results file");
+    assert_eq!(std::fs::read(&batch).unwrap(), before);
+    assert_eq!(
+        std::fs::read_to_string(&notes).unwrap(),
+        "my notes\nmore notes\n"
+    );
 }
 
 #[test]
@@ -525,6 +583,12 @@ fn matcher_parameters_out_of_range_are_refused() {
             "\"max_keypoints\": 200",
             "\"max_keypoints\": 0",
             "max_keypoints",
+        ),
+        // Each bounded, but together a matching of many minutes.
+        (
+            "\"alternations\": 5",
+            "\"alternations\": 20",
+            "power iterations per matching",
         ),
     ] {
         assert!(text.contains(from), "{from}");
@@ -574,6 +638,20 @@ fn cli_refuses_pictures_too_large_and_counts_of_zero_before_any_work() {
     assert_eq!(code, Some(1), "{err}");
     assert!(err.contains("face size 0"), "{err}");
     let data = tiny_dataset().to_str().unwrap();
+    // An output folder where a file is.
+    let file = dir.join("a-file");
+    std::fs::write(&file, "x").unwrap();
+    let (code, err) = run(&[
+        "synth",
+        "--rooms",
+        "1",
+        "--size",
+        "16",
+        "--out",
+        file.to_str().unwrap(),
+    ]);
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("not a folder"), "{err}");
     for args in [
         &[
             "synth",

@@ -527,6 +527,7 @@ fn scan_show(
     device: DeviceChoice,
 ) -> Result<()> {
     relpose::scan::check_face_size(size)?;
+    relpose::files::check_out(out)?;
     let scale = scale.unwrap_or((1024 / (4 * size)).max(1));
     let (w, h) = sheet::stack_sides(size, 4, scale);
     sheet::check_picture(w, h)?;
@@ -608,6 +609,7 @@ fn synth(command: &Option<SynthCommand>, generate: &SynthGenerate) -> Result<()>
             observe,
             out,
         }) => {
+            relpose::files::check_out(out)?;
             let bar = progress_bar(0, "rooms");
             let set =
                 pairs::sample_pairs(dir, *per_bucket, *split, *seed, *observe, |done, total| {
@@ -639,6 +641,7 @@ fn synth(command: &Option<SynthCommand>, generate: &SynthGenerate) -> Result<()>
             views,
             scale,
         }) => {
+            relpose::files::check_out(out)?;
             relpose::files::write_png_rgb(out, &preview::preview(dir, *views, *scale)?)?;
             println!(
                 "wrote {} (per view, top to bottom: colour, depth, normal, semantic)",
@@ -799,6 +802,7 @@ fn complete(
     device: DeviceChoice,
 ) -> Result<()> {
     use relpose::net::complete::{NetInput, Planes};
+    relpose::files::check_out(out)?;
     let net = load_net(config, weights)?;
     let (w, h) = sheet::stack_sides(net.spec.config.face, 5, scale);
     sheet::check_picture(w, h)?;
@@ -1287,6 +1291,7 @@ fn frame_pairs(
     out: &std::path::Path,
 ) -> Result<()> {
     use relpose::pipeline::pairs;
+    relpose::files::check_out(out)?;
     let bar = progress_bar(0, "frames");
     let found = pairs::frame_pairs(dir, per_bucket, seed, |done, total| {
         bar.set_length(total as u64);

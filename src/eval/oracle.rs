@@ -8,7 +8,7 @@ use std::time::Instant;
 use nalgebra::Vector3;
 
 use super::table::PairResult;
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::geom::{rotation_error_deg, translation_error};
 use crate::pose::{FeatureMap, Matcher, estimate};
 use crate::scan::Compute;
@@ -133,6 +133,15 @@ pub fn load_pairs(
         let k = PairSet::bucket_index(p);
         let dir = data.join(&p.room);
         let m = read_manifest(&dir)?;
+        if m.face_size != pairs.face_size {
+            return Err(Error::bad_file(
+                dir.join("manifest.json"),
+                format!(
+                    "has {}-pixel faces; the pair list was drawn from {}-pixel ones (another dataset?)",
+                    m.face_size, pairs.face_size
+                ),
+            ));
+        }
         out.push((
             k,
             read_view(&dir, &m, p.a)?,

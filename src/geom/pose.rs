@@ -96,7 +96,7 @@ impl Pose {
             .find(|t| t.abs() > MAX_TRANSLATION_M)
         {
             return Err(Error::BadInput(format!(
-                "pose translation {t} m is beyond the {MAX_TRANSLATION_M} m relpose accepts"
+                "pose translation {t:e} m is beyond the {MAX_TRANSLATION_M} m relpose accepts"
             )));
         }
         let r = Matrix3::from_fn(|i, j| m[i][j]);
@@ -120,6 +120,11 @@ impl Pose {
         if !norm.is_finite() || norm < 1e-9 {
             return Err(Error::BadInput(format!(
                 "quaternion {wxyz:?} has no direction"
+            )));
+        }
+        if let Some(v) = t.iter().find(|v| !(v.abs() <= MAX_TRANSLATION_M)) {
+            return Err(Error::BadInput(format!(
+                "pose translation {v:e} m is not finite or beyond the {MAX_TRANSLATION_M} m relpose accepts"
             )));
         }
         let r = UnitQuaternion::from_quaternion(q).to_rotation_matrix();

@@ -652,7 +652,7 @@ pub fn run(
     use std::io::Write;
     opts.check()?;
     let out = &run.out;
-    std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
+    crate::files::create_out_dir(out)?;
     let checkpoint = out.join("checkpoint.safetensors");
     let mut trainer = if run.resume {
         Trainer::resume(opts.clone(), data, &checkpoint)?

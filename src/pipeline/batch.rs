@@ -171,16 +171,29 @@ pub fn resume(out: &Path, pairs: &PairList) -> Result<HashSet<usize>> {
         Ok(m) if !m.is_file() => return Err(Error::bad_file(out, "is not a regular file")),
         Ok(_) => {}
     }
-    let bytes = std::fs::read(out).map_err(|e| Error::io(out, e))?;
+    let bytes = crate::files::read_bytes_limited(out, MAX_LIST_BYTES)?;
     let text = String::from_utf8_lossy(&bytes);
+    // A torn last line (a run stopped while writing) is dropped; any other line must be a
+    // result line, or this is someone else's file and rewriting it would destroy it.
     let complete = match text.rfind('\n') {
         Some(end) => &text[..end],
         None => "",
     };
     let mut kept = String::new();
-    for l in complete.lines() {
-        let Ok(Value::Object(o)) = serde_json::from_str::<Value>(l) else {
-            continue;
+    for (k, l) in complete.lines().enumerate() {
+        let o = match serde_json::from_str::<Value>(l) {
+            Ok(Value::Object(o)) if o.contains_key("line") => o,
+            _ if l.trim().is_empty() => continue,
+            _ => {
+                return Err(Error::bad_file(
+                    out,
+                    format!(
+                        "line {} is not a relpose result; --out names an existing file that \
+                         is not a results file (delete it or name another)",
+                        k + 1
+                    ),
+                ));
+            }
         };
         if o.contains_key("error") {
             continue;
@@ -236,6 +249,14 @@ pub fn run_pairs(
     mut progress: impl FnMut(usize, usize),
 ) -> Result<Summary> {
     let base: PathBuf = list.parent().map(Path::to_path_buf).unwrap_or_default();
+    if let (Ok(l), Ok(o)) = (list.canonicalize(), out.canonicalize())
+        && l == o
+    {
+        return Err(Error::bad_file(
+            out,
+            "is the pair list itself; results go to another file",
+        ));
+    }
     let done = resume(out, pairs)?;
     let mut file = std::fs::OpenOptions::new()
         .create(true)

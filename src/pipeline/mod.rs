@@ -221,10 +221,11 @@ impl<'a> Aligner<'a> {
         let start = Instant::now();
         let o = &self.options;
         self.matcher.validate()?;
-        if o.steps == 0 || o.steps > 16 {
+        if o.steps == 0 || o.steps > crate::limits::MAX_STEPS {
             return Err(Error::BadInput(format!(
-                "{} recurrent steps; expected 1 to 16",
-                o.steps
+                "{} recurrent steps; expected 1 to {}",
+                o.steps,
+                crate::limits::MAX_STEPS
             )));
         }
         let s = self.completer.face_size();

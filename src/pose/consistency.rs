@@ -168,6 +168,13 @@ impl ConsistencyTerms {
         if self.steps.is_empty() {
             return Err("`consistency.steps` is empty; give at least one set of g's".into());
         }
+        if self.steps.len() > crate::limits::MAX_STEPS {
+            return Err(format!(
+                "`consistency.steps` has {} sets of g's; at most {} (one per recurrent step)",
+                self.steps.len(),
+                crate::limits::MAX_STEPS
+            ));
+        }
         for (k, g) in self.steps.iter().enumerate() {
             for (name, v) in [
                 ("feat", g.feat),

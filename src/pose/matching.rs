@@ -322,6 +322,7 @@ impl CandidateFilter {
             }
             keep
         });
+        raw.truncate(crate::limits::MAX_CANDIDATES);
         let candidates = raw
             .iter()
             .map(|&(pa, pb, d)| Candidate {

@@ -148,7 +148,22 @@ impl Matcher {
             .and_then(|_| self.consistency.check())
             .and_then(|_| self.spectral.check())
             .and_then(|_| self.fit.check())
+            .and_then(|_| self.check_work())
             .map_err(|what| Error::BadInput(format!("matcher parameters: {what}")))
+    }
+
+    /// Each alternation runs the power iteration to its end: their product bounds the time of
+    /// one matching (the default is 5 x 300).
+    fn check_work(&self) -> std::result::Result<(), String> {
+        let work = self.fit.alternations * self.spectral.power.max_iterations;
+        if work > crate::limits::MAX_POWER_WORK {
+            return Err(format!(
+                "`fit.alternations` x `spectral.power.max_iterations` is {work}; at most {} \
+                 power iterations per matching",
+                crate::limits::MAX_POWER_WORK
+            ));
+        }
+        Ok(())
     }
 }
 

@@ -113,7 +113,17 @@ fn read_matrix4(path: &Path) -> Result<Pose> {
 }
 
 fn read_color(path: &Path) -> Result<(usize, usize, Vec<[u8; 3]>)> {
-    let img = read_image(path)?.to_rgb8();
+    let img = read_image(path)?;
+    if matches!(
+        img,
+        image::DynamicImage::ImageLuma16(_) | image::DynamicImage::ImageLumaA16(_)
+    ) {
+        return Err(Error::bad_file(
+            path,
+            "is 16-bit grey, which is how depth is stored; a colour image is expected",
+        ));
+    }
+    let img = img.to_rgb8();
     let (w, h) = img.dimensions();
     Ok((w as usize, h as usize, img.pixels().map(|p| p.0).collect()))
 }

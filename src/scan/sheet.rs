@@ -70,7 +70,7 @@ pub fn check_picture(width: u64, height: u64) -> Result<()> {
     if width > MAX_PICTURE_SIDE || height > MAX_PICTURE_SIDE {
         return Err(Error::BadInput(format!(
             "the picture would be {width}x{height} pixels; at most {MAX_PICTURE_SIDE} a side \
-             (lower --scale)"
+             (lower --scale, or show fewer views)"
         )));
     }
     Ok(())

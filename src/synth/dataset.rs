@@ -438,7 +438,7 @@ pub fn generate(
     mut progress: impl FnMut(usize, usize),
 ) -> Result<usize> {
     let renderer = Renderer::new(gpu, size)?;
-    std::fs::create_dir_all(root).map_err(|e| Error::io(root, e))?;
+    crate::files::create_out_dir(root)?;
     let total = rooms * VIEWS_PER_ROOM;
     let mut done = 0;
     let mut skipped = 0;
