@@ -722,3 +722,27 @@ fn weights_and_data_of_different_face_sizes_say_which_disagree() {
         "{err}"
     );
 }
+
+#[test]
+fn a_pair_list_whose_poses_disagree_with_the_dataset_is_refused() {
+    use relpose::synth::observe::Observation;
+    let data = tiny_dataset();
+    let mut set = relpose::synth::pairs::sample_pairs(
+        data,
+        1,
+        dataset::Split::Train,
+        0,
+        Observation::Full,
+        |_, _| {},
+    )
+    .unwrap();
+    assert!(relpose::eval::oracle::load_pairs(data, &set, None).is_ok());
+    let p = &mut set.pairs[0];
+    p.pose = relpose::geom::Pose::from_axis_angle(nalgebra::Vector3::y(), 0.2, p.pose.t);
+    let manifest = data.join(&p.room).join("manifest.json");
+    assert_says(
+        relpose::eval::oracle::load_pairs(data, &set, None),
+        &manifest,
+        "pair list's pose",
+    );
+}

@@ -142,12 +142,27 @@ pub fn load_pairs(
                 ),
             ));
         }
-        out.push((
-            k,
-            read_view(&dir, &m, p.a)?,
-            read_view(&dir, &m, p.b)?,
-            p.pose,
-        ));
+        let (va, vb) = (read_view(&dir, &m, p.a)?, read_view(&dir, &m, p.b)?);
+        // The list's ground truth must be what the manifest's cameras say.
+        let cameras = crate::geom::Pose::between_cameras(
+            &m.views[p.a].camera_to_room,
+            &m.views[p.b].camera_to_room,
+        );
+        let (deg, metres) = (
+            rotation_error_deg(&p.pose, &cameras),
+            (p.pose.t - cameras.t).norm(),
+        );
+        if deg > 0.01 || metres > 1e-3 {
+            return Err(Error::bad_file(
+                dir.join("manifest.json"),
+                format!(
+                    "its cameras {} and {} are {deg:.3}° and {metres:.4} m from the pair list's pose \
+                     (a list from another dataset, or edited?)",
+                    p.a, p.b
+                ),
+            ));
+        }
+        out.push((k, va, vb, p.pose));
     }
     Ok(out)
 }

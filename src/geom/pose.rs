@@ -122,7 +122,10 @@ impl Pose {
                 "quaternion {wxyz:?} has no direction"
             )));
         }
-        if let Some(v) = t.iter().find(|v| !v.is_finite() || v.abs() > MAX_TRANSLATION_M) {
+        if let Some(v) = t
+            .iter()
+            .find(|v| !v.is_finite() || v.abs() > MAX_TRANSLATION_M)
+        {
             return Err(Error::BadInput(format!(
                 "pose translation {v:e} m is not finite or beyond the {MAX_TRANSLATION_M} m relpose accepts"
             )));

@@ -73,6 +73,19 @@ impl NetConfig {
         }
     }
 
+    /// The smallest network that runs, 32 px faces and base width 8: for tests and fuzzing,
+    /// never trained for use.
+    pub fn tiny() -> Self {
+        NetConfig {
+            face: 32,
+            ngf: 8,
+            descriptor_dim: 8,
+            classes: 15,
+            groups: 4,
+            descriptor_tanh: true,
+        }
+    }
+
     /// 160 px faces and the reference's channels, for a real GPU.
     pub fn paper() -> Self {
         NetConfig {

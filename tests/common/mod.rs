@@ -58,14 +58,7 @@ pub fn relpose(args: &[&str]) -> std::process::Output {
 
 /// The smallest network the tests train and run: 32 px faces, base width 8.
 pub fn tiny_net_config() -> relpose::net::NetConfig {
-    relpose::net::NetConfig {
-        face: 32,
-        ngf: 8,
-        descriptor_dim: 8,
-        classes: 15,
-        groups: 4,
-        descriptor_tanh: true,
-    }
+    relpose::net::NetConfig::tiny()
 }
 
 /// How many rooms a dataset made from `seed` needs so that its first rooms include at least
