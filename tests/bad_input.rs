@@ -746,3 +746,32 @@ fn a_pair_list_whose_poses_disagree_with_the_dataset_is_refused() {
         "pair list's pose",
     );
 }
+
+#[test]
+fn a_problem_found_inside_the_pipeline_names_the_scans() {
+    use relpose::pipeline::Aligner;
+    use relpose::{Compute, Scan};
+    let net = CandleNet::init(tiny_spec(), &Device::Cpu, 3).unwrap();
+    let frame =
+        |n: &str| load_7scenes(&root().join(format!("assets/sample/frame-0000{n}"))).unwrap();
+    let mut a = Scan::from_frame(&frame("10"), 32, Compute::Cpu).unwrap();
+    let b = Scan::from_frame(&frame("50"), 32, Compute::Cpu).unwrap();
+    // What no loader lets through, made by hand: a colour that is not a number.
+    let seen = a.mask.iter().position(|m| *m == 1).unwrap();
+    a.color[seen] = [f32::NAN; 3];
+    let aligner = Aligner::new(
+        relpose::net::complete::Completer::Candle(&net),
+        relpose::pose::Matcher::default(),
+        Compute::Cpu,
+    );
+    let Err(e) = aligner.align(&a, &b) else {
+        panic!("a NaN colour was aligned");
+    };
+    let text = e.to_string();
+    assert!(
+        text.contains("frame-000010")
+            && text.contains("frame-000050")
+            && text.contains("not finite"),
+        "`{text}` does not name the scans and the problem"
+    );
+}
