@@ -96,6 +96,22 @@ pub fn write_png_rgb(path: &Path, img: &image::RgbImage) -> Result<()> {
     })
 }
 
+/// Parses JSON into `T`; a problem names the key where it is (`matcher.fit.alternations:
+/// invalid type ...`), as well as serde's line and column.
+pub fn parse_json<T: serde::de::DeserializeOwned>(text: &str) -> std::result::Result<T, String> {
+    let mut de = serde_json::Deserializer::from_str(text);
+    let value = serde_path_to_error::deserialize(&mut de).map_err(|e| {
+        let at = e.path().to_string();
+        if at.is_empty() || at == "." {
+            e.into_inner().to_string()
+        } else {
+            format!("`{at}`: {}", e.into_inner())
+        }
+    })?;
+    de.end().map_err(|e| e.to_string())?;
+    Ok(value)
+}
+
 /// Whether `name`, read from a list or manifest, is a relative path that stays inside the
 /// folder it is joined to: not absolute, no `..`, no empty or hidden components.
 pub fn is_relative_inside(name: &str) -> bool {

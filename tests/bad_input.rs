@@ -571,7 +571,7 @@ fn matcher_parameters_out_of_range_are_refused() {
         (
             "\"alternations\": 5",
             "\"alternations\": 1e9",
-            "expected usize",
+            "`matcher.fit.alternations`: invalid type",
         ),
         ("\"eps\": 0.1", "\"eps\": 0", "fit.eps"),
         (

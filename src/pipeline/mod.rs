@@ -605,9 +605,9 @@ impl PipelineParams {
     }
 
     pub fn parse(text: &str, path: &std::path::Path) -> Result<PipelineParams> {
-        let p = match serde_json::from_str::<PipelineParams>(text) {
+        let p = match crate::files::parse_json::<PipelineParams>(text) {
             Ok(p) => p,
-            Err(first) => match serde_json::from_str::<Matcher>(text) {
+            Err(first) => match crate::files::parse_json::<Matcher>(text) {
                 Ok(matcher) => PipelineParams {
                     descriptors: Descriptors::default(),
                     matcher,

@@ -108,7 +108,7 @@ pub fn read_manifest(room_dir: &Path) -> Result<Manifest> {
 /// stems in the room's folder (nothing outside the dataset is ever read), finite room numbers.
 /// `path` names the file in messages.
 pub fn parse_manifest(text: &str, path: &Path) -> Result<Manifest> {
-    let m: Manifest = serde_json::from_str(text)
+    let m: Manifest = crate::files::parse_json(text)
         .map_err(|e| Error::bad_file(path, format!("not a room manifest: {e}")))?;
     let path = path.to_path_buf();
     if m.format_version != FORMAT_VERSION {

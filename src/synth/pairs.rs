@@ -53,7 +53,7 @@ impl PairSet {
     /// name (so nothing outside the dataset is read), an overlap in [0, 1] and the bucket it
     /// falls in. `path` names the file in messages.
     pub fn parse(text: &str, path: &Path) -> Result<PairSet> {
-        let set: PairSet = serde_json::from_str(text)
+        let set: PairSet = crate::files::parse_json(text)
             .map_err(|e| Error::bad_file(path, format!("not a pair list: {e}")))?;
         let bad = |p: String| Err(Error::bad_file(path, p));
         if set.format_version != PAIRS_FORMAT_VERSION {
