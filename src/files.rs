@@ -301,8 +301,8 @@ pub fn decode_exr(bytes: &[u8], path: &Path) -> Result<ExrChannels> {
         .non_parallel()
         .from_buffered(std::io::Cursor::new(bytes))
         .map_err(bad)?;
+    // Its size was checked with every layer's header above.
     let layer = image.layer_data;
-    check_dimensions(path, layer.size.0 as u32, layer.size.1 as u32)?;
     let channels = layer
         .channel_data
         .list

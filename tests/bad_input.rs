@@ -610,33 +610,25 @@ fn cli_refuses_pictures_too_large_and_counts_of_zero_before_any_work() {
             String::from_utf8_lossy(&o.stderr).into_owned(),
         )
     };
-    let started = std::time::Instant::now();
-    let (code, err) = run(&[
-        "scan",
-        "show",
-        sample.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--scale",
-        "1000",
-    ]);
-    assert_eq!(code, Some(1), "{err}");
-    assert!(
-        err.contains("--scale") && !err.contains("panicked"),
-        "{err}"
-    );
-    assert!(started.elapsed().as_secs_f64() < 10.0);
-    let (code, err) = run(&[
-        "scan",
-        "show",
-        sample.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--size",
-        "0",
-    ]);
-    assert_eq!(code, Some(1), "{err}");
-    assert!(err.contains("face size 0"), "{err}");
+    // Refused before the frame is even read.
+    for (flag, value, words) in [
+        ("--scale", "1000", "--scale"),
+        ("--size", "0", "face size 0"),
+    ] {
+        let started = std::time::Instant::now();
+        let (code, err) = run(&[
+            "scan",
+            "show",
+            sample.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            flag,
+            value,
+        ]);
+        assert_eq!(code, Some(1), "{err}");
+        assert!(err.contains(words) && !err.contains("panicked"), "{err}");
+        assert!(started.elapsed().as_secs_f64() < 10.0);
+    }
     let data = tiny_dataset().to_str().unwrap();
     // An output folder where a file is.
     let file = dir.join("a-file");

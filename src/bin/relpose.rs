@@ -730,9 +730,6 @@ fn eval_completion(
     let gpu = open_gpu(device)?;
     let completer = completer(&net, gpu.as_ref(), device)?;
     eprintln!("completing with {}", completer.describe());
-    if views == 0 {
-        return Err(Error::BadInput("--views must be at least 1".into()));
-    }
     let loaded = relpose::net::complete::evaluation_views(data, split, views)?;
     check_face_sizes(&net, weights, loaded.first().map(|v| v.size), data)?;
     let bar = progress_bar(loaded.len(), "views");

@@ -91,14 +91,7 @@ impl Pose {
                 "pose matrix last row is {last:?}, expected [0, 0, 0, 1]"
             )));
         }
-        if let Some(t) = (0..3)
-            .map(|i| m[i][3])
-            .find(|t| t.abs() > MAX_TRANSLATION_M)
-        {
-            return Err(Error::BadInput(format!(
-                "pose translation {t:e} m is beyond the {MAX_TRANSLATION_M} m relpose accepts"
-            )));
-        }
+        check_translation(&[m[0][3], m[1][3], m[2][3]])?;
         let r = Matrix3::from_fn(|i, j| m[i][j]);
         let off = (r.transpose() * r - Matrix3::identity()).abs().max();
         if off > 1e-3 || r.determinant() < 0.0 {
@@ -122,14 +115,7 @@ impl Pose {
                 "quaternion {wxyz:?} has no direction"
             )));
         }
-        if let Some(v) = t
-            .iter()
-            .find(|v| !v.is_finite() || v.abs() > MAX_TRANSLATION_M)
-        {
-            return Err(Error::BadInput(format!(
-                "pose translation {v:e} m is not finite or beyond the {MAX_TRANSLATION_M} m relpose accepts"
-            )));
-        }
+        check_translation(&t)?;
         let r = UnitQuaternion::from_quaternion(q).to_rotation_matrix();
         Ok(Pose {
             r: *r.matrix(),
@@ -153,6 +139,19 @@ impl Pose {
     pub fn to_matrix4_nalgebra(&self) -> Matrix4<f64> {
         let m = self.to_matrix4();
         Matrix4::from_fn(|i, j| m[i][j])
+    }
+}
+
+/// Refuses a translation with a component that is not finite or beyond the limit.
+fn check_translation(t: &[f64; 3]) -> Result<()> {
+    match t
+        .iter()
+        .find(|v| !v.is_finite() || v.abs() > MAX_TRANSLATION_M)
+    {
+        Some(v) => Err(Error::BadInput(format!(
+            "pose translation {v:e} m is not finite or beyond the {MAX_TRANSLATION_M} m relpose accepts"
+        ))),
+        None => Ok(()),
     }
 }
 
@@ -192,8 +191,7 @@ impl<'de> serde::Deserialize<'de> for Pose {
         let pose = Pose::from_matrix4(&raw.matrix).map_err(serde::de::Error::custom)?;
         if let Some(q) = raw.quaternion_wxyz {
             let other = Pose::from_quaternion(q, [0.0; 3]).map_err(serde::de::Error::custom)?;
-            let angle = (other.r.transpose() * pose.r).trace();
-            let deg = ((angle - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees();
+            let deg = super::rotation_error_deg(&other, &pose);
             if deg > 0.05 {
                 return Err(serde::de::Error::custom(format!(
                     "quaternion_wxyz {q:?} is {deg:.2}° from the matrix's rotation"

@@ -168,9 +168,9 @@ pub fn resume(out: &Path, pairs: &PairList) -> Result<HashSet<usize>> {
     match std::fs::metadata(out) {
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(done),
         Err(e) => return Err(Error::io(out, e)),
-        Ok(m) if !m.is_file() => return Err(Error::bad_file(out, "is not a regular file")),
         Ok(_) => {}
     }
+    // Refuses what is not a regular file, and a file too large to be results.
     let bytes = crate::files::read_bytes_limited(out, MAX_LIST_BYTES)?;
     let text = String::from_utf8_lossy(&bytes);
     // A torn last line (a run stopped while writing) is dropped; any other line must be a

@@ -110,17 +110,16 @@ pub fn read_manifest(room_dir: &Path) -> Result<Manifest> {
 pub fn parse_manifest(text: &str, path: &Path) -> Result<Manifest> {
     let m: Manifest = crate::files::parse_json(text)
         .map_err(|e| Error::bad_file(path, format!("not a room manifest: {e}")))?;
-    let path = path.to_path_buf();
     if m.format_version != FORMAT_VERSION {
         return Err(Error::bad_file(
-            &path,
+            path,
             format!(
                 "format version {} (this relpose reads {FORMAT_VERSION})",
                 m.format_version
             ),
         ));
     }
-    let bad = |p: String| Err(Error::bad_file(&path, p));
+    let bad = |p: String| Err(Error::bad_file(path, p));
     let s = m.face_size;
     if let Some(p) = crate::scan::face_size_problem(s) {
         return bad(p);
@@ -338,14 +337,12 @@ pub fn read_view(room_dir: &Path, manifest: &Manifest, index: usize) -> Result<V
     };
     let depth = read_view_depth(room_dir, manifest, index)?;
     let n = channels("normal.exr", &["X", "Y", "Z"])?;
+    // Channel-major: X of every pixel, then Y, then Z.
     if let Some(i) = n.iter().flatten().position(|v| !v.is_finite()) {
+        let p = i % (w * h);
         return Err(Error::bad_file(
             file("normal.exr"),
-            format!(
-                "normal at pixel ({}, {}) is not finite",
-                (i % (w * h)) % w,
-                (i % (w * h)) / w
-            ),
+            format!("normal at pixel ({}, {}) is not finite", p % w, p / w),
         ));
     }
     let count = w * h;
