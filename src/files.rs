@@ -88,6 +88,25 @@ pub fn write_bytes_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     })
 }
 
+/// A coloured point cloud as binary little-endian PLY (x, y, z float; red, green, blue
+/// uchar), written atomically; `comment` goes into the header.
+pub fn write_ply(path: &Path, comment: &str, points: &[([f32; 3], [u8; 3])]) -> Result<()> {
+    let mut out = format!(
+        "ply\nformat binary_little_endian 1.0\ncomment {}\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n",
+        comment.replace('\n', " "),
+        points.len()
+    )
+    .into_bytes();
+    out.reserve(points.len() * 15);
+    for (p, c) in points {
+        for v in p {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+        out.extend_from_slice(c);
+    }
+    write_bytes_atomic(path, &out)
+}
+
 /// Writes an 8-bit RGB image as PNG, atomically.
 pub fn write_png_rgb(path: &Path, img: &image::RgbImage) -> Result<()> {
     write_atomic(path, |tmp| {

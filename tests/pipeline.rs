@@ -369,9 +369,10 @@ fn batch_reports_bad_pairs_resumes_and_redoes_a_torn_line() {
         got[4]
     );
     // The table reads what has ground truth.
-    let (results, no_truth, failed) = read_results(&out).unwrap();
-    assert_eq!((results.len(), no_truth, failed), (2, 0, 3));
-    assert_eq!(results[0].bucket, 0);
+    let r = read_results(&out).unwrap();
+    assert_eq!((r.pairs.len(), r.no_truth, r.failed), (2, 0, 3));
+    assert_eq!(r.pairs[0].1.bucket, 0);
+    assert_eq!(r.pairs[0].0, None, "batch lines name no method");
     // Rerun: finished pairs are skipped, failed ones tried again.
     calls.borrow_mut().clear();
     let s = run(&list, &out, align, |_, _| {}).unwrap();
@@ -425,7 +426,7 @@ fn batch_of_a_list_that_is_not_one_is_an_error_naming_it() {
 #[test]
 fn align_command_on_the_sample_pair_prints_the_pose_and_writes_its_files() {
     let dir = scratch("align_cli");
-    let (json, ply, png) = (dir.join("a.json"), dir.join("a.ply"), dir.join("a.png"));
+    let (json, ply, png) = (dir.join("a.json"), dir.join("a.ply"), dir.join("steps.png"));
     let out = relpose(&[
         "align",
         "assets/sample/frame-000010",
@@ -460,17 +461,50 @@ fn align_command_on_the_sample_pair_prints_the_pose_and_writes_its_files() {
     }
     let m: [[f64; 4]; 4] = serde_json::from_value(v["pose"]["matrix"].clone()).unwrap();
     Pose::from_matrix4(&m).unwrap();
-    let ply_text = std::fs::read_to_string(&ply).unwrap();
-    let count: usize = ply_text
+    let ply_bytes = std::fs::read(&ply).unwrap();
+    let header_end = ply_bytes
+        .windows(11)
+        .position(|w| w == b"end_header\n")
+        .unwrap()
+        + 11;
+    let header = String::from_utf8_lossy(&ply_bytes[..header_end]);
+    let count: usize = header
         .lines()
         .find_map(|l| l.strip_prefix("element vertex "))
         .unwrap()
         .parse()
         .unwrap();
-    let body = ply_text.split("end_header\n").nth(1).unwrap();
-    assert_eq!(body.lines().count(), count);
+    assert!(count > 1000, "{header}");
+    // x, y, z as f32 and three colour bytes per point.
+    assert_eq!(ply_bytes.len() - header_end, 15 * count);
     let img = image::open(&png).unwrap();
     assert_eq!(img.width(), 2 * 4 * 64 + 8);
+    // --ply draws the clouds beside it: from above and from the front.
+    let views = image::open(dir.join("a.png")).unwrap().to_rgb8();
+    assert_eq!(views.width() % 2, 0);
+    assert!(
+        views.pixels().any(|p| p.0[0] as i32 > p.0[2] as i32 + 60),
+        "no orange (A) in the overlay"
+    );
+    assert!(
+        views.pixels().any(|p| p.0[2] as i32 > p.0[0] as i32 + 60),
+        "no blue (B) in the overlay"
+    );
+    // The steps' picture may not be where --ply draws.
+    let out = relpose(&[
+        "align",
+        "assets/sample/frame-000010",
+        "assets/sample/frame-000050",
+        "--ply",
+        ply.to_str().unwrap(),
+        "--png",
+        dir.join("a.png").to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("--ply draws"),
+        "{err}"
+    );
     // A bad side names its file.
     let out = relpose(&["align", "assets/sample/frame-000010", "assets/sample/nope"]);
     let err = String::from_utf8_lossy(&out.stderr);

@@ -15,6 +15,8 @@ import numpy as np
 import open3d as o3d
 from PIL import Image
 
+from peers import ransac_tutorial, rotation_error_deg
+
 
 def load(stem):
     folder = stem.rsplit("/", 1)[0]
@@ -31,28 +33,10 @@ def load(stem):
     return pc, pose
 
 
-def ransac(a, b, voxel):
-    def prep(pc):
-        down = pc.voxel_down_sample(voxel)
-        down.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * voxel, max_nn=30))
-        f = o3d.pipelines.registration.compute_fpfh_feature(
-            down, o3d.geometry.KDTreeSearchParamHybrid(radius=5 * voxel, max_nn=100))
-        return down, f
-    (da, fa), (db, fb) = prep(a), prep(b)
-    d = 1.5 * voxel
-    reg = o3d.pipelines.registration
-    r = reg.registration_ransac_based_on_feature_matching(
-        da, db, fa, fb, True, d, reg.TransformationEstimationPointToPoint(False), 3,
-        [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(d)],
-        reg.RANSACConvergenceCriteria(100000, 0.999))
-    return r.transformation
-
-
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("a")
     ap.add_argument("b")
-    ap.add_argument("--voxel", type=float, default=0.05)
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
@@ -62,12 +46,11 @@ def main():
     times = []
     for _ in range(args.repeat):
         t = time.perf_counter()
-        est = ransac(a, b, args.voxel)
+        est = ransac_tutorial(a, b)
         times.append(time.perf_counter() - t)
-    cos = np.clip((np.trace(est[:3, :3] @ truth[:3, :3].T) - 1) / 2, -1, 1)
     print("pose (A's camera frame into B's):")
     print(np.array2string(est, precision=5))
-    print(f"rotation error {np.degrees(np.arccos(cos)):.2f} deg")
+    print(f"rotation error {rotation_error_deg(est[:3, :3], truth[:3, :3]):.2f} deg")
     print(f"seconds per pair (median of {args.repeat}): {np.median(times):.3f}")
 
 

@@ -148,7 +148,8 @@ enum Command {
         /// Write the answer as JSON (pose as in pair files, confidence, hypotheses, steps, seconds)
         #[arg(long)]
         json: Option<PathBuf>,
-        /// Write both scans' observed points in B's frame (A tinted orange, B blue) as PLY
+        /// Write both scans' observed points in B's frame (A tinted orange, B blue) as PLY, and
+        /// the same clouds drawn from above and from the front beside it (X.ply -> X.png)
         #[arg(long)]
         ply: Option<PathBuf>,
         /// Write each step's completed panoramas of A and B (colour, depth, semantics) as PNG
@@ -241,16 +242,59 @@ struct PipelineArgs {
 
 #[derive(Subcommand)]
 enum EvalCommand {
-    /// The paper's table from `relpose batch` results that carry ground truth
+    /// The paper's table from `relpose batch` results that carry ground truth (lines that
+    /// name a "method", as `eval align --results` and the peers' scripts write, are tabled
+    /// per method)
     Table {
         /// Results (JSON Lines from `relpose batch`)
         results: PathBuf,
-        /// Method name in the table
+        /// Method name in the table for lines that name none
         #[arg(long, default_value = "ours")]
         method: String,
         /// Write the rows as JSON (DESIGN.md §6 format)
         #[arg(long)]
         json: Option<PathBuf>,
+    },
+    /// Several runs as one table: rows files (`--json` of eval table / align / oracle) and
+    /// results files (JSON Lines; lines without a method take the file's name), by bucket
+    Merge {
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+        /// Print Markdown instead of aligned text
+        #[arg(long)]
+        markdown: bool,
+        /// Write the merged rows as JSON
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// Figures as PNG into OUT: the cumulative rotation error per bucket for every method
+    /// (rotation-error.png) and confidence against error (confidence.png) from results files;
+    /// completion error against the angle from the observed face (completion-by-angle.png)
+    /// from `eval completion --json` files
+    Plot {
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Each pair's scans exactly as relpose observes them, for other registration systems
+    /// (`benches/peers/`): OUT/clouds/*.ply in each scan's camera frame and OUT/pairs.jsonl
+    /// with the ground truth. LIST: pairs from `synth pairs` (with --data) or a `relpose batch`
+    /// list (real frames at their full resolution)
+    Export {
+        list: PathBuf,
+        /// The dataset of a `synth pairs` list
+        #[arg(long)]
+        data: Option<PathBuf>,
+        /// Use at most this many pairs per overlap bucket (synthetic lists)
+        #[arg(long, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
+        per_bucket: Option<usize>,
+        /// Face size of the scans (the network's: 64 for the shipped model); it sets which
+        /// pixels are "observed" for the translation error's centroid
+        #[arg(long, default_value_t = 64)]
+        size: u32,
+        #[arg(long)]
+        out: PathBuf,
     },
     /// The whole pipeline on synthetic pairs: ours (3 steps + refinement), ours-nr (step 0
     /// only), ours-nc (observed faces only, no completion), identity
@@ -549,7 +593,7 @@ fn scan_show(
             .map_or("the CPU".to_string(), |g| g.info().name.clone())
     );
     println!(
-        "observed: {:.1}% of face 1, depth {near:.2}-{far:.2} m, normals on {:.1}% of it",
+        "observed: {:.1}% of face 1, depth {near:.2}-{far:.2} m (2nd-98th percentile), normals on {:.1}% of it",
         100.0 * observed as f64 / face,
         100.0 * known_normals as f64 / observed.max(1) as f64
     );
@@ -820,9 +864,9 @@ fn complete(
         ],
         scale,
     );
-    relpose::files::write_png_rgb(out, &img)?;
+    relpose::files::write_png_rgb(out, &sheet::with_depth_scale(&img, near, far))?;
     println!(
-        "wrote {} (rows: input colour, completed colour, depth, normal, semantic), completed with {}",
+        "wrote {} (rows: input colour, completed colour, depth with its scale below, normal, semantic), completed with {}",
         out.display(),
         completer.describe()
     );
@@ -860,6 +904,24 @@ fn eval(command: &EvalCommand) -> Result<()> {
             method,
             json,
         } => return eval_table(results, method, json),
+        EvalCommand::Merge {
+            files,
+            markdown,
+            json,
+        } => return eval_merge(files, *markdown, json),
+        EvalCommand::Plot { files, out } => {
+            for f in relpose::eval::plot::plot(files, out)? {
+                println!("wrote {}", f.display());
+            }
+            return Ok(());
+        }
+        EvalCommand::Export {
+            list,
+            data,
+            per_bucket,
+            size,
+            out,
+        } => return eval_export(list, data.as_deref(), *per_bucket, *size, out),
         EvalCommand::Align {
             pairs,
             data,
@@ -1090,6 +1152,11 @@ fn observed_centroid(scan: &Scan) -> nalgebra::Vector3<f64> {
     relpose::geom::metrics::centroid(&scan.observed_points())
 }
 
+/// Where `align --ply X.ply` draws its clouds: X.png beside it.
+fn overlay_path(ply: &std::path::Path) -> PathBuf {
+    ply.with_extension("png")
+}
+
 fn align(
     a: &str,
     b: &str,
@@ -1097,6 +1164,17 @@ fn align(
     (json, ply, png): (&Option<PathBuf>, &Option<PathBuf>, &Option<PathBuf>),
 ) -> Result<()> {
     use relpose::pipeline::spec::ScanSpec;
+    if let (Some(ply), Some(png)) = (ply, png) {
+        if overlay_path(ply) == *png {
+            return Err(Error::BadInput(format!(
+                "--png {} is where --ply draws its clouds; name the steps' picture differently",
+                png.display()
+            )));
+        }
+    }
+    for out in [json, ply, png].into_iter().flatten() {
+        relpose::files::check_out(out)?;
+    }
     let parts = args.load()?;
     let mut aligner = parts.aligner(args)?;
     aligner.options.keep_maps = png.is_some();
@@ -1196,6 +1274,15 @@ fn align(
             ca.len(),
             cb.len()
         );
+        let views = overlay_path(path);
+        relpose::files::write_png_rgb(
+            &views,
+            &relpose::pipeline::show::overlay_image(&ca, &cb, &p)?,
+        )?;
+        println!(
+            "wrote {} (the same clouds from above and from the front)",
+            views.display()
+        );
     }
     if let Some(path) = png {
         relpose::files::write_png_rgb(path, &relpose::pipeline::show::steps_image(&r, 2)?)?;
@@ -1259,24 +1346,152 @@ fn batch(pairs: &std::path::Path, out: &std::path::Path, args: &PipelineArgs) ->
 }
 
 fn eval_table(results: &std::path::Path, method: &str, json: &Option<PathBuf>) -> Result<()> {
-    let (pairs, no_truth, failed) = relpose::pipeline::batch::read_results(results)?;
-    if pairs.is_empty() {
+    let r = relpose::pipeline::batch::read_results(results)?;
+    if r.pairs.is_empty() {
         return Err(Error::bad_file(
             results,
             format!(
-                "no result carries ground truth (rot_err, trans_err); {no_truth} without, {failed} failed"
+                "no result carries ground truth (rot_err, trans_err); {} without, {} failed",
+                r.no_truth, r.failed
             ),
         ));
     }
-    let rows = relpose::eval::rows(method, &pairs);
+    let rows: Vec<_> = relpose::eval::by_method(r.pairs, method)
+        .into_iter()
+        .flat_map(|(m, v)| relpose::eval::rows(&m, &v))
+        .collect();
     print!("{}", relpose::eval::print_table(&rows));
-    if no_truth + failed > 0 {
-        println!("left out: {no_truth} pairs without ground truth, {failed} failed pairs");
+    if r.no_truth + r.failed > 0 {
+        println!(
+            "left out: {} pairs without ground truth, {} failed pairs",
+            r.no_truth, r.failed
+        );
     }
     if let Some(path) = json {
         relpose::eval::write_json(path, &rows)?;
         println!("wrote {}", path.display());
     }
+    Ok(())
+}
+
+fn eval_merge(files: &[PathBuf], markdown: bool, json: &Option<PathBuf>) -> Result<()> {
+    let mut tables = Vec::new();
+    for f in files {
+        // A results file's lines without a method are named after the file.
+        let stem = f
+            .file_stem()
+            .map_or("ours".into(), |s| s.to_string_lossy().into_owned());
+        tables.push((f.clone(), relpose::eval::read_rows(f, &stem)?));
+    }
+    let (rows, notes) = relpose::eval::merge(&tables);
+    if markdown {
+        print!("{}", relpose::eval::print_markdown(&rows));
+    } else {
+        print!("{}", relpose::eval::print_table(&rows));
+    }
+    for n in notes {
+        eprintln!("relpose: {n}");
+    }
+    if let Some(path) = json {
+        relpose::eval::write_json(path, &rows)?;
+        eprintln!("wrote {}", path.display());
+    }
+    Ok(())
+}
+
+fn eval_export(
+    list: &std::path::Path,
+    data: Option<&std::path::Path>,
+    per_bucket: Option<usize>,
+    size: u32,
+    out: &std::path::Path,
+) -> Result<()> {
+    use relpose::eval::peers::{ExportPair, export, frame_points, scan_points};
+    use std::collections::HashMap;
+    relpose::scan::check_face_size(size)?;
+    let mut known: HashMap<String, (Vec<relpose::eval::peers::Point>, nalgebra::Vector3<f64>)> =
+        HashMap::new();
+    let mut pairs = Vec::new();
+    let base = list
+        .parent()
+        .map_or(PathBuf::from("."), std::path::Path::to_path_buf);
+    match data {
+        Some(data) => {
+            let set = relpose::synth::pairs::PairSet::read(list)?;
+            let loaded = relpose::eval::oracle::load_pairs(data, &set, per_bucket)?;
+            let chosen = relpose::eval::oracle::select(&set, per_bucket);
+            for (i, (bucket, a, b, truth)) in
+                pair_scans(&set, &chosen, &loaded)?.into_iter().enumerate()
+            {
+                let p = &set.pairs[chosen[i]];
+                let (na, nb) = (
+                    a.source.display().to_string(),
+                    b.source.display().to_string(),
+                );
+                for (name, scan) in [(&na, &a), (&nb, &b)] {
+                    known
+                        .entry(name.clone())
+                        .or_insert_with(|| (scan_points(scan), observed_centroid(scan)));
+                }
+                pairs.push(ExportPair {
+                    id: i.into(),
+                    a: na,
+                    b: nb,
+                    truth: Some(truth),
+                    bucket: relpose::synth::camera::BUCKETS
+                        .get(bucket)
+                        .map(|s| s.to_string()),
+                    overlap: Some(p.overlap as f64),
+                });
+            }
+        }
+        None => {
+            if per_bucket.is_some() {
+                return Err(Error::BadInput(
+                    "--per-bucket is for synthetic lists (with --data)".into(),
+                ));
+            }
+            for (line, parsed) in relpose::pipeline::batch::read_pairs(list)? {
+                let p = parsed.map_err(|e| Error::bad_file(list, format!("line {line}: {e}")))?;
+                pairs.push(ExportPair {
+                    id: p.fields.get("id").cloned().unwrap_or(line.into()),
+                    a: p.a,
+                    b: p.b,
+                    truth: p.truth,
+                    bucket: p
+                        .fields
+                        .get("bucket")
+                        .and_then(|b| b.as_str())
+                        .map(str::to_string),
+                    overlap: p.fields.get("overlap").and_then(|o| o.as_f64()),
+                });
+            }
+        }
+    }
+    let bar = progress_bar(pairs.len(), "pairs");
+    let scans = export(
+        out,
+        &pairs,
+        |name| {
+            if let Some(k) = known.remove(name) {
+                return Ok(k);
+            }
+            let loaded =
+                relpose::pipeline::spec::ScanSpec::parse(name, &base)?.load(size, Compute::Cpu)?;
+            let points = match &loaded.frame {
+                Some(f) => frame_points(f),
+                None => scan_points(&loaded.scan),
+            };
+            Ok((points, observed_centroid(&loaded.scan)))
+        },
+        |i| bar.set_position(i as u64),
+    )?;
+    bar.finish_and_clear();
+    println!(
+        "wrote {} pairs and {scans} scans to {}",
+        pairs.len(),
+        out.display()
+    );
     Ok(())
 }
 

@@ -2,6 +2,10 @@
 //! fill it.
 
 pub mod oracle;
+pub mod peers;
+pub mod plot;
 pub mod table;
 
-pub use table::{PairResult, Row, print_table, rows, write_json};
+pub use table::{
+    PairResult, Row, by_method, merge, print_markdown, print_table, read_rows, rows, write_json,
+};

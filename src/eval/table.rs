@@ -25,20 +25,36 @@ pub struct Row {
     pub method: String,
     pub bucket: String,
     pub pairs: usize,
+    #[serde(deserialize_with = "nan_if_null")]
     pub rot_lt_3: f64,
+    #[serde(deserialize_with = "nan_if_null")]
     pub rot_lt_10: f64,
+    #[serde(deserialize_with = "nan_if_null")]
     pub rot_lt_45: f64,
+    #[serde(deserialize_with = "nan_if_null")]
     pub rot_mean: f64,
+    #[serde(deserialize_with = "nan_if_null")]
     pub rot_median: f64,
     #[serde(rename = "trans_lt_0.1")]
+    #[serde(deserialize_with = "nan_if_null")]
     pub trans_lt_0_1: f64,
     #[serde(rename = "trans_lt_0.25")]
+    #[serde(deserialize_with = "nan_if_null")]
     pub trans_lt_0_25: f64,
     #[serde(rename = "trans_lt_0.5")]
+    #[serde(deserialize_with = "nan_if_null")]
     pub trans_lt_0_5: f64,
+    #[serde(deserialize_with = "nan_if_null")]
     pub trans_mean: f64,
+    #[serde(deserialize_with = "nan_if_null")]
     pub trans_median: f64,
+    #[serde(deserialize_with = "nan_if_null")]
     pub seconds_per_pair: f64,
+}
+
+/// Rows of empty buckets hold NaN, which JSON writes as null: read null back as NaN.
+fn nan_if_null<'de, D: serde::Deserializer<'de>>(d: D) -> std::result::Result<f64, D::Error> {
+    Ok(<Option<f64> as serde::Deserialize>::deserialize(d)?.unwrap_or(f64::NAN))
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -155,4 +171,167 @@ pub fn write_json(path: &Path, rows: &[Row]) -> Result<()> {
     let json =
         serde_json::to_vec_pretty(&Out { rows }).map_err(|e| Error::BadInput(e.to_string()))?;
     crate::files::write_bytes_atomic(path, &json)
+}
+
+/// What is wrong with a row read from a file, if anything: shares are 0-100, errors and
+/// times at least 0 (NaN where a bucket is empty), the rotation at most 180°.
+fn row_problem(r: &Row) -> Option<String> {
+    let ok = |v: f64, hi: f64| v.is_nan() || (0.0..=hi).contains(&v);
+    let shares = [
+        r.rot_lt_3,
+        r.rot_lt_10,
+        r.rot_lt_45,
+        r.trans_lt_0_1,
+        r.trans_lt_0_25,
+        r.trans_lt_0_5,
+    ];
+    if r.method.trim().is_empty() || r.method.len() > 64 {
+        return Some("the method must be a name of 1-64 characters".into());
+    }
+    if shares.iter().any(|v| !ok(*v, 100.0)) {
+        return Some(format!("`{}`: a share outside 0-100%", r.method));
+    }
+    if !ok(r.rot_mean, 180.0) || !ok(r.rot_median, 180.0) {
+        return Some(format!("`{}`: a rotation error outside 0-180°", r.method));
+    }
+    if [r.trans_mean, r.trans_median, r.seconds_per_pair]
+        .iter()
+        .any(|v| !ok(*v, f64::MAX))
+    {
+        return Some(format!(
+            "`{}`: a negative translation error or time",
+            r.method
+        ));
+    }
+    None
+}
+
+/// Pairs grouped by method, in the order the methods first appear; pairs that name no method
+/// go to `default`.
+pub fn by_method(
+    pairs: Vec<(Option<String>, PairResult)>,
+    default: &str,
+) -> Vec<(String, Vec<PairResult>)> {
+    let mut out: Vec<(String, Vec<PairResult>)> = Vec::new();
+    for (m, r) in pairs {
+        let m = m.unwrap_or_else(|| default.to_string());
+        match out.iter_mut().find(|(n, _)| *n == m) {
+            Some((_, v)) => v.push(r),
+            None => out.push((m, vec![r])),
+        }
+    }
+    out
+}
+
+/// The rows a file holds: DESIGN.md §6's `{"rows": [...]}`, or a results file (JSON Lines of
+/// `relpose batch`, `eval align --results` or the peers' scripts) tabled per method, with
+/// `default_method` for lines that name none.
+pub fn read_rows(path: &Path, default_method: &str) -> Result<Vec<Row>> {
+    let text = crate::files::read_text_limited(path, crate::limits::MAX_LIST_BYTES)?;
+    let first = text.trim_start();
+    // A rows file is one JSON object with "rows"; a results file is one object per line.
+    if let Ok(v) = serde_json::from_str::<serde_json::Value>(first) {
+        if v.get("rows").is_some() {
+            #[derive(serde::Deserialize)]
+            struct File {
+                rows: Vec<Row>,
+            }
+            let f: File = crate::files::parse_json(&text).map_err(|e| Error::bad_file(path, e))?;
+            for (k, r) in f.rows.iter().enumerate() {
+                if let Some(p) = row_problem(r) {
+                    return Err(Error::bad_file(path, format!("rows[{k}]: {p}")));
+                }
+            }
+            return Ok(f.rows);
+        }
+    }
+    let r = crate::pipeline::batch::read_results(path)?;
+    if r.pairs.is_empty() {
+        return Err(Error::bad_file(
+            path,
+            format!(
+                "neither rows ({{\"rows\": [...]}}) nor results with ground truth (rot_err, trans_err); {} lines without, {} failed",
+                r.no_truth, r.failed
+            ),
+        ));
+    }
+    Ok(by_method(r.pairs, default_method)
+        .into_iter()
+        .flat_map(|(m, v)| rows(&m, &v))
+        .collect())
+}
+
+/// Several files' rows as one table: by bucket (the protocol's order, then "all"), methods in
+/// the order they first appear. A method that an earlier file already gave is left out, with
+/// a note that says so.
+pub fn merge(files: &[(std::path::PathBuf, Vec<Row>)]) -> (Vec<Row>, Vec<String>) {
+    let mut methods: Vec<(String, &Path)> = Vec::new();
+    let mut kept: Vec<&Row> = Vec::new();
+    let mut notes = Vec::new();
+    for (path, rs) in files {
+        let mut here: Vec<&str> = Vec::new();
+        for r in rs {
+            match methods.iter().find(|(m, _)| *m == r.method) {
+                Some((_, from)) if *from != path.as_path() => {
+                    if !here.contains(&r.method.as_str()) {
+                        notes.push(format!(
+                            "left out {}'s `{}`: {} gave it first",
+                            path.display(),
+                            r.method,
+                            from.display()
+                        ));
+                        here.push(&r.method);
+                    }
+                    continue;
+                }
+                Some(_) => {}
+                None => methods.push((r.method.clone(), path)),
+            }
+            kept.push(r);
+        }
+    }
+    let order = |b: &str| {
+        BUCKETS
+            .iter()
+            .position(|x| *x == b)
+            .unwrap_or(BUCKETS.len())
+    };
+    let method_at = |m: &str| methods.iter().position(|(n, _)| n == m).unwrap_or(0);
+    let mut out: Vec<Row> = kept.into_iter().cloned().collect();
+    out.sort_by_key(|r| (order(&r.bucket), method_at(&r.method)));
+    (out, notes)
+}
+
+/// The table as Markdown (one line per method and bucket).
+pub fn print_markdown(rows: &[Row]) -> String {
+    let mut s = String::from(
+        "| overlap | method | pairs | <3° | <10° | <45° | mean° | median° | <0.1 m | <0.25 m | <0.5 m | mean m | s/pair |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+    );
+    // An empty bucket's NaNs show as a dash.
+    let f = |v: f64, digits: usize| {
+        if v.is_nan() {
+            "–".to_string()
+        } else {
+            format!("{v:.digits$}")
+        }
+    };
+    for r in rows {
+        s += &format!(
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+            r.bucket,
+            r.method,
+            r.pairs,
+            f(r.rot_lt_3, 0),
+            f(r.rot_lt_10, 0),
+            f(r.rot_lt_45, 0),
+            f(r.rot_mean, 1),
+            f(r.rot_median, 1),
+            f(r.trans_lt_0_1, 0),
+            f(r.trans_lt_0_25, 0),
+            f(r.trans_lt_0_5, 0),
+            f(r.trans_mean, 2),
+            f(r.seconds_per_pair, 2)
+        );
+    }
+    s
 }

@@ -307,11 +307,23 @@ pub fn run_pairs(
     Ok(summary)
 }
 
-/// The evaluated pairs of a results file (lines with `rot_err` and `trans_err`), and how many
-/// lines had no ground truth or an error.
-pub fn read_results(path: &Path) -> Result<(Vec<crate::eval::PairResult>, usize, usize)> {
+/// A results file's evaluated pairs (lines with `rot_err` and `trans_err`), each with the
+/// method its line names (`"method"`, as `eval align --results` and the peers' scripts write;
+/// `None` for `relpose batch`'s lines), and how many lines had no ground truth or an error.
+pub struct Results {
+    pub pairs: Vec<(Option<String>, crate::eval::PairResult)>,
+    pub no_truth: usize,
+    pub failed: usize,
+}
+
+/// Reads a results file (see [`Results`]).
+pub fn read_results(path: &Path) -> Result<Results> {
     let text = crate::files::read_text_limited(path, MAX_LIST_BYTES)?;
-    let (mut out, mut no_truth, mut failed) = (Vec::new(), 0, 0);
+    let mut out = Results {
+        pairs: Vec::new(),
+        no_truth: 0,
+        failed: 0,
+    };
     for (k, l) in text.lines().enumerate() {
         if l.trim().is_empty() {
             continue;
@@ -319,12 +331,12 @@ pub fn read_results(path: &Path) -> Result<(Vec<crate::eval::PairResult>, usize,
         let v: Value = serde_json::from_str(l)
             .map_err(|e| Error::bad_file(path, format!("line {}: not JSON: {e}", k + 1)))?;
         if v.get("error").is_some() {
-            failed += 1;
+            out.failed += 1;
             continue;
         }
         let num = |key: &str| v.get(key).and_then(Value::as_f64);
         let (Some(rot), Some(trans)) = (num("rot_err"), num("trans_err")) else {
-            no_truth += 1;
+            out.no_truth += 1;
             continue;
         };
         if !((0.0..=180.0).contains(&rot) && trans >= 0.0) {
@@ -341,13 +353,29 @@ pub fn read_results(path: &Path) -> Result<(Vec<crate::eval::PairResult>, usize,
             .and_then(Value::as_str)
             .and_then(|b| BUCKETS.iter().position(|x| *x == b))
             .unwrap_or(BUCKETS.len());
-        out.push(crate::eval::PairResult {
-            bucket,
-            rot_err_deg: rot,
-            trans_err_m: trans,
-            seconds: num("seconds").unwrap_or(0.0),
-            confidence: num("confidence").unwrap_or(0.0),
-        });
+        let method = match v.get("method") {
+            None | Some(Value::Null) => None,
+            Some(Value::String(m)) if !m.trim().is_empty() && m.len() <= 64 => Some(m.clone()),
+            Some(other) => {
+                return Err(Error::bad_file(
+                    path,
+                    format!(
+                        "line {}: \"method\" is {other}; expected a name of 1-64 characters",
+                        k + 1
+                    ),
+                ));
+            }
+        };
+        out.pairs.push((
+            method,
+            crate::eval::PairResult {
+                bucket,
+                rot_err_deg: rot,
+                trans_err_m: trans,
+                seconds: num("seconds").unwrap_or(0.0),
+                confidence: num("confidence").unwrap_or(0.0),
+            },
+        ));
     }
-    Ok((out, no_truth, failed))
+    Ok(out)
 }

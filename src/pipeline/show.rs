@@ -1,66 +1,48 @@
 //! Files a person opens to check an alignment: a PLY overlay of both scans in B's frame, and a
 //! PNG of each step's completed panoramas.
 
-use std::io::Write;
 use std::path::Path;
+
+use nalgebra::Vector3;
 
 use super::refine::Cloud;
 use super::{Alignment, StepMaps};
 use crate::error::{Error, Result};
 use crate::geom::Pose;
-use crate::scan::sheet::{depth_color, semantic_color, stack};
+use crate::scan::sheet::{depth_color, depth_range, semantic_color, stack, with_depth_scale};
+
+/// The tints of scan A and scan B in the overlays.
+const ORANGE: [u8; 3] = [255, 140, 0];
+const BLUE: [u8; 3] = [0, 120, 255];
 
 /// Tints a colour towards `tint` by half, so that the two scans stay apart in a viewer.
 fn tinted(c: [u8; 3], tint: [u8; 3]) -> [u8; 3] {
     std::array::from_fn(|k| ((c[k] as u16 + tint[k] as u16) / 2) as u8)
 }
 
-/// ASCII PLY of A's points moved into B's frame by `pose` (tinted orange) and B's points
-/// (tinted blue), written atomically.
+/// PLY of A's points moved into B's frame by `pose` (tinted orange) and B's points (tinted
+/// blue), written atomically.
 pub fn write_ply(path: &Path, a: &Cloud, b: &Cloud, pose: &Pose) -> Result<()> {
-    const ORANGE: [u8; 3] = [255, 140, 0];
-    const BLUE: [u8; 3] = [0, 120, 255];
-    let mut text = String::new();
-    text += "ply\nformat ascii 1.0\n";
-    text += "comment relpose: scan A (orange tint) moved into scan B's camera frame by the estimate, and scan B (blue tint)\n";
-    text += &format!(
-        "element vertex {}\nproperty float x\nproperty float y\nproperty float z\n",
-        a.len() + b.len()
-    );
-    text += "property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n";
-    let mut out = text.into_bytes();
+    let mut points = Vec::with_capacity(a.len() + b.len());
     for (cloud, tint, pose) in [(a, ORANGE, *pose), (b, BLUE, Pose::identity())] {
         for (p, c) in cloud.points.iter().zip(&cloud.colors) {
             let q = pose.apply_point(p);
-            let c = tinted(*c, tint);
-            writeln!(
-                out,
-                "{:.4} {:.4} {:.4} {} {} {}",
-                q.x, q.y, q.z, c[0], c[1], c[2]
-            )
-            .map_err(|e| Error::io(path, e))?;
+            points.push(([q.x as f32, q.y as f32, q.z as f32], tinted(*c, tint)));
         }
     }
-    crate::files::write_bytes_atomic(path, &out)
-}
-
-/// The 2nd and 98th percentiles of the positive depths: a display range that a few extreme
-/// completed pixels do not stretch.
-fn robust_range(depth: &[f32]) -> (f32, f32) {
-    let mut d: Vec<f32> = depth.iter().copied().filter(|v| *v > 0.0).collect();
-    if d.is_empty() {
-        return (0.0, 1.0);
-    }
-    d.sort_by(f32::total_cmp);
-    let at = |q: f64| d[((d.len() - 1) as f64 * q).round() as usize];
-    (at(0.02), at(0.98).max(at(0.02) + 1e-3))
+    crate::files::write_ply(
+        path,
+        "relpose: scan A (orange tint) moved into scan B's camera frame by the estimate, and scan B (blue tint)",
+        &points,
+    )
 }
 
 fn to_rgb(c: [f32; 3]) -> [u8; 3] {
     c.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
 }
 
-/// Per step, top to bottom: A's colour, depth and semantics as the matcher saw them, then B's.
+/// Per step, top to bottom: A's colour, depth and semantics as the matcher saw them, then B's;
+/// one depth range for every panel, with its scale in metres at the bottom.
 pub fn steps_image(alignment: &Alignment, scale: u32) -> Result<image::RgbImage> {
     let maps: &[StepMaps] = &alignment.maps;
     if maps.is_empty() {
@@ -69,24 +51,148 @@ pub fn steps_image(alignment: &Alignment, scale: u32) -> Result<image::RgbImage>
         ));
     }
     let size = maps[0].a.size;
+    let all: Vec<f32> = maps
+        .iter()
+        .flat_map(|m| m.a.depth.iter().chain(&m.b.depth).copied())
+        .collect();
+    let (near, far) = depth_range(&all);
     let images: Vec<image::RgbImage> = maps
         .iter()
         .map(|m| {
-            let (an, af) = robust_range(&m.a.depth);
-            let (bn, bf) = robust_range(&m.b.depth);
             stack(
                 size,
                 &[
                     &|i| to_rgb(m.a.color[i]),
-                    &|i| depth_color(m.a.depth[i], an, af),
+                    &|i| depth_color(m.a.depth[i], near, far),
                     &|i| semantic_color(m.semantic_a[i]),
                     &|i| to_rgb(m.b.color[i]),
-                    &|i| depth_color(m.b.depth[i], bn, bf),
+                    &|i| depth_color(m.b.depth[i], near, far),
                     &|i| semantic_color(m.semantic_b[i]),
                 ],
                 scale,
             )
         })
         .collect();
-    Ok(crate::scan::sheet::grid(&images, 1))
+    Ok(with_depth_scale(
+        &crate::scan::sheet::grid(&images, 1),
+        near,
+        far,
+    ))
+}
+
+/// Side of each view of [`overlay_image`], pixels.
+const VIEW_SIDE: u32 = 560;
+
+/// What a person checks an alignment by without a 3D viewer: both clouds in B's camera frame
+/// (A moved by `pose`, orange; B blue; where both fall, their mix), seen from above (x right,
+/// forward up) and from the front (x right, y down), orthographic, with both cameras marked
+/// and a 1 m bar. Each pixel's brightness grows with how many points fall in it.
+pub fn overlay_image(a: &Cloud, b: &Cloud, pose: &Pose) -> Result<image::RgbImage> {
+    use plotters::prelude::{
+        BitMapBackend, Circle, Color, IntoDrawingArea, IntoFont, PathElement, RGBColor, TextStyle,
+        WHITE,
+    };
+    let moved: Vec<Vector3<f64>> = a.points.iter().map(|p| pose.apply_point(p)).collect();
+    let all: Vec<&Vector3<f64>> = moved.iter().chain(&b.points).collect();
+    if all.is_empty() {
+        return Err(Error::Degenerate("no points to draw".into()));
+    }
+    // Views: (name, horizontal axis, vertical axis pointing down the picture).
+    type Axis = fn(&Vector3<f64>) -> f64;
+    let views: [(&str, Axis, Axis); 2] = [
+        ("from above: x right, forward up", |p| p.x, |p| -p.z),
+        ("from the front: x right, y down", |p| p.x, |p| p.y),
+    ];
+    crate::scan::sheet::register_font();
+    let cameras = [(pose.t, ORANGE), (Vector3::zeros(), BLUE)];
+    let (side, title) = (VIEW_SIDE, 26u32);
+    let mut out = image::RgbImage::from_pixel(2 * side, side + title, image::Rgb([24, 24, 24]));
+    for (k, (name, hx, vy)) in views.iter().enumerate() {
+        // A robust extent (1st-99th percentiles, cameras included), the same scale on both axes.
+        let extent = |f: Axis| {
+            let mut v: Vec<f64> = all.iter().map(|p| f(p)).collect();
+            v.sort_by(f64::total_cmp);
+            let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
+            let (mut lo, mut hi) = (at(0.01), at(0.99));
+            for (c, _) in &cameras {
+                lo = lo.min(f(c));
+                hi = hi.max(f(c));
+            }
+            (lo, hi)
+        };
+        let ((x0, x1), (y0, y1)) = (extent(*hx), extent(*vy));
+        let span = (x1 - x0).max(y1 - y0).max(0.1) * 1.08;
+        let (cx, cy) = (0.5 * (x0 + x1), 0.5 * (y0 + y1));
+        let to_px = |p: &Vector3<f64>| {
+            let u = ((hx(p) - cx) / span + 0.5) * side as f64;
+            let v = ((vy(p) - cy) / span + 0.5) * side as f64;
+            (u.floor() as i64, v.floor() as i64)
+        };
+        let mut counts = vec![[0u32; 2]; (side * side) as usize];
+        for (which, points) in [(0usize, &moved), (1, &b.points)] {
+            for p in points.iter() {
+                let (u, v) = to_px(p);
+                // Each point covers 2x2 pixels, so that a sub-sampled cloud reads as surfaces.
+                for (du, dv) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+                    let (u, v) = (u + du, v + dv);
+                    if (0..side as i64).contains(&u) && (0..side as i64).contains(&v) {
+                        counts[(v as u32 * side + u as u32) as usize][which] += 1;
+                    }
+                }
+            }
+        }
+        let peak = counts.iter().map(|c| c[0] + c[1]).max().unwrap_or(1).max(1) as f64;
+        let x_off = k as u32 * side;
+        for (i, [na, nb]) in counts.iter().enumerate() {
+            let n = (na + nb) as f64;
+            if n == 0.0 {
+                continue;
+            }
+            let light = 0.45 + 0.55 * (1.0 + n).ln() / (1.0 + peak).ln();
+            let c: [u8; 3] = std::array::from_fn(|j| {
+                let mix = (*na as f64 * ORANGE[j] as f64 + *nb as f64 * BLUE[j] as f64) / n;
+                (mix * light).round().min(255.0) as u8
+            });
+            out.put_pixel(
+                x_off + i as u32 % side,
+                title + i as u32 / side,
+                image::Rgb(c),
+            );
+        }
+        // Labels, camera marks and the 1 m bar, drawn over the points.
+        let mut buf = vec![0u8; (side * (side + title) * 3) as usize];
+        for (dst, px) in buf.chunks_exact_mut(3).zip(
+            image::imageops::crop_imm(&out, x_off, 0, side, side + title)
+                .to_image()
+                .pixels(),
+        ) {
+            dst.copy_from_slice(&px.0);
+        }
+        {
+            let root =
+                BitMapBackend::with_buffer(&mut buf, (side, side + title)).into_drawing_area();
+            let text = TextStyle::from((crate::scan::sheet::FONT, 15).into_font())
+                .color(&RGBColor(235, 235, 235));
+            let _ = root.draw_text(name, &text, (8, 5));
+            for (c, tint) in cameras {
+                let (u, v) = to_px(&c);
+                let (u, v) = (u as i32, v as i32 + title as i32);
+                let colour = RGBColor(tint[0], tint[1], tint[2]);
+                let _ = root.draw(&Circle::new((u, v), 6, colour.stroke_width(2)));
+                let _ = root.draw(&Circle::new((u, v), 2, WHITE.filled()));
+            }
+            let metre = side as f64 / span;
+            let (bx, by) = (12, (side + title) as i32 - 16);
+            let _ = root.draw(&PathElement::new(
+                vec![(bx, by), (bx + metre.round() as i32, by)],
+                WHITE.stroke_width(3),
+            ));
+            let _ = root.draw_text("1 m", &text, (bx, by - 20));
+            let _ = root.present();
+        }
+        if let Some(panel) = image::RgbImage::from_raw(side, side + title, buf) {
+            image::imageops::overlay(&mut out, &panel, x_off as i64, 0);
+        }
+    }
+    Ok(out)
 }

@@ -51,12 +51,101 @@ pub fn semantic_color(class: u8) -> [u8; 3] {
     PALETTE.get(class as usize).copied().unwrap_or([0, 0, 0])
 }
 
-/// The near and far ends of the positive values of `depth`.
+/// The display range of depth panels: the 2nd and 98th percentiles of the positive values,
+/// so that a few extreme pixels (a completion has some along the observed window's border) do
+/// not make everything else one colour. (0, 1) when nothing is positive.
 pub fn depth_range(depth: &[f32]) -> (f32, f32) {
-    depth
-        .iter()
-        .filter(|d| **d > 0.0)
-        .fold((f32::MAX, 0.0f32), |(a, b), d| (a.min(*d), b.max(*d)))
+    let mut d: Vec<f32> = depth.iter().copied().filter(|v| *v > 0.0).collect();
+    if d.is_empty() {
+        return (0.0, 1.0);
+    }
+    d.sort_by(f32::total_cmp);
+    let at = |q: f64| d[((d.len() - 1) as f64 * q).round() as usize];
+    (at(0.02), at(0.98).max(at(0.02) + 1e-3))
+}
+
+/// The font of every label relpose draws (plots, scale bars), embedded: DejaVu Sans.
+pub const FONT: &str = "sans-serif";
+
+/// Registers [`FONT`] with plotters once.
+pub fn register_font() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        // The bytes are a valid TrueType font; a failure would leave text out, not panic.
+        let _ = plotters::style::register_font(
+            FONT,
+            plotters::style::FontStyle::Normal,
+            dejavu::sans::regular(),
+        );
+    });
+}
+
+/// A tick spacing of 1, 2 or 5 times a power of ten that gives about `ticks` ticks over `span`.
+fn nice_step(span: f32, ticks: f32) -> f32 {
+    let raw = (span / ticks).max(1e-6);
+    let p = 10f32.powf(raw.log10().floor());
+    [1.0, 2.0, 5.0, 10.0]
+        .into_iter()
+        .map(|m| m * p)
+        .find(|s| *s >= raw)
+        .unwrap_or(10.0 * p)
+}
+
+/// Height of the bar [`with_depth_scale`] adds.
+pub const SCALE_BAR_HEIGHT: u32 = 34;
+
+/// `img` with a depth scale bar under it: [`depth_color`]'s ramp from `near` to `far`, ticks
+/// labelled in metres.
+pub fn with_depth_scale(img: &RgbImage, near: f32, far: f32) -> RgbImage {
+    use plotters::prelude::*;
+    register_font();
+    let (w, h) = (img.width(), SCALE_BAR_HEIGHT);
+    let mut out = RgbImage::from_pixel(w, img.height() + h, BACKGROUND);
+    image::imageops::overlay(&mut out, img, 0, 0);
+    let mut bar = vec![BACKGROUND.0[0]; (w * h * 3) as usize];
+    let margin = 40.min(w / 4) as i32;
+    let span = (w as i32 - 2 * margin).max(1);
+    let x_of = |d: f32| margin + ((d - near) / (far - near).max(1e-6) * span as f32).round() as i32;
+    {
+        let root = BitMapBackend::with_buffer(&mut bar, (w, h)).into_drawing_area();
+        for x in 0..span {
+            let d = near + (far - near) * x as f32 / span as f32;
+            let [r, g, b] = depth_color(d.max(1e-6), near, far);
+            let _ = root.draw(&Rectangle::new(
+                [(margin + x, 3), (margin + x + 1, 13)],
+                RGBColor(r, g, b).filled(),
+            ));
+        }
+        let step = nice_step(far - near, 5.0);
+        let digits = if step < 0.1 {
+            2
+        } else if step < 1.0 {
+            1
+        } else {
+            0
+        };
+        let style = TextStyle::from((FONT, 12).into_font())
+            .color(&RGBColor(230, 230, 230))
+            .pos(plotters::style::text_anchor::Pos::new(
+                plotters::style::text_anchor::HPos::Center,
+                plotters::style::text_anchor::VPos::Top,
+            ));
+        let mut v = (near / step).ceil() * step;
+        while v <= far + 1e-6 {
+            let x = x_of(v);
+            let _ = root.draw(&PathElement::new(
+                vec![(x, 13), (x, 17)],
+                RGBColor(230, 230, 230),
+            ));
+            let _ = root.draw_text(&format!("{v:.digits$} m"), &style, (x, 18));
+            v += step;
+        }
+        let _ = root.present();
+    }
+    if let Some(b) = RgbImage::from_raw(w, h, bar) {
+        image::imageops::overlay(&mut out, &b, 0, img.height() as i64);
+    }
+    out
 }
 
 /// The sides of what [`stack`] draws for `rows` panoramas of face size `size` at `scale`.
@@ -116,10 +205,10 @@ pub fn grid(images: &[RgbImage], columns: usize) -> RgbImage {
     out
 }
 
-/// What the system sees of a scan: colour, depth, normals and mask.
+/// What the system sees of a scan: colour, depth (with its scale), normals and mask.
 pub fn contact_sheet(scan: &Scan, scale: u32) -> RgbImage {
     let (near, far) = depth_range(&scan.depth);
-    stack(
+    let img = stack(
         scan.size,
         &[
             &|i| scan.color[i].map(|c| (c.clamp(0.0, 1.0) * 255.0).round() as u8),
@@ -128,5 +217,6 @@ pub fn contact_sheet(scan: &Scan, scale: u32) -> RgbImage {
             &|i| if scan.mask[i] == 1 { [255; 3] } else { [0; 3] },
         ],
         scale,
-    )
+    );
+    with_depth_scale(&img, near, far)
 }
