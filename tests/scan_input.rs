@@ -379,7 +379,11 @@ fn cli_scan_show_writes_a_sheet_and_reports_bad_input_without_panicking() {
     let sheet = image::open(&out).unwrap();
     assert_eq!(
         (sheet.width(), sheet.height()),
-        (2 * 4 * 32, 2 * (4 * 32 + 3 * 4))
+        (
+            2 * 4 * 32,
+            2 * (4 * 32 + 3 * 4) + relpose::scan::sheet::SCALE_BAR_HEIGHT
+        ),
+        "four panoramas and the depth scale under them"
     );
     let missing = dir.join("nothing-here");
     let bad = run(&[

@@ -574,7 +574,7 @@ fn scan_show(
     relpose::files::check_out(out)?;
     let scale = scale.unwrap_or((1024 / (4 * size)).max(1));
     let (w, h) = sheet::stack_sides(size, 4, scale);
-    sheet::check_picture(w, h)?;
+    sheet::check_picture(w, h + sheet::SCALE_BAR_HEIGHT as u64)?;
     let frame = frame.source()?.load()?;
     let gpu = open_gpu(device)?;
     let compute = gpu.as_ref().map_or(Compute::Cpu, Compute::Gpu);
@@ -846,7 +846,7 @@ fn complete(
     relpose::files::check_out(out)?;
     let net = load_net(config, weights)?;
     let (w, h) = sheet::stack_sides(net.spec.config.face, 5, scale);
-    sheet::check_picture(w, h)?;
+    sheet::check_picture(w, h + sheet::SCALE_BAR_HEIGHT as u64)?;
     let gpu = open_gpu(device)?;
     let completer = completer(&net, gpu.as_ref(), device)?;
     let frame = frame.source()?.load()?;

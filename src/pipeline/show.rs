@@ -194,5 +194,24 @@ pub fn overlay_image(a: &Cloud, b: &Cloud, pose: &Pose) -> Result<image::RgbImag
             image::imageops::overlay(&mut out, &panel, x_off as i64, 0);
         }
     }
-    Ok(out)
+    // The legend, once, in a strip under both views.
+    let (w, strip) = (out.width(), 24u32);
+    let mut legend = vec![24u8; (w * strip * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut legend, (w, strip)).into_drawing_area();
+        let text = TextStyle::from((crate::scan::sheet::FONT, 15).into_font())
+            .color(&RGBColor(235, 235, 235));
+        let _ = root.draw_text(
+            "orange: A moved into B's frame by the estimate; blue: B; grey where both fall; rings: the cameras",
+            &text,
+            (8, 4),
+        );
+        let _ = root.present();
+    }
+    let mut framed = image::RgbImage::from_pixel(w, out.height() + strip, image::Rgb([24, 24, 24]));
+    image::imageops::overlay(&mut framed, &out, 0, 0);
+    if let Some(l) = image::RgbImage::from_raw(w, strip, legend) {
+        image::imageops::overlay(&mut framed, &l, 0, out.height() as i64);
+    }
+    Ok(framed)
 }
