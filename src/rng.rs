@@ -13,7 +13,11 @@ impl Rng {
     /// The seed is returned so that a failing run can be repeated.
     pub fn fresh() -> (Self, u64) {
         let seed = match std::env::var("RELPOSE_TEST_SEED") {
-            Ok(s) => s.parse().unwrap_or(0),
+            // A typo must not quietly replay seed 0.
+            Ok(s) => s
+                .trim()
+                .parse()
+                .unwrap_or_else(|_| panic!("RELPOSE_TEST_SEED={s:?} is not a seed (a u64)")),
             Err(_) => std::time::SystemTime::now()
                 .duration_since(std::time::UNIX_EPOCH)
                 .map(|d| d.as_nanos() as u64)

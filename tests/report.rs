@@ -126,6 +126,25 @@ fn results_are_tabled_per_method_and_merged_by_bucket() {
     assert!((got.rot_mean - want[3].rot_mean).abs() < 1e-9 && got.pairs == 9);
     assert_eq!(stdout.lines().count(), 2 + 12, "{stdout}");
     assert!(stdout.contains("| [0,0.1) | plain-run |"), "{stdout}");
+    // --summary: a line per method, a column per bucket.
+    let out = common::relpose(&[
+        "eval",
+        "merge",
+        named.to_str().unwrap(),
+        plain.to_str().unwrap(),
+        "--markdown",
+        "--summary",
+    ]);
+    let summary = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(summary.lines().count(), 2 + 3, "{summary}");
+    let want = rows("peer", &peer);
+    assert!(
+        summary.contains(&format!(
+            "| peer | {:.1}° ({:.1}), {:.0}%",
+            want[0].rot_mean, want[0].rot_median, want[0].rot_lt_10
+        )),
+        "{summary}"
+    );
     // The library call gives the same rows.
     let (again, notes) = merge(&[
         (

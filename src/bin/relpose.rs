@@ -263,6 +263,10 @@ enum EvalCommand {
         /// Print Markdown instead of aligned text
         #[arg(long)]
         markdown: bool,
+        /// With --markdown: one line per method, a column per bucket (mean (median) rotation
+        /// error, share under 10°, mean translation error), and seconds per pair
+        #[arg(long, requires = "markdown")]
+        summary: bool,
         /// Write the merged rows as JSON
         #[arg(long)]
         json: Option<PathBuf>,
@@ -907,8 +911,9 @@ fn eval(command: &EvalCommand) -> Result<()> {
         EvalCommand::Merge {
             files,
             markdown,
+            summary,
             json,
-        } => return eval_merge(files, *markdown, json),
+        } => return eval_merge(files, *markdown, *summary, json),
         EvalCommand::Plot { files, out } => {
             for f in relpose::eval::plot::plot(files, out)? {
                 println!("wrote {}", f.display());
@@ -1374,7 +1379,12 @@ fn eval_table(results: &std::path::Path, method: &str, json: &Option<PathBuf>) -
     Ok(())
 }
 
-fn eval_merge(files: &[PathBuf], markdown: bool, json: &Option<PathBuf>) -> Result<()> {
+fn eval_merge(
+    files: &[PathBuf],
+    markdown: bool,
+    summary: bool,
+    json: &Option<PathBuf>,
+) -> Result<()> {
     let mut tables = Vec::new();
     for f in files {
         // A results file's lines without a method are named after the file.
@@ -1384,7 +1394,9 @@ fn eval_merge(files: &[PathBuf], markdown: bool, json: &Option<PathBuf>) -> Resu
         tables.push((f.clone(), relpose::eval::read_rows(f, &stem)?));
     }
     let (rows, notes) = relpose::eval::merge(&tables);
-    if markdown {
+    if summary {
+        print!("{}", relpose::eval::print_summary_markdown(&rows));
+    } else if markdown {
         print!("{}", relpose::eval::print_markdown(&rows));
     } else {
         print!("{}", relpose::eval::print_table(&rows));

@@ -7,5 +7,6 @@ pub mod plot;
 pub mod table;
 
 pub use table::{
-    PairResult, Row, by_method, merge, print_markdown, print_table, read_rows, rows, write_json,
+    PairResult, Row, by_method, merge, print_markdown, print_summary_markdown, print_table,
+    read_rows, rows, write_json,
 };

@@ -335,3 +335,41 @@ pub fn print_markdown(rows: &[Row]) -> String {
     }
     s
 }
+
+/// The table as Markdown, one line per method and a column per bucket: mean (median) rotation
+/// error, share under 10°, mean translation error; then seconds per pair over all pairs.
+pub fn print_summary_markdown(rows: &[Row]) -> String {
+    let mut methods: Vec<&str> = Vec::new();
+    for r in rows {
+        if !methods.contains(&r.method.as_str()) {
+            methods.push(&r.method);
+        }
+    }
+    let mut s = String::from("| method |");
+    for b in BUCKETS {
+        s += &format!(" {b} |");
+    }
+    s += " s/pair |\n|---|";
+    s += &"---|".repeat(BUCKETS.len() + 1);
+    s.push('\n');
+    for m in methods {
+        let find = |b: &str| rows.iter().find(|r| r.method == m && r.bucket == b);
+        s += &format!("| {m} |");
+        for b in BUCKETS {
+            match find(b).filter(|r| r.pairs > 0) {
+                Some(r) => {
+                    s += &format!(
+                        " {:.1}° ({:.1}), {:.0}%, {:.2} m |",
+                        r.rot_mean, r.rot_median, r.rot_lt_10, r.trans_mean
+                    )
+                }
+                None => s += " – |",
+            }
+        }
+        match find("all").filter(|r| r.pairs > 0) {
+            Some(r) => s += &format!(" {:.2} |\n", r.seconds_per_pair),
+            None => s += " – |\n",
+        }
+    }
+    s
+}
