@@ -228,7 +228,8 @@ def main():
                 out.write(json.dumps(line) + "\n")
                 out.flush()
                 n += 1
-                print(f"\r{method}: {k + 1}/{len(pairs)}", end="", file=sys.stderr, flush=True)
+                if sys.stderr.isatty():
+                    print(f"\r{method}: {k + 1}/{len(pairs)}", end="", file=sys.stderr, flush=True)
             print(f"\r{method}: {n} pairs in {time.time() - t0:.0f} s", file=sys.stderr)
 
 

@@ -225,7 +225,8 @@ pub fn completion_by_angle(path: &Path, files: &[(String, Vec<AngleBin>)]) -> Re
                 .margin(12)
                 .x_label_area_size(40)
                 .y_label_area_size(55)
-                .build_cartesian_2d(0f64..x_max, 0f64..y_max * 1.1)
+                // Headroom above the curves for the legend.
+                .build_cartesian_2d(0f64..x_max, 0f64..y_max * 1.5)
                 .map_err(e)?;
             chart
                 .configure_mesh()
@@ -242,6 +243,8 @@ pub fn completion_by_angle(path: &Path, files: &[(String, Vec<AngleBin>)]) -> Re
                 .label_style((FONT, 13))
                 .draw()
                 .map_err(e)?;
+            // Runs on the same views share their baseline: each distinct one is drawn once.
+            let mut baselines: Vec<Vec<f64>> = Vec::new();
             for (k, (name, bins)) in files.iter().enumerate() {
                 let c = colour(k);
                 let centre =
@@ -259,6 +262,14 @@ pub fn completion_by_angle(path: &Path, files: &[(String, Vec<AngleBin>)]) -> Re
                     .legend(move |(x, y)| {
                         PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
                     });
+                let values: Vec<f64> = bins.iter().map(baseline).collect();
+                if baselines.iter().any(|d| {
+                    d.len() == values.len()
+                        && d.iter().zip(&values).all(|(a, b)| (a - b).abs() < 1e-9)
+                }) {
+                    continue;
+                }
+                baselines.push(values);
                 chart
                     .draw_series(DashedLineSeries::new(
                         line(baseline),
