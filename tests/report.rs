@@ -138,13 +138,21 @@ fn results_are_tabled_per_method_and_merged_by_bucket() {
     let summary = String::from_utf8_lossy(&out.stdout);
     assert_eq!(summary.lines().count(), 2 + 3, "{summary}");
     let want = rows("peer", &peer);
-    assert!(
-        summary.contains(&format!(
-            "| peer | {:.1}° ({:.1}), {:.0}%",
-            want[0].rot_mean, want[0].rot_median, want[0].rot_lt_10
-        )),
-        "{summary}"
+    // Two decimals under 1°, one above.
+    let deg = |v: f64| {
+        if v < 1.0 {
+            format!("{v:.2}")
+        } else {
+            format!("{v:.1}")
+        }
+    };
+    let cell = format!(
+        "| peer | {}° ({}), {:.0}%",
+        deg(want[0].rot_mean),
+        deg(want[0].rot_median),
+        want[0].rot_lt_10
     );
+    assert!(summary.contains(&cell), "{cell} missing:\n{summary}");
     // The library call gives the same rows.
     let (again, notes) = merge(&[
         (

@@ -76,7 +76,9 @@ def ransac_reference(a, b):
         da, db, fa, fb, False, REF_DISTANCE,
         REG.TransformationEstimationPointToPoint(False), 4,
         [REG.CorrespondenceCheckerBasedOnEdgeLength(0.9), REG.CorrespondenceCheckerBasedOnDistance(REF_DISTANCE)],
-        REG.RANSACConvergenceCriteria(4000000, 500))
+        # The reference (Open3D 0.9) stopped after 500 validations; Open3D 0.20 stops at a
+        # confidence instead, and a confidence of 1 would run all 4M iterations.
+        REG.RANSACConvergenceCriteria(4000000, 0.999))
     return r.transformation
 
 
@@ -170,6 +172,10 @@ def write_atomic(path, text):
     fd, tmp = tempfile.mkstemp(dir=d, prefix=".peers-")
     with os.fdopen(fd, "w") as f:
         f.write(text)
+    # mkstemp makes the file private; give it the permissions a new file would have.
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)
     os.replace(tmp, path)
 
 

@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # The README's merged results tables, measured in one sitting: relpose (with its ablations)
-# and every peer on the 300 synthetic test pairs and on the 7scenes-dev pairs.
+# and every peer on the 300 synthetic test pairs and on the 7scenes-dev pairs, and their figures.
 #
-#   benches/peers/tables.sh OUT      (from the repository root; about 1.5 hours on 2 cores)
+#   benches/peers/tables.sh OUT      (from the repository root; about 2 hours on 2 cores)
 #
 # Needs target/release/relpose, data/synth64 + data/pairs64.json (README: synthetic rooms),
 # ../shared/data/7scenes-dev, and the peers' environment (benches/peers/README.md). Every
@@ -30,5 +30,8 @@ $python benches/peers/peers.py "$out/real/export" --out "$out/real/peers.jsonl"
 for set in synth real; do
     "$relpose" eval merge "$out/$set/ours.jsonl" "$out/$set/peers.jsonl" \
         --json "$out/$set/merged.json" --markdown > "$out/$set/merged.md"
+    "$relpose" eval merge "$out/$set/ours.jsonl" "$out/$set/peers.jsonl" \
+        --markdown --summary > "$out/$set/summary.md"
+    "$relpose" eval plot "$out/$set/ours.jsonl" "$out/$set/peers.jsonl" --out "$out/$set/figures"
 done
-echo "tables: $out/synth/merged.md, $out/real/merged.md"
+echo "tables: $out/{synth,real}/{merged,summary}.md; figures: $out/{synth,real}/figures/"

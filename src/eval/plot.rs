@@ -25,7 +25,7 @@ fn register_font() {
 
 fn colour(k: usize) -> RGBColor {
     // Distinct on white, the first ones strong (ours first in every figure).
-    const C: [RGBColor; 10] = [
+    const C: [RGBColor; 12] = [
         RGBColor(214, 39, 40),
         RGBColor(31, 119, 180),
         RGBColor(44, 160, 44),
@@ -33,11 +33,18 @@ fn colour(k: usize) -> RGBColor {
         RGBColor(148, 103, 189),
         RGBColor(140, 86, 75),
         RGBColor(227, 119, 194),
-        RGBColor(127, 127, 127),
+        RGBColor(0, 0, 0),
         RGBColor(188, 189, 34),
         RGBColor(23, 190, 207),
+        RGBColor(127, 127, 127),
+        RGBColor(0, 0, 128),
     ];
     C[k % C.len()]
+}
+
+/// relpose's own rows (`ours...`) are drawn solid, everything else dashed.
+fn dashed(method: &str) -> bool {
+    !method.starts_with("ours")
 }
 
 /// Draws into an RGB buffer of `w x h` and writes it as PNG atomically.
@@ -79,11 +86,14 @@ fn cumulative(errors: &[f64]) -> Vec<(f64, f64)> {
     out
 }
 
-/// Fig. 5: per bucket, the share of pairs under each rotation error, one curve per method.
+/// Fig. 5: per bucket, the share of pairs under each rotation error, one curve per method
+/// (relpose's solid, the others dashed), the legend in a column of its own.
 pub fn rotation_curves(path: &Path, methods: &[(String, Vec<PairResult>)]) -> Result<()> {
-    draw_png(path, (1500, 500), |root| {
+    const LEGEND: u32 = 250;
+    draw_png(path, (1500 + LEGEND, 500), |root| {
         root.fill(&WHITE).map_err(e)?;
-        for (k, panel) in root.split_evenly((1, BUCKETS.len())).iter().enumerate() {
+        let (plots, legend) = root.split_horizontally(1500);
+        for (k, panel) in plots.split_evenly((1, BUCKETS.len())).iter().enumerate() {
             let mut chart = ChartBuilder::on(panel)
                 .caption(format!("overlap {}", BUCKETS[k]), (FONT, 22))
                 .margin(12)
@@ -111,22 +121,38 @@ pub fn rotation_curves(path: &Path, methods: &[(String, Vec<PairResult>)]) -> Re
                 if errs.is_empty() {
                     continue;
                 }
-                let c = colour(m);
-                chart
-                    .draw_series(LineSeries::new(cumulative(&errs), c.stroke_width(2)))
-                    .map_err(e)?
-                    .label(format!("{name} ({})", errs.len()))
-                    .legend(move |(x, y)| {
-                        PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
-                    });
+                let style = colour(m).stroke_width(2);
+                if dashed(name) {
+                    chart
+                        .draw_series(DashedLineSeries::new(cumulative(&errs), 8, 4, style))
+                        .map_err(e)?;
+                } else {
+                    chart
+                        .draw_series(LineSeries::new(cumulative(&errs), style))
+                        .map_err(e)?;
+                }
             }
-            chart
-                .configure_series_labels()
-                .position(SeriesLabelPosition::LowerRight)
-                .label_font((FONT, 13))
-                .background_style(WHITE.mix(0.85))
-                .border_style(BLACK)
-                .draw()
+        }
+        for (m, (name, results)) in methods.iter().enumerate() {
+            let y = 60 + 24 * m as i32;
+            let style = colour(m).stroke_width(2);
+            let line = vec![(10, y), (40, y)];
+            if dashed(name) {
+                legend
+                    .draw(&PathElement::new(vec![(10, y), (22, y)], style))
+                    .map_err(e)?;
+                legend
+                    .draw(&PathElement::new(vec![(28, y), (40, y)], style))
+                    .map_err(e)?;
+            } else {
+                legend.draw(&PathElement::new(line, style)).map_err(e)?;
+            }
+            legend
+                .draw(&Text::new(
+                    format!("{name} ({})", results.len()),
+                    (48, y - 8),
+                    (FONT, 14).into_font(),
+                ))
                 .map_err(e)?;
         }
         Ok(())

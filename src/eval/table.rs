@@ -302,6 +302,11 @@ pub fn merge(files: &[(std::path::PathBuf, Vec<Row>)]) -> (Vec<Row>, Vec<String>
     (out, notes)
 }
 
+/// Decimals for a rotation error in Markdown: two under 1° (an exact pair's median), else one.
+fn rot_digits(v: f64) -> usize {
+    if v.abs() < 1.0 { 2 } else { 1 }
+}
+
 /// The table as Markdown (one line per method and bucket).
 pub fn print_markdown(rows: &[Row]) -> String {
     let mut s = String::from(
@@ -324,8 +329,8 @@ pub fn print_markdown(rows: &[Row]) -> String {
             f(r.rot_lt_3, 0),
             f(r.rot_lt_10, 0),
             f(r.rot_lt_45, 0),
-            f(r.rot_mean, 1),
-            f(r.rot_median, 1),
+            f(r.rot_mean, rot_digits(r.rot_mean)),
+            f(r.rot_median, rot_digits(r.rot_median)),
             f(r.trans_lt_0_1, 0),
             f(r.trans_lt_0_25, 0),
             f(r.trans_lt_0_5, 0),
@@ -359,8 +364,13 @@ pub fn print_summary_markdown(rows: &[Row]) -> String {
             match find(b).filter(|r| r.pairs > 0) {
                 Some(r) => {
                     s += &format!(
-                        " {:.1}° ({:.1}), {:.0}%, {:.2} m |",
-                        r.rot_mean, r.rot_median, r.rot_lt_10, r.trans_mean
+                        " {:.*}° ({:.*}), {:.0}%, {:.2} m |",
+                        rot_digits(r.rot_mean),
+                        r.rot_mean,
+                        rot_digits(r.rot_median),
+                        r.rot_median,
+                        r.rot_lt_10,
+                        r.trans_mean
                     )
                 }
                 None => s += " – |",
