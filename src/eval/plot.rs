@@ -4,24 +4,14 @@
 //! one?). Text uses an embedded DejaVu Sans, so nothing depends on the machine's fonts.
 
 use std::path::{Path, PathBuf};
-use std::sync::Once;
 
 use plotters::prelude::*;
 use serde::Deserialize;
 
 use super::PairResult;
 use crate::error::{Error, Result};
+use crate::scan::sheet::{FONT, register_font};
 use crate::synth::camera::BUCKETS;
-
-const FONT: &str = "sans-serif";
-
-fn register_font() {
-    static ONCE: Once = Once::new();
-    ONCE.call_once(|| {
-        // The bytes are a valid TrueType font; a failure would leave text out, not panic.
-        let _ = plotters::style::register_font(FONT, FontStyle::Normal, dejavu::sans::regular());
-    });
-}
 
 fn colour(k: usize) -> RGBColor {
     // Distinct on white, the first ones strong (ours first in every figure).
