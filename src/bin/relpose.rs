@@ -1388,10 +1388,8 @@ fn eval_merge(
     let mut tables = Vec::new();
     for f in files {
         // A results file's lines without a method are named after the file.
-        let stem = f
-            .file_stem()
-            .map_or("ours".into(), |s| s.to_string_lossy().into_owned());
-        tables.push((f.clone(), relpose::eval::read_rows(f, &stem)?));
+        let method = relpose::eval::table::method_of_file(f);
+        tables.push((f.clone(), relpose::eval::read_rows(f, &method)?));
     }
     let (rows, notes) = relpose::eval::merge(&tables);
     if summary {

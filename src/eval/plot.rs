@@ -343,17 +343,17 @@ pub fn read_input(path: &Path) -> Result<PlotInput> {
             ));
         }
     }
-    let r = crate::pipeline::batch::read_results(path)?;
+    let r = crate::pipeline::batch::parse_results(&text, path)?;
     if r.pairs.is_empty() {
         return Err(Error::bad_file(
             path,
             "no result carries ground truth (rot_err, trans_err)",
         ));
     }
-    let stem = path
-        .file_stem()
-        .map_or("ours".into(), |s| s.to_string_lossy().into_owned());
-    Ok(PlotInput::Results(super::by_method(r.pairs, &stem)))
+    Ok(PlotInput::Results(super::by_method(
+        r.pairs,
+        &super::table::method_of_file(path),
+    )))
 }
 
 /// `eval plot`: reads every input and writes the figures they allow into `out`; returns the
@@ -372,9 +372,7 @@ pub fn plot(inputs: &[PathBuf], out: &Path) -> Result<Vec<PathBuf>> {
                 }
             }
             PlotInput::Completion(bins) => {
-                let name = p
-                    .file_stem()
-                    .map_or("completion".into(), |s| s.to_string_lossy().into_owned());
+                let name = super::table::method_of_file(p);
                 completions.push((name, bins));
             }
         }

@@ -206,6 +206,13 @@ fn row_problem(r: &Row) -> Option<String> {
     None
 }
 
+/// The method of a results file's lines that name none: the file's name (`ours.jsonl` ->
+/// `ours`).
+pub fn method_of_file(path: &Path) -> String {
+    path.file_stem()
+        .map_or("ours".into(), |s| s.to_string_lossy().into_owned())
+}
+
 /// Pairs grouped by method, in the order the methods first appear; pairs that name no method
 /// go to `default`.
 pub fn by_method(
@@ -245,7 +252,7 @@ pub fn read_rows(path: &Path, default_method: &str) -> Result<Vec<Row>> {
             return Ok(f.rows);
         }
     }
-    let r = crate::pipeline::batch::read_results(path)?;
+    let r = crate::pipeline::batch::parse_results(&text, path)?;
     if r.pairs.is_empty() {
         return Err(Error::bad_file(
             path,

@@ -318,7 +318,15 @@ pub struct Results {
 
 /// Reads a results file (see [`Results`]).
 pub fn read_results(path: &Path) -> Result<Results> {
-    let text = crate::files::read_text_limited(path, MAX_LIST_BYTES)?;
+    parse_results(
+        &crate::files::read_text_limited(path, MAX_LIST_BYTES)?,
+        path,
+    )
+}
+
+/// [`read_results`] on a file's text, for readers that have it already; `path` names it in
+/// messages.
+pub fn parse_results(text: &str, path: &Path) -> Result<Results> {
     let mut out = Results {
         pairs: Vec::new(),
         no_truth: 0,
