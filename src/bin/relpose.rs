@@ -860,7 +860,7 @@ fn complete(
     let img = sheet::stack(
         c.size,
         &[
-            &|i| scan.color[i].map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8),
+            &|i| relpose::scan::rgb8(scan.color[i]),
             &|i| c.color[i].map(|v| (v * 255.0).round() as u8),
             &|i| sheet::depth_color(c.depth[i], near, far),
             &|i| sheet::normal_color(c.normal[i]),

@@ -16,44 +16,33 @@ use serde_json::{Value, json};
 
 use crate::error::Result;
 use crate::geom::Pose;
-use crate::scan::{Frame, Scan};
+use crate::scan::{Frame, Scan, rgb8};
 
 /// A coloured point in a scan's camera frame.
 pub type Point = ([f32; 3], [u8; 3]);
 
-fn rgb(c: [f32; 3]) -> [u8; 3] {
-    c.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
-}
-
 /// A scan's observed pixels (the observed face, or the sensor window inside it).
 pub fn scan_points(scan: &Scan) -> Vec<Point> {
-    let w = scan.width();
-    (0..scan.depth.len())
+    let colours = (0..scan.mask.len())
         .filter(|&i| scan.mask[i] == 1)
-        .map(|i| {
-            let p = crate::geom::cube::pixel_point(
-                i as u32 % w,
-                i as u32 / w,
-                scan.depth[i],
-                scan.size,
-            );
-            ([p.x, p.y, p.z], rgb(scan.color[i]))
-        })
+        .map(|i| rgb8(scan.color[i]));
+    scan.observed_points()
+        .into_iter()
+        .zip(colours)
+        .map(|(p, c)| ([p.x, p.y, p.z], c))
         .collect()
 }
 
 /// Every pixel of a frame with a depth reading, at the frame's own resolution.
 pub fn frame_points(frame: &Frame) -> Vec<Point> {
-    let k = frame.intrinsics;
     let mut out = Vec::new();
     for v in 0..frame.height {
         for u in 0..frame.width {
-            let i = v * frame.width + u;
-            let z = frame.depth[i] as f64;
-            if z > 0.0 {
-                let x = (u as f64 - k.cx) * z / k.fx;
-                let y = (v as f64 - k.cy) * z / k.fy;
-                out.push(([x as f32, y as f32, z as f32], frame.color[i]));
+            if let Some(p) = frame.camera_point(u, v) {
+                out.push((
+                    [p.x as f32, p.y as f32, p.z as f32],
+                    frame.color[v * frame.width + u],
+                ));
             }
         }
     }

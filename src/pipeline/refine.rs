@@ -38,8 +38,7 @@ impl Cloud {
             c.points
                 .push(Vector3::new(p.x as f64, p.y as f64, p.z as f64));
             c.normals.push(n);
-            c.colors
-                .push(scan.color[i].map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8));
+            c.colors.push(crate::scan::rgb8(scan.color[i]));
         }
         c
     }
@@ -48,17 +47,7 @@ impl Cloud {
     /// pixels away (skipped across depth jumps), facing the camera.
     pub fn from_frame(frame: &Frame, max_points: usize) -> Cloud {
         let (w, h) = (frame.width, frame.height);
-        let k = frame.intrinsics;
-        let point = |u: usize, v: usize| -> Option<Vector3<f64>> {
-            let z = frame.depth[v * w + u] as f64;
-            (z > 0.0).then(|| {
-                Vector3::new(
-                    (u as f64 - k.cx) * z / k.fx,
-                    (v as f64 - k.cy) * z / k.fy,
-                    z,
-                )
-            })
-        };
+        let point = |u: usize, v: usize| frame.camera_point(u, v);
         let valid = frame.depth.iter().filter(|d| **d > 0.0).count();
         let stride = ((valid as f64 / max_points.max(1) as f64).sqrt().ceil() as usize).max(1);
         let mut c = Cloud::default();

@@ -9,6 +9,7 @@ use super::refine::Cloud;
 use super::{Alignment, StepMaps};
 use crate::error::{Error, Result};
 use crate::geom::Pose;
+use crate::scan::rgb8;
 use crate::scan::sheet::{depth_color, depth_range, semantic_color, stack, with_depth_scale};
 
 /// The tints of scan A and scan B in the overlays.
@@ -37,10 +38,6 @@ pub fn write_ply(path: &Path, a: &Cloud, b: &Cloud, pose: &Pose) -> Result<()> {
     )
 }
 
-fn to_rgb(c: [f32; 3]) -> [u8; 3] {
-    c.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
-}
-
 /// Per step, top to bottom: A's colour, depth and semantics as the matcher saw them, then B's;
 /// one depth range for every panel, with its scale in metres at the bottom.
 pub fn steps_image(alignment: &Alignment, scale: u32) -> Result<image::RgbImage> {
@@ -62,10 +59,10 @@ pub fn steps_image(alignment: &Alignment, scale: u32) -> Result<image::RgbImage>
             stack(
                 size,
                 &[
-                    &|i| to_rgb(m.a.color[i]),
+                    &|i| rgb8(m.a.color[i]),
                     &|i| depth_color(m.a.depth[i], near, far),
                     &|i| semantic_color(m.semantic_a[i]),
-                    &|i| to_rgb(m.b.color[i]),
+                    &|i| rgb8(m.b.color[i]),
                     &|i| depth_color(m.b.depth[i], near, far),
                     &|i| semantic_color(m.semantic_b[i]),
                 ],

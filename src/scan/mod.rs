@@ -77,6 +77,20 @@ impl Frame {
         Ok(())
     }
 
+    /// Pixel (u, v) back-projected into the camera frame (OpenCV axes, metres), if it has a
+    /// reading.
+    pub fn camera_point(&self, u: usize, v: usize) -> Option<nalgebra::Vector3<f64>> {
+        let z = self.depth[v * self.width + u] as f64;
+        let k = &self.intrinsics;
+        (z > 0.0).then(|| {
+            nalgebra::Vector3::new(
+                (u as f64 - k.cx) * z / k.fx,
+                (v as f64 - k.cy) * z / k.fy,
+                z,
+            )
+        })
+    }
+
     /// Turns readings outside the plausible range (relpose::limits) into holes, as a sensor
     /// reports them; the loaders call it before [`Frame::validate`].
     pub fn drop_implausible_depth(&mut self) {
@@ -87,6 +101,11 @@ impl Frame {
             }
         }
     }
+}
+
+/// A colour in [0, 1] as 8-bit RGB (clamped, rounded).
+pub fn rgb8(c: [f32; 3]) -> [u8; 3] {
+    c.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
 }
 
 /// Checks pinhole intrinsics for a `width x height` image: finite, a field of view on both

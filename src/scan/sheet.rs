@@ -211,7 +211,7 @@ pub fn contact_sheet(scan: &Scan, scale: u32) -> RgbImage {
     let img = stack(
         scan.size,
         &[
-            &|i| scan.color[i].map(|c| (c.clamp(0.0, 1.0) * 255.0).round() as u8),
+            &|i| super::rgb8(scan.color[i]),
             &|i| depth_color(scan.depth[i], near, far),
             &|i| normal_color(scan.normal[i]),
             &|i| if scan.mask[i] == 1 { [255; 3] } else { [0; 3] },

@@ -238,10 +238,9 @@ fn color_changes(clean: &[[f32; 3]], w: usize, h: usize, rng: &mut Rng) -> Vec<[
     blurred
         .iter()
         .map(|c| {
-            [0, 1, 2].map(|k| {
-                let v = c[k] * gain * balance[k] + (sigma * rng.normal()) as f32;
-                (v.clamp(0.0, 1.0) * 255.0).round() as u8
-            })
+            crate::scan::rgb8(
+                [0, 1, 2].map(|k| c[k] * gain * balance[k] + (sigma * rng.normal()) as f32),
+            )
         })
         .collect()
 }
