@@ -100,11 +100,14 @@ pub fn overlay_image(a: &Cloud, b: &Cloud, pose: &Pose) -> Result<image::RgbImag
         ("from above: x right, forward up", |p| p.x, |p| -p.z),
         ("from the front: x right, y down", |p| p.x, |p| p.y),
     ];
-    crate::scan::sheet::register_font();
     let cameras = [(pose.t, ORANGE), (Vector3::zeros(), BLUE)];
-    let (side, title) = (VIEW_SIDE, 26u32);
-    let mut out = image::RgbImage::from_pixel(2 * side, side + title, image::Rgb([24, 24, 24]));
-    for (k, (name, hx, vy)) in views.iter().enumerate() {
+    // Two views side by side under a title row, the legend in a strip under both.
+    let (side, title, strip) = (VIEW_SIDE, 26u32, 24u32);
+    let (w, h) = (2 * side, side + title + strip);
+    let mut out = image::RgbImage::from_pixel(w, h, image::Rgb([24, 24, 24]));
+    // Where a point falls in each view: (view, pixel column, pixel row), rows under the title.
+    let mut frames = Vec::new();
+    for (k, (_, hx, vy)) in views.iter().enumerate() {
         // A robust extent (1st-99th percentiles, cameras included), the same scale on both axes.
         let extent = |f: Axis| {
             let mut v: Vec<f64> = all.iter().map(|p| f(p)).collect();
@@ -119,16 +122,20 @@ pub fn overlay_image(a: &Cloud, b: &Cloud, pose: &Pose) -> Result<image::RgbImag
         };
         let ((x0, x1), (y0, y1)) = (extent(*hx), extent(*vy));
         let span = (x1 - x0).max(y1 - y0).max(0.1) * 1.08;
-        let (cx, cy) = (0.5 * (x0 + x1), 0.5 * (y0 + y1));
-        let to_px = |p: &Vector3<f64>| {
-            let u = ((hx(p) - cx) / span + 0.5) * side as f64;
-            let v = ((vy(p) - cy) / span + 0.5) * side as f64;
-            (u.floor() as i64, v.floor() as i64)
-        };
+        frames.push((k as u32 * side, 0.5 * (x0 + x1), 0.5 * (y0 + y1), span));
+    }
+    let to_px = |k: usize, p: &Vector3<f64>| {
+        let (_, hx, vy) = views[k];
+        let (_, cx, cy, span) = frames[k];
+        let u = ((hx(p) - cx) / span + 0.5) * side as f64;
+        let v = ((vy(p) - cy) / span + 0.5) * side as f64;
+        (u.floor() as i64, v.floor() as i64)
+    };
+    for (k, &(x_off, ..)) in frames.iter().enumerate() {
         let mut counts = vec![[0u32; 2]; (side * side) as usize];
         for (which, points) in [(0usize, &moved), (1, &b.points)] {
             for p in points.iter() {
-                let (u, v) = to_px(p);
+                let (u, v) = to_px(k, p);
                 // Each point covers 2x2 pixels, so that a sub-sampled cloud reads as surfaces.
                 for (du, dv) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
                     let (u, v) = (u + du, v + dv);
@@ -139,7 +146,6 @@ pub fn overlay_image(a: &Cloud, b: &Cloud, pose: &Pose) -> Result<image::RgbImag
             }
         }
         let peak = counts.iter().map(|c| c[0] + c[1]).max().unwrap_or(1).max(1) as f64;
-        let x_off = k as u32 * side;
         for (i, [na, nb]) in counts.iter().enumerate() {
             let n = (na + nb) as f64;
             if n == 0.0 {
@@ -156,59 +162,37 @@ pub fn overlay_image(a: &Cloud, b: &Cloud, pose: &Pose) -> Result<image::RgbImag
                 image::Rgb(c),
             );
         }
-        // Labels, camera marks and the 1 m bar, drawn over the points.
-        let mut buf = vec![0u8; (side * (side + title) * 3) as usize];
-        for (dst, px) in buf.chunks_exact_mut(3).zip(
-            image::imageops::crop_imm(&out, x_off, 0, side, side + title)
-                .to_image()
-                .pixels(),
-        ) {
-            dst.copy_from_slice(&px.0);
-        }
-        {
-            let root =
-                BitMapBackend::with_buffer(&mut buf, (side, side + title)).into_drawing_area();
-            let text = TextStyle::from((crate::scan::sheet::FONT, 15).into_font())
-                .color(&RGBColor(235, 235, 235));
-            let _ = root.draw_text(name, &text, (8, 5));
+    }
+    // Labels, camera marks, the 1 m bars and the legend, drawn over the points.
+    crate::scan::sheet::register_font();
+    {
+        let root = BitMapBackend::with_buffer(&mut out, (w, h)).into_drawing_area();
+        let text = TextStyle::from((crate::scan::sheet::FONT, 15).into_font())
+            .color(&RGBColor(235, 235, 235));
+        for (k, &(x_off, _, _, span)) in frames.iter().enumerate() {
+            let x_off = x_off as i32;
+            let _ = root.draw_text(views[k].0, &text, (x_off + 8, 5));
             for (c, tint) in cameras {
-                let (u, v) = to_px(&c);
-                let (u, v) = (u as i32, v as i32 + title as i32);
+                let (u, v) = to_px(k, &c);
+                let (u, v) = (x_off + u as i32, v as i32 + title as i32);
                 let colour = RGBColor(tint[0], tint[1], tint[2]);
                 let _ = root.draw(&Circle::new((u, v), 6, colour.stroke_width(2)));
                 let _ = root.draw(&Circle::new((u, v), 2, WHITE.filled()));
             }
             let metre = side as f64 / span;
-            let (bx, by) = (12, (side + title) as i32 - 16);
+            let (bx, by) = (x_off + 12, (side + title) as i32 - 16);
             let _ = root.draw(&PathElement::new(
                 vec![(bx, by), (bx + metre.round() as i32, by)],
                 WHITE.stroke_width(3),
             ));
             let _ = root.draw_text("1 m", &text, (bx, by - 20));
-            let _ = root.present();
         }
-        if let Some(panel) = image::RgbImage::from_raw(side, side + title, buf) {
-            image::imageops::overlay(&mut out, &panel, x_off as i64, 0);
-        }
-    }
-    // The legend, once, in a strip under both views.
-    let (w, strip) = (out.width(), 24u32);
-    let mut legend = vec![24u8; (w * strip * 3) as usize];
-    {
-        let root = BitMapBackend::with_buffer(&mut legend, (w, strip)).into_drawing_area();
-        let text = TextStyle::from((crate::scan::sheet::FONT, 15).into_font())
-            .color(&RGBColor(235, 235, 235));
         let _ = root.draw_text(
             "orange: A moved into B's frame by the estimate; blue: B; grey where both fall; rings: the cameras",
             &text,
-            (8, 4),
+            (8, (side + title) as i32 + 4),
         );
         let _ = root.present();
     }
-    let mut framed = image::RgbImage::from_pixel(w, out.height() + strip, image::Rgb([24, 24, 24]));
-    image::imageops::overlay(&mut framed, &out, 0, 0);
-    if let Some(l) = image::RgbImage::from_raw(w, strip, legend) {
-        image::imageops::overlay(&mut framed, &l, 0, out.height() as i64);
-    }
-    Ok(framed)
+    Ok(out)
 }

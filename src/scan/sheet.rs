@@ -99,20 +99,21 @@ pub const SCALE_BAR_HEIGHT: u32 = 34;
 pub fn with_depth_scale(img: &RgbImage, near: f32, far: f32) -> RgbImage {
     use plotters::prelude::*;
     register_font();
-    let (w, h) = (img.width(), SCALE_BAR_HEIGHT);
-    let mut out = RgbImage::from_pixel(w, img.height() + h, BACKGROUND);
+    let (w, h) = (img.width(), img.height() + SCALE_BAR_HEIGHT);
+    let mut out = RgbImage::from_pixel(w, h, BACKGROUND);
     image::imageops::overlay(&mut out, img, 0, 0);
-    let mut bar = vec![BACKGROUND.0[0]; (w * h * 3) as usize];
     let margin = 40.min(w / 4) as i32;
     let span = (w as i32 - 2 * margin).max(1);
     let x_of = |d: f32| margin + ((d - near) / (far - near).max(1e-6) * span as f32).round() as i32;
+    // Rows of the bar, under the picture.
+    let y = img.height() as i32;
     {
-        let root = BitMapBackend::with_buffer(&mut bar, (w, h)).into_drawing_area();
+        let root = BitMapBackend::with_buffer(&mut out, (w, h)).into_drawing_area();
         for x in 0..span {
             let d = near + (far - near) * x as f32 / span as f32;
             let [r, g, b] = depth_color(d.max(1e-6), near, far);
             let _ = root.draw(&Rectangle::new(
-                [(margin + x, 3), (margin + x + 1, 13)],
+                [(margin + x, y + 3), (margin + x + 1, y + 13)],
                 RGBColor(r, g, b).filled(),
             ));
         }
@@ -134,16 +135,13 @@ pub fn with_depth_scale(img: &RgbImage, near: f32, far: f32) -> RgbImage {
         while v <= far + 1e-6 {
             let x = x_of(v);
             let _ = root.draw(&PathElement::new(
-                vec![(x, 13), (x, 17)],
+                vec![(x, y + 13), (x, y + 17)],
                 RGBColor(230, 230, 230),
             ));
-            let _ = root.draw_text(&format!("{v:.digits$} m"), &style, (x, 18));
+            let _ = root.draw_text(&format!("{v:.digits$} m"), &style, (x, y + 18));
             v += step;
         }
         let _ = root.present();
-    }
-    if let Some(b) = RgbImage::from_raw(w, h, bar) {
-        image::imageops::overlay(&mut out, &b, 0, img.height() as i64);
     }
     out
 }
