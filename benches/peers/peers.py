@@ -38,8 +38,7 @@ METHODS = [
 # Open3D's global registration tutorial.
 TUTORIAL_VOXEL = 0.05
 # The reference implementation's Open3D baseline (zhenpeiyang/RelativePose).
-REF_NORMAL_RADIUS = 0.1
-REF_FPFH_RADIUS = 0.25
+# Its normals and FPFH radii (0.1, 0.25) are the tutorial's (2 and 5 voxels).
 REF_DISTANCE = 0.075
 # Multi-scale colored ICP after RANSAC: voxel radius and iterations per scale.
 ICP_SCALES = [(0.04, 50), (0.02, 30), (0.01, 14)]
@@ -54,32 +53,30 @@ def features(pcd, voxel, normal_radius, fpfh_radius):
 
 
 def tutorial_features(a, b):
+    """Both clouds at the tutorial's voxel, normals and FPFH radii (2 and 5 voxels), which are
+    also the reference's."""
     v = TUTORIAL_VOXEL
     return features(a, v, 2 * v, 5 * v), features(b, v, 2 * v, 5 * v)
 
 
-def ransac_tutorial(a, b):
+def ransac(a, b, mutual, distance, ransac_n, criteria):
     (da, fa), (db, fb) = tutorial_features(a, b)
-    d = 1.5 * TUTORIAL_VOXEL
     r = REG.registration_ransac_based_on_feature_matching(
-        da, db, fa, fb, True, d,
-        REG.TransformationEstimationPointToPoint(False), 3,
-        [REG.CorrespondenceCheckerBasedOnEdgeLength(0.9), REG.CorrespondenceCheckerBasedOnDistance(d)],
-        REG.RANSACConvergenceCriteria(100000, 0.999))
+        da, db, fa, fb, mutual, distance,
+        REG.TransformationEstimationPointToPoint(False), ransac_n,
+        [REG.CorrespondenceCheckerBasedOnEdgeLength(0.9), REG.CorrespondenceCheckerBasedOnDistance(distance)],
+        criteria)
     return r.transformation
+
+
+def ransac_tutorial(a, b):
+    return ransac(a, b, True, 1.5 * TUTORIAL_VOXEL, 3, REG.RANSACConvergenceCriteria(100000, 0.999))
 
 
 def ransac_reference(a, b):
-    da, fa = features(a, TUTORIAL_VOXEL, REF_NORMAL_RADIUS, REF_FPFH_RADIUS)
-    db, fb = features(b, TUTORIAL_VOXEL, REF_NORMAL_RADIUS, REF_FPFH_RADIUS)
-    r = REG.registration_ransac_based_on_feature_matching(
-        da, db, fa, fb, False, REF_DISTANCE,
-        REG.TransformationEstimationPointToPoint(False), 4,
-        [REG.CorrespondenceCheckerBasedOnEdgeLength(0.9), REG.CorrespondenceCheckerBasedOnDistance(REF_DISTANCE)],
-        # The reference (Open3D 0.9) stopped after 500 validations; Open3D 0.20 stops at a
-        # confidence instead, and a confidence of 1 would run all 4M iterations.
-        REG.RANSACConvergenceCriteria(4000000, 0.999))
-    return r.transformation
+    # The reference (Open3D 0.9) stopped after 500 validations; Open3D 0.20 stops at a
+    # confidence instead, and a confidence of 1 would run all 4M iterations.
+    return ransac(a, b, False, REF_DISTANCE, 4, REG.RANSACConvergenceCriteria(4000000, 0.999))
 
 
 def fgr(a, b):
