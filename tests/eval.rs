@@ -169,39 +169,9 @@ fn tuner_descends_with_backtracking() {
 #[test]
 fn eval_and_tune_commands_run_and_write_json() {
     let root = common::scratch("eval_cli");
-    let data = root.join("data");
+    let (data, pairs) = common::synth_pairs(&root, 16, 9, 1);
     let run = common::relpose;
     let d = data.to_str().unwrap();
-    assert!(
-        run(&[
-            "synth", "--rooms", "1", "--size", "16", "--seed", "9", "--out", d
-        ])
-        .status
-        .success()
-    );
-    let split = format!(
-        "{:?}",
-        dataset::read_manifest(&data.join("room_00000"))
-            .unwrap()
-            .split
-    )
-    .to_lowercase();
-    let pairs = root.join("pairs.json");
-    assert!(
-        run(&[
-            "synth",
-            "pairs",
-            d,
-            "--per-bucket",
-            "1",
-            "--split",
-            &split,
-            "--out",
-            pairs.to_str().unwrap()
-        ])
-        .status
-        .success()
-    );
     let json = root.join("rows.json");
     let out = run(&[
         "eval",

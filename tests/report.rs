@@ -205,7 +205,7 @@ fn plot_draws_every_figure_its_inputs_allow() {
     )
     .unwrap();
     let out_dir = dir.join("figures");
-    let out = common::relpose(&[
+    common::relpose_ok(&[
         "eval",
         "plot",
         results.to_str().unwrap(),
@@ -213,11 +213,6 @@ fn plot_draws_every_figure_its_inputs_allow() {
         "--out",
         out_dir.to_str().unwrap(),
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
     for name in [
         "rotation-error.png",
         "confidence.png",
@@ -286,42 +281,12 @@ fn mean(points: &[[f32; 3]]) -> Vector3<f64> {
 #[test]
 fn export_writes_each_scan_as_relpose_observes_it() {
     let dir = common::scratch("report_export");
-    let data = dir.join("data");
+    let (data, pairs) = common::synth_pairs(&dir, 16, 5, 2);
     let d = data.to_str().unwrap();
-    let run = common::relpose;
-    assert!(
-        run(&[
-            "synth", "--rooms", "1", "--size", "16", "--seed", "5", "--out", d
-        ])
-        .status
-        .success()
-    );
-    let split = format!(
-        "{:?}",
-        dataset::read_manifest(&data.join("room_00000"))
-            .unwrap()
-            .split
-    )
-    .to_lowercase();
-    let pairs = dir.join("pairs.json");
     let p = pairs.to_str().unwrap();
-    assert!(
-        run(&[
-            "synth",
-            "pairs",
-            d,
-            "--per-bucket",
-            "2",
-            "--split",
-            &split,
-            "--out",
-            p
-        ])
-        .status
-        .success()
-    );
+    let run = common::relpose;
     let out_dir = dir.join("export");
-    let out = run(&[
+    common::relpose_ok(&[
         "eval",
         "export",
         p,
@@ -332,11 +297,6 @@ fn export_writes_each_scan_as_relpose_observes_it() {
         "--out",
         out_dir.to_str().unwrap(),
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
     let set = relpose::synth::pairs::PairSet::read(&pairs).unwrap();
     let index = std::fs::read_to_string(out_dir.join("pairs.jsonl")).unwrap();
     let lines: Vec<serde_json::Value> = index
@@ -375,18 +335,13 @@ fn export_writes_each_scan_as_relpose_observes_it() {
     )
     .unwrap();
     let real = dir.join("real");
-    let out = run(&[
+    common::relpose_ok(&[
         "eval",
         "export",
         list.to_str().unwrap(),
         "--out",
         real.to_str().unwrap(),
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
     let l: serde_json::Value = serde_json::from_str(
         std::fs::read_to_string(real.join("pairs.jsonl"))
             .unwrap()

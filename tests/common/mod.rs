@@ -56,6 +56,49 @@ pub fn relpose(args: &[&str]) -> std::process::Output {
         .unwrap()
 }
 
+/// Runs the relpose binary with `args` and fails the test, with its stderr, unless it succeeds.
+pub fn relpose_ok(args: &[&str]) -> std::process::Output {
+    let out = relpose(args);
+    assert!(
+        out.status.success(),
+        "relpose {}: {}",
+        args.join(" "),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+/// A one-room dataset under `root/data` (`synth --rooms 1`) and pairs drawn from it on the
+/// room's own split (`synth pairs`), through the command line; returns both paths.
+pub fn synth_pairs(
+    root: &std::path::Path,
+    size: u32,
+    seed: u64,
+    per_bucket: usize,
+) -> (std::path::PathBuf, std::path::PathBuf) {
+    let data = root.join("data");
+    let d = data.to_str().unwrap();
+    let (size, seed, per_bucket) = (size.to_string(), seed.to_string(), per_bucket.to_string());
+    relpose_ok(&[
+        "synth", "--rooms", "1", "--size", &size, "--seed", &seed, "--out", d,
+    ]);
+    let manifest = relpose::synth::dataset::read_manifest(&data.join("room_00000")).unwrap();
+    let split = format!("{:?}", manifest.split).to_lowercase();
+    let pairs = root.join("pairs.json");
+    relpose_ok(&[
+        "synth",
+        "pairs",
+        d,
+        "--per-bucket",
+        &per_bucket,
+        "--split",
+        &split,
+        "--out",
+        pairs.to_str().unwrap(),
+    ]);
+    (data, pairs)
+}
+
 /// The smallest network the tests train and run: 32 px faces, base width 8.
 pub fn tiny_net_config() -> relpose::net::NetConfig {
     relpose::net::NetConfig::tiny()
