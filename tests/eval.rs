@@ -238,3 +238,120 @@ fn eval_and_tune_commands_run_and_write_json() {
     ]);
     assert_eq!(bad.status.code(), Some(1));
 }
+
+/// The recall metric against what it must give: the room-frame surface point as descriptor
+/// finds every partner at once (rank 1), random descriptors almost never; each query's partner
+/// is within the partner radius and its class follows the masks.
+#[test]
+fn descriptor_recall_is_exact_for_surface_points_and_chance_for_noise() {
+    use relpose::eval::descriptors::{CLASSES, PARTNER_MAX_M, Tally, queries};
+    let root = common::scratch("recall");
+    let (data, pairs) = common::synth_pairs(&root, 32, 11, 2);
+    let set = relpose::synth::pairs::PairSet::read(&pairs).unwrap();
+    let loaded = load_pairs(&data, &set, None).unwrap();
+    let mut rng = common::rng("descriptor_recall");
+    let (mut perfect, mut noise) = (Tally::default(), Tally::default());
+    let mut total = 0;
+    for (_, va, vb, _) in &loaded {
+        let scan = |v| relpose::Scan::from_view(v, None, "view".into());
+        let (sa, sb) = (scan(va), scan(vb));
+        let q = queries(va, vb, &sa.mask, &sb.mask, 15, &mut rng);
+        let mut counts = [0; 4];
+        for x in &q {
+            let (p, r) = (va.surface[x.a], vb.surface[x.b]);
+            let d2: f32 = (0..3).map(|k| (p[k] - r[k]).powi(2)).sum();
+            assert!(d2.sqrt() <= PARTNER_MAX_M, "{x:?}");
+            let class = 2 * (sa.mask[x.a] != 1) as usize + (sb.mask[x.b] != 1) as usize;
+            assert_eq!(x.class, class, "{x:?}");
+            counts[class] += 1;
+        }
+        assert!(counts.iter().all(|&c| c <= 15), "{counts:?}");
+        total += q.len();
+        let (fa, fb) = (
+            feature_map(va, OracleInput::OracleComplete),
+            feature_map(vb, OracleInput::OracleComplete),
+        );
+        perfect.add(&fa, &fb, &q);
+        let randomise = |mut f: relpose::pose::FeatureMap, rng: &mut relpose::rng::Rng| {
+            f.descriptor = rng.vec_f32(f.descriptor.len(), -1.0, 1.0);
+            f
+        };
+        let (ra, rb) = (randomise(fa, &mut rng), randomise(fb, &mut rng));
+        noise.add(&ra, &rb, &q);
+    }
+    assert!(total >= 20, "only {total} queries");
+    let (p, n) = (perfect.rows("perfect"), noise.rows("noise"));
+    assert_eq!(p.len(), CLASSES.len() + 1);
+    let all = |rows: &[relpose::eval::descriptors::RecallRow]| rows.last().unwrap().clone();
+    assert_eq!(all(&p).queries, total);
+    assert!(all(&p).recall_1px >= 99.0, "{:?}", all(&p));
+    assert_eq!(all(&p).recall_5px, 100.0, "{:?}", all(&p));
+    assert_eq!(all(&p).median_rank, 1.0);
+    assert!(all(&n).recall_1px < 10.0, "{:?}", all(&n));
+    assert!(all(&n).median_rank > 10.0, "{:?}", all(&n));
+    for r in p.iter().chain(&n) {
+        assert!(r.recall_1px <= r.recall_5px && r.recall_5px <= r.recall_20px || r.queries == 0);
+    }
+}
+
+#[test]
+fn pixel_distance_is_the_angle_in_mean_pixel_angles() {
+    use relpose::eval::descriptors::pixel_distance;
+    let s = 32u32;
+    let at = |col: u32, row: u32| (row * 4 * s + col) as usize;
+    assert_eq!(pixel_distance(at(40, 9), at(40, 9), s), 0.0);
+    // Neighbours at a face's centre are 4/pi of 90°/s apart, at the seam 3 | 0 about 0.64.
+    let centre = pixel_distance(at(s + 15, 16), at(s + 16, 16), s);
+    assert!(
+        (centre - 4.0 / std::f64::consts::PI).abs() < 0.01,
+        "{centre}"
+    );
+    let seam = pixel_distance(at(4 * s - 1, 16), at(0, 16), s);
+    assert!((0.55..0.75).contains(&seam), "{seam}");
+    // Opposite faces' centres are 180° apart: 2s pixels.
+    let far = pixel_distance(at(s + 16, 16), at(3 * s + 16, 16), s);
+    assert!((far - 2.0 * s as f64).abs() < 1.5, "{far}");
+}
+
+#[test]
+fn eval_descriptors_command_writes_every_kind_and_class() {
+    let root = common::scratch("eval_descriptors_cli");
+    let (data, pairs) = common::synth_pairs(&root, 64, 4, 1);
+    let json = root.join("recall.json");
+    let out = common::relpose_ok(&[
+        "eval",
+        "descriptors",
+        pairs.to_str().unwrap(),
+        "--data",
+        data.to_str().unwrap(),
+        "--per-class",
+        "5",
+        "--device",
+        "cpu",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("obs-unobs"), "{stdout}");
+    let rows: Vec<relpose::eval::descriptors::RecallRow> =
+        serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    assert_eq!(rows.len(), 15);
+    for kind in ["plain", "learned", "both"] {
+        let all = rows
+            .iter()
+            .find(|r| r.descriptors == kind && r.class == "all")
+            .unwrap();
+        assert!(all.queries > 0, "{all:?}");
+        assert!((0.0..=100.0).contains(&all.recall_20px), "{all:?}");
+    }
+    let zero = common::relpose(&[
+        "eval",
+        "descriptors",
+        pairs.to_str().unwrap(),
+        "--data",
+        data.to_str().unwrap(),
+        "--per-class",
+        "0",
+    ]);
+    assert_eq!(zero.status.code(), Some(2));
+}

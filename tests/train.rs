@@ -40,6 +40,36 @@ fn loss_falls_on_a_fixed_seed() {
     );
 }
 
+/// Hard negatives with the hinge on the distance: the descriptor term falls when it dominates
+/// the loss, and the run differs from the original loss's on the same seed.
+#[test]
+fn descriptor_loss_with_hard_negatives_and_the_distance_hinge_trains() {
+    use relpose::net::train::Hinge;
+    let data = tiny_dataset("train_descriptor_loss");
+    let mut o = tiny_options(5);
+    o.descriptor_weight = 10.0;
+    o.descriptor_margin = 1.0;
+    o.hard_negatives = 4;
+    o.descriptor_hinge = Hinge::Distance;
+    let mut t = Trainer::new(o.clone(), &data).unwrap();
+    let terms: Vec<f64> = (0..30).map(|_| t.step().unwrap().0[4]).collect();
+    assert!(
+        terms.iter().all(|l| l.is_finite() && *l >= 0.0),
+        "{terms:?}"
+    );
+    let first: f64 = terms[..5].iter().sum::<f64>() / 5.0;
+    let last: f64 = terms[25..].iter().sum::<f64>() / 5.0;
+    assert!(
+        last < 0.8 * first,
+        "descriptor term {first:.3} -> {last:.3}: {terms:?}"
+    );
+    let mut original = o;
+    original.hard_negatives = 0;
+    original.descriptor_hinge = Hinge::Squared;
+    let a = Trainer::new(original, &data).unwrap().step().unwrap().0[4];
+    assert_ne!(a, terms[0]);
+}
+
 #[test]
 fn the_learning_rate_drops_after_the_given_step_only() {
     let data = tiny_dataset("train_lr_drop");
@@ -266,6 +296,22 @@ fn bad_training_options_and_a_diverged_run_are_errors() {
             Box::new(|o: &mut TrainOptions| o.checkpoint_every = 0),
         ),
         ("lr", Box::new(|o: &mut TrainOptions| o.lr = f64::NAN)),
+        (
+            "descriptor_weight",
+            Box::new(|o: &mut TrainOptions| o.descriptor_weight = f64::NAN),
+        ),
+        (
+            "descriptor_margin",
+            Box::new(|o: &mut TrainOptions| o.descriptor_margin = -1.0),
+        ),
+        (
+            "descriptor_samples",
+            Box::new(|o: &mut TrainOptions| o.descriptor_samples = 0),
+        ),
+        (
+            "hard_negatives",
+            Box::new(|o: &mut TrainOptions| o.hard_negatives = 1_000_000),
+        ),
     ] {
         let mut o = tiny_options(1);
         change(&mut o);

@@ -133,6 +133,8 @@ enum Command {
         /// (kinect), or drawn sensors with the whole face now and then (sensor)
         #[arg(long, value_enum, default_value_t = relpose::synth::observe::Observation::Full)]
         observe: relpose::synth::observe::Observation,
+        #[command(flatten)]
+        descriptor: DescriptorLossArgs,
     },
     /// Align two scans: the pose that maps points of A's camera frame into B's, with a
     /// confidence. A and B: a 7-Scenes frame (DIR/frame-000010), a synthetic view
@@ -325,6 +327,35 @@ enum EvalCommand {
         methods: Option<Vec<String>>,
         #[command(flatten)]
         pipeline: PipelineArgs,
+    },
+    /// Descriptor recall without the matcher: for pixels of A with a ground-truth partner in B
+    /// (surface points within 0.08 m, any face), is B's pixel with the nearest descriptor within
+    /// 1, 5, 20 pixels of the partner; by observed/unobserved on each side, for the plain
+    /// (colour + semantic), learned and combined descriptors of each view's own completion
+    Descriptors {
+        /// Pairs from `relpose synth pairs` (their observation is used)
+        pairs: PathBuf,
+        /// The dataset the pairs come from
+        #[arg(long)]
+        data: PathBuf,
+        /// Network weights; default: the shipped small model
+        #[arg(long)]
+        weights: Option<PathBuf>,
+        #[arg(long, default_value = "small")]
+        config: String,
+        /// Use at most this many pairs per overlap bucket
+        #[arg(long, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..), default_value_t = 20)]
+        per_bucket: usize,
+        /// Queries per pair of each observed/unobserved class
+        #[arg(long, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..10_000), default_value_t = 50)]
+        per_class: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Write the rows as JSON
+        #[arg(long)]
+        json: Option<PathBuf>,
+        #[arg(long, value_enum, default_value_t = DeviceChoice::Auto)]
+        device: DeviceChoice,
     },
     /// The completion network on unobserved pixels (depth L1, normal angle, semantic accuracy,
     /// by angular distance from the observed face) beside the copy-nearest-column baseline
@@ -763,6 +794,75 @@ fn completer<'a>(
 }
 
 #[allow(clippy::too_many_arguments)]
+fn eval_descriptors(
+    pairs: &std::path::Path,
+    data: &std::path::Path,
+    (weights, config): (&Option<PathBuf>, &str),
+    (per_bucket, per_class, seed): (usize, usize, u64),
+    json: &Option<PathBuf>,
+    device: DeviceChoice,
+) -> Result<()> {
+    use relpose::eval::descriptors::{Tally, print_recall, score_pair};
+    use relpose::net::complete::{NetInput, Planes};
+    use relpose::pipeline::{Descriptors, feature_map};
+    let (net, weights_name) = match weights {
+        Some(w) => (load_net(config, w)?, w.clone()),
+        None => (
+            relpose::pipeline::shipped::net()?,
+            PathBuf::from(relpose::pipeline::shipped::WEIGHTS_NAME),
+        ),
+    };
+    let set = relpose::synth::pairs::PairSet::read(pairs)?;
+    let loaded = relpose::eval::oracle::load_pairs(data, &set, Some(per_bucket))?;
+    let chosen = relpose::eval::oracle::select(&set, Some(per_bucket));
+    check_face_sizes(&net, &weights_name, loaded.first().map(|p| p.1.size), data)?;
+    let gpu = open_gpu(device)?;
+    let completer = completer(&net, gpu.as_ref(), device)?;
+    eprintln!(
+        "completing with {}; scans observed as {:?} (from the pair list)",
+        completer.describe(),
+        set.observation
+    );
+    let scans = pair_scans(&set, &chosen, &loaded)?;
+    let kinds = [
+        ("plain", Descriptors::ColorSemantic),
+        ("learned", Descriptors::Learned),
+        ("both", Descriptors::Both),
+    ];
+    let mut tallies = vec![Tally::default(); kinds.len()];
+    let bar = progress_bar(scans.len(), "pairs");
+    for (i, ((_, sa, sb, _), (_, va, vb, _))) in scans.iter().zip(&loaded).enumerate() {
+        let complete = |s: &Scan| completer.complete(&NetInput::alone(Planes::of_scan(s)));
+        let (ca, cb) = (complete(sa)?, complete(sb)?);
+        let maps: Vec<_> = kinds
+            .iter()
+            .map(|&(_, k)| (feature_map(sa, Some(&ca), k), feature_map(sb, Some(&cb), k)))
+            .collect();
+        let mut rng = relpose::rng::Rng::new(seed ^ (chosen[i] as u64).wrapping_mul(0x9E37_79B9));
+        score_pair((va, vb), (sa, sb), &maps, per_class, &mut rng, &mut tallies);
+        bar.set_position(i as u64 + 1);
+    }
+    bar.finish_and_clear();
+    let rows: Vec<_> = kinds
+        .iter()
+        .zip(&tallies)
+        .flat_map(|((name, _), t)| t.rows(name))
+        .collect();
+    println!(
+        "{} pairs; each view completed alone (observed pixels kept), {} weights",
+        scans.len(),
+        weights_name.display()
+    );
+    print!("{}", print_recall(&rows));
+    if let Some(path) = json {
+        let text = serde_json::to_string_pretty(&rows)
+            .map_err(|e| Error::BadInput(format!("recall rows as JSON: {e}")))?;
+        relpose::files::write_bytes_atomic(path, text.as_bytes())?;
+        println!("wrote {}", path.display());
+    }
+    Ok(())
+}
+
 fn eval_completion(
     weights: &std::path::Path,
     data: &std::path::Path,
@@ -892,6 +992,26 @@ fn eval(command: &EvalCommand) -> Result<()> {
         } => {
             return eval_completion(
                 weights, data, config, *split, *views, *observe, json, *device,
+            );
+        }
+        EvalCommand::Descriptors {
+            pairs,
+            data,
+            weights,
+            config,
+            per_bucket,
+            per_class,
+            seed,
+            json,
+            device,
+        } => {
+            return eval_descriptors(
+                pairs,
+                data,
+                (weights, config),
+                (*per_bucket, *per_class, *seed),
+                json,
+                *device,
             );
         }
         EvalCommand::Oracle {
@@ -1028,9 +1148,15 @@ fn train(
     lr_drop_at: Option<usize>,
     (resume, init): (bool, Option<PathBuf>),
     observation: relpose::synth::observe::Observation,
+    descriptor: &DescriptorLossArgs,
 ) -> Result<()> {
     use relpose::net::train::{RunEvent, RunOptions, TrainOptions, run};
     let mut opts = TrainOptions::new(relpose::net::NetConfig::by_name(config)?);
+    opts.descriptor_weight = descriptor.descriptor_weight;
+    opts.descriptor_margin = descriptor.descriptor_margin;
+    opts.descriptor_samples = descriptor.descriptor_samples;
+    opts.hard_negatives = descriptor.hard_negatives;
+    opts.descriptor_hinge = descriptor.descriptor_hinge;
     opts.steps = steps;
     opts.pairs_per_batch = pairs_per_batch;
     opts.seed = seed;
@@ -1071,6 +1197,29 @@ fn train(
         out.join("weights.safetensors").display()
     );
     Ok(())
+}
+
+/// The descriptor loss's settings for `relpose train` (DESIGN.md §4); the defaults are the
+/// shipped model's.
+#[derive(clap::Args, Debug)]
+struct DescriptorLossArgs {
+    /// Weight of the contrastive descriptor loss in the total
+    #[arg(long, default_value_t = 0.01)]
+    descriptor_weight: f64,
+    /// Hinge margin on the squared descriptor distance to a negative
+    #[arg(long, default_value_t = 0.5)]
+    descriptor_margin: f64,
+    /// Pixels of A sampled per pair for the descriptor loss
+    #[arg(long, default_value_t = 256)]
+    descriptor_samples: usize,
+    /// Negatives per positive: 0 = one random pixel of B; k = the hardest of k random pixels
+    /// of B at least 0.3 m from the true partner
+    #[arg(long, default_value_t = 0)]
+    hard_negatives: usize,
+    /// The negatives' hinge: on the squared distance (the original) or on the distance, which
+    /// still pushes apart descriptors that have collapsed together
+    #[arg(long, value_enum, default_value_t = relpose::net::train::Hinge::Squared)]
+    descriptor_hinge: relpose::net::train::Hinge,
 }
 
 /// The network, the adapter and the parameters an alignment needs, loaded once.
@@ -1834,6 +1983,7 @@ fn main() -> ExitCode {
             resume,
             init,
             observe,
+            descriptor,
         } => train(
             data,
             config,
@@ -1846,6 +1996,7 @@ fn main() -> ExitCode {
             *lr_drop_at,
             (*resume, init.clone()),
             *observe,
+            descriptor,
         ),
         Command::Tune {
             pairs,

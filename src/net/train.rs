@@ -46,6 +46,14 @@ pub struct TrainOptions {
     pub descriptor_margin: f64,
     /// Pixels sampled per pair for the descriptor loss.
     pub descriptor_samples: usize,
+    /// Negatives per positive: 0 = one random pixel of B (the original loss); k > 0 = the
+    /// hardest (nearest in descriptor space) of k random pixels of B at least
+    /// `HARD_NEGATIVE_MIN_M` from the true partner.
+    #[serde(default)]
+    pub hard_negatives: usize,
+    /// What the negatives' hinge acts on (the original: the squared distance).
+    #[serde(default)]
+    pub descriptor_hinge: Hinge,
     pub checkpoint_every: usize,
     /// Steps after this one use `lr * lr_drop_factor` (none: constant lr).
     #[serde(default)]
@@ -57,9 +65,35 @@ pub struct TrainOptions {
     pub observation: Observation,
 }
 
+/// The descriptor loss's hinge on a negative: `relu(margin - d²)` (the original) has no
+/// gradient when descriptors collapse onto one value, which is where it left the shipped model
+/// (its loss sat at the margin); `relu(margin - d)` pushes apart with unit strength at any scale.
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum Hinge {
+    #[default]
+    Squared,
+    Distance,
+}
+
 fn default_lr_drop_factor() -> f64 {
     0.1
 }
+
+/// Most descriptor-loss pixels per pair and negatives per pixel: both multiply the loss's
+/// gathered descriptors, held with their gradients.
+pub const MAX_DESCRIPTOR_SAMPLES: usize = 4096;
+pub const MAX_HARD_NEGATIVES: usize = 64;
 
 /// Most view pairs per batch: each pair is two samples held in memory with their gradients.
 pub use crate::limits::MAX_PAIRS_PER_BATCH;
@@ -84,6 +118,26 @@ impl TrainOptions {
         if !(self.lr.is_finite() && self.lr > 0.0) {
             return bad(format!("lr is {}; expected a finite rate > 0", self.lr));
         }
+        for (name, v) in [
+            ("descriptor_weight", self.descriptor_weight),
+            ("descriptor_margin", self.descriptor_margin),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(format!("{name} is {v}; expected a finite value >= 0"));
+            }
+        }
+        if !(1..=MAX_DESCRIPTOR_SAMPLES).contains(&self.descriptor_samples) {
+            return bad(format!(
+                "descriptor_samples is {}; expected 1 to {MAX_DESCRIPTOR_SAMPLES}",
+                self.descriptor_samples
+            ));
+        }
+        if self.hard_negatives > MAX_HARD_NEGATIVES {
+            return bad(format!(
+                "hard_negatives is {}; expected at most {MAX_HARD_NEGATIVES}",
+                self.hard_negatives
+            ));
+        }
         Ok(())
     }
 
@@ -103,6 +157,8 @@ impl TrainOptions {
             descriptor_weight: 0.01,
             descriptor_margin: 0.5,
             descriptor_samples: 256,
+            hard_negatives: 0,
+            descriptor_hinge: Hinge::Squared,
             checkpoint_every: 100,
             lr_drop_at: None,
             lr_drop_factor: default_lr_drop_factor(),
@@ -193,12 +249,17 @@ fn stack(
     Tensor::from_vec(data, (samples.len(), channels, hw.0, hw.1), device).map_err(net_err)
 }
 
+/// Hard negatives are drawn at least this far (m) from the true partner's surface point.
+pub const HARD_NEGATIVE_MIN_M: f32 = 0.3;
+
 /// Per-pair descriptor correspondences: pixels of A, their nearest surface point in B (within
-/// 0.08 m: positives), and random pixels of B (negatives).
+/// 0.08 m: positives), and random pixels of B (negatives: one per positive, or `hard` per
+/// positive drawn away from the partner, see `TrainOptions::hard_negatives`).
 fn correspondences(
     a: &View,
     b: &View,
     count: usize,
+    hard: usize,
     rng: &mut Rng,
 ) -> (Vec<u32>, Vec<u32>, Vec<u32>) {
     let pts_b: Vec<[f32; 3]> = b.surface.clone();
@@ -214,9 +275,29 @@ fn correspondences(
         let i = valid_a[rng.below(valid_a.len())];
         let nn = tree.nearest_one::<SquaredEuclidean>(&a.surface[i]);
         if nn.distance <= 0.08 * 0.08 {
+            let partner = valid_b[nn.item as usize];
             ia.push(i as u32);
-            ib.push(valid_b[nn.item as usize] as u32);
-            neg.push(valid_b[rng.below(valid_b.len())] as u32);
+            ib.push(partner as u32);
+            if hard == 0 {
+                neg.push(valid_b[rng.below(valid_b.len())] as u32);
+                continue;
+            }
+            let far = |j: usize| {
+                let (p, q) = (pts_b[j], pts_b[partner]);
+                let d2: f32 = (0..3).map(|k| (p[k] - q[k]) * (p[k] - q[k])).sum();
+                d2 >= HARD_NEGATIVE_MIN_M * HARD_NEGATIVE_MIN_M
+            };
+            for _ in 0..hard {
+                // A few tries for a far pixel; a room too small for one keeps the last draw.
+                let mut j = valid_b[rng.below(valid_b.len())];
+                for _ in 0..8 {
+                    if far(j) {
+                        break;
+                    }
+                    j = valid_b[rng.below(valid_b.len())];
+                }
+                neg.push(j as u32);
+            }
         }
     }
     (ia, ib, neg)
@@ -310,11 +391,10 @@ fn losses(
         let n = pa.len();
         let fa = f.get(*ia).map_err(e)?.reshape((dim, h * w)).map_err(e)?;
         let fb = f.get(*ib).map_err(e)?.reshape((dim, h * w)).map_err(e)?;
-        let idx = |v: &Vec<u32>| Tensor::from_vec(v.clone(), n, device).map_err(e);
-        let (xa, xb, xn) = (
+        let idx = |v: &Vec<u32>| Tensor::from_vec(v.clone(), v.len(), device).map_err(e);
+        let (xa, xb) = (
             fa.index_select(&idx(pa)?, 1).map_err(e)?,
             fb.index_select(&idx(pb)?, 1).map_err(e)?,
-            fb.index_select(&idx(neg)?, 1).map_err(e)?,
         );
         let pos = (&xa - &xb)
             .map_err(e)?
@@ -324,12 +404,32 @@ fn losses(
             .map_err(e)?
             .mean_all()
             .map_err(e)?;
-        let dneg = (&xa - &xn)
-            .map_err(e)?
-            .sqr()
-            .map_err(e)?
-            .sum(0)
-            .map_err(e)?;
+        let xn = fb.index_select(&idx(neg)?, 1).map_err(e)?;
+        // Squared distance to the negative; with several per positive, the hardest one.
+        let dneg = if neg.len() == n {
+            (&xa - &xn)
+                .map_err(e)?
+                .sqr()
+                .map_err(e)?
+                .sum(0)
+                .map_err(e)?
+        } else {
+            let k = neg.len() / n;
+            let xn = xn.reshape((dim, n, k)).map_err(e)?;
+            xn.broadcast_sub(&xa.unsqueeze(2).map_err(e)?)
+                .map_err(e)?
+                .sqr()
+                .map_err(e)?
+                .sum(0)
+                .map_err(e)?
+                .min(1)
+                .map_err(e)?
+        };
+        let dneg = match opts.descriptor_hinge {
+            Hinge::Squared => dneg,
+            // The small offset keeps the root's gradient finite where a negative coincides.
+            Hinge::Distance => dneg.affine(1.0, 1e-6).map_err(e)?.sqrt().map_err(e)?,
+        };
         let hinge = dneg
             .affine(-1.0, opts.descriptor_margin)
             .map_err(e)?
@@ -451,8 +551,13 @@ impl Trainer {
                     &mut self.rng,
                 )?);
             }
-            let (pa, pb, neg) =
-                correspondences(&va, &vb, self.opts.descriptor_samples, &mut self.rng);
+            let (pa, pb, neg) = correspondences(
+                &va,
+                &vb,
+                self.opts.descriptor_samples,
+                self.opts.hard_negatives,
+                &mut self.rng,
+            );
             corr.push(PairCorrespondences {
                 sample_a: samples.len() - 2,
                 sample_b: samples.len() - 1,

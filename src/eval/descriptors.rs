@@ -1,0 +1,215 @@
+//! Descriptor recall without the matcher (issue 15; beside DESIGN.md §6): for pixels of A whose
+//! rendered surface point has a partner in B (B's nearest surface point, room frame, within
+//! [`PARTNER_MAX_M`], on any face, observed or completed), is B's pixel with the nearest
+//! descriptor within r pixels of that partner? r is measured as the angle between the two
+//! pixels' rays in units of 90° / s (a face's mean pixel angle), so it means the same on every
+//! face and across seams. Queries are split by whether the pixel of A and its partner in B were observed.
+
+use kiddo::{ImmutableKdTree, SquaredEuclidean};
+use serde::{Deserialize, Serialize};
+
+use crate::geom::cube::pixel_ray;
+use crate::pose::FeatureMap;
+use crate::rng::Rng;
+use crate::scan::Scan;
+use crate::synth::View;
+
+/// A partner is B's surface point nearest to A's, if it is this close (m): the descriptor
+/// loss's positive radius.
+pub const PARTNER_MAX_M: f32 = 0.08;
+/// The radii (pixels) the recall is counted at.
+pub const RADII_PX: [f64; 3] = [1.0, 5.0, 20.0];
+
+/// Which sides of a query were observed: A's pixel, then its partner in B.
+pub const CLASSES: [&str; 4] = ["obs-obs", "obs-unobs", "unobs-obs", "unobs-unobs"];
+
+/// One query: a pixel of A, its partner pixel of B, and its class (index into [`CLASSES`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Query {
+    pub a: usize,
+    pub b: usize,
+    pub class: usize,
+}
+
+/// Up to `per_class` queries of each class, drawn at random from A's rendered pixels that have
+/// a partner in B. `observed_a` / `observed_b`: the scans' observed masks.
+pub fn queries(
+    a: &View,
+    b: &View,
+    observed_a: &[u8],
+    observed_b: &[u8],
+    per_class: usize,
+    rng: &mut Rng,
+) -> Vec<Query> {
+    let valid_b: Vec<usize> = (0..b.depth.len()).filter(|&j| b.depth[j] > 0.0).collect();
+    let mut valid_a: Vec<usize> = (0..a.depth.len()).filter(|&i| a.depth[i] > 0.0).collect();
+    if valid_b.is_empty() || per_class == 0 {
+        return Vec::new();
+    }
+    let cloud: Vec<[f32; 3]> = valid_b.iter().map(|&j| b.surface[j]).collect();
+    let tree: ImmutableKdTree<f32, 3> = ImmutableKdTree::new_from_slice(&cloud);
+    // A random order (Fisher-Yates), taken until every class is full.
+    for k in (1..valid_a.len()).rev() {
+        valid_a.swap(k, rng.below(k + 1));
+    }
+    let mut counts = [0usize; 4];
+    let mut out = Vec::new();
+    for i in valid_a {
+        if counts.iter().all(|&c| c >= per_class) {
+            break;
+        }
+        let nn = tree.nearest_one::<SquaredEuclidean>(&a.surface[i]);
+        if nn.distance > PARTNER_MAX_M * PARTNER_MAX_M {
+            continue;
+        }
+        let j = valid_b[nn.item as usize];
+        let class = 2 * (observed_a[i] != 1) as usize + (observed_b[j] != 1) as usize;
+        if counts[class] < per_class {
+            counts[class] += 1;
+            out.push(Query { a: i, b: j, class });
+        }
+    }
+    out
+}
+
+/// Hits per radius and the ranks of the true partners, per class.
+#[derive(Clone, Debug, Default)]
+pub struct Tally {
+    pub hits: [[usize; 3]; 4],
+    pub ranks: [Vec<usize>; 4],
+}
+
+/// The angle between two panorama pixels' rays in pixels of 90° / s (a face's mean pixel
+/// angle: a pixel at the face's centre spans 1.27 of them, one at its edge 0.64).
+pub fn pixel_distance(i: usize, j: usize, s: u32) -> f64 {
+    let ray = |k: usize| pixel_ray(k as u32 % (4 * s), k as u32 / (4 * s), s).as_dvec3();
+    let (p, q) = (ray(i), ray(j));
+    // atan2 of sine and cosine: exact at 0, where acos of a rounded cosine is not.
+    let angle = p.cross(q).length().atan2(p.dot(q));
+    angle / (std::f64::consts::FRAC_PI_2 / s as f64)
+}
+
+impl Tally {
+    /// Scores `queries` with A's and B's descriptors: B's candidates are its pixels with depth
+    /// (observed or completed), as the matcher's.
+    pub fn add(&mut self, fa: &FeatureMap, fb: &FeatureMap, queries: &[Query]) {
+        assert_eq!(fa.dim, fb.dim, "descriptor dims differ");
+        let candidates: Vec<usize> = (0..fb.depth.len()).filter(|&k| fb.depth[k] > 0.0).collect();
+        let dist = |x: &[f32], k: usize| -> f32 {
+            x.iter()
+                .zip(fb.descriptor_of(k))
+                .map(|(p, q)| (p - q) * (p - q))
+                .sum()
+        };
+        for q in queries {
+            let x = fa.descriptor_of(q.a);
+            let truth = dist(x, q.b);
+            let (mut best, mut best_d, mut closer) = (q.b, truth, 0usize);
+            for &k in &candidates {
+                let d = dist(x, k);
+                if d < truth {
+                    closer += 1;
+                }
+                if d < best_d {
+                    (best, best_d) = (k, d);
+                }
+            }
+            let px = pixel_distance(best, q.b, fb.size);
+            for (r, radius) in RADII_PX.iter().enumerate() {
+                if px <= *radius + 1e-6 {
+                    self.hits[q.class][r] += 1;
+                }
+            }
+            self.ranks[q.class].push(closer + 1);
+        }
+    }
+
+    /// The rows: one per class, then "obs-any" (A observed) and "all".
+    pub fn rows(&self, descriptors: &str) -> Vec<RecallRow> {
+        let row = |name: &str, classes: &[usize]| {
+            let n: usize = classes.iter().map(|&c| self.ranks[c].len()).sum();
+            let share = |r: usize| {
+                let h: usize = classes.iter().map(|&c| self.hits[c][r]).sum();
+                if n == 0 {
+                    f64::NAN
+                } else {
+                    100.0 * h as f64 / n as f64
+                }
+            };
+            let mut ranks: Vec<usize> = classes
+                .iter()
+                .flat_map(|&c| self.ranks[c].iter().copied())
+                .collect();
+            ranks.sort_unstable();
+            RecallRow {
+                descriptors: descriptors.to_string(),
+                class: name.to_string(),
+                queries: n,
+                recall_1px: share(0),
+                recall_5px: share(1),
+                recall_20px: share(2),
+                median_rank: ranks.get(n / 2).map_or(f64::NAN, |&r| r as f64),
+            }
+        };
+        let mut out: Vec<RecallRow> = (0..4).map(|c| row(CLASSES[c], &[c])).collect();
+        out.push(row("all", &[0, 1, 2, 3]));
+        out
+    }
+}
+
+/// One line of the recall table: shares in percent; the median rank of the true partner among
+/// B's candidates by descriptor distance (1 = nearest).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct RecallRow {
+    pub descriptors: String,
+    pub class: String,
+    pub queries: usize,
+    pub recall_1px: f64,
+    pub recall_5px: f64,
+    pub recall_20px: f64,
+    pub median_rank: f64,
+}
+
+/// The rows as a text table.
+pub fn print_recall(rows: &[RecallRow]) -> String {
+    let mut s = format!(
+        "{:<14} {:<12} {:>7} {:>8} {:>8} {:>8} {:>11}\n",
+        "descriptors", "A-B", "queries", "@1px %", "@5px %", "@20px %", "median rank"
+    );
+    for r in rows {
+        s += &format!(
+            "{:<14} {:<12} {:>7} {:>8.1} {:>8.1} {:>8.1} {:>11.0}\n",
+            r.descriptors,
+            r.class,
+            r.queries,
+            r.recall_1px,
+            r.recall_5px,
+            r.recall_20px,
+            r.median_rank
+        );
+    }
+    s
+}
+
+/// The pair's two scans and their feature maps for each descriptor kind, scored into `tallies`
+/// (one per kind, in the same order).
+pub fn score_pair(
+    views: (&View, &View),
+    scans: (&Scan, &Scan),
+    maps: &[(FeatureMap, FeatureMap)],
+    per_class: usize,
+    rng: &mut Rng,
+    tallies: &mut [Tally],
+) {
+    let q = queries(
+        views.0,
+        views.1,
+        &scans.0.mask,
+        &scans.1.mask,
+        per_class,
+        rng,
+    );
+    for ((fa, fb), t) in maps.iter().zip(tallies.iter_mut()) {
+        t.add(fa, fb, &q);
+    }
+}
