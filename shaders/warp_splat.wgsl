@@ -30,15 +30,7 @@ fn land(i: u32) -> vec2<u32> {
     let q = vec3<f32>(dot(params.r0.xyz, p), dot(params.r1.xyz, p), dot(params.r2.xyz, p)) + params.t.xyz;
     let s = params.size;
     let half = f32(s) * 0.5;
-    // The face whose axis the point is most aligned with (as src/geom/cube.rs `project`).
-    var face = 1u;
-    if abs(q.x) > abs(q.z) {
-        face = select(2u, 0u, q.x < 0.0);
-    } else if q.z >= 0.0 {
-        face = select(1u, 0u, q.x < 0.0 && abs(q.x) == q.z);
-    } else {
-        face = select(3u, 2u, q.x > 0.0 && abs(q.x) == abs(q.z));
-    }
+    let face = project_face(q);
     let f = transpose(face_rotation(face)) * q;
     if f.z <= 0.0 || abs(f.y) > f.z {
         return vec2<u32>(0xffffffffu, 0u);

@@ -235,6 +235,20 @@ fn cube_faces_are_laid_out_as_designed() {
     }
 }
 
+/// A point exactly on a seam goes to the face on the seam's left in the panorama (the wrap
+/// 3|0 included), as `project`'s doc says and `shaders/include/cube.wgsl` does.
+#[test]
+fn seam_points_go_to_the_face_on_the_left() {
+    for (p, face) in [
+        (Vec3::new(-1.0, 0.2, 1.0), 0),
+        (Vec3::new(1.0, 0.2, 1.0), 1),
+        (Vec3::new(1.0, -0.2, -1.0), 2),
+        (Vec3::new(-1.0, 0.2, -1.0), 3),
+    ] {
+        assert_eq!(project(p * 2.5, 16).unwrap().face, CubeFace(face), "{p}");
+    }
+}
+
 #[test]
 fn pixel_point_pixel_round_trips_on_all_faces_and_seams() {
     let mut rng = common::rng("cube_round_trip");

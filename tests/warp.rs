@@ -87,6 +87,45 @@ fn warp_matches_twin_on_random_points() {
     }
 }
 
+/// Points exactly on the four seams land on the same faces on the GPU as on the CPU (the
+/// kernel's `project_face` and `geom::cube::project`).
+#[test]
+fn seam_points_land_on_the_same_face_as_the_twin() {
+    let mut rng = rng("warp_seams");
+    let size = 16u32;
+    let mut points = Vec::new();
+    for (sx, sz) in [(-1.0f32, 1.0f32), (1.0, 1.0), (1.0, -1.0), (-1.0, -1.0)] {
+        for _ in 0..6 {
+            let (r, y) = (rng.range(0.5, 4.0) as f32, rng.range(-0.4, 0.4) as f32);
+            points.push(Vec3::new(sx * r, y * r, sz * r));
+        }
+    }
+    let normals = vec![Vec3::Y; points.len()];
+    let colors: Vec<[f32; 3]> = (0..points.len())
+        .map(|_| [rng.f32(), rng.f32(), rng.f32()])
+        .collect();
+    let src = WarpSource {
+        points: &points,
+        normals: &normals,
+        colors: &colors,
+    };
+    let n = (4 * size * size) as usize;
+    let d = GpuBuffer::filled(gpu(), n, POISON).unwrap();
+    let nb = GpuBuffer::filled(gpu(), n, [POISON; 4]).unwrap();
+    let cb = GpuBuffer::filled(gpu(), n, [POISON; 4]).unwrap();
+    warp_gpu_into(gpu(), &src, &Pose::identity(), size, &d, &nb, &cb).unwrap();
+    let (gd, gc) = (d.read(gpu()).unwrap(), cb.read(gpu()).unwrap());
+    let want = warp_cpu(&src, &Pose::identity(), size).unwrap();
+    let hit: Vec<usize> = (0..n).filter(|&k| want.depth[k] > 0.0).collect();
+    assert!(hit.len() >= 12, "{} pixels hit", hit.len());
+    for k in 0..n {
+        assert_eq!(gd[k] > 0.0, want.depth[k] > 0.0, "pixel {k}");
+        if want.depth[k] > 0.0 {
+            assert_eq!(gc[k][..3], want.color[k][..], "pixel {k}");
+        }
+    }
+}
+
 #[test]
 fn nearest_point_wins_and_ties_go_to_the_lowest_index() {
     let dir = Vec3::new(0.1, -0.05, 1.0);

@@ -25,3 +25,16 @@ fn face_ray(face: u32, u: f32, v: f32, size: u32) -> vec3<f32> {
 fn pixel_ray(column: u32, row: u32, size: u32) -> vec3<f32> {
     return face_ray(column / size, f32(column % size) + 0.5, f32(row) + 0.5, size);
 }
+
+// The face a camera-frame point projects onto (as src/geom/cube.rs `project`): the one whose
+// axis it is most aligned with; on a seam, the face on the seam's left in the panorama (3 at
+// the wrap 3|0).
+fn project_face(q: vec3<f32>) -> u32 {
+    if abs(q.x) > abs(q.z) {
+        return select(2u, 0u, q.x < 0.0);
+    }
+    if q.z >= 0.0 {
+        return select(1u, 0u, q.x < 0.0 && abs(q.x) == q.z);
+    }
+    return select(3u, 2u, q.x > 0.0 && abs(q.x) == abs(q.z));
+}

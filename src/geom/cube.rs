@@ -81,7 +81,8 @@ impl CubeHit {
 }
 
 /// Project a camera-frame point onto the cube map. The face is the one whose axis the point is
-/// most aligned with (ties at seams go to the lower face index, except that face 0 wins over 3);
+/// most aligned with; a point exactly on a seam goes to the face on the seam's left in the
+/// panorama (0 at 0|1, 1 at 1|2, 2 at 2|3, and 3 at the wrap 3|0);
 /// `None` when the point is at the origin or above/below the faces (no floor or ceiling).
 pub fn project(p: Vec3, s: u32) -> Option<CubeHit> {
     if !p.is_finite() {
