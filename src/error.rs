@@ -25,6 +25,11 @@ pub enum Error {
     #[error("GPU: {0}")]
     Gpu(String),
 
+    /// candle failed inside the network's code: a bug, or a tensor too large for memory. Input
+    /// the network cannot take (a wrong channel count, a missing plane) is `BadInput`.
+    #[error("network: {0}")]
+    Network(String),
+
     /// A shader did not compile or validate; the message is naga's.
     #[error("shader `{name}`: {message}")]
     Shader { name: String, message: String },

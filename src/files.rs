@@ -115,6 +115,12 @@ pub fn write_png_rgb(path: &Path, img: &image::RgbImage) -> Result<()> {
     })
 }
 
+/// `value` as pretty JSON. Writing can only fail on a map with non-string keys, which no type
+/// of this crate has; the error still says what was being written.
+pub fn json_pretty<T: serde::Serialize>(value: &T, what: &str) -> Result<Vec<u8>> {
+    serde_json::to_vec_pretty(value).map_err(|e| Error::BadInput(format!("{what} as JSON: {e}")))
+}
+
 /// Parses JSON into `T`; a problem names the key where it is (`matcher.fit.alternations:
 /// invalid type ...`), as well as serde's line and column.
 pub fn parse_json<T: serde::de::DeserializeOwned>(text: &str) -> std::result::Result<T, String> {

@@ -696,8 +696,7 @@ fn synth(command: &Option<SynthCommand>, generate: &SynthGenerate) -> Result<()>
                     bar.set_position(done as u64);
                 })?;
             bar.finish_and_clear();
-            let json =
-                serde_json::to_vec_pretty(&set).map_err(|e| Error::BadInput(e.to_string()))?;
+            let json = relpose::files::json_pretty(&set, "pair list")?;
             relpose::files::write_bytes_atomic(out, &json)?;
             for (k, name) in BUCKETS.iter().enumerate() {
                 let n = set.count(k);
@@ -793,7 +792,6 @@ fn completer<'a>(
     }
 }
 
-#[allow(clippy::too_many_arguments)]
 fn eval_descriptors(
     pairs: &std::path::Path,
     data: &std::path::Path,
@@ -855,14 +853,14 @@ fn eval_descriptors(
     );
     print!("{}", print_recall(&rows));
     if let Some(path) = json {
-        let text = serde_json::to_string_pretty(&rows)
-            .map_err(|e| Error::BadInput(format!("recall rows as JSON: {e}")))?;
-        relpose::files::write_bytes_atomic(path, text.as_bytes())?;
+        let text = relpose::files::json_pretty(&rows, "recall rows")?;
+        relpose::files::write_bytes_atomic(path, &text)?;
         println!("wrote {}", path.display());
     }
     Ok(())
 }
 
+#[allow(clippy::too_many_arguments)]
 fn eval_completion(
     weights: &std::path::Path,
     data: &std::path::Path,
@@ -929,9 +927,7 @@ fn eval_completion(
         let v = serde_json::json!({"rows": [row("model", &model), row("nearest-column", &baseline)], "per_angle": per_angle, "views": loaded.len()});
         relpose::files::write_bytes_atomic(
             path,
-            serde_json::to_string_pretty(&v)
-                .unwrap_or_default()
-                .as_bytes(),
+            &relpose::files::json_pretty(&v, "completion rows")?,
         )?;
         println!("wrote {}", path.display());
     }
@@ -1129,7 +1125,7 @@ fn tune(
         |_, _| Ok(maps.clone()),
         print_trace,
     )?;
-    let json = serde_json::to_vec_pretty(&matcher).map_err(|e| Error::BadInput(e.to_string()))?;
+    let json = relpose::files::json_pretty(&matcher, "matcher parameters")?;
     relpose::files::write_bytes_atomic(out, &json)?;
     println!("wrote {}", out.display());
     Ok(())
@@ -1416,7 +1412,7 @@ fn align(
         r.seconds, t.completion, t.warp, t.matching, t.scoring, t.refinement
     );
     if let Some(path) = json {
-        let text = serde_json::to_vec_pretty(&r).map_err(|e| Error::BadInput(e.to_string()))?;
+        let text = relpose::files::json_pretty(&r, "alignment")?;
         relpose::files::write_bytes_atomic(path, &text)?;
         println!("wrote {}", path.display());
     }
@@ -1917,7 +1913,7 @@ fn tune_pipeline(
         descriptors: aligner.options.descriptors,
         matcher: aligner.matcher.clone(),
     };
-    let json = serde_json::to_vec_pretty(&params).map_err(|e| Error::BadInput(e.to_string()))?;
+    let json = relpose::files::json_pretty(&params, "pipeline parameters")?;
     relpose::files::write_bytes_atomic(out, &json)?;
     println!("wrote {}", out.display());
     Ok(())

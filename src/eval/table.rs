@@ -168,8 +168,7 @@ pub fn write_json(path: &Path, rows: &[Row]) -> Result<()> {
     struct Out<'a> {
         rows: &'a [Row],
     }
-    let json =
-        serde_json::to_vec_pretty(&Out { rows }).map_err(|e| Error::BadInput(e.to_string()))?;
+    let json = crate::files::json_pretty(&Out { rows }, "rows")?;
     crate::files::write_bytes_atomic(path, &json)
 }
 

@@ -16,7 +16,7 @@ pub const GROUP_NORM_EPS: f64 = 1e-5;
 pub const LEAKY_SLOPE: f64 = 0.1;
 
 pub(crate) fn net_err(e: candle_core::Error) -> Error {
-    Error::BadInput(format!("network: {e}"))
+    Error::Network(e.to_string())
 }
 
 /// The tensors of a safetensors file (weights or checkpoint), read only if it is a regular
@@ -315,5 +315,19 @@ impl CandleNet {
             device: device.clone(),
             cpu_ops: device.is_cpu(),
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A failure inside candle is a network error, not the user's input.
+    #[test]
+    fn candle_failures_are_network_errors() {
+        let a = Tensor::zeros((2, 3), DType::F32, &Device::Cpu).unwrap();
+        let e = net_err(a.matmul(&a).unwrap_err());
+        assert!(matches!(e, Error::Network(_)), "{e:?}");
+        assert!(e.to_string().starts_with("network: "), "{e}");
     }
 }

@@ -768,8 +768,7 @@ pub fn run(
         }
         t
     };
-    let options_json =
-        serde_json::to_vec_pretty(&opts).map_err(|e| Error::BadInput(e.to_string()))?;
+    let options_json = crate::files::json_pretty(&opts, "training options")?;
     crate::files::write_bytes_atomic(&out.join("options.json"), &options_json)?;
     report(RunEvent::Started {
         parameters: trainer.net.spec.parameter_count(),

@@ -412,7 +412,7 @@ fn generate_room(
         room,
         views,
     };
-    let json = serde_json::to_vec_pretty(&manifest).map_err(|e| Error::BadInput(e.to_string()))?;
+    let json = crate::files::json_pretty(&manifest, "manifest")?;
     write_bytes_atomic(&dir.join(MANIFEST), &json)
 }
 
