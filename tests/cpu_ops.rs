@@ -1,6 +1,7 @@
 //! The CPU training ops (GEMM convolutions, fused GroupNorm + LeakyReLU) against candle's own
-//! composite ops: values and gradients on fresh random inputs, and no gradient for an input
-//! that does not need one.
+//! composite ops: values and gradients on fresh random inputs; their gradients against central
+//! finite differences (DESIGN.md §7), which do not trust any autodiff; and no gradient for an
+//! input that does not need one.
 
 mod common;
 
@@ -105,6 +106,112 @@ fn fused_group_norm_leaky_matches_candle_values_and_gradients() {
             |t| group_norm_leaky(&t[0], &t[1], &t[2], groups).unwrap(),
         );
     }
+}
+
+/// The op's backward pass against central differences of `sum(op(params) * r)` (in f64, from
+/// the op's f32 outputs) at `probes` random elements of each parameter. With `kinked`, the op
+/// ends in a LeakyReLU (positive slope, so an output's sign is its pre-activation's): a probe
+/// whose step flips any output's sign crossed the kink, where differences mean nothing, and is
+/// drawn again.
+fn finite_differences(
+    what: &str,
+    rng: &mut Rng,
+    params: &[Var],
+    op: impl Fn(&[Tensor]) -> Tensor,
+    (eps, kinked): (f32, bool),
+    probes: usize,
+) {
+    let ts: Vec<Tensor> = params.iter().map(|v| v.as_tensor().clone()).collect();
+    let y = op(&ts);
+    let r = rng.vec_f32(y.elem_count(), -1.0, 1.0);
+    let rt = Tensor::from_vec(r.clone(), y.shape(), &Device::Cpu).unwrap();
+    let grads = (y.clone() * &rt)
+        .unwrap()
+        .sum_all()
+        .unwrap()
+        .backward()
+        .unwrap();
+    let signs = |out: &[f32]| out.iter().map(|v| *v > 0.0).collect::<Vec<_>>();
+    let base_signs = signs(&values(&y));
+    for (i, p) in ts.iter().enumerate() {
+        let analytic = values(grads.get(p).unwrap());
+        let base = values(p);
+        let scale = analytic.iter().fold(1f32, |m, v| m.max(v.abs()));
+        let (mut used, mut crossed) = (0, 0);
+        while used < probes {
+            assert!(
+                crossed <= 20 * probes,
+                "{what}: parameter {i}: every probe crossed a kink"
+            );
+            let k = rng.below(base.len());
+            let moved = |delta: f32| {
+                let mut v = base.clone();
+                v[k] += delta;
+                let mut inputs = ts.clone();
+                inputs[i] = Tensor::from_vec(v, p.shape(), &Device::Cpu).unwrap();
+                let out = values(&op(&inputs));
+                let objective: f64 = out.iter().zip(&r).map(|(a, b)| *a as f64 * *b as f64).sum();
+                (objective, signs(&out) == base_signs)
+            };
+            let ((up, up_same), (down, down_same)) = (moved(eps), moved(-eps));
+            if kinked && !(up_same && down_same) {
+                crossed += 1;
+                continue;
+            }
+            used += 1;
+            let numeric = ((up - down) / (2.0 * eps as f64)) as f32;
+            let err = (numeric - analytic[k]).abs();
+            assert!(
+                err <= 5e-3 * scale + 1e-2 * analytic[k].abs(),
+                "{what}: parameter {i} element {k}: backward {}, finite difference {numeric}",
+                analytic[k]
+            );
+        }
+    }
+}
+
+#[test]
+fn custom_op_gradients_match_finite_differences() {
+    let mut rng = rng("cpu_ops_finite_differences");
+    // Convolutions are linear in each input, so differences are exact up to rounding.
+    let (x, wt) = (var(&mut rng, &[2, 3, 6, 12]), var(&mut rng, &[4, 3, 3, 3]));
+    finite_differences(
+        "conv k3 s1",
+        &mut rng,
+        &[x, wt],
+        |t| cpu_ops::conv2d(&t[0], &t[1], 1, 1).unwrap(),
+        (1e-2, false),
+        24,
+    );
+    let (x, wt) = (var(&mut rng, &[1, 4, 8, 16]), var(&mut rng, &[5, 4, 4, 4]));
+    finite_differences(
+        "conv k4 s2",
+        &mut rng,
+        &[x, wt],
+        |t| cpu_ops::conv2d(&t[0], &t[1], 2, 1).unwrap(),
+        (1e-2, false),
+        24,
+    );
+    let (x, wt) = (var(&mut rng, &[2, 6, 3, 8]), var(&mut rng, &[6, 4, 4, 4]));
+    finite_differences(
+        "conv-transpose",
+        &mut rng,
+        &[x, wt],
+        |t| cpu_ops::conv_transpose2d(&t[0], &t[1], 2, 1).unwrap(),
+        (1e-2, false),
+        24,
+    );
+    // GroupNorm + LeakyReLU is smooth away from LeakyReLU's kink.
+    let x = var(&mut rng, &[2, 8, 4, 6]);
+    let (gamma, beta) = (var(&mut rng, &[8]), var(&mut rng, &[8]));
+    finite_differences(
+        "group norm + leaky",
+        &mut rng,
+        &[x, gamma, beta],
+        |t| cpu_ops::group_norm_leaky(&t[0], &t[1], &t[2], 4, GROUP_NORM_EPS, LEAKY_SLOPE).unwrap(),
+        (1e-3, true),
+        24,
+    );
 }
 
 #[test]
