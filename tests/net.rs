@@ -57,6 +57,16 @@ fn upload(x: &[f32], c: usize, h: usize, w: usize) -> GpuTensor {
     }
 }
 
+/// An output tensor filled with poison.
+fn poisoned(c: usize, h: usize, w: usize) -> GpuTensor {
+    GpuTensor {
+        data: GpuBuffer::filled(gpu(), c * h * w, POISON).unwrap(),
+        channels: c,
+        height: h,
+        width: w,
+    }
+}
+
 #[test]
 fn conv_matches_candle_with_circular_width() {
     let mut rng = rng("net_conv");
@@ -77,11 +87,15 @@ fn conv_matches_candle_with_circular_width() {
             )
             .unwrap(),
         );
-        let got = recorded(|rec| {
-            let wt = GpuBuffer::from_slice(gpu(), &wt).unwrap();
-            ops::conv(gpu(), rec, &upload(&x, c, h, w), &wt, o, k, s, p).unwrap()
-        });
-        let got = got.data.read(gpu()).unwrap();
+        // Both the im2col matrix and the output start poisoned: every element must be written.
+        let input = upload(&x, c, h, w);
+        let (ho, wo) = ops::conv_output(&input, k, s, p);
+        let cols = GpuBuffer::filled(gpu(), c * k * k * ho * wo, POISON).unwrap();
+        let y = poisoned(o, ho, wo);
+        let wt = GpuBuffer::from_slice(gpu(), &wt).unwrap();
+        recorded(|rec| ops::conv_into(gpu(), rec, &input, &wt, (k, s, p), &cols, &y)).unwrap();
+        let got = y.data.read(gpu()).unwrap();
+        assert!(got.iter().all(|v| v.is_finite()), "conv: unwritten output");
         assert!(
             max_rel(&got, &want) < 1e-5,
             "conv {c}->{o} k{k} s{s}: {}",
@@ -147,12 +161,20 @@ fn conv_transpose_matches_candle_and_a_direct_scatter() {
             max_rel(&candle, &direct)
         );
         let wt_t = GpuBuffer::from_slice(gpu(), &ops::transpose_kernel(&wt, c, o, k)).unwrap();
-        let got = recorded(|rec| {
-            ops::conv_transpose(gpu(), rec, &upload(&x, c, h, w), &wt_t, o, k, s, p)
-        })
-        .unwrap();
-        assert_eq!((got.height, got.width), (2 * h, 2 * w));
-        assert!(max_rel(&got.data.read(gpu()).unwrap(), &candle) < 1e-5);
+        let input = upload(&x, c, h, w);
+        let (ho, wo) = ops::conv_transpose_output(&input, k, s, p);
+        assert_eq!((ho, wo), (2 * h, 2 * w));
+        let cols = GpuBuffer::filled(gpu(), o * k * k * h * w, POISON).unwrap();
+        let y = poisoned(o, ho, wo);
+        recorded(|rec| ops::conv_transpose_into(gpu(), rec, &input, &wt_t, (k, s, p), &cols, &y))
+            .unwrap();
+        let got = y.data.read(gpu()).unwrap();
+        assert!(got.iter().all(|v| v.is_finite()), "convT: unwritten output");
+        assert!(max_rel(&got, &candle) < 1e-5);
+        // The allocating form gives the same answer.
+        let again =
+            recorded(|rec| ops::conv_transpose(gpu(), rec, &input, &wt_t, o, k, s, p)).unwrap();
+        assert_eq!(again.data.read(gpu()).unwrap(), got);
     }
 }
 
@@ -190,14 +212,17 @@ fn group_norm_leaky_and_heads_match_candle() {
             .broadcast_add(&tensor(&bias, &[1, o, 1, 1]))
             .unwrap();
         let want = values(&if tanh { lin.tanh().unwrap() } else { lin });
-        let got = recorded(|rec| {
-            let (wt, bias) = (
-                GpuBuffer::from_slice(gpu(), &wt).unwrap(),
-                GpuBuffer::from_slice(gpu(), &bias).unwrap(),
-            );
-            ops::head(gpu(), rec, &upload(&x, c, h, w), &wt, &bias, o, tanh).unwrap()
-        });
-        assert!(max_rel(&got.data.read(gpu()).unwrap(), &want) < 1e-5);
+        let (wt, bias) = (
+            GpuBuffer::from_slice(gpu(), &wt).unwrap(),
+            GpuBuffer::from_slice(gpu(), &bias).unwrap(),
+        );
+        let raw = GpuBuffer::filled(gpu(), o * h * w, POISON).unwrap();
+        let y = poisoned(o, h, w);
+        let input = upload(&x, c, h, w);
+        recorded(|rec| ops::head_into(gpu(), rec, &input, (&wt, &bias), tanh, &raw, &y)).unwrap();
+        let got = y.data.read(gpu()).unwrap();
+        assert!(got.iter().all(|v| v.is_finite()), "head: unwritten output");
+        assert!(max_rel(&got, &want) < 1e-5);
     }
 }
 

@@ -79,6 +79,17 @@ pub struct GpuTensor {
     pub width: usize,
 }
 
+impl GpuTensor {
+    pub fn zeros(gpu: &Gpu, channels: usize, height: usize, width: usize) -> Result<GpuTensor> {
+        Ok(GpuTensor {
+            data: GpuBuffer::zeros(gpu, channels * height * width)?,
+            channels,
+            height,
+            width,
+        })
+    }
+}
+
 /// Layer-level operations, public so that each can be tested against its candle op.
 pub mod ops {
     use super::*;
@@ -108,30 +119,53 @@ pub mod ops {
         stride: usize,
         padding: usize,
     ) -> Result<GpuTensor> {
-        let (c, h, w) = (x.channels, x.height, x.width);
-        let (ho, wo) = (
-            (h + 2 * padding - k) / stride + 1,
-            (w + 2 * padding - k) / stride + 1,
-        );
-        let rows = c * k * k;
-        let cols = GpuBuffer::<f32>::zeros(gpu, rows * ho * wo)?;
+        let (ho, wo) = conv_output(x, k, stride, padding);
+        let cols = GpuBuffer::<f32>::zeros(gpu, x.channels * k * k * ho * wo)?;
+        let y = GpuTensor::zeros(gpu, out_channels, ho, wo)?;
+        conv_into(gpu, rec, x, weight, (k, stride, padding), &cols, &y)?;
+        Ok(y)
+    }
+
+    /// A convolution's output height and width.
+    pub fn conv_output(x: &GpuTensor, k: usize, stride: usize, padding: usize) -> (usize, usize) {
+        (
+            (x.height + 2 * padding - k) / stride + 1,
+            (x.width + 2 * padding - k) / stride + 1,
+        )
+    }
+
+    /// [`conv`] into buffers the caller made (tests poison them): `cols` of (c k k) x (ho wo)
+    /// for the im2col matrix, `y` of the output's shape.
+    pub fn conv_into(
+        gpu: &Gpu,
+        rec: &mut Recording,
+        x: &GpuTensor,
+        weight: &GpuBuffer<f32>,
+        (k, stride, padding): (usize, usize, usize),
+        cols: &GpuBuffer<f32>,
+        y: &GpuTensor,
+    ) -> Result<()> {
+        let (ho, wo) = conv_output(x, k, stride, padding);
+        let rows = x.channels * k * k;
+        check_len("conv im2col", cols, rows * ho * wo)?;
+        check_shape("conv output", y, (ho, wo))?;
         let p = Uniform::new(
             gpu,
-            &ConvParams::new(c, (h, w), k, stride, padding, (ho, wo)),
+            &ConvParams::new(
+                x.channels,
+                (x.height, x.width),
+                k,
+                stride,
+                padding,
+                (ho, wo),
+            ),
         )?;
         rec.dispatch(Dispatch {
             kernel: "im2col",
             buffers: &[&x.data.buffer, &cols.buffer, &p.buffer],
             workgroups: [groups(ho * wo, 64), groups(rows, 4), 1],
         });
-        let y = GpuBuffer::<f32>::zeros(gpu, out_channels * ho * wo)?;
-        record_matmul(gpu, rec, weight, &cols, &y, (out_channels, rows, ho * wo))?;
-        Ok(GpuTensor {
-            data: y,
-            channels: out_channels,
-            height: ho,
-            width: wo,
-        })
+        record_matmul(gpu, rec, weight, cols, &y.data, (y.channels, rows, ho * wo))
     }
 
     /// Transposed convolution whose output is `stride` times the input, circular in the width:
@@ -147,27 +181,50 @@ pub mod ops {
         stride: usize,
         padding: usize,
     ) -> Result<GpuTensor> {
-        let (c, h, w) = (x.channels, x.height, x.width);
-        let (ho, wo) = ((h - 1) * stride + k - 2 * padding, w * stride);
-        let rows = out_channels * k * k;
-        let cols = GpuBuffer::<f32>::zeros(gpu, rows * h * w)?;
-        record_matmul(gpu, rec, weight_t, &x.data, &cols, (rows, c, h * w))?;
-        let y = GpuBuffer::<f32>::zeros(gpu, out_channels * ho * wo)?;
+        let (ho, wo) = conv_transpose_output(x, k, stride, padding);
+        let cols = GpuBuffer::<f32>::zeros(gpu, out_channels * k * k * x.height * x.width)?;
+        let y = GpuTensor::zeros(gpu, out_channels, ho, wo)?;
+        conv_transpose_into(gpu, rec, x, weight_t, (k, stride, padding), &cols, &y)?;
+        Ok(y)
+    }
+
+    /// A transposed convolution's output height and width.
+    pub fn conv_transpose_output(
+        x: &GpuTensor,
+        k: usize,
+        stride: usize,
+        padding: usize,
+    ) -> (usize, usize) {
+        ((x.height - 1) * stride + k - 2 * padding, x.width * stride)
+    }
+
+    /// [`conv_transpose`] into buffers the caller made (tests poison them): `cols` of
+    /// (out k k) x (h w) for the matmul's product, `y` of the output's shape.
+    pub fn conv_transpose_into(
+        gpu: &Gpu,
+        rec: &mut Recording,
+        x: &GpuTensor,
+        weight_t: &GpuBuffer<f32>,
+        (k, stride, padding): (usize, usize, usize),
+        cols: &GpuBuffer<f32>,
+        y: &GpuTensor,
+    ) -> Result<()> {
+        let (h, w) = (x.height, x.width);
+        let (ho, wo) = conv_transpose_output(x, k, stride, padding);
+        let rows = y.channels * k * k;
+        check_len("transposed conv columns", cols, rows * h * w)?;
+        check_shape("transposed conv output", y, (ho, wo))?;
+        record_matmul(gpu, rec, weight_t, &x.data, cols, (rows, x.channels, h * w))?;
         let p = Uniform::new(
             gpu,
-            &ConvParams::new(out_channels, (h, w), k, stride, padding, (ho, wo)),
+            &ConvParams::new(y.channels, (h, w), k, stride, padding, (ho, wo)),
         )?;
         rec.dispatch(Dispatch {
             kernel: "col2im_transposed",
-            buffers: &[&cols.buffer, &y.buffer, &p.buffer],
-            workgroups: [groups(ho * wo, 64), groups(out_channels, 4), 1],
+            buffers: &[&cols.buffer, &y.data.buffer, &p.buffer],
+            workgroups: [groups(ho * wo, 64), groups(y.channels, 4), 1],
         });
-        Ok(GpuTensor {
-            data: y,
-            channels: out_channels,
-            height: ho,
-            width: wo,
-        })
+        Ok(())
     }
 
     /// GroupNorm + LeakyReLU(0.1), into `out` (tests poison it).
@@ -217,17 +274,35 @@ pub mod ops {
         out_channels: usize,
         tanh: bool,
     ) -> Result<GpuTensor> {
+        let raw = GpuBuffer::<f32>::zeros(gpu, out_channels * x.height * x.width)?;
+        let y = GpuTensor::zeros(gpu, out_channels, x.height, x.width)?;
+        head_into(gpu, rec, x, (weight, bias), tanh, &raw, &y)?;
+        Ok(y)
+    }
+
+    /// [`head`] into buffers the caller made (tests poison them): `raw` for the matmul's
+    /// product and `y`, both out channels x pixels.
+    pub fn head_into(
+        gpu: &Gpu,
+        rec: &mut Recording,
+        x: &GpuTensor,
+        (weight, bias): (&GpuBuffer<f32>, &GpuBuffer<f32>),
+        tanh: bool,
+        raw: &GpuBuffer<f32>,
+        y: &GpuTensor,
+    ) -> Result<()> {
         let pixels = x.height * x.width;
-        let raw = GpuBuffer::<f32>::zeros(gpu, out_channels * pixels)?;
+        let out_channels = y.channels;
+        check_len("head product", raw, out_channels * pixels)?;
+        check_shape("head output", y, (x.height, x.width))?;
         record_matmul(
             gpu,
             rec,
             weight,
             &x.data,
-            &raw,
+            raw,
             (out_channels, x.channels, pixels),
         )?;
-        let y = GpuBuffer::<f32>::zeros(gpu, out_channels * pixels)?;
         let p = Uniform::new(
             gpu,
             &BiasParams {
@@ -241,15 +316,31 @@ pub mod ops {
         let g = groups(n, 256);
         rec.dispatch(Dispatch {
             kernel: "bias_act",
-            buffers: &[&raw.buffer, &bias.buffer, &y.buffer, &p.buffer],
+            buffers: &[&raw.buffer, &bias.buffer, &y.data.buffer, &p.buffer],
             workgroups: [g.min(65535), g.div_ceil(65535), 1],
         });
-        Ok(GpuTensor {
-            data: y,
-            channels: out_channels,
-            height: x.height,
-            width: x.width,
-        })
+        Ok(())
+    }
+
+    fn check_len(what: &str, b: &GpuBuffer<f32>, want: usize) -> Result<()> {
+        if b.len() != want {
+            return Err(Error::BadInput(format!(
+                "{what}: buffer of {} values; expected {want}",
+                b.len()
+            )));
+        }
+        Ok(())
+    }
+
+    fn check_shape(what: &str, y: &GpuTensor, (h, w): (usize, usize)) -> Result<()> {
+        check_len(what, &y.data, y.channels * h * w)?;
+        if (y.height, y.width) != (h, w) {
+            return Err(Error::BadInput(format!(
+                "{what}: {}x{}; expected {h}x{w}",
+                y.height, y.width
+            )));
+        }
+        Ok(())
     }
 
     /// A transposed-convolution kernel (in, out, k, k) as the (out k k x in) matrix the
