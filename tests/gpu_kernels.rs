@@ -152,12 +152,13 @@ fn resample_matches_twin_on_random_frames() {
         );
         let (cd, cc) = resample_cpu(&frame, size);
         for i in 0..n {
-            pixels += 1;
             let same_depth = gd[i] == cd[i];
             let same_color = (0..3).all(|c| (gc[3 * i + c] - cc[3 * i + c]).abs() <= 1e-5);
-            // A sample position exactly on a pixel boundary may round differently: count, allow few.
-            if !(same_depth && same_color) {
-                mismatched += 1;
+            // Observed pixels only (on either side): a sample position exactly on a pixel
+            // boundary may round differently, which random intrinsics make very rare.
+            if gd[i] > 0.0 || cd[i] > 0.0 {
+                pixels += 1;
+                mismatched += !(same_depth && same_color) as usize;
             }
             if i as u32 % (4 * size) / size != 1 {
                 assert_eq!((gd[i], gc[3 * i]), (0.0, 0.0), "only face 1 is observed");
@@ -168,9 +169,10 @@ fn resample_matches_twin_on_random_frames() {
             "trial {trial}: nothing observed"
         );
     }
+    assert!(pixels > 1000, "only {pixels} observed pixels");
     assert!(
-        mismatched * 1000 <= pixels,
-        "{mismatched} of {pixels} pixels differ from the twin"
+        mismatched <= 1 + pixels / 10_000,
+        "{mismatched} of {pixels} observed pixels differ from the twin"
     );
 }
 
@@ -255,17 +257,20 @@ fn normals_match_twin_on_random_panoramas() {
         assert!(got.iter().all(|v| v.is_finite()), "unwritten output");
         assert!(want.iter().any(|v| *v != 0.0));
         for i in 0..depth.len() {
-            pixels += 1;
             let close = (0..3).all(|c| (got[3 * i + c] - want[3 * i + c]).abs() <= 2e-4);
-            // A range difference exactly at the jump threshold may be judged differently.
-            if !close {
-                mismatched += 1;
+            // Pixels with depth only (holes have no normal on either side); a range difference
+            // exactly at the jump threshold may be judged differently, which is very rare.
+            if depth[i] > 0.0 {
+                pixels += 1;
+                mismatched += !close as usize;
+            } else {
+                assert!(close, "pixel {i} is a hole but got a normal");
             }
         }
     }
     assert!(
-        mismatched * 1000 <= pixels,
-        "{mismatched} of {pixels} normals differ from the twin"
+        mismatched <= 1 + pixels / 10_000,
+        "{mismatched} of {pixels} normals of pixels with depth differ from the twin"
     );
 }
 

@@ -73,16 +73,24 @@ fn gpu_and_cpu_scans_of_a_real_frame_agree() {
         // A 585 px focal 640 x 480 sensor covers 1.09 x 0.82 of the face's 2 x 2 tangent square
         // (22%; whole pixels round it up to 25% at s = 32), less the sensor's holes.
         assert!((0.18..0.26).contains(&observed), "observed {observed}");
-        let differ = (0..g.depth.len())
-            .filter(|&i| g.depth[i] != c.depth[i])
-            .count();
-        assert!(differ * 1000 <= g.depth.len(), "{differ} depths differ");
-        let normals_off = (0..g.normal.len())
-            .filter(|&i| (0..3).any(|k| (g.normal[i][k] - c.normal[i][k]).abs() > 1e-3))
+        // Bounded on the observed pixels (either side's), not diluted by the empty faces.
+        let seen: Vec<usize> = (0..g.depth.len())
+            .filter(|&i| g.mask[i] == 1 || c.mask[i] == 1)
+            .collect();
+        let differ = seen.iter().filter(|&&i| g.depth[i] != c.depth[i]).count();
+        assert!(
+            differ <= 1 + seen.len() / 10_000,
+            "{differ} of {} depths differ",
+            seen.len()
+        );
+        let normals_off = seen
+            .iter()
+            .filter(|&&i| (0..3).any(|k| (g.normal[i][k] - c.normal[i][k]).abs() > 1e-3))
             .count();
         assert!(
-            normals_off * 200 <= g.normal.len(),
-            "{normals_off} normals differ"
+            normals_off <= 1 + seen.len() / 10_000,
+            "{normals_off} of {} normals differ",
+            seen.len()
         );
         // Most observed pixels get a normal, and every normal faces the camera.
         let w = g.width();
