@@ -4,8 +4,6 @@
 
 mod common;
 
-use relpose::gpu::matmul::roofline;
-
 fn main() {
     let gpu = common::gpu_or_exit("roofline");
     let info = gpu.info();
@@ -18,7 +16,7 @@ fn main() {
         "n", "gpu GFLOP/s", "cpu GFLOP/s", "gpu/cpu"
     );
     for n in [256, 512, 1024] {
-        match roofline(&gpu, n, 5) {
+        match common::roofline(&gpu, n, 5) {
             Ok(r) => println!(
                 "{:>6} {:>14.2} {:>14.2} {:>10.3}",
                 r.n,

@@ -1,7 +1,5 @@
-//! Register-blocked tiled f32 matmul (`shaders/matmul.wgsl`), its CPU twin, and the roofline
-//! measurement that every kernel bench compares itself with.
-
-use std::time::Instant;
+//! Register-blocked tiled f32 matmul (`shaders/matmul.wgsl`) and its CPU twin. The roofline
+//! that every kernel bench compares itself with is measured with it in `benches/common`.
 
 use super::{Dispatch, Gpu, GpuBuffer, Recording, Uniform};
 use crate::error::{Error, Result};
@@ -85,70 +83,4 @@ pub fn matmul_cpu(a: &[f32], b: &[f32], (m, k, n): (usize, usize, usize)) -> Res
         }
     }
     Ok(c)
-}
-
-/// Throughput of the same `n x n x n` product on the GPU kernel and on a native CPU GEMM
-/// (`matrixmultiply`, all cores), median of `reps` timed runs after one warm-up each.
-#[derive(Clone, Copy, Debug, serde::Serialize)]
-pub struct Roofline {
-    pub n: usize,
-    pub gpu_gflops: f64,
-    pub cpu_gflops: f64,
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
-
-pub fn roofline(gpu: &Gpu, n: usize, reps: usize) -> Result<Roofline> {
-    let mut rng = crate::rng::Rng::new(7);
-    let a = rng.vec_f32(n * n, -1.0, 1.0);
-    let b = rng.vec_f32(n * n, -1.0, 1.0);
-    let flops = 2.0 * (n as f64).powi(3);
-    let (ga, gb) = (
-        GpuBuffer::from_slice(gpu, &a)?,
-        GpuBuffer::from_slice(gpu, &b)?,
-    );
-    let gc = GpuBuffer::<f32>::zeros(gpu, n * n)?;
-    let mut gpu_times = Vec::new();
-    for rep in 0..=reps {
-        let start = Instant::now();
-        matmul(gpu, &ga, &gb, &gc, (n, n, n))?;
-        if rep > 0 {
-            gpu_times.push(start.elapsed().as_secs_f64());
-        }
-    }
-    let mut c = vec![0f32; n * n];
-    let mut cpu_times = Vec::new();
-    for rep in 0..=reps {
-        let start = Instant::now();
-        // SAFETY: a, b, c are n x n row-major slices of the stated length and strides.
-        unsafe {
-            matrixmultiply::sgemm(
-                n,
-                n,
-                n,
-                1.0,
-                a.as_ptr(),
-                n as isize,
-                1,
-                b.as_ptr(),
-                n as isize,
-                1,
-                0.0,
-                c.as_mut_ptr(),
-                n as isize,
-                1,
-            );
-        }
-        if rep > 0 {
-            cpu_times.push(start.elapsed().as_secs_f64());
-        }
-    }
-    Ok(Roofline {
-        n,
-        gpu_gflops: flops / median(gpu_times) / 1e9,
-        cpu_gflops: flops / median(cpu_times) / 1e9,
-    })
 }
