@@ -5,7 +5,7 @@
 // are cropped, columns wrap around. CPU twin: src/net/candle.rs `conv_transpose2d_circular`.
 
 struct Params {
-    out_channels: u32,
+    channels: u32, // the output's
     height: u32, // input
     width: u32,
     kernel: u32,
@@ -24,7 +24,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let pixel = gid.x;
     let o = gid.y + gid.z * 65535u * 4u;
     let pixels = params.out_height * params.out_width;
-    if pixel >= pixels || o >= params.out_channels {
+    if pixel >= pixels || o >= params.channels {
         return;
     }
     let oy = i32(pixel / params.out_width);

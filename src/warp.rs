@@ -43,8 +43,27 @@ struct Params {
     size: u32,
     stage: u32,
     _pad: u32,
-    rows: [[f32; 4]; 3],
+    // Rows of the rotation, as the kernel's r0, r1, r2.
+    r0: [f32; 4],
+    r1: [f32; 4],
+    r2: [f32; 4],
     t: [f32; 4],
+}
+
+pub(crate) fn layout() -> crate::gpu::kernels::HostLayout {
+    crate::gpu::kernels::host_layout!(
+        "Params",
+        Params {
+            points,
+            size,
+            stage,
+            _pad,
+            r0,
+            r1,
+            r2,
+            t
+        }
+    )
 }
 
 fn rotation_f32(pose: &Pose) -> (Mat3, Vec3) {
@@ -146,7 +165,9 @@ pub fn warp_gpu_into(
         size,
         stage,
         _pad: 0,
-        rows: [r.row(0), r.row(1), r.row(2)].map(|v| [v.x, v.y, v.z, 0.0]),
+        r0: r.row(0).extend(0.0).to_array(),
+        r1: r.row(1).extend(0.0).to_array(),
+        r2: r.row(2).extend(0.0).to_array(),
         t: [t.x, t.y, t.z, 0.0],
     };
     let pad = |v: &Vec3| [v.x, v.y, v.z, 0.0];

@@ -5,7 +5,7 @@ mod common;
 use common::{POISON, assert_close, gpu, rng};
 use relpose::gpu::GpuBuffer;
 use relpose::gpu::matmul::{matmul, matmul_cpu};
-use relpose::gpu::reduce::{ReduceOp, reduce, reduce_cpu};
+use relpose::gpu::reduce::{ReduceOp, partials_len, reduce, reduce_cpu, reduce_into};
 
 #[test]
 fn reduce_matches_twin_and_exact_sum() {
@@ -16,7 +16,11 @@ fn reduce_matches_twin_and_exact_sum() {
         let data = rng.vec_f32(n, -1.0, 1.0);
         let buf = GpuBuffer::from_slice(gpu, &data).unwrap();
         for op in [ReduceOp::Sum, ReduceOp::Max] {
-            let got = reduce(gpu, &buf, op).unwrap();
+            let partials = GpuBuffer::filled(gpu, partials_len(n), POISON).unwrap();
+            let result = GpuBuffer::filled(gpu, 1, POISON).unwrap();
+            let got = reduce_into(gpu, &buf, op, &partials, &result).unwrap();
+            assert!(got.is_finite(), "n={n} {op:?}: unwritten result");
+            assert_eq!(got, reduce(gpu, &buf, op).unwrap());
             let twin = reduce_cpu(&data, op);
             let scale = data.iter().map(|x| x.abs()).sum::<f32>();
             assert!(

@@ -253,10 +253,12 @@ fn matvec_and_normalize_match_twins() {
     let wb = GpuBuffer::from_slice(gpu(), &w).unwrap();
     let s = SpectralGpu::new(gpu(), &wb, n).unwrap();
     for delta in [Some(50.0f32), None] {
+        s.fill_outputs(POISON).unwrap();
         let got = s.matvec(&r, &x, delta).unwrap();
         assert_close("matvec", &got, &matvec_cpu(&w, &r, &x, delta), 1e-3, 1e-4);
     }
     let y = rng.vec_f32(n, -1.0, 1.0);
+    s.fill_outputs(POISON).unwrap();
     let (gx, stats) = s.normalize_once(&y, &x).unwrap();
     let mut cx = x.clone();
     let (norm, change) = normalize_cpu(&y, &mut cx);

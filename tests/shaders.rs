@@ -101,3 +101,159 @@ fn every_wgsl_file_is_embedded() {
     assert_eq!(on_disk, embedded);
     assert!(shaders::source("no_such_kernel").is_err());
 }
+
+/// The text of `fn name(` up to the closing brace at the start of a line, in `file`.
+fn function_body(file: &str, name: &str) -> Option<String> {
+    let text = std::fs::read_to_string(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(file))
+        .unwrap_or_else(|e| panic!("{file}: {e}"));
+    let start = text.find(&format!("fn {name}("))?;
+    let end = text[start..]
+        .find("\n}\n")
+        .map_or(text.len(), |e| start + e + 2);
+    Some(text[start..end].to_string())
+}
+
+/// A struct member: name, byte offset, byte size.
+type Member = (String, u32, u32);
+
+/// The WGSL struct `name` of a kernel as naga lays it out: size and members.
+fn wgsl_layout(kernel: &str, name: &str) -> Option<(u32, Vec<Member>)> {
+    let src = shaders::source(kernel).unwrap();
+    let module = naga::front::wgsl::parse_str(&src).unwrap();
+    let mut layouter = naga::proc::Layouter::default();
+    layouter.update(module.to_ctx()).unwrap();
+    module.types.iter().find_map(|(_, ty)| {
+        let naga::TypeInner::Struct { members, span } = &ty.inner else {
+            return None;
+        };
+        (ty.name.as_deref() == Some(name)).then(|| {
+            let fields = members
+                .iter()
+                .map(|m| {
+                    let size = layouter[m.ty].size;
+                    (m.name.clone().unwrap_or_default(), m.offset, size)
+                })
+                .collect();
+            (*span, fields)
+        })
+    })
+}
+
+/// What differs between a host struct and the WGSL struct it mirrors: total size, and every
+/// named (not `_` padding) field's offset and size on either side.
+fn layout_problems(kernel: &str, host: &relpose::gpu::kernels::HostLayout) -> Vec<String> {
+    let mut out = Vec::new();
+    let Some((size, members)) = wgsl_layout(kernel, host.wgsl) else {
+        return vec![format!("{kernel}: no WGSL struct {}", host.wgsl)];
+    };
+    let at = format!("{kernel}: {}", host.wgsl);
+    let summed: usize = host.fields.iter().map(|f| f.2).sum();
+    if summed != host.size {
+        out.push(format!(
+            "{at}: the host fields listed sum to {summed} bytes of {} (one left out, or implicit padding)",
+            host.size
+        ));
+    }
+    if size as usize != host.size {
+        out.push(format!(
+            "{at}: {size} bytes in WGSL, {} on the host",
+            host.size
+        ));
+    }
+    for (name, offset, bytes) in host.fields.iter().filter(|f| !f.0.starts_with('_')) {
+        match members.iter().find(|m| m.0 == *name) {
+            None => out.push(format!("{at}: host field `{name}` is not in WGSL")),
+            Some(m) if (m.1 as usize, m.2 as usize) != (*offset, *bytes) => out.push(format!(
+                "{at}.{name}: offset {} size {} in WGSL, offset {offset} size {bytes} on the host",
+                m.1, m.2
+            )),
+            Some(_) => {}
+        }
+    }
+    for m in members.iter().filter(|m| !m.0.starts_with('_')) {
+        if !host.fields.iter().any(|f| f.0 == m.0) {
+            out.push(format!("{at}: WGSL member `{}` has no host field", m.0));
+        }
+    }
+    out
+}
+
+/// Every kernel is in `gpu::kernels` once, with a twin and a test that exist, a test that
+/// poisons its outputs and calls the twin, and host structs laid out as naga lays out the WGSL.
+#[test]
+fn every_kernel_has_its_twin_its_test_and_matching_layouts() {
+    let table = relpose::gpu::kernels::kernels();
+    let names: Vec<&str> = table.iter().map(|k| k.name).collect();
+    let embedded: Vec<&str> = shaders::kernel_names().collect();
+    assert_eq!(
+        names, embedded,
+        "gpu::kernels lists every shader once, in file order"
+    );
+    let mut problems = Vec::new();
+    for k in &table {
+        let (twin_file, twin) = k.twin;
+        if function_body(twin_file, twin).is_none() {
+            problems.push(format!("{}: no fn {twin} in {twin_file}", k.name));
+        }
+        let (test_file, test) = k.test;
+        match function_body(test_file, test) {
+            None => problems.push(format!("{}: no fn {test} in {test_file}", k.name)),
+            Some(body) => {
+                if !body.contains("#[test]") && !test_attribute_before(test_file, test) {
+                    problems.push(format!("{}: {test} is not a #[test]", k.name));
+                }
+                if !body.contains(k.unwritten_check) {
+                    problems.push(format!(
+                        "{}: {test} does not check for unwritten outputs (no `{}`)",
+                        k.name, k.unwritten_check
+                    ));
+                }
+            }
+        }
+        for host in &k.layouts {
+            problems.extend(layout_problems(k.name, host));
+        }
+        if k.layouts.is_empty() {
+            problems.push(format!("{}: no host layout listed", k.name));
+        }
+    }
+    assert!(problems.is_empty(), "\n{}", problems.join("\n"));
+}
+
+/// Whether `#[test]` is the line before `fn name(` in `file`.
+fn test_attribute_before(file: &str, name: &str) -> bool {
+    let text = std::fs::read_to_string(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(file))
+        .unwrap();
+    text.find(&format!("fn {name}("))
+        .is_some_and(|i| text[..i].trim_end().ends_with("#[test]"))
+}
+
+/// The layout check finds what it claims to: a moved field, a missing one, a size mismatch.
+#[test]
+fn the_layout_check_catches_mismatches() {
+    use relpose::gpu::kernels::HostLayout;
+    let good = relpose::gpu::kernels::kernels()
+        .into_iter()
+        .find(|k| k.name == "matmul")
+        .unwrap()
+        .layouts[0]
+        .clone();
+    assert!(layout_problems("matmul", &good).is_empty());
+    let mut moved = good.clone();
+    moved.fields.swap(0, 1);
+    (moved.fields[0].1, moved.fields[1].1) = (0, 4);
+    assert!(!layout_problems("matmul", &moved).is_empty());
+    let mut missing: HostLayout = good.clone();
+    missing.fields.retain(|f| f.0 != "k");
+    assert!(
+        layout_problems("matmul", &missing)
+            .iter()
+            .any(|p| p.contains("`k` has no host field"))
+    );
+    let mut bigger = good.clone();
+    bigger.size += 16;
+    assert!(!layout_problems("matmul", &bigger).is_empty());
+    let mut wrong_struct = good;
+    wrong_struct.wgsl = "Nothing";
+    assert!(!layout_problems("matmul", &wrong_struct).is_empty());
+}

@@ -15,6 +15,10 @@ struct Params {
     _pad: u32,
 }
 
+pub(crate) fn layout() -> crate::gpu::kernels::HostLayout {
+    crate::gpu::kernels::host_layout!("Params", Params { m, n, k, _pad })
+}
+
 /// Checks that buffers hold `m x k`, `k x n` and `m x n` elements.
 fn check(a: usize, b: usize, c: usize, m: usize, k: usize, n: usize) -> Result<()> {
     if a != m * k || b != k * n || c != m * n {

@@ -3,6 +3,7 @@
 //! out-of-memory errors come back as [`Error::Gpu`] through error scopes, never as panics.
 
 mod buffer;
+pub mod kernels;
 pub mod matmul;
 pub mod reduce;
 pub mod shaders;

@@ -1,7 +1,7 @@
 //! Parallel reduction of an f32 buffer to one value: `shaders/reduce.wgsl` and its CPU twin.
 
 use super::{Dispatch, Gpu, GpuBuffer, Uniform};
-use crate::error::Result;
+use crate::error::{Error, Result};
 
 const WG: usize = 256;
 /// Workgroups of the first pass; the second pass folds their partials in one workgroup.
@@ -21,6 +21,10 @@ struct Params {
     _pad: [u32; 2],
 }
 
+pub(crate) fn layout() -> crate::gpu::kernels::HostLayout {
+    crate::gpu::kernels::host_layout!("Params", Params { n, op, _pad })
+}
+
 fn op_code(op: ReduceOp) -> u32 {
     match op {
         ReduceOp::Sum => 0,
@@ -35,9 +39,33 @@ fn first_pass_groups(n: usize) -> usize {
 /// Reduces `input` on the GPU (two dispatches in one submission, one float read back).
 /// The max of an empty buffer is `f32::MIN`; its sum is 0.
 pub fn reduce(gpu: &Gpu, input: &GpuBuffer<f32>, op: ReduceOp) -> Result<f32> {
-    let groups = first_pass_groups(input.len());
-    let partials = GpuBuffer::<f32>::zeros(gpu, groups)?;
+    let partials = GpuBuffer::<f32>::zeros(gpu, partials_len(input.len()))?;
     let result = GpuBuffer::<f32>::zeros(gpu, 1)?;
+    reduce_into(gpu, input, op, &partials, &result)
+}
+
+/// The length of the first pass's output for `n` inputs.
+pub fn partials_len(n: usize) -> usize {
+    first_pass_groups(n)
+}
+
+/// [`reduce`] through buffers the caller made (tests poison them): `partials` of
+/// [`partials_len`] values and `result` of one.
+pub fn reduce_into(
+    gpu: &Gpu,
+    input: &GpuBuffer<f32>,
+    op: ReduceOp,
+    partials: &GpuBuffer<f32>,
+    result: &GpuBuffer<f32>,
+) -> Result<f32> {
+    let groups = first_pass_groups(input.len());
+    if partials.len() != groups || result.len() != 1 {
+        return Err(Error::BadInput(format!(
+            "reduce: {} partials and {} results; expected {groups} and 1",
+            partials.len(),
+            result.len()
+        )));
+    }
     let p1 = Uniform::new(
         gpu,
         &Params {

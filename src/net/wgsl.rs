@@ -26,6 +26,23 @@ struct ConvParams {
     out_width: u32,
 }
 
+/// The layout `im2col.wgsl` and `col2im_transposed.wgsl` must mirror.
+pub(crate) fn conv_layout() -> crate::gpu::kernels::HostLayout {
+    crate::gpu::kernels::host_layout!(
+        "Params",
+        ConvParams {
+            channels,
+            height,
+            width,
+            kernel,
+            stride,
+            padding,
+            out_height,
+            out_width
+        }
+    )
+}
+
 impl ConvParams {
     /// `channels` is the input's for im2col and the output's for the transposed gather.
     fn new(
@@ -62,6 +79,21 @@ struct NormParams {
     _pad1: [f32; 2],
 }
 
+pub(crate) fn norm_layout() -> crate::gpu::kernels::HostLayout {
+    crate::gpu::kernels::host_layout!(
+        "Params",
+        NormParams {
+            channels,
+            pixels,
+            groups,
+            _pad,
+            eps,
+            slope,
+            _pad1
+        }
+    )
+}
+
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 struct BiasParams {
@@ -69,6 +101,18 @@ struct BiasParams {
     pixels: u32,
     tanh: u32,
     _pad: u32,
+}
+
+pub(crate) fn bias_layout() -> crate::gpu::kernels::HostLayout {
+    crate::gpu::kernels::host_layout!(
+        "Params",
+        BiasParams {
+            channels,
+            pixels,
+            tanh,
+            _pad
+        }
+    )
 }
 
 /// A tensor on the GPU: channels x height x width.

@@ -49,6 +49,38 @@ struct Params {
     _pad1: [f32; 3],
 }
 
+/// The candidates' and the parameters' layouts, which `consistency.wgsl` mirrors.
+pub(crate) fn layouts() -> Vec<crate::gpu::kernels::HostLayout> {
+    vec![
+        crate::gpu::kernels::host_layout!(
+            "Candidate",
+            Candidate {
+                p1,
+                source,
+                n1,
+                target_pixel,
+                p2,
+                feat,
+                n2,
+                _pad
+            }
+        ),
+        crate::gpu::kernels::host_layout!(
+            "Params",
+            Params {
+                n,
+                _pad,
+                g_feat,
+                g_dist,
+                g_normal,
+                g_direction,
+                min_sep,
+                _pad1
+            }
+        ),
+    ]
+}
+
 fn angle(a: Vec3, b: Vec3) -> f32 {
     a.dot(b).clamp(-1.0, 1.0).acos()
 }

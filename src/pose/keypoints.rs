@@ -26,6 +26,20 @@ struct BlurParams {
     _pad1: [f32; 3],
 }
 
+pub(crate) fn blur_layout() -> crate::gpu::kernels::HostLayout {
+    crate::gpu::kernels::host_layout!(
+        "Params",
+        BlurParams {
+            width,
+            height,
+            direction,
+            _pad,
+            sigma,
+            _pad1
+        }
+    )
+}
+
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 struct DogParams {
@@ -36,6 +50,21 @@ struct DogParams {
     contrast: f32,
     edge: f32,
     _pad1: [f32; 2],
+}
+
+pub(crate) fn dog_layout() -> crate::gpu::kernels::HostLayout {
+    crate::gpu::kernels::host_layout!(
+        "Params",
+        DogParams {
+            width,
+            height,
+            levels,
+            _pad,
+            contrast,
+            edge,
+            _pad1
+        }
+    )
 }
 
 /// CPU twin of one `blur.wgsl` pass.

@@ -15,6 +15,18 @@ struct Params {
     width: u32,
 }
 
+pub(crate) fn layout() -> crate::gpu::kernels::HostLayout {
+    crate::gpu::kernels::host_layout!(
+        "Params",
+        Params {
+            queries,
+            pixels,
+            dim,
+            width
+        }
+    )
+}
+
 /// A descriptor map: `pixels x dim` values, a weight per pixel (0 = not a candidate).
 pub struct DescriptorMap<'a> {
     pub descriptors: &'a [f32],

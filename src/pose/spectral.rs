@@ -15,11 +15,28 @@ struct MatvecParams {
     _pad1: [f32; 3],
 }
 
+pub(crate) fn matvec_layout() -> crate::gpu::kernels::HostLayout {
+    crate::gpu::kernels::host_layout!(
+        "Params",
+        MatvecParams {
+            n,
+            plain,
+            _pad,
+            delta,
+            _pad1
+        }
+    )
+}
+
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 struct NormParams {
     n: u32,
     _pad: [u32; 3],
+}
+
+pub(crate) fn normalize_layout() -> crate::gpu::kernels::HostLayout {
+    crate::gpu::kernels::host_layout!("Params", NormParams { n, _pad })
 }
 
 /// How the power iteration stops.
@@ -191,6 +208,13 @@ impl<'a> SpectralGpu<'a> {
             &self.stats.buffer,
             &self.norm_params.buffer,
         ]
+    }
+
+    /// Fills the kernels' outputs (the product and the statistics) with `value`: tests poison
+    /// them so that an element the kernels skip cannot pass.
+    pub fn fill_outputs(&self, value: f32) -> Result<()> {
+        self.y.write(self.gpu, &vec![value; self.n])?;
+        self.stats.write(self.gpu, &[value; 2])
     }
 
     /// `W x` (or the clipped `A x` with `delta`) for a given x, read back.

@@ -2,8 +2,8 @@
 //! on, a 4-face cube-map panorama (DESIGN.md §3) with the frame resampled into face 1.
 
 mod load;
-mod normals;
-mod resample;
+pub(crate) mod normals;
+pub(crate) mod resample;
 pub mod sheet;
 
 pub use load::{

@@ -21,6 +21,10 @@ struct Params {
     _pad: [u32; 2],
 }
 
+pub(crate) fn layout() -> crate::gpu::kernels::HostLayout {
+    crate::gpu::kernels::host_layout!("Params", Params { size, jump, _pad })
+}
+
 fn check(depth: &[f32], size: u32) -> Result<()> {
     if depth.len() != (4 * size * size) as usize {
         return Err(Error::BadInput(format!(

@@ -18,6 +18,22 @@ struct Params {
     cy: f32,
 }
 
+pub(crate) fn layout() -> crate::gpu::kernels::HostLayout {
+    crate::gpu::kernels::host_layout!(
+        "Params",
+        Params {
+            width,
+            height,
+            size,
+            taps,
+            fx,
+            fy,
+            cx,
+            cy
+        }
+    )
+}
+
 /// Samples per side of a face pixel's footprint: about one per sensor pixel, at most 8.
 pub fn taps_for(frame: &Frame, size: u32) -> u32 {
     let foot = frame.intrinsics.fx.max(frame.intrinsics.fy) / (size as f64 * 0.5);

@@ -61,12 +61,62 @@ struct GpuMaterial {
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 struct CameraUniform {
-    rows: [[f32; 4]; 3],
+    // Rows of the room-to-camera rotation, as the kernel's r0, r1, r2.
+    r0: [f32; 4],
+    r1: [f32; 4],
+    r2: [f32; 4],
     t: [f32; 4],
     near: f32,
     far: f32,
     seed: u32,
     _pad: u32,
+}
+
+/// The vertex, part, material and camera layouts, which `render_room.wgsl` mirrors.
+pub(crate) fn layouts() -> Vec<crate::gpu::kernels::HostLayout> {
+    vec![
+        crate::gpu::kernels::host_layout!(
+            "Vertex",
+            Vertex {
+                pos,
+                part,
+                normal,
+                _pad
+            }
+        ),
+        crate::gpu::kernels::host_layout!(
+            "PartInfo",
+            PartInfo {
+                instance,
+                material,
+                _pad
+            }
+        ),
+        crate::gpu::kernels::host_layout!(
+            "Material",
+            GpuMaterial {
+                pattern,
+                scale,
+                angle,
+                _pad,
+                color_a,
+                color_b
+            }
+        ),
+        crate::gpu::kernels::host_layout!(
+            "Camera",
+            CameraUniform {
+                r0,
+                r1,
+                r2,
+                t,
+                near,
+                far,
+                seed,
+                _pad
+            }
+        ),
+    ]
 }
 
 /// Room-to-camera rotation and translation in f32 (`p_cam = r p_room + t`).
@@ -276,11 +326,12 @@ impl Renderer {
     /// Renders the 4 faces seen by a camera at `camera_to_room`.
     pub fn render(&self, gpu: &Gpu, mesh: &RoomMesh, camera_to_room: &Pose) -> Result<View> {
         let (r, t) = room_to_camera(camera_to_room);
-        let rows = [r.row(0), r.row(1), r.row(2)].map(|v| [v.x, v.y, v.z, 0.0]);
         let camera = Uniform::new(
             gpu,
             &CameraUniform {
-                rows,
+                r0: r.row(0).extend(0.0).to_array(),
+                r1: r.row(1).extend(0.0).to_array(),
+                r2: r.row(2).extend(0.0).to_array(),
                 t: [t.x, t.y, t.z, 0.0],
                 near: NEAR,
                 far: FAR,

@@ -1,0 +1,191 @@
+//! Every kernel in `shaders/` beside its plain-Rust (or candle) twin, the test that runs both,
+//! and the host structs it shares with the shader, so that each is found from the kernel's
+//! name. `tests/shaders.rs` checks the table against the files: every shader listed once, each
+//! twin and test present, each test poisoning its outputs, and each host struct laid out
+//! exactly as naga lays out the WGSL struct it mirrors.
+
+/// A `#[repr(C)]` host struct as Rust lays it out, for comparison with its WGSL struct.
+#[derive(Clone, Debug)]
+pub struct HostLayout {
+    /// The struct's name in the kernel's WGSL.
+    pub wgsl: &'static str,
+    pub size: usize,
+    /// Every field: name, byte offset, byte size (names starting with `_` are padding).
+    pub fields: Vec<(&'static str, usize, usize)>,
+}
+
+/// The layout of a host struct, listing every field (the check sums their sizes, so one left
+/// out is noticed).
+macro_rules! host_layout {
+    ($wgsl:literal, $ty:ty { $($field:ident),* $(,)? }) => {{
+        fn field_size<T, F>(_: fn(&T) -> &F) -> usize {
+            std::mem::size_of::<F>()
+        }
+        $crate::gpu::kernels::HostLayout {
+            wgsl: $wgsl,
+            size: std::mem::size_of::<$ty>(),
+            fields: vec![$((
+                stringify!($field),
+                std::mem::offset_of!($ty, $field),
+                field_size(|s: &$ty| &s.$field),
+            )),*],
+        }
+    }};
+}
+pub(crate) use host_layout;
+
+/// One kernel and what checks it.
+#[derive(Clone, Debug)]
+pub struct Kernel {
+    /// `shaders/NAME.wgsl`.
+    pub name: &'static str,
+    /// The twin: source file and function.
+    pub twin: (&'static str, &'static str),
+    /// The test that compares kernel and twin: test file and function.
+    pub test: (&'static str, &'static str),
+    /// The host structs the kernel reads (uniforms and storage elements).
+    pub layouts: Vec<HostLayout>,
+    /// What in the test makes an output the kernel never writes fail: `POISON` (outputs
+    /// filled with it first), or for a render pass, whose targets are cleared, the check that
+    /// rejects the clear value.
+    pub unwritten_check: &'static str,
+}
+
+/// The table, in the order of the shader files.
+pub fn kernels() -> Vec<Kernel> {
+    use crate::{gpu, net, pose, scan, synth, warp};
+    let k = |name, twin, test, layouts| Kernel {
+        name,
+        twin,
+        test,
+        layouts,
+        unwritten_check: "POISON",
+    };
+    let candle = "src/net/candle.rs";
+    vec![
+        k(
+            "bias_act",
+            (candle, "forward"),
+            ("tests/net.rs", "group_norm_leaky_and_heads_match_candle"),
+            vec![net::wgsl::bias_layout()],
+        ),
+        k(
+            "blur",
+            ("src/pose/keypoints.rs", "blur_cpu"),
+            ("tests/pose.rs", "blur_matches_twin"),
+            vec![pose::keypoints::blur_layout()],
+        ),
+        k(
+            "col2im_transposed",
+            (candle, "conv_transpose2d_circular"),
+            (
+                "tests/net.rs",
+                "conv_transpose_matches_candle_and_a_direct_scatter",
+            ),
+            vec![net::wgsl::conv_layout()],
+        ),
+        k(
+            "consistency",
+            ("src/pose/consistency.rs", "consistency_cpu"),
+            ("tests/pose.rs", "consistency_matrix_matches_twin"),
+            pose::consistency::layouts(),
+        ),
+        k(
+            "dog_extrema",
+            ("src/pose/keypoints.rs", "dog_extrema_cpu"),
+            ("tests/pose.rs", "dog_extrema_match_twin_and_find_blobs"),
+            vec![pose::keypoints::dog_layout()],
+        ),
+        k(
+            "groupnorm_leaky",
+            (candle, "group_norm_leaky"),
+            ("tests/net.rs", "group_norm_leaky_and_heads_match_candle"),
+            vec![net::wgsl::norm_layout()],
+        ),
+        k(
+            "im2col",
+            (candle, "conv2d_circular"),
+            ("tests/net.rs", "conv_matches_candle_with_circular_width"),
+            vec![net::wgsl::conv_layout()],
+        ),
+        k(
+            "match_descriptors",
+            ("src/pose/matching.rs", "nearest_cpu"),
+            (
+                "tests/pose.rs",
+                "descriptor_matching_matches_twin_with_exclusions",
+            ),
+            vec![pose::matching::layout()],
+        ),
+        k(
+            "matmul",
+            ("src/gpu/matmul.rs", "matmul_cpu"),
+            (
+                "tests/gpu_kernels.rs",
+                "matmul_matches_twin_on_ragged_sizes",
+            ),
+            vec![gpu::matmul::layout()],
+        ),
+        k(
+            "normalize",
+            ("src/pose/spectral.rs", "normalize_cpu"),
+            ("tests/pose.rs", "matvec_and_normalize_match_twins"),
+            vec![pose::spectral::normalize_layout()],
+        ),
+        k(
+            "normals",
+            ("src/scan/normals.rs", "normals_cpu"),
+            (
+                "tests/gpu_kernels.rs",
+                "normals_match_twin_on_random_panoramas",
+            ),
+            vec![scan::normals::layout()],
+        ),
+        k(
+            "reduce",
+            ("src/gpu/reduce.rs", "reduce_cpu"),
+            ("tests/gpu_kernels.rs", "reduce_matches_twin_and_exact_sum"),
+            vec![gpu::reduce::layout()],
+        ),
+        Kernel {
+            // The targets are cleared to depth 0, which no pixel of a closed room may keep.
+            unwritten_check: "closed rooms have no gaps",
+            ..k(
+                "render_room",
+                ("src/synth/render.rs", "render_cpu"),
+                (
+                    "tests/synth.rs",
+                    "gpu_render_matches_ray_cast_twin_on_random_rooms",
+                ),
+                synth::render::layouts(),
+            )
+        },
+        k(
+            "resample_face",
+            ("src/scan/resample.rs", "resample_cpu"),
+            (
+                "tests/gpu_kernels.rs",
+                "resample_matches_twin_on_random_frames",
+            ),
+            vec![scan::resample::layout()],
+        ),
+        k(
+            "spectral_matvec",
+            ("src/pose/spectral.rs", "matvec_cpu"),
+            ("tests/pose.rs", "matvec_and_normalize_match_twins"),
+            vec![pose::spectral::matvec_layout()],
+        ),
+        k(
+            "warp_resolve",
+            ("src/warp.rs", "warp_cpu"),
+            ("tests/warp.rs", "warp_matches_twin_on_random_points"),
+            vec![warp::layout()],
+        ),
+        k(
+            "warp_splat",
+            ("src/warp.rs", "warp_cpu"),
+            ("tests/warp.rs", "warp_matches_twin_on_random_points"),
+            vec![warp::layout()],
+        ),
+    ]
+}
