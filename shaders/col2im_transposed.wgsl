@@ -4,16 +4,7 @@
 // ox = (ix s - p + kx) mod Wo, of cols[(o k + ky) k + kx][iy W + ix]. Rows beyond the padding
 // are cropped, columns wrap around. CPU twin: src/net/candle.rs `conv_transpose2d_circular`.
 
-struct Params {
-    channels: u32, // the output's
-    height: u32, // input
-    width: u32,
-    kernel: u32,
-    stride: u32,
-    padding: u32,
-    out_height: u32,
-    out_width: u32,
-}
+#include conv
 
 @group(0) @binding(0) var<storage, read> cols: array<f32>;
 @group(0) @binding(1) var<storage, read_write> y: array<f32>;
@@ -42,7 +33,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         }
         let iy = ty / s;
         for (var kx = 0; kx < k; kx++) {
-            let tx = ((ox + p - kx) % wo + wo) % wo;
+            let tx = wrap(ox + p - kx, wo);
             if tx % s != 0 {
                 continue;
             }

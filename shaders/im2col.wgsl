@@ -3,16 +3,7 @@
 // wrapping around (the panorama is circular in its width). The tiled matmul then does the
 // convolution. CPU twin: candle's conv2d via src/net/candle.rs `conv2d_circular`.
 
-struct Params {
-    channels: u32,
-    height: u32,
-    width: u32,
-    kernel: u32,
-    stride: u32,
-    padding: u32,
-    out_height: u32,
-    out_width: u32,
-}
+#include conv
 
 @group(0) @binding(0) var<storage, read> x: array<f32>;
 @group(0) @binding(1) var<storage, read_write> cols: array<f32>;
@@ -34,7 +25,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let ox = pixel % params.out_width;
     let iy = i32(oy * params.stride + ky) - i32(params.padding);
     let w = i32(params.width);
-    let ix = ((i32(ox * params.stride + kx) - i32(params.padding)) % w + w) % w;
+    let ix = wrap(i32(ox * params.stride + kx) - i32(params.padding), w);
     var v = 0.0;
     if iy >= 0 && iy < i32(params.height) {
         v = x[(c * params.height + u32(iy)) * params.width + u32(ix)];
