@@ -372,7 +372,7 @@ fn specs_and_parameter_files() {
 
 #[test]
 fn shipped_model_loads_and_beats_the_baseline_on_fresh_rooms() {
-    use relpose::net::complete::{evaluate, evaluation_views};
+    use relpose::eval::completion::{evaluate, evaluation_views};
     use relpose::synth::dataset::{self, Split};
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("assets/model/small64-f16.safetensors");

@@ -3,7 +3,7 @@
 
 mod common;
 
-use relpose::net::complete::nearest_column;
+use relpose::eval::completion::nearest_column;
 use relpose::rng::Rng;
 use relpose::synth::camera::camera_pose;
 use relpose::synth::observe::{KINECT, Observation, Sensor, depth_sigma};

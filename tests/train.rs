@@ -4,7 +4,7 @@
 
 mod common;
 
-use relpose::net::complete::{CompletionErrors, nearest_column};
+use relpose::eval::completion::{CompletionErrors, nearest_column};
 use relpose::net::train::{TrainOptions, Trainer, make_sample, perturbation};
 use relpose::rng::Rng;
 use relpose::synth::dataset;

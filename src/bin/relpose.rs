@@ -871,12 +871,12 @@ fn eval_completion(
     json: &Option<PathBuf>,
     device: DeviceChoice,
 ) -> Result<()> {
-    use relpose::net::complete::{ANGLE_BINS, evaluate};
+    use relpose::eval::completion::{ANGLE_BINS, evaluate};
     let net = load_net(config, weights)?;
     let gpu = open_gpu(device)?;
     let completer = completer(&net, gpu.as_ref(), device)?;
     eprintln!("completing with {}", completer.describe());
-    let loaded = relpose::net::complete::evaluation_views(data, split, views)?;
+    let loaded = relpose::eval::completion::evaluation_views(data, split, views)?;
     check_face_sizes(&net, weights, loaded.first().map(|v| v.size), data)?;
     let bar = progress_bar(loaded.len(), "views");
     let (model, baseline) = evaluate(&completer, &loaded, observe, |i| bar.set_position(i as u64))?;
@@ -915,7 +915,7 @@ fn eval_completion(
     let gain = 100.0 * (1.0 - model.depth_l1() / baseline.depth_l1());
     println!("unobserved depth L1: model {gain:.1}% below the baseline");
     if let Some(path) = json {
-        let row = |name: &str, e: &relpose::net::complete::CompletionErrors| serde_json::json!({"method": name, "depth_l1": e.depth_l1(), "normal_deg": e.normal_mean_deg(), "semantic_acc": e.semantic_accuracy()});
+        let row = |name: &str, e: &relpose::eval::completion::CompletionErrors| serde_json::json!({"method": name, "depth_l1": e.depth_l1(), "normal_deg": e.normal_mean_deg(), "semantic_acc": e.semantic_accuracy()});
         let per_angle: Vec<_> = (0..ANGLE_BINS)
             .map(|b| {
                 let d = model.per_angle[b].0.max(1) as f64;

@@ -753,7 +753,8 @@ pub fn run(
     run: &RunOptions,
     mut report: impl FnMut(RunEvent),
 ) -> Result<Trainer> {
-    use super::complete::{Completer, evaluate, evaluation_views};
+    use super::complete::Completer;
+    use crate::eval::completion::{evaluate, evaluation_views};
     use std::io::Write;
     opts.check()?;
     let out = &run.out;
