@@ -129,7 +129,7 @@ fn pairs_fill_buckets_with_consistent_poses() {
         .collect();
     let set = sample_pairs(&root, 4, splits[0], 1, Observation::Full, |_, _| {}).unwrap();
     assert!(!set.pairs.is_empty());
-    for k in 0..3 {
+    for k in relpose::geom::Bucket::ALL {
         assert!(set.count(k) <= 4);
     }
     for p in &set.pairs {
@@ -137,10 +137,7 @@ fn pairs_fill_buckets_with_consistent_poses() {
         let want =
             Pose::between_cameras(&m.views[p.a].camera_to_room, &m.views[p.b].camera_to_room);
         assert!((p.pose.r - want.r).abs().max() < 1e-12 && (p.pose.t - want.t).norm() < 1e-12);
-        assert_eq!(
-            p.bucket,
-            relpose::synth::camera::BUCKETS[relpose::synth::camera::bucket_of(p.overlap)]
-        );
+        assert_eq!(p.bucket, relpose::geom::Bucket::of(p.overlap));
         assert!((0.0..=1.0).contains(&p.overlap));
     }
     assert_eq!(

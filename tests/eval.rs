@@ -15,8 +15,8 @@ use relpose::{Compute, Pose};
 
 #[test]
 fn table_rows_follow_the_protocol_and_json_format() {
-    let r = |bucket, rot, trans| PairResult {
-        bucket,
+    let r = |bucket: usize, rot, trans| PairResult {
+        bucket: Some(relpose::geom::Bucket::ALL[bucket]),
         rot_err_deg: rot,
         trans_err_m: trans,
         seconds: 0.5,

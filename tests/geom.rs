@@ -302,3 +302,33 @@ fn pixel_point_pixel_round_trips_on_all_faces_and_seams() {
     assert!(project(Vec3::new(0.0, -3.0, 1.0), 64).is_none());
     assert!(project(Vec3::new(f32::NAN, 0.0, 1.0), 64).is_none());
 }
+
+#[test]
+fn buckets_split_overlap_at_the_papers_bounds_and_read_back_by_name() {
+    use relpose::geom::Bucket;
+    for (overlap, want) in [
+        (1.0, Bucket::High),
+        (0.5, Bucket::High),
+        (0.4999, Bucket::Medium),
+        (0.1, Bucket::Medium),
+        (0.0999, Bucket::Low),
+        (0.0, Bucket::Low),
+    ] {
+        assert_eq!(Bucket::of(overlap), want, "{overlap}");
+    }
+    for (k, b) in Bucket::ALL.into_iter().enumerate() {
+        assert_eq!(b.index(), k);
+        assert_eq!(Bucket::parse(b.name()), Some(b));
+        let json = serde_json::to_string(&b).unwrap();
+        assert_eq!(json, format!("\"{}\"", b.name()));
+        assert_eq!(serde_json::from_str::<Bucket>(&json).unwrap(), b);
+    }
+    assert_eq!(
+        Bucket::ALL.map(Bucket::name),
+        ["[0.5,1]", "[0.1,0.5)", "[0,0.1)"]
+    );
+    let e = serde_json::from_str::<Bucket>("\"[0,1]\"")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("expected one of"), "{e}");
+}

@@ -371,7 +371,7 @@ fn batch_reports_bad_pairs_resumes_and_redoes_a_torn_line() {
     // The table reads what has ground truth.
     let r = read_results(&out).unwrap();
     assert_eq!((r.pairs.len(), r.no_truth, r.failed), (2, 0, 3));
-    assert_eq!(r.pairs[0].1.bucket, 0);
+    assert_eq!(r.pairs[0].1.bucket, Some(relpose::geom::Bucket::High));
     assert_eq!(r.pairs[0].0, None, "batch lines name no method");
     // Rerun: finished pairs are skipped, failed ones tried again.
     calls.borrow_mut().clear();
@@ -724,7 +724,11 @@ fn pairs_of_a_frame_folder_are_sorted_into_buckets_with_their_ground_truth() {
         .iter()
         .find(|p| p.b.ends_with("frame-000011"))
         .unwrap();
-    assert!(copy.overlap > 0.99 && copy.bucket == 0, "{}", copy.overlap);
+    assert!(
+        copy.overlap > 0.99 && copy.bucket == relpose::geom::Bucket::High,
+        "{}",
+        copy.overlap
+    );
     assert!(relpose::geom::rotation_error_deg(&copy.pose, &relpose::Pose::identity()) < 1e-6);
     // The list lives in another folder; its paths lead back to the frames.
     let list = dir.join("lists").join("pairs.jsonl");

@@ -11,7 +11,7 @@ use relpose::synth::dataset;
 
 fn result(bucket: usize, rot: f64, confidence: f64) -> PairResult {
     PairResult {
-        bucket,
+        bucket: Some(relpose::geom::Bucket::ALL[bucket]),
         rot_err_deg: rot,
         trans_err_m: rot / 100.0,
         seconds: 0.25,
@@ -22,7 +22,7 @@ fn result(bucket: usize, rot: f64, confidence: f64) -> PairResult {
 /// A results line as `eval align --results` or peers.py writes it (`method` may be absent).
 fn line(method: Option<&str>, r: &PairResult) -> String {
     let mut v = serde_json::json!({
-        "bucket": relpose::synth::camera::BUCKETS[r.bucket],
+        "bucket": r.bucket.map(relpose::geom::Bucket::name),
         "rot_err": r.rot_err_deg, "trans_err": r.trans_err_m,
         "seconds": r.seconds, "confidence": r.confidence,
     });
@@ -317,12 +317,7 @@ fn export_writes_each_scan_as_relpose_observes_it() {
         let truth = relpose::pipeline::batch::pose_from_json(&l["pose"]).unwrap();
         assert!(relpose::geom::rotation_error_deg(&truth, &pair.pose) < 1e-3);
         assert!((truth.t - pair.pose.t).norm() < 1e-9);
-        assert_eq!(
-            l["bucket"].as_str(),
-            relpose::synth::camera::BUCKETS
-                .get(relpose::synth::pairs::PairSet::bucket_index(pair))
-                .copied()
-        );
+        assert_eq!(l["bucket"].as_str(), Some(pair.bucket.name()));
     }
     // A batch list of real frames: every pixel with a reading, at the frame's resolution.
     let sample = std::fs::canonicalize("assets/sample").unwrap();

@@ -653,7 +653,6 @@ fn progress_bar(total: usize, what: &str) -> indicatif::ProgressBar {
 }
 
 fn synth(command: &Option<SynthCommand>, generate: &SynthGenerate) -> Result<()> {
-    use relpose::synth::camera::BUCKETS;
     use relpose::synth::{dataset, pairs, preview};
     match command {
         None => {
@@ -698,8 +697,8 @@ fn synth(command: &Option<SynthCommand>, generate: &SynthGenerate) -> Result<()>
             bar.finish_and_clear();
             let json = relpose::files::json_pretty(&set, "pair list")?;
             relpose::files::write_bytes_atomic(out, &json)?;
-            for (k, name) in BUCKETS.iter().enumerate() {
-                let n = set.count(k);
+            for name in relpose::geom::Bucket::ALL {
+                let n = set.count(name);
                 let note = if n < *per_bucket {
                     " (the split has no more)"
                 } else {
@@ -1593,9 +1592,7 @@ fn eval_export(
                     a: na,
                     b: nb,
                     truth: Some(truth),
-                    bucket: relpose::synth::camera::BUCKETS
-                        .get(bucket)
-                        .map(|s| s.to_string()),
+                    bucket: Some(bucket.name().to_string()),
                     overlap: Some(p.overlap as f64),
                 });
             }
@@ -1671,31 +1668,31 @@ fn frame_pairs(
     };
     let text = pairs::batch_lines(&found, &list_dir)?;
     relpose::files::write_bytes_atomic(out, text.as_bytes())?;
-    for (k, name) in relpose::synth::camera::BUCKETS.iter().enumerate() {
-        let n = found.iter().filter(|p| p.bucket == k).count();
+    for name in relpose::geom::Bucket::ALL {
+        let n = found.iter().filter(|p| p.bucket == name).count();
         let note = if n < per_bucket {
             " (the folder has no more)"
         } else {
             ""
         };
-        println!("{name:<10} {n} pairs{note}");
+        println!("{:<10} {n} pairs{note}", name.name());
     }
     println!("wrote {}", out.display());
     Ok(())
 }
 
 /// What the cameras of loaded synthetic pairs observe, as scans named `ROOM/view N` (with
-/// the bucket index and the ground truth); `chosen` are the pairs' indices in `set`.
+/// the bucket and the ground truth); `chosen` are the pairs' indices in `set`.
 fn pair_scans(
     set: &relpose::synth::pairs::PairSet,
     chosen: &[usize],
     loaded: &[(
-        usize,
+        relpose::geom::Bucket,
         relpose::synth::View,
         relpose::synth::View,
         relpose::Pose,
     )],
-) -> Result<Vec<(usize, Scan, Scan, relpose::Pose)>> {
+) -> Result<Vec<(relpose::geom::Bucket, Scan, Scan, relpose::Pose)>> {
     chosen
         .iter()
         .zip(loaded)
@@ -1813,7 +1810,7 @@ fn eval_align(
                 (r.pose, r.confidence, r.seconds, scores)
             };
             let result = PairResult {
-                bucket: *bucket,
+                bucket: Some(*bucket),
                 rot_err_deg: rotation_error_deg(&pose, truth),
                 trans_err_m: translation_error(&pose, truth, &observed_centroid(a)),
                 seconds,
@@ -1821,7 +1818,7 @@ fn eval_align(
             };
             let p = &set.pairs[chosen[i]];
             lines += &serde_json::json!({"method": name, "room": p.room, "a": p.a, "b": p.b,
-                "bucket": relpose::synth::camera::BUCKETS.get(*bucket), "overlap": p.overlap,
+                "bucket": bucket.name(), "overlap": p.overlap,
                 "rot_err": result.rot_err_deg, "trans_err": result.trans_err_m,
                 "confidence": confidence, "scores": scores, "seconds": seconds})
             .to_string();

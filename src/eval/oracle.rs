@@ -9,6 +9,7 @@ use nalgebra::Vector3;
 
 use super::table::PairResult;
 use crate::error::{Error, Result};
+use crate::geom::Bucket;
 use crate::geom::{rotation_error_deg, translation_error};
 use crate::pose::{FeatureMap, Matcher, estimate};
 use crate::scan::Compute;
@@ -112,7 +113,7 @@ pub fn select(pairs: &PairSet, limit: Option<usize>) -> Vec<usize> {
     let mut counts = [0usize; 3];
     let mut out = Vec::new();
     for (i, p) in pairs.pairs.iter().enumerate() {
-        let k = PairSet::bucket_index(p);
+        let k = p.bucket.index();
         if counts[k] < per_bucket {
             counts[k] += 1;
             out.push(i);
@@ -126,11 +127,11 @@ pub fn load_pairs(
     data: &Path,
     pairs: &PairSet,
     limit: Option<usize>,
-) -> Result<Vec<(usize, View, View, crate::geom::Pose)>> {
+) -> Result<Vec<(Bucket, View, View, crate::geom::Pose)>> {
     let mut out = Vec::new();
     for i in select(pairs, limit) {
         let p = &pairs.pairs[i];
-        let k = PairSet::bucket_index(p);
+        let k = p.bucket;
         let dir = data.join(&p.room);
         let m = read_manifest(&dir)?;
         if m.face_size != pairs.face_size {
@@ -170,7 +171,7 @@ pub fn load_pairs(
 /// Runs the module on every loaded pair with the given input kind.
 pub fn run(
     compute: Compute,
-    pairs: &[(usize, View, View, crate::geom::Pose)],
+    pairs: &[(Bucket, View, View, crate::geom::Pose)],
     input: OracleInput,
     matcher: &Matcher,
     mut progress: impl FnMut(usize),
@@ -182,7 +183,7 @@ pub fn run(
         let est = estimate(compute, &fa, &fb, matcher, 0)?;
         let seconds = start.elapsed().as_secs_f64();
         out.push(PairResult {
-            bucket: *bucket,
+            bucket: Some(*bucket),
             rot_err_deg: rotation_error_deg(&est.pose, truth),
             trans_err_m: translation_error(&est.pose, truth, &observed_centroid(a)),
             seconds,

@@ -10,8 +10,8 @@ use serde::Deserialize;
 
 use super::PairResult;
 use crate::error::{Error, Result};
+use crate::geom::Bucket;
 use crate::scan::sheet::{FONT, register_font};
-use crate::synth::camera::BUCKETS;
 
 fn colour(k: usize) -> RGBColor {
     // Distinct on white, the first ones strong (ours first in every figure).
@@ -83,9 +83,13 @@ pub fn rotation_curves(path: &Path, methods: &[(String, Vec<PairResult>)]) -> Re
     draw_png(path, (1500 + LEGEND, 500), |root| {
         root.fill(&WHITE).map_err(e)?;
         let (plots, legend) = root.split_horizontally(1500);
-        for (k, panel) in plots.split_evenly((1, BUCKETS.len())).iter().enumerate() {
+        for (panel, bucket) in plots
+            .split_evenly((1, Bucket::ALL.len()))
+            .iter()
+            .zip(Bucket::ALL)
+        {
             let mut chart = ChartBuilder::on(panel)
-                .caption(format!("overlap {}", BUCKETS[k]), (FONT, 22))
+                .caption(format!("overlap {bucket}"), (FONT, 22))
                 .margin(12)
                 .x_label_area_size(40)
                 .y_label_area_size(50)
@@ -105,7 +109,7 @@ pub fn rotation_curves(path: &Path, methods: &[(String, Vec<PairResult>)]) -> Re
             for (m, (name, results)) in methods.iter().enumerate() {
                 let errs: Vec<f64> = results
                     .iter()
-                    .filter(|r| r.bucket == k)
+                    .filter(|r| r.bucket == Some(bucket))
                     .map(|r| r.rot_err_deg)
                     .collect();
                 if errs.is_empty() {

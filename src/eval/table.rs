@@ -7,13 +7,13 @@ use std::path::Path;
 use serde::Serialize;
 
 use crate::error::{Error, Result};
-use crate::synth::camera::BUCKETS;
+use crate::geom::Bucket;
 
 /// One evaluated pair.
 #[derive(Clone, Debug, Serialize)]
 pub struct PairResult {
-    /// Index into [`BUCKETS`].
-    pub bucket: usize,
+    /// None for a result whose line named no bucket (it counts in "all" only).
+    pub bucket: Option<Bucket>,
     pub rot_err_deg: f64,
     pub trans_err_m: f64,
     pub seconds: f64,
@@ -106,14 +106,16 @@ fn row(method: &str, bucket: &str, results: &[&PairResult]) -> Row {
 
 /// Rows for each overlap bucket, then over all pairs.
 pub fn rows(method: &str, results: &[PairResult]) -> Vec<Row> {
-    let mut out: Vec<Row> = BUCKETS
+    let mut out: Vec<Row> = Bucket::ALL
         .iter()
-        .enumerate()
-        .map(|(k, name)| {
+        .map(|&b| {
             row(
                 method,
-                name,
-                &results.iter().filter(|r| r.bucket == k).collect::<Vec<_>>(),
+                b.name(),
+                &results
+                    .iter()
+                    .filter(|r| r.bucket == Some(b))
+                    .collect::<Vec<_>>(),
             )
         })
         .collect();
@@ -296,12 +298,7 @@ pub fn merge(files: &[(std::path::PathBuf, Vec<Row>)]) -> (Vec<Row>, Vec<String>
             kept.push(r);
         }
     }
-    let order = |b: &str| {
-        BUCKETS
-            .iter()
-            .position(|x| *x == b)
-            .unwrap_or(BUCKETS.len())
-    };
+    let order = |b: &str| Bucket::parse(b).map_or(Bucket::ALL.len(), Bucket::index);
     let method_at = |m: &str| methods.iter().position(|(n, _)| n == m).unwrap_or(0);
     let mut out: Vec<Row> = kept.into_iter().cloned().collect();
     out.sort_by_key(|r| (order(&r.bucket), method_at(&r.method)));
@@ -357,17 +354,17 @@ pub fn print_summary_markdown(rows: &[Row]) -> String {
         }
     }
     let mut s = String::from("| method |");
-    for b in BUCKETS {
+    for b in Bucket::ALL {
         s += &format!(" {b} |");
     }
     s += " s/pair |\n|---|";
-    s += &"---|".repeat(BUCKETS.len() + 1);
+    s += &"---|".repeat(Bucket::ALL.len() + 1);
     s.push('\n');
     for m in methods {
         let find = |b: &str| rows.iter().find(|r| r.method == m && r.bucket == b);
         s += &format!("| {m} |");
-        for b in BUCKETS {
-            match find(b).filter(|r| r.pairs > 0) {
+        for b in Bucket::ALL {
+            match find(b.name()).filter(|r| r.pairs > 0) {
                 Some(r) => {
                     s += &format!(
                         " {:.*}° ({:.*}), {:.0}%, {:.2} m |",

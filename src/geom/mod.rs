@@ -4,11 +4,13 @@
 //! - [`Pose`] maps a point of scan A's camera frame into scan B's: `p_B = R p_A + t`.
 //! - Cube map: 4 side faces of `s x s` pixels, see [`cube`].
 
+pub mod bucket;
 pub mod cube;
 pub mod horn;
 pub mod metrics;
 mod pose;
 
+pub use bucket::Bucket;
 pub use cube::{CubeFace, FACES};
 pub use horn::{HornInput, fit_rigid};
 pub use metrics::{rotation_error_deg, translation_error};

@@ -20,9 +20,9 @@ use serde_json::{Map, Value};
 use crate::error::{Error, Result};
 use crate::geom::{Pose, rotation_error_deg, translation_error};
 
+use crate::geom::Bucket;
 pub use crate::limits::MAX_PAIRS;
 use crate::limits::{MAX_LINE_BYTES as MAX_LINE, MAX_LIST_BYTES};
-use crate::synth::camera::BUCKETS;
 
 /// One pair of the list.
 #[derive(Clone, Debug)]
@@ -62,10 +62,11 @@ fn parse_line(line: usize, text: &str) -> std::result::Result<PairLine, String> 
     let (a, b) = (name("a")?, name("b")?);
     match fields.get("bucket") {
         None | Some(Value::Null) => {}
-        Some(Value::String(s)) if BUCKETS.contains(&s.as_str()) => {}
+        Some(Value::String(s)) if Bucket::parse(s).is_some() => {}
         Some(other) => {
             return Err(format!(
-                "\"bucket\" is {other}; expected one of {BUCKETS:?} or none"
+                "\"bucket\" is {other}; expected one of {:?} or none",
+                Bucket::ALL.map(Bucket::name)
             ));
         }
     }
@@ -359,8 +360,7 @@ pub fn parse_results(text: &str, path: &Path) -> Result<Results> {
         let bucket = v
             .get("bucket")
             .and_then(Value::as_str)
-            .and_then(|b| BUCKETS.iter().position(|x| *x == b))
-            .unwrap_or(BUCKETS.len());
+            .and_then(Bucket::parse);
         let method = match v.get("method") {
             None | Some(Value::Null) => None,
             Some(Value::String(m)) if !m.trim().is_empty() && m.len() <= 64 => Some(m.clone()),

@@ -9,10 +9,11 @@ use serde_json::json;
 
 use super::refine::Cloud;
 use crate::error::{Error, Result};
+use crate::geom::Bucket;
 use crate::geom::Pose;
 use crate::rng::Rng;
 use crate::scan::load_7scenes;
-use crate::synth::camera::{BUCKETS, ObservedCloud, bucket_of};
+use crate::synth::camera::ObservedCloud;
 
 /// Points per frame used for the overlap (an even grid of its valid pixels).
 pub const OVERLAP_POINTS: usize = 5000;
@@ -24,8 +25,7 @@ pub struct FramePair {
     pub a: PathBuf,
     pub b: PathBuf,
     pub overlap: f32,
-    /// Index into [`BUCKETS`].
-    pub bucket: usize,
+    pub bucket: Bucket,
     /// Ground truth: A's camera frame into B's.
     pub pose: Pose,
 }
@@ -92,7 +92,7 @@ pub fn frame_pairs(
                 a: stems[a].clone(),
                 b: stems[b].clone(),
                 overlap,
-                bucket: bucket_of(overlap),
+                bucket: Bucket::of(overlap),
                 pose: Pose::between_cameras(&frames[a].0, &frames[b].0),
             });
         }
@@ -103,8 +103,8 @@ pub fn frame_pairs(
     }
     let mut counts = [0usize; 3];
     all.retain(|p| {
-        counts[p.bucket] += 1;
-        counts[p.bucket] <= per_bucket
+        counts[p.bucket.index()] += 1;
+        counts[p.bucket.index()] <= per_bucket
     });
     all.sort_by(|p, q| (p.bucket, &p.a, &p.b).cmp(&(q.bucket, &q.a, &q.b)));
     Ok(all)
@@ -165,7 +165,7 @@ pub fn batch_lines(pairs: &[FramePair], list_dir: &Path) -> Result<String> {
             "b": b.to_string_lossy(),
             "pose": p.pose,
             "id": format!("{}~{}", name(&p.a), name(&p.b)),
-            "bucket": BUCKETS[p.bucket],
+            "bucket": p.bucket.name(),
             "overlap": p.overlap,
         });
         text.push_str(&line.to_string());

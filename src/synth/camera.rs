@@ -122,16 +122,3 @@ impl ObservedCloud {
         covered(&self.points, &other.tree).max(covered(&other.points, &self.tree))
     }
 }
-
-/// Overlap buckets of the paper's table.
-pub const BUCKETS: [&str; 3] = ["[0.5,1]", "[0.1,0.5)", "[0,0.1)"];
-
-pub fn bucket_of(overlap: f32) -> usize {
-    if overlap >= 0.5 {
-        0
-    } else if overlap >= 0.1 {
-        1
-    } else {
-        2
-    }
-}

@@ -5,12 +5,13 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::camera::{BUCKETS, ObservedCloud, bucket_of};
+use super::camera::ObservedCloud;
 use super::dataset::is_plain_name;
 use super::dataset::{Split, read_view, read_view_depth, rooms_in_split};
 use super::observe::Observation;
 use crate::error::{Error, Result};
 use crate::files::read_text_limited;
+use crate::geom::Bucket;
 use crate::geom::Pose;
 use crate::limits::{MAX_LIST_BYTES, MAX_PAIRS, MAX_VIEWS_PER_ROOM};
 use crate::rng::Rng;
@@ -23,7 +24,7 @@ pub struct Pair {
     pub a: usize,
     pub b: usize,
     pub overlap: f32,
-    pub bucket: String,
+    pub bucket: Bucket,
     /// Maps points of A's camera frame into B's: `p_B = R p_A + t`.
     pub pose: Pose,
 }
@@ -81,12 +82,12 @@ impl PairSet {
                 Some(format!("view index beyond {MAX_VIEWS_PER_ROOM}"))
             } else if !(0.0..=1.0).contains(&p.overlap) {
                 Some(format!("overlap {} is not in [0, 1]", p.overlap))
-            } else if p.bucket != BUCKETS[bucket_of(p.overlap)] {
+            } else if p.bucket != Bucket::of(p.overlap) {
                 Some(format!(
                     "bucket `{}` is not the bucket of overlap {} ({})",
                     p.bucket,
                     p.overlap,
-                    BUCKETS[bucket_of(p.overlap)]
+                    Bucket::of(p.overlap)
                 ))
             } else {
                 None
@@ -98,16 +99,8 @@ impl PairSet {
         Ok(set)
     }
 
-    /// Index of pair `p`'s bucket in [`BUCKETS`] ([`PairSet::parse`] checked that it is one).
-    pub fn bucket_index(p: &Pair) -> usize {
-        bucket_of(p.overlap)
-    }
-
-    pub fn count(&self, bucket: usize) -> usize {
-        self.pairs
-            .iter()
-            .filter(|p| p.bucket == BUCKETS[bucket])
-            .count()
+    pub fn count(&self, bucket: Bucket) -> usize {
+        self.pairs.iter().filter(|p| p.bucket == bucket).count()
     }
 }
 
@@ -214,7 +207,8 @@ pub fn sample_pairs(
                     return true;
                 };
                 let overlap = ca.overlap(cb);
-                let k = bucket_of(overlap);
+                let bucket = Bucket::of(overlap);
+                let k = bucket.index();
                 if counts[k] >= per_bucket || taken[k] >= cap {
                     return true;
                 }
@@ -226,7 +220,7 @@ pub fn sample_pairs(
                     a,
                     b,
                     overlap,
-                    bucket: BUCKETS[k].to_string(),
+                    bucket,
                     pose: Pose::between_cameras(&ma, &mb),
                 });
                 false
@@ -235,7 +229,9 @@ pub fn sample_pairs(
             progress(visited, 2 * rooms.len());
         }
     }
-    pairs.sort_by(|p, q| (&p.bucket, &p.room, p.a, p.b).cmp(&(&q.bucket, &q.room, q.a, q.b)));
+    // By the bucket's name (the order lists have always had), then room and views.
+    let key = |p: &Pair| (p.bucket.name(), p.room.clone(), p.a, p.b);
+    pairs.sort_by_key(key);
     Ok(PairSet {
         format_version: PAIRS_FORMAT_VERSION,
         face_size,
