@@ -2,7 +2,7 @@
 
 use glam::Vec3;
 
-use super::room::Material;
+use super::room::{Material, Pattern};
 
 pub fn hash2(x: i32, y: i32, seed: u32) -> f32 {
     let mut h = (x as u32).wrapping_mul(0x8da6_b343)
@@ -56,16 +56,16 @@ pub fn material_color(m: &Material, p: Vec3, n: Vec3, seed: u32) -> Vec3 {
     let v = (s * a + c * b) * m.scale;
     let (ca, cb) = (Vec3::from(m.color_a), Vec3::from(m.color_b));
     let color = match m.pattern {
-        1 => ca.lerp(cb, fbm(u, v, seed)),
-        2 => {
+        Pattern::Noise => ca.lerp(cb, fbm(u, v, seed)),
+        Pattern::Stripes => {
             (if u - u.floor() < 0.5 { ca } else { cb })
                 * (0.95 + 0.05 * value_noise(3.0 * u, 3.0 * v, seed))
         }
-        3 => {
+        Pattern::Wood => {
             let g = u + 1.5 * fbm(0.5 * u, 4.0 * v, seed);
             ca.lerp(cb, smoothstep(0.3, 0.7, g - g.floor()))
         }
-        4 => {
+        Pattern::Tiles => {
             let grout = u - u.floor() < 0.05 || v - v.floor() < 0.05;
             if grout {
                 cb * 0.6
@@ -73,11 +73,11 @@ pub fn material_color(m: &Material, p: Vec3, n: Vec3, seed: u32) -> Vec3 {
                 ca * (0.85 + 0.3 * hash2(u.floor() as i32, v.floor() as i32, seed))
             }
         }
-        5 => {
+        Pattern::Checker => {
             let parity = ((u.floor() as i32).wrapping_add(v.floor() as i32)) & 1;
             if parity == 1 { cb } else { ca }
         }
-        _ => ca * (0.92 + 0.08 * fbm(3.0 * u, 3.0 * v, seed)),
+        Pattern::Plain => ca * (0.92 + 0.08 * fbm(3.0 * u, 3.0 * v, seed)),
     };
     let light = Vec3::new(0.4, 0.85, 0.3).normalize();
     (color * (0.6 + 0.4 * n.dot(light).abs())).clamp(Vec3::ZERO, Vec3::ONE)

@@ -201,7 +201,7 @@ impl RoomMesh {
             .materials
             .iter()
             .map(|m| GpuMaterial {
-                pattern: m.pattern,
+                pattern: m.pattern.code(),
                 scale: m.scale,
                 angle: m.angle,
                 _pad: 0.0,

@@ -52,11 +52,55 @@ pub enum RoomKind {
     Office,
 }
 
-/// A procedural surface pattern; see `shaders/include/material.wgsl` and [`super::material`].
+/// A procedural surface pattern, numbered as `shaders/include/material.wgsl` switches on it
+/// (and as dataset manifests store it).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u32)]
+pub enum Pattern {
+    Plain = 0,
+    Noise = 1,
+    Stripes = 2,
+    Wood = 3,
+    Tiles = 4,
+    Checker = 5,
+}
+
+impl Pattern {
+    pub const ALL: [Pattern; 6] = [
+        Pattern::Plain,
+        Pattern::Noise,
+        Pattern::Stripes,
+        Pattern::Wood,
+        Pattern::Tiles,
+        Pattern::Checker,
+    ];
+
+    /// The number the shader switches on.
+    pub fn code(self) -> u32 {
+        self as u32
+    }
+}
+
+impl serde::Serialize for Pattern {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_u32(self.code())
+    }
+}
+
+impl<'de> serde::Deserialize<'de> for Pattern {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Pattern, D::Error> {
+        let code = u32::deserialize(d)?;
+        Pattern::ALL
+            .into_iter()
+            .find(|p| p.code() == code)
+            .ok_or_else(|| serde::de::Error::custom(format!("pattern {code}; expected 0 to 5")))
+    }
+}
+
+/// A procedural surface material; see `shaders/include/material.wgsl` and [`super::material`].
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Material {
-    /// 0 plain, 1 noise, 2 stripes, 3 wood, 4 tiles, 5 checker.
-    pub pattern: u32,
+    pub pattern: Pattern,
     pub scale: f32,
     pub angle: f32,
     pub color_a: [f32; 3],
@@ -191,7 +235,7 @@ fn random_color(rng: &mut Rng, lo: f32, hi: f32) -> [f32; 3] {
 }
 
 impl Room {
-    fn material(&mut self, rng: &mut Rng, patterns: &[u32], lo: f32, hi: f32) -> u32 {
+    fn material(&mut self, rng: &mut Rng, patterns: &[Pattern], lo: f32, hi: f32) -> u32 {
         let pattern = patterns[rng.below(patterns.len())];
         let a = random_color(rng, lo, hi);
         let b = random_color(rng, lo * 0.5, hi);
@@ -485,9 +529,29 @@ impl Room {
     /// Floor, ceiling and walls.
     fn shell(&mut self, rng: &mut Rng) {
         let h = self.height;
-        let floor_m = self.material(rng, &[3, 4, 5, 1], 0.2, 0.7);
-        let ceiling_m = self.material(rng, &[0, 1], 0.75, 0.95);
-        let wall_m = self.material(rng, &[0, 1, 2, 4], 0.45, 0.9);
+        let floor_m = self.material(
+            rng,
+            &[
+                Pattern::Wood,
+                Pattern::Tiles,
+                Pattern::Checker,
+                Pattern::Noise,
+            ],
+            0.2,
+            0.7,
+        );
+        let ceiling_m = self.material(rng, &[Pattern::Plain, Pattern::Noise], 0.75, 0.95);
+        let wall_m = self.material(
+            rng,
+            &[
+                Pattern::Plain,
+                Pattern::Noise,
+                Pattern::Stripes,
+                Pattern::Tiles,
+            ],
+            0.45,
+            0.9,
+        );
         let (floor, ceiling, wall) = (
             self.instance(class::FLOOR),
             self.instance(class::CEILING),
@@ -523,7 +587,12 @@ impl Room {
     /// Doors, windows and curtains beside the windows.
     fn openings(&mut self, rng: &mut Rng) {
         for _ in 0..1 + rng.below(2) {
-            let m = self.material(rng, &[3, 0, 2], 0.3, 0.8);
+            let m = self.material(
+                rng,
+                &[Pattern::Wood, Pattern::Plain, Pattern::Stripes],
+                0.3,
+                0.8,
+            );
             let walls = self.walls();
             for _ in 0..30 {
                 let wall = walls[rng.below(walls.len())];
@@ -554,7 +623,7 @@ impl Room {
             }
         }
         for _ in 0..rng.below(3) {
-            let m = self.material(rng, &[0, 1], 0.6, 0.95);
+            let m = self.material(rng, &[Pattern::Plain, Pattern::Noise], 0.6, 0.95);
             let w = rng.range(0.8, 1.6) as f32;
             let sill = rng.range(0.8, 1.0) as f32;
             let top = (sill + rng.range(1.0, 1.4) as f32).min(self.height - 0.2);
@@ -570,7 +639,12 @@ impl Room {
                     gap: 0.0,
                 },
             ) {
-                let cm = self.material(rng, &[2, 1, 0], 0.2, 0.9);
+                let cm = self.material(
+                    rng,
+                    &[Pattern::Stripes, Pattern::Noise, Pattern::Plain],
+                    0.2,
+                    0.9,
+                );
                 let ctop = (top + 0.25).min(self.height - 0.05);
                 for side in [at - 0.45, at + w + 0.05] {
                     self.panel_at(
@@ -594,7 +668,12 @@ impl Room {
     /// Pictures and a television on the walls.
     fn wall_decor(&mut self, rng: &mut Rng) {
         for _ in 0..rng.below(4) {
-            let m = self.material(rng, &[1, 2, 5], 0.1, 0.9);
+            let m = self.material(
+                rng,
+                &[Pattern::Noise, Pattern::Stripes, Pattern::Checker],
+                0.1,
+                0.9,
+            );
             let (w, hgt) = (rng.range(0.3, 1.0) as f32, rng.range(0.3, 0.8) as f32);
             let y0 = rng.range(1.2, 1.6) as f32;
             self.wall_panel(
@@ -614,7 +693,12 @@ impl Room {
 
     /// A table: top and four legs, one instance.
     fn table(&mut self, rng: &mut Rng, f: &Rect, top: f32) {
-        let m = self.material(rng, &[3, 0, 1], 0.2, 0.8);
+        let m = self.material(
+            rng,
+            &[Pattern::Wood, Pattern::Plain, Pattern::Noise],
+            0.2,
+            0.8,
+        );
         let inst = self.instance(class::TABLE);
         self.block(inst, m, f, top - 0.04, top);
         let l = 0.05;
@@ -652,7 +736,12 @@ impl Room {
         if !self.footprint_free(&f) {
             return;
         }
-        let m = self.material(rng, &[0, 1, 3], 0.1, 0.8);
+        let m = self.material(
+            rng,
+            &[Pattern::Plain, Pattern::Noise, Pattern::Wood],
+            0.1,
+            0.8,
+        );
         let inst = self.instance(class::CHAIR);
         self.block(inst, m, &f, 0.0, 0.45);
         let back_side = rng.below(4);
@@ -684,7 +773,12 @@ impl Room {
             rng.range((f.x0 + 0.15) as f64, (f.x1 - 0.15).max(f.x0 + 0.16) as f64) as f32,
             rng.range((f.z0 + 0.15) as f64, (f.z1 - 0.15).max(f.z0 + 0.16) as f64) as f32,
         );
-        let m = self.material(rng, &[0, 1, 2], 0.1, 0.95);
+        let m = self.material(
+            rng,
+            &[Pattern::Plain, Pattern::Noise, Pattern::Stripes],
+            0.1,
+            0.95,
+        );
         let inst = self.instance(class);
         match class {
             class::LAMP => {
@@ -760,7 +854,12 @@ impl Room {
     /// A cabinet / wardrobe / shelf against a wall.
     fn cabinet(&mut self, rng: &mut Rng, w: f32, d: f32, h: f32) -> Option<Rect> {
         let (f, _) = self.against_wall(rng, w, d)?;
-        let m = self.material(rng, &[3, 0, 2], 0.2, 0.85);
+        let m = self.material(
+            rng,
+            &[Pattern::Wood, Pattern::Plain, Pattern::Stripes],
+            0.2,
+            0.85,
+        );
         let inst = self.instance(class::CABINET);
         self.block(inst, m, &f, 0.0, h);
         self.footprints.push(f);
@@ -770,7 +869,17 @@ impl Room {
     fn bedroom(&mut self, rng: &mut Rng) {
         let (bw, bl) = (rng.range(1.0, 1.8) as f32, rng.range(1.9, 2.1) as f32);
         if let Some((f, dir)) = self.against_wall(rng, bw, bl) {
-            let m = self.material(rng, &[1, 2, 5, 0], 0.3, 0.95);
+            let m = self.material(
+                rng,
+                &[
+                    Pattern::Noise,
+                    Pattern::Stripes,
+                    Pattern::Checker,
+                    Pattern::Plain,
+                ],
+                0.3,
+                0.95,
+            );
             let inst = self.instance(class::BED);
             self.block(inst, m, &f, 0.0, 0.5);
             let head = wall_strip(&f, dir, 0.08);
@@ -798,7 +907,7 @@ impl Room {
                     }
                 };
                 if self.footprint_free(&ns) {
-                    let m = self.material(rng, &[3, 0], 0.2, 0.8);
+                    let m = self.material(rng, &[Pattern::Wood, Pattern::Plain], 0.2, 0.8);
                     let inst = self.instance(class::CABINET);
                     self.block(inst, m, &ns, 0.0, 0.55);
                     self.footprints.push(ns);
@@ -821,7 +930,12 @@ impl Room {
     fn living_room(&mut self, rng: &mut Rng) {
         let sw = rng.range(1.6, 2.4) as f32;
         if let Some((f, dir)) = self.against_wall(rng, sw, 0.9) {
-            let m = self.material(rng, &[1, 0, 5], 0.15, 0.85);
+            let m = self.material(
+                rng,
+                &[Pattern::Noise, Pattern::Plain, Pattern::Checker],
+                0.15,
+                0.85,
+            );
             let inst = self.instance(class::SOFA);
             self.block(inst, m, &f, 0.0, 0.45);
             self.block(inst, m, &wall_strip(&f, dir, 0.2), 0.45, 0.85);
@@ -882,7 +996,7 @@ impl Room {
     }
 
     fn tv(&mut self, rng: &mut Rng) {
-        let m = self.material(rng, &[0], 0.02, 0.15);
+        let m = self.material(rng, &[Pattern::Plain], 0.02, 0.15);
         let w = rng.range(0.8, 1.4) as f32;
         let y0 = rng.range(0.9, 1.3) as f32;
         self.wall_panel(
