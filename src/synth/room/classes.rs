@@ -1,0 +1,38 @@
+//! The 15 semantic classes of DESIGN.md §3: names, and constants for the class indices.
+
+/// The 15 semantic classes of DESIGN.md §3, in order.
+pub const CLASSES: [&str; 15] = [
+    "ceiling",
+    "wall",
+    "floor",
+    "window",
+    "bed",
+    "door",
+    "cabinet",
+    "chair",
+    "sofa",
+    "television",
+    "table",
+    "object",
+    "computer",
+    "lamp",
+    "curtain",
+];
+
+pub mod class {
+    pub const CEILING: u8 = 0;
+    pub const WALL: u8 = 1;
+    pub const FLOOR: u8 = 2;
+    pub const WINDOW: u8 = 3;
+    pub const BED: u8 = 4;
+    pub const DOOR: u8 = 5;
+    pub const CABINET: u8 = 6;
+    pub const CHAIR: u8 = 7;
+    pub const SOFA: u8 = 8;
+    pub const TELEVISION: u8 = 9;
+    pub const TABLE: u8 = 10;
+    pub const OBJECT: u8 = 11;
+    pub const COMPUTER: u8 = 12;
+    pub const LAMP: u8 = 13;
+    pub const CURTAIN: u8 = 14;
+}
