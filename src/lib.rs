@@ -3,6 +3,40 @@
 //!
 //! Pose convention: a [`Pose`] maps points of scan A's camera frame (OpenCV: x right, y down,
 //! z forward, metres) into scan B's: `p_B = R p_A + t`.
+//!
+//! # Example
+//!
+//! Align the two shipped sample frames with the shipped model on a device the host
+//! application made (this is README's example; a test keeps the two the same):
+//!
+//! ```
+//! # fn main() -> Result<(), Box<dyn std::error::Error>> {
+//! # let instance =
+//! #     wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+//! # let adapter =
+//! #     pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions::default()))?;
+//! # let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+//! #     required_limits: adapter.limits(),
+//! #     ..Default::default()
+//! # }))?;
+//! # std::env::set_current_dir(env!("CARGO_MANIFEST_DIR"))?;
+//! use relpose::pipeline::{Aligner, shipped};
+//! let gpu = relpose::Gpu::from_device(device.clone(), queue.clone()); // or relpose::Gpu::new()?
+//! let net = shipped::net()?;
+//! let params = shipped::params()?;
+//! let completer = relpose::net::complete::Completer::auto(&net, Some(&gpu))?;
+//! let compute = relpose::Compute::preferred(Some(&gpu)); // the twins on a CPU adapter (lavapipe)
+//! let mut aligner = Aligner::new(completer, params.matcher, compute);
+//! aligner.options.descriptors = params.descriptors;
+//! let frame_a = relpose::scan::load_7scenes("assets/sample/frame-000010".as_ref())?;
+//! let frame_b = relpose::scan::load_7scenes("assets/sample/frame-000050".as_ref())?;
+//! let a = relpose::Scan::from_frame(&frame_a, 64, relpose::Compute::Gpu(&gpu))?;
+//! let b = relpose::Scan::from_frame(&frame_b, 64, relpose::Compute::Gpu(&gpu))?;
+//! let result = aligner.align(&a, &b)?;   // result.pose maps A's camera frame into B's
+//! # assert!(result.pose.r.iter().all(|v| v.is_finite()));
+//! # Ok(())
+//! # }
+//! ```
 
 pub mod error;
 pub mod eval;

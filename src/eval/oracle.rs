@@ -2,6 +2,7 @@
 //! perfect descriptors (the method's upper bound), the observed face only with perfect
 //! descriptors, and ground-truth cube maps with plain descriptors.
 
+use crate::geom::cube::{FRONT, pixel_face};
 use std::path::Path;
 use std::time::Instant;
 
@@ -57,10 +58,8 @@ impl OracleInput {
 
 /// The matcher's input for one rendered view.
 pub fn feature_map(view: &View, input: OracleInput) -> FeatureMap {
-    let s = view.size as usize;
-    let w = 4 * s;
     let n = view.depth.len();
-    let in_front = |i: usize| (i % w) / s == 1;
+    let in_front = |i: usize| pixel_face(i, view.size) == FRONT;
     let depth: Vec<f32> = match input {
         OracleInput::OracleObserved => (0..n)
             .map(|i| if in_front(i) { view.depth[i] } else { 0.0 })

@@ -50,6 +50,23 @@ pub fn face_ray(face: CubeFace, u: f32, v: f32, s: u32) -> Vec3 {
     face.rotation() * Vec3::new((u - half) / half, (v - half) / half, 1.0)
 }
 
+/// The face the scan observes: its own camera's view.
+pub const FRONT: CubeFace = CubeFace(1);
+
+/// The face of panorama pixel `index` (row-major, `4s` columns).
+pub fn pixel_face(index: usize, s: u32) -> CubeFace {
+    CubeFace((index as u32 % (4 * s)) / s)
+}
+
+/// The camera-frame points of the panorama pixels that `keep` picks, at their depths.
+pub fn points_where(depth: &[f32], s: u32, keep: impl Fn(usize) -> bool) -> Vec<Vec3> {
+    let w = 4 * s;
+    (0..depth.len())
+        .filter(|&i| keep(i))
+        .map(|i| pixel_point(i as u32 % w, i as u32 / w, depth[i], s))
+        .collect()
+}
+
 /// Ray through the centre of panorama pixel (column, row); column in `0..4s`.
 pub fn pixel_ray(column: u32, row: u32, s: u32) -> Vec3 {
     let face = CubeFace(column / s);

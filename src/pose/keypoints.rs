@@ -2,6 +2,7 @@
 //! `shaders/blur.wgsl` and `shaders/dog_extrema.wgsl` with their CPU twins.
 
 use crate::error::Result;
+use crate::geom::cube::{FRONT, pixel_face};
 use crate::gpu::{Dispatch, Gpu, GpuBuffer, Uniform};
 use crate::scan::Compute;
 
@@ -395,7 +396,7 @@ impl KeypointParams {
                 .collect()
         };
         let outside: Vec<usize> = (0..map.pixels())
-            .filter(|&i| map.depth[i] > 0.0 && (i % w) / s != 1)
+            .filter(|&i| map.depth[i] > 0.0 && pixel_face(i, map.size) != FRONT)
             .collect();
         if !outside.is_empty() {
             for _ in 0..self.random_keypoints {

@@ -270,12 +270,6 @@ impl Scan {
 
     /// Observed pixels as 3D points in the scan's camera frame.
     pub fn observed_points(&self) -> Vec<glam::Vec3> {
-        let w = self.width();
-        (0..self.depth.len())
-            .filter(|&i| self.mask[i] == 1)
-            .map(|i| {
-                crate::geom::cube::pixel_point(i as u32 % w, i as u32 / w, self.depth[i], self.size)
-            })
-            .collect()
+        crate::geom::cube::points_where(&self.depth, self.size, |i| self.mask[i] == 1)
     }
 }

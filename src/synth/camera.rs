@@ -6,7 +6,6 @@ use nalgebra::{Matrix3, Vector3};
 
 use super::room::Room;
 use crate::geom::Pose;
-use crate::geom::cube::pixel_point;
 use crate::rng::Rng;
 
 /// Points whose nearest neighbour in the other scan is within this distance count as overlap.
@@ -67,11 +66,10 @@ pub fn sample_cameras(room: &Room, count: usize, rng: &mut Rng) -> Vec<Pose> {
 /// The observed points of a view (face 1 with depth, the part a real sensor would see) in
 /// the camera frame.
 pub fn observed_points(depth: &[f32], size: u32) -> Vec<Vec3> {
-    let w = 4 * size;
-    (0..depth.len())
-        .filter(|&i| depth[i] > 0.0 && (i as u32 % w) / size == 1)
-        .map(|i| pixel_point(i as u32 % w, i as u32 / w, depth[i], size))
-        .collect()
+    use crate::geom::cube::{FRONT, pixel_face, points_where};
+    points_where(depth, size, |i| {
+        depth[i] > 0.0 && pixel_face(i, size) == FRONT
+    })
 }
 
 fn to_room(points: &[Vec3], camera_to_room: &Pose) -> Vec<[f32; 3]> {

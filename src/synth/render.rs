@@ -1,6 +1,7 @@
 //! The cube-map renderer: a wgpu render pipeline with four render targets
 //! (`shaders/render_room.wgsl`) and its CPU twin, a ray caster over the same boxes.
 
+use crate::geom::cube::{FRONT, pixel_face};
 use glam::{Mat3, Vec3};
 
 use super::material::material_color;
@@ -587,10 +588,9 @@ impl crate::scan::Scan {
         camera_to_world: Option<Pose>,
         source: std::path::PathBuf,
     ) -> crate::scan::Scan {
-        let s = view.size as usize;
         let n = view.depth.len();
         let seen: Vec<bool> = (0..n)
-            .map(|i| (i % (4 * s)) / s == 1 && view.depth[i] > 0.0)
+            .map(|i| pixel_face(i, view.size) == FRONT && view.depth[i] > 0.0)
             .collect();
         crate::scan::Scan {
             size: view.size,
