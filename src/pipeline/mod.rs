@@ -582,7 +582,7 @@ fn one_way(from: &Scan, into: &FeatureMap, pose: &Pose) -> f64 {
     (sum / count.max(1) as f64).clamp(0.0, 1.0)
 }
 
-/// The agreement score of a pose: the mean of both directions of [`one_way`], against the
+/// The agreement score of a pose: the mean of both directions of `one_way`, against the
 /// other scan's map `map_b` (for A's points) and `map_a` (for B's).
 pub fn agreement(a: &Scan, b: &Scan, map_a: &FeatureMap, map_b: &FeatureMap, pose: &Pose) -> f64 {
     0.5 * (one_way(a, map_b, pose) + one_way(b, map_a, &pose.inverse()))

@@ -143,7 +143,7 @@ fn read_depth(path: &Path, scale: f64) -> Result<(usize, usize, Vec<f32>)> {
     )
 }
 
-/// [`read_depth`] on a file's bytes; `path` names it in messages.
+/// `read_depth` on a file's bytes; `path` names it in messages.
 pub fn decode_depth(
     bytes: &[u8],
     is_exr: bool,
