@@ -218,16 +218,11 @@ pub fn warp_gpu_into(
 /// Warps the observed pixels of `scan` by `pose` (scan's frame -> target's) into a target
 /// cube map of face size `size`.
 pub fn warp_scan(compute: Compute, scan: &Scan, pose: &Pose, size: u32) -> Result<Warped> {
-    let w = scan.width();
+    use crate::geom::cube::CubeMap;
     let idx: Vec<usize> = (0..scan.depth.len())
         .filter(|&i| scan.mask[i] == 1)
         .collect();
-    let points: Vec<Vec3> = idx
-        .iter()
-        .map(|&i| {
-            crate::geom::cube::pixel_point(i as u32 % w, i as u32 / w, scan.depth[i], scan.size)
-        })
-        .collect();
+    let points: Vec<Vec3> = idx.iter().map(|&i| scan.point(i)).collect();
     let normals: Vec<Vec3> = idx.iter().map(|&i| Vec3::from(scan.normal[i])).collect();
     let colors: Vec<[f32; 3]> = idx.iter().map(|&i| scan.color[i]).collect();
     let src = WarpSource {
@@ -238,5 +233,15 @@ pub fn warp_scan(compute: Compute, scan: &Scan, pose: &Pose, size: u32) -> Resul
     match compute {
         Compute::Gpu(gpu) => warp_gpu(gpu, &src, pose, size),
         Compute::Cpu => warp_cpu(&src, pose, size),
+    }
+}
+
+impl crate::geom::cube::CubeMap for Warped {
+    fn size(&self) -> u32 {
+        self.size
+    }
+
+    fn depth(&self) -> &[f32] {
+        &self.depth
     }
 }

@@ -7,6 +7,7 @@ mod common;
 use candle_core::Device;
 use common::{gpu, relpose, rng, scratch, tiny_net_config};
 use nalgebra::Vector3;
+use relpose::geom::cube::CubeMap;
 use relpose::net::ModelSpec;
 use relpose::net::candle::CandleNet;
 use relpose::net::complete::{Completer, Completion};

@@ -67,6 +67,37 @@ pub fn points_where(depth: &[f32], s: u32, keep: impl Fn(usize) -> bool) -> Vec<
         .collect()
 }
 
+/// What every panorama of the crate is: faces of `size` pixels and a z-depth per pixel (0 =
+/// none). The scan, its warp into another cube map, the network's completion, the matcher's
+/// feature map and a rendered view implement it, so that their pixel geometry is written once.
+pub trait CubeMap {
+    fn size(&self) -> u32;
+    fn depth(&self) -> &[f32];
+
+    fn pixels(&self) -> usize {
+        (4 * self.size() * self.size()) as usize
+    }
+
+    /// The face of pixel `i`.
+    fn face_of(&self, i: usize) -> CubeFace {
+        pixel_face(i, self.size())
+    }
+
+    /// The camera-frame point of pixel `i` at its depth.
+    fn point(&self, i: usize) -> Vec3 {
+        let s = self.size();
+        pixel_point(i as u32 % (4 * s), i as u32 / (4 * s), self.depth()[i], s)
+    }
+
+    /// The camera-frame points of the pixels that `keep` picks.
+    fn points_where(&self, keep: impl Fn(usize) -> bool) -> Vec<Vec3>
+    where
+        Self: Sized,
+    {
+        points_where(self.depth(), self.size(), keep)
+    }
+}
+
 /// Ray through the centre of panorama pixel (column, row); column in `0..4s`.
 pub fn pixel_ray(column: u32, row: u32, s: u32) -> Vec3 {
     let face = CubeFace(column / s);

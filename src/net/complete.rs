@@ -244,3 +244,13 @@ pub fn complete_cpu(net: &CandleNet, inputs: &HashMap<String, Vec<f32>>) -> Resu
     let c = net.spec.config;
     Ok(split_output(&out, c.face, c.classes, c.descriptor_dim))
 }
+
+impl crate::geom::cube::CubeMap for Completion {
+    fn size(&self) -> u32 {
+        self.size
+    }
+
+    fn depth(&self) -> &[f32] {
+        &self.depth
+    }
+}

@@ -22,7 +22,7 @@ use nalgebra::Vector3;
 use serde::Serialize;
 
 use crate::error::{Error, Result};
-use crate::geom::cube::{pixel_point, project};
+use crate::geom::cube::{CubeMap, project};
 use crate::geom::{Pose, rotation_error_deg};
 use crate::gpu::Compute;
 use crate::net::complete::{Completer, Completion, NetInput, Planes};
@@ -539,7 +539,6 @@ const SCORE_POINTS: usize = 1500;
 /// seen); the mean over the points, clamped to [0, 1]. Colour and normals are what tell a room
 /// from its mirror image under a half turn, which depth alone does not.
 fn one_way(from: &Scan, into: &FeatureMap, pose: &Pose) -> f64 {
-    let w = from.width();
     let idx: Vec<usize> = (0..from.depth.len())
         .filter(|&i| from.mask[i] == 1)
         .collect();
@@ -550,7 +549,7 @@ fn one_way(from: &Scan, into: &FeatureMap, pose: &Pose) -> f64 {
     let (mut sum, mut count) = (0.0f64, 0usize);
     for &i in idx.iter().step_by(stride) {
         count += 1;
-        let p = pixel_point(i as u32 % w, i as u32 / w, from.depth[i], from.size);
+        let p = from.point(i);
         let q = pose.apply_point(&Vector3::new(p.x as f64, p.y as f64, p.z as f64));
         let q = glam::Vec3::new(q.x as f32, q.y as f32, q.z as f32);
         let Some(hit) = project(q, into.size) else {

@@ -22,19 +22,14 @@ pub struct Cloud {
 impl Cloud {
     /// A scan's observed pixels that have a normal.
     pub fn from_scan(scan: &Scan) -> Cloud {
-        let w = scan.width();
+        use crate::geom::cube::CubeMap;
         let mut c = Cloud::default();
         for i in 0..scan.depth.len() {
             let n = Vector3::from(scan.normal[i].map(|v| v as f64));
             if scan.mask[i] != 1 || n.norm_squared() < 0.5 {
                 continue;
             }
-            let p = crate::geom::cube::pixel_point(
-                i as u32 % w,
-                i as u32 / w,
-                scan.depth[i],
-                scan.size,
-            );
+            let p = scan.point(i);
             c.points
                 .push(Vector3::new(p.x as f64, p.y as f64, p.z as f64));
             c.normals.push(n);

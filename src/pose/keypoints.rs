@@ -2,7 +2,7 @@
 //! `shaders/blur.wgsl` and `shaders/dog_extrema.wgsl` with their CPU twins.
 
 use crate::error::Result;
-use crate::geom::cube::{FRONT, pixel_face};
+use crate::geom::cube::{CubeMap, FRONT, pixel_face};
 use crate::gpu::{Dispatch, Gpu, GpuBuffer, Uniform};
 use crate::scan::Compute;
 

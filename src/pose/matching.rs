@@ -3,6 +3,7 @@
 
 use super::{Candidate, FeatureMap};
 use crate::error::Result;
+use crate::geom::cube::CubeMap;
 use crate::gpu::{Dispatch, Gpu, GpuBuffer, Uniform};
 use crate::scan::Compute;
 

@@ -10,7 +10,6 @@ pub mod matching;
 pub mod spectral;
 pub mod tune;
 
-use glam::Vec3;
 use serde::{Deserialize, Serialize};
 
 pub use consistency::{Candidate, ConsistencyTerms, Sigmas};
@@ -21,7 +20,7 @@ pub use spectral::{PowerIteration, SpectralStep};
 
 use crate::error::{Error, Result};
 use crate::geom::Pose;
-use crate::geom::cube::pixel_point;
+use crate::geom::cube::CubeMap;
 use crate::rng::Rng;
 use crate::scan::Compute;
 
@@ -45,10 +44,6 @@ pub struct FeatureMap {
 }
 
 impl FeatureMap {
-    pub fn pixels(&self) -> usize {
-        (4 * self.size * self.size) as usize
-    }
-
     fn validate(&self, which: &str) -> Result<()> {
         let n = self.pixels();
         let bad = |what: String| Err(Error::BadInput(format!("feature map {which}: {what}")));
@@ -74,11 +69,6 @@ impl FeatureMap {
             return bad("depth must be finite and >= 0".into());
         }
         Ok(())
-    }
-
-    pub(crate) fn point(&self, i: usize) -> Vec3 {
-        let w = 4 * self.size as usize;
-        pixel_point((i % w) as u32, (i / w) as u32, self.depth[i], self.size)
     }
 
     pub(crate) fn descriptor_of(&self, i: usize) -> &[f32] {
@@ -316,4 +306,14 @@ pub fn estimate_modes(
         }
     }
     Ok(out)
+}
+
+impl crate::geom::cube::CubeMap for FeatureMap {
+    fn size(&self) -> u32 {
+        self.size
+    }
+
+    fn depth(&self) -> &[f32] {
+        &self.depth
+    }
 }

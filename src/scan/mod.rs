@@ -270,6 +270,17 @@ impl Scan {
 
     /// Observed pixels as 3D points in the scan's camera frame.
     pub fn observed_points(&self) -> Vec<glam::Vec3> {
-        crate::geom::cube::points_where(&self.depth, self.size, |i| self.mask[i] == 1)
+        use crate::geom::cube::CubeMap;
+        self.points_where(|i| self.mask[i] == 1)
+    }
+}
+
+impl crate::geom::cube::CubeMap for crate::scan::Scan {
+    fn size(&self) -> u32 {
+        self.size
+    }
+
+    fn depth(&self) -> &[f32] {
+        &self.depth
     }
 }

@@ -614,3 +614,13 @@ impl crate::scan::Scan {
         }
     }
 }
+
+impl crate::geom::cube::CubeMap for View {
+    fn size(&self) -> u32 {
+        self.size
+    }
+
+    fn depth(&self) -> &[f32] {
+        &self.depth
+    }
+}
