@@ -42,7 +42,7 @@ fn usual_permissions(file: &Path) -> Result<()> {
 }
 
 /// Makes the output folder `dir` (and its parents); a file in its place is named as such.
-pub fn create_out_dir(dir: &Path) -> Result<()> {
+pub(crate) fn create_out_dir(dir: &Path) -> Result<()> {
     if std::fs::metadata(dir).is_ok_and(|m| !m.is_dir()) {
         return Err(Error::bad_file(
             dir,
@@ -67,7 +67,7 @@ pub fn check_out(path: &Path) -> Result<()> {
 
 /// Calls `write` with a temporary path beside `path`, then renames it into place. On any error
 /// the temporary file is removed and `path` is untouched.
-pub fn write_atomic(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+pub(crate) fn write_atomic(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
     check_out(path)?;
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
@@ -123,7 +123,9 @@ pub fn json_pretty<T: serde::Serialize>(value: &T, what: &str) -> Result<Vec<u8>
 
 /// Parses JSON into `T`; a problem names the key where it is (`matcher.fit.alternations:
 /// invalid type ...`), as well as serde's line and column.
-pub fn parse_json<T: serde::de::DeserializeOwned>(text: &str) -> std::result::Result<T, String> {
+pub(crate) fn parse_json<T: serde::de::DeserializeOwned>(
+    text: &str,
+) -> std::result::Result<T, String> {
     let mut de = serde_json::Deserializer::from_str(text);
     let value = serde_path_to_error::deserialize(&mut de).map_err(|e| {
         let at = e.path().to_string();
@@ -139,7 +141,7 @@ pub fn parse_json<T: serde::de::DeserializeOwned>(text: &str) -> std::result::Re
 
 /// Whether `name`, read from a list or manifest, is a relative path that stays inside the
 /// folder it is joined to: not absolute, no `..`, no empty or hidden components.
-pub fn is_relative_inside(name: &str) -> bool {
+pub(crate) fn is_relative_inside(name: &str) -> bool {
     let path = Path::new(name);
     !name.is_empty()
         && !name.contains('\\')
@@ -156,7 +158,7 @@ pub fn present(path: &Path) -> bool {
 
 /// Checks that `path` is a regular file of at most `max_bytes` and returns its size. Anything
 /// else is refused before it is opened: a FIFO would block forever, a device never end.
-pub fn check_regular_file(path: &Path, max_bytes: u64) -> Result<u64> {
+pub(crate) fn check_regular_file(path: &Path, max_bytes: u64) -> Result<u64> {
     let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
     if meta.is_dir() {
         return Err(Error::bad_file(path, "is a directory, not a file"));
@@ -178,7 +180,7 @@ pub fn check_regular_file(path: &Path, max_bytes: u64) -> Result<u64> {
 
 /// The bytes of a regular file of at most `max_bytes` (checked before reading, and again while
 /// reading, in case it grows).
-pub fn read_bytes_limited(path: &Path, max_bytes: u64) -> Result<Vec<u8>> {
+pub(crate) fn read_bytes_limited(path: &Path, max_bytes: u64) -> Result<Vec<u8>> {
     use std::io::Read;
     let len = check_regular_file(path, max_bytes)?;
     let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
@@ -196,7 +198,7 @@ pub fn read_bytes_limited(path: &Path, max_bytes: u64) -> Result<Vec<u8>> {
 }
 
 /// Reads an image file (PNG or JPEG).
-pub fn read_image(path: &Path) -> Result<image::DynamicImage> {
+pub(crate) fn read_image(path: &Path) -> Result<image::DynamicImage> {
     decode_image(&read_bytes_limited(path, MAX_IMAGE_FILE_BYTES)?, path)
 }
 
@@ -245,7 +247,7 @@ fn jpeg_is_whole(bytes: &[u8]) -> bool {
 }
 
 /// Checks an image's sides and pixel count against the limits (relpose::limits).
-pub fn check_dimensions(path: &Path, w: u32, h: u32) -> Result<()> {
+pub(crate) fn check_dimensions(path: &Path, w: u32, h: u32) -> Result<()> {
     if !(MIN_IMAGE_SIDE..=MAX_IMAGE_SIDE).contains(&w)
         || !(MIN_IMAGE_SIDE..=MAX_IMAGE_SIDE).contains(&h)
     {
@@ -284,7 +286,7 @@ impl ExrChannels {
 /// Most channels of an EXR layer read.
 const MAX_EXR_CHANNELS: usize = 16;
 
-pub fn read_exr(path: &Path) -> Result<ExrChannels> {
+pub(crate) fn read_exr(path: &Path) -> Result<ExrChannels> {
     decode_exr(&read_bytes_limited(path, MAX_IMAGE_FILE_BYTES)?, path)
 }
 
@@ -402,7 +404,7 @@ pub fn write_exr(
 
 /// Reads a text file of at most `max_bytes`, refusing anything that is not a regular file (a
 /// FIFO would block forever) and checking the size before reading.
-pub fn read_text_limited(path: &Path, max_bytes: u64) -> Result<String> {
+pub(crate) fn read_text_limited(path: &Path, max_bytes: u64) -> Result<String> {
     let bytes = read_bytes_limited(path, max_bytes)?;
     String::from_utf8(bytes).map_err(|_| Error::bad_file(path, "is not UTF-8 text"))
 }

@@ -31,7 +31,7 @@ impl Rng {
         self.0
     }
 
-    pub fn from_state(state: u64) -> Self {
+    pub(crate) fn from_state(state: u64) -> Self {
         Rng(state)
     }
 

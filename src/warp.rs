@@ -217,7 +217,7 @@ pub fn warp_gpu_into(
 
 /// Warps the observed pixels of `scan` by `pose` (scan's frame -> target's) into a target
 /// cube map of face size `size`.
-pub fn warp_scan(compute: Compute, scan: &Scan, pose: &Pose, size: u32) -> Result<Warped> {
+pub(crate) fn warp_scan(compute: Compute, scan: &Scan, pose: &Pose, size: u32) -> Result<Warped> {
     use crate::geom::cube::CubeMap;
     let idx: Vec<usize> = (0..scan.depth.len())
         .filter(|&i| scan.mask[i] == 1)

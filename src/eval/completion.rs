@@ -192,4 +192,4 @@ pub fn evaluate(
 }
 
 /// Seeds the sensors drawn for evaluation views.
-pub const EVALUATION_SEED: u64 = 0x0B5E_4E00;
+pub(crate) const EVALUATION_SEED: u64 = 0x0B5E_4E00;

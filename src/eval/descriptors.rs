@@ -18,7 +18,7 @@ use crate::synth::View;
 /// loss's positive radius.
 pub const PARTNER_MAX_M: f32 = 0.08;
 /// The radii (pixels) the recall is counted at.
-pub const RADII_PX: [f64; 3] = [1.0, 5.0, 20.0];
+pub(crate) const RADII_PX: [f64; 3] = [1.0, 5.0, 20.0];
 
 /// Which sides of a query were observed: A's pixel, then its partner in B.
 pub const CLASSES: [&str; 4] = ["obs-obs", "obs-unobs", "unobs-obs", "unobs-unobs"];

@@ -78,7 +78,7 @@ fn cumulative(errors: &[f64]) -> Vec<(f64, f64)> {
 
 /// Fig. 5: per bucket, the share of pairs under each rotation error, one curve per method
 /// (relpose's solid, the others dashed), the legend in a column of its own.
-pub fn rotation_curves(path: &Path, methods: &[(String, Vec<PairResult>)]) -> Result<()> {
+pub(crate) fn rotation_curves(path: &Path, methods: &[(String, Vec<PairResult>)]) -> Result<()> {
     const LEGEND: u32 = 250;
     draw_png(path, (1500 + LEGEND, 500), |root| {
         root.fill(&WHITE).map_err(e)?;
@@ -154,7 +154,10 @@ pub fn rotation_curves(path: &Path, methods: &[(String, Vec<PairResult>)]) -> Re
 }
 
 /// Confidence against rotation error, one panel per method whose confidence varies.
-pub fn confidence_scatter(path: &Path, methods: &[(String, Vec<PairResult>)]) -> Result<bool> {
+pub(crate) fn confidence_scatter(
+    path: &Path,
+    methods: &[(String, Vec<PairResult>)],
+) -> Result<bool> {
     let shown: Vec<(usize, &(String, Vec<PairResult>))> = methods
         .iter()
         .enumerate()
@@ -203,7 +206,7 @@ pub fn confidence_scatter(path: &Path, methods: &[(String, Vec<PairResult>)]) ->
 
 /// One bin of `eval completion --json`'s `per_angle`.
 #[derive(Deserialize)]
-pub struct AngleBin {
+pub(crate) struct AngleBin {
     pub degrees_from_observed: [f64; 2],
     pub model_depth_l1: f64,
     pub nearest_column_depth_l1: f64,
@@ -213,7 +216,7 @@ pub struct AngleBin {
 
 /// Fig. 6: unobserved depth L1 and normal error against the angle from the observed face, the
 /// model's and the nearest-column baseline's, one pair of curves per completion file.
-pub fn completion_by_angle(path: &Path, files: &[(String, Vec<AngleBin>)]) -> Result<()> {
+pub(crate) fn completion_by_angle(path: &Path, files: &[(String, Vec<AngleBin>)]) -> Result<()> {
     draw_png(path, (1100, 450), |root| {
         root.fill(&WHITE).map_err(e)?;
         let panels = root.split_evenly((1, 2));
@@ -317,7 +320,7 @@ pub fn completion_by_angle(path: &Path, files: &[(String, Vec<AngleBin>)]) -> Re
 }
 
 /// What one input of `eval plot` holds.
-pub enum PlotInput {
+pub(crate) enum PlotInput {
     /// Per-pair results (JSON Lines), grouped by method.
     Results(Vec<(String, Vec<PairResult>)>),
     /// `eval completion --json`'s bins.
@@ -326,7 +329,7 @@ pub enum PlotInput {
 
 /// Reads an input of `eval plot`: a completion file (with `per_angle`) or a results file.
 /// A rows file is refused: it has no per-pair errors to draw.
-pub fn read_input(path: &Path) -> Result<PlotInput> {
+pub(crate) fn read_input(path: &Path) -> Result<PlotInput> {
     let text = crate::files::read_text_limited(path, crate::limits::MAX_LIST_BYTES)?;
     if let Ok(v) = serde_json::from_str::<serde_json::Value>(text.trim_start()) {
         if v.get("per_angle").is_some() {

@@ -51,15 +51,15 @@ pub fn face_ray(face: CubeFace, u: f32, v: f32, s: u32) -> Vec3 {
 }
 
 /// The face the scan observes: its own camera's view.
-pub const FRONT: CubeFace = CubeFace(1);
+pub(crate) const FRONT: CubeFace = CubeFace(1);
 
 /// The face of panorama pixel `index` (row-major, `4s` columns).
-pub fn pixel_face(index: usize, s: u32) -> CubeFace {
+pub(crate) fn pixel_face(index: usize, s: u32) -> CubeFace {
     CubeFace((index as u32 % (4 * s)) / s)
 }
 
 /// The camera-frame points of the panorama pixels that `keep` picks, at their depths.
-pub fn points_where(depth: &[f32], s: u32, keep: impl Fn(usize) -> bool) -> Vec<Vec3> {
+pub(crate) fn points_where(depth: &[f32], s: u32, keep: impl Fn(usize) -> bool) -> Vec<Vec3> {
     let w = 4 * s;
     (0..depth.len())
         .filter(|&i| keep(i))

@@ -6,7 +6,7 @@
 
 pub mod bucket;
 pub mod cube;
-pub mod horn;
+pub(crate) mod horn;
 pub mod metrics;
 mod pose;
 

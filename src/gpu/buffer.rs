@@ -125,12 +125,3 @@ impl<T: Pod> Uniform<T> {
         })
     }
 }
-
-impl<T: Pod> GpuBuffer<T> {
-    /// Copies all of `self` into `dst` starting at element `offset` (channel concatenation).
-    pub fn copy_into(&self, gpu: &Gpu, dst: &GpuBuffer<T>, offset: usize) -> Result<()> {
-        let mut recording = super::Recording::default();
-        recording.copy_into(self, dst, offset)?;
-        gpu.submit(recording)
-    }
-}

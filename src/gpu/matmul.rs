@@ -43,7 +43,7 @@ pub fn matmul(
 }
 
 /// [`matmul`] recorded for a later submission.
-pub fn record_matmul(
+pub(crate) fn record_matmul(
     gpu: &Gpu,
     recording: &mut Recording,
     a: &GpuBuffer<f32>,

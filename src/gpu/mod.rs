@@ -38,7 +38,7 @@ enum Step {
 }
 
 impl Recording {
-    pub fn dispatch(&mut self, d: Dispatch) {
+    pub(crate) fn dispatch(&mut self, d: Dispatch) {
         self.steps.push(Step::Dispatch {
             kernel: d.kernel,
             buffers: d.buffers.iter().map(|b| (*b).clone()).collect(),
@@ -47,7 +47,7 @@ impl Recording {
     }
 
     /// Copies all of `src` into `dst` at element `offset` (channel concatenation).
-    pub fn copy_into<T: bytemuck::Pod>(
+    pub(crate) fn copy_into<T: bytemuck::Pod>(
         &mut self,
         src: &GpuBuffer<T>,
         dst: &GpuBuffer<T>,

@@ -21,14 +21,14 @@ pub(crate) fn net_err(e: candle_core::Error) -> Error {
 
 /// The tensors of a safetensors file (weights or checkpoint), read only if it is a regular
 /// file within [`MAX_WEIGHTS_BYTES`](crate::limits::MAX_WEIGHTS_BYTES).
-pub fn read_tensors(path: &Path, device: &Device) -> Result<HashMap<String, Tensor>> {
+pub(crate) fn read_tensors(path: &Path, device: &Device) -> Result<HashMap<String, Tensor>> {
     let bytes = crate::files::read_bytes_limited(path, crate::limits::MAX_WEIGHTS_BYTES)?;
     candle_core::safetensors::load_buffer(&bytes, device)
         .map_err(|e| Error::bad_file(path, format!("not a safetensors file: {e}")))
 }
 
 /// A parameter read from `path` as f32, checked: stored as floats, every value finite.
-pub fn checked_parameter(path: &Path, name: &str, t: &Tensor) -> Result<Tensor> {
+pub(crate) fn checked_parameter(path: &Path, name: &str, t: &Tensor) -> Result<Tensor> {
     if !matches!(
         t.dtype(),
         DType::F16 | DType::BF16 | DType::F32 | DType::F64
@@ -53,7 +53,7 @@ pub fn checked_parameter(path: &Path, name: &str, t: &Tensor) -> Result<Tensor> 
 }
 
 /// Pads the width circularly by `p` on both sides (the panorama wraps around).
-pub fn pad_circular_width(x: &Tensor, p: usize) -> candle_core::Result<Tensor> {
+pub(crate) fn pad_circular_width(x: &Tensor, p: usize) -> candle_core::Result<Tensor> {
     if p == 0 {
         return Ok(x.clone());
     }

@@ -28,7 +28,12 @@ pub struct Completion {
 }
 
 /// Splits the output channels (out_channels x pixels) into a completion.
-pub fn split_output(out: &[f32], size: u32, classes: usize, descriptor_dim: usize) -> Completion {
+pub(crate) fn split_output(
+    out: &[f32],
+    size: u32,
+    classes: usize,
+    descriptor_dim: usize,
+) -> Completion {
     let n = (4 * size * size) as usize;
     let ch = |c: usize, i: usize| out[c * n + i];
     Completion {
@@ -77,7 +82,7 @@ impl<'a> Planes<'a> {
     }
 
     /// Another scan warped into this cube map.
-    pub fn of_warped(w: &'a Warped) -> Planes<'a> {
+    pub(crate) fn of_warped(w: &'a Warped) -> Planes<'a> {
         Planes {
             color: &w.color,
             normal: &w.normal,
@@ -140,7 +145,7 @@ pub(crate) fn planes<const N: usize>(v: &[[f32; N]]) -> Vec<f32> {
 
 /// The three input tensors (rgb + mask, normal + mask, depth in [`DEPTH_UNIT_M`] + mask) of a
 /// partial cube map.
-pub fn input_planes(prefix: &str, p: &Planes) -> Vec<(String, Vec<f32>)> {
+pub(crate) fn input_planes(prefix: &str, p: &Planes) -> Vec<(String, Vec<f32>)> {
     let mask: Vec<f32> = p.depth.iter().map(|d| (*d > 0.0) as u8 as f32).collect();
     let mut rgbm = planes(p.color);
     rgbm.extend_from_slice(&mask);
@@ -217,7 +222,10 @@ impl<'a> Completer<'a> {
 }
 
 /// Runs the candle model on one sample's inputs.
-pub fn complete_cpu(net: &CandleNet, inputs: &HashMap<String, Vec<f32>>) -> Result<Completion> {
+pub(crate) fn complete_cpu(
+    net: &CandleNet,
+    inputs: &HashMap<String, Vec<f32>>,
+) -> Result<Completion> {
     let s = net.spec.config.face as usize;
     let mut t = HashMap::new();
     for (name, channels) in &net.spec.inputs {

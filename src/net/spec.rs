@@ -14,7 +14,7 @@ use crate::error::{Error, Result};
 
 /// The network sees and predicts depth in units of this many metres (a typical room depth),
 /// so that its depth values are of order one like its other channels.
-pub const DEPTH_UNIT_M: f32 = 3.0;
+pub(crate) const DEPTH_UNIT_M: f32 = 3.0;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]

@@ -92,8 +92,8 @@ fn default_lr_drop_factor() -> f64 {
 
 /// Most descriptor-loss pixels per pair and negatives per pixel: both multiply the loss's
 /// gathered descriptors, held with their gradients.
-pub const MAX_DESCRIPTOR_SAMPLES: usize = 4096;
-pub const MAX_HARD_NEGATIVES: usize = 64;
+pub(crate) const MAX_DESCRIPTOR_SAMPLES: usize = 4096;
+pub(crate) const MAX_HARD_NEGATIVES: usize = 64;
 
 /// Most view pairs per batch: each pair is two samples held in memory with their gradients.
 pub use crate::limits::MAX_PAIRS_PER_BATCH;
@@ -180,7 +180,7 @@ pub struct Sample {
 
 /// Descriptor-loss correspondences of one pair: the two samples' batch indices, pixels of A,
 /// their positives in B and random negatives in B.
-pub struct PairCorrespondences {
+pub(crate) struct PairCorrespondences {
     pub sample_a: usize,
     pub sample_b: usize,
     pub pixels_a: Vec<u32>,
@@ -250,7 +250,7 @@ fn stack(
 }
 
 /// Hard negatives are drawn at least this far (m) from the true partner's surface point.
-pub const HARD_NEGATIVE_MIN_M: f32 = 0.3;
+pub(crate) const HARD_NEGATIVE_MIN_M: f32 = 0.3;
 
 /// Per-pair descriptor correspondences: pixels of A, their nearest surface point in B (within
 /// 0.08 m: positives), and random pixels of B (negatives: one per positive, or `hard` per
@@ -687,7 +687,7 @@ impl Trainer {
 
     /// Replaces the parameters by those of a weights file of the same network (f32 or f16),
     /// keeping Adam's moments at zero: the start of a fine-tuning run.
-    pub fn load_weights(&mut self, path: &Path) -> Result<()> {
+    pub(crate) fn load_weights(&mut self, path: &Path) -> Result<()> {
         let loaded = super::candle::read_tensors(path, &self.device)?;
         for (name, p, _, _) in &self.vars {
             let src = loaded
@@ -710,7 +710,7 @@ impl Trainer {
     }
 
     /// The trained weights alone (what ships), as safetensors.
-    pub fn save_weights(&self, path: &Path) -> Result<()> {
+    pub(crate) fn save_weights(&self, path: &Path) -> Result<()> {
         self.net.save(path)
     }
 }

@@ -119,7 +119,7 @@ pub fn parse_pairs(text: &str, path: &Path) -> Result<PairList> {
 }
 
 /// A list's pairs by line number, each parsed or with its problem.
-pub type PairList = Vec<(usize, std::result::Result<PairLine, String>)>;
+pub(crate) type PairList = Vec<(usize, std::result::Result<PairLine, String>)>;
 
 /// What aligning one pair gave.
 pub struct Outcome {
@@ -327,7 +327,7 @@ pub fn read_results(path: &Path) -> Result<Results> {
 
 /// [`read_results`] on a file's text, for readers that have it already; `path` names it in
 /// messages.
-pub fn parse_results(text: &str, path: &Path) -> Result<Results> {
+pub(crate) fn parse_results(text: &str, path: &Path) -> Result<Results> {
     let mut out = Results {
         pairs: Vec::new(),
         no_truth: 0,

@@ -636,11 +636,11 @@ pub mod shipped {
     use crate::net::{ModelSpec, NetConfig};
 
     /// The `small` completion network (f16 safetensors).
-    pub const WEIGHTS: &[u8] = include_bytes!("../../assets/model/small64-f16.safetensors");
+    pub(crate) const WEIGHTS: &[u8] = include_bytes!("../../assets/model/small64-f16.safetensors");
     pub const WEIGHTS_NAME: &str = "assets/model/small64-f16.safetensors";
     /// The fitted pipeline parameters for it.
-    pub const PARAMS: &str = include_str!("../../assets/model/pipeline-small64.json");
-    pub const PARAMS_NAME: &str = "assets/model/pipeline-small64.json";
+    pub(crate) const PARAMS: &str = include_str!("../../assets/model/pipeline-small64.json");
+    pub(crate) const PARAMS_NAME: &str = "assets/model/pipeline-small64.json";
 
     /// The shipped network on the CPU.
     pub fn net() -> Result<CandleNet> {

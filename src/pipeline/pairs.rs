@@ -16,7 +16,7 @@ use crate::scan::load_7scenes;
 use crate::synth::camera::ObservedCloud;
 
 /// Points per frame used for the overlap (an even grid of its valid pixels).
-pub const OVERLAP_POINTS: usize = 5000;
+pub(crate) const OVERLAP_POINTS: usize = 5000;
 
 /// One pair of real frames.
 #[derive(Clone, Debug)]
@@ -32,7 +32,7 @@ pub struct FramePair {
 
 /// The stems of a folder's 7-Scenes frames (`frame-XXXXXX.depth.png` with a colour image and
 /// a pose beside it), sorted.
-pub fn frame_stems(dir: &Path) -> Result<Vec<PathBuf>> {
+pub(crate) fn frame_stems(dir: &Path) -> Result<Vec<PathBuf>> {
     let entries = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
     let mut stems = Vec::new();
     for entry in entries {
@@ -112,7 +112,7 @@ pub fn frame_pairs(
 
 /// `path` relative to folder `base` (both made absolute first), for lists that move with
 /// their frames.
-pub fn relative_to(path: &Path, base: &Path) -> Result<PathBuf> {
+pub(crate) fn relative_to(path: &Path, base: &Path) -> Result<PathBuf> {
     let abs = |p: &Path| -> Result<PathBuf> {
         let p = if p.is_absolute() {
             p.to_path_buf()

@@ -11,7 +11,7 @@ use crate::scan::Scan;
 
 /// The maps the matcher sees at `step` for every pair, with the aligner's parameters for the
 /// steps before.
-pub fn maps_at_step(
+pub(crate) fn maps_at_step(
     aligner: &mut Aligner,
     pairs: &[(Scan, Scan, Pose)],
     step: usize,

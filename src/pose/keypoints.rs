@@ -10,9 +10,9 @@ use crate::scan::Compute;
 /// 5 DoG levels of which the middle 3 can hold extrema.
 pub const LEVELS: usize = 6;
 /// Lowe's edge threshold on the ratio of principal curvatures.
-pub const EDGE_RATIO: f32 = 10.0;
+pub(crate) const EDGE_RATIO: f32 = 10.0;
 
-pub fn level_sigma(k: usize) -> f32 {
+pub(crate) fn level_sigma(k: usize) -> f32 {
     1.6 * 2f32.powf(k as f32 / 3.0)
 }
 

@@ -287,7 +287,7 @@ impl Candidates {
 }
 
 /// The affinity exp(-|df|^2 / (2 g1^2)) of a descriptor distance.
-pub fn affinity(feat_distance: f32, g_feat: f32) -> f32 {
+pub(crate) fn affinity(feat_distance: f32, g_feat: f32) -> f32 {
     (-feat_distance / (2.0 * g_feat * g_feat)).exp()
 }
 

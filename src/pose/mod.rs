@@ -223,7 +223,7 @@ pub fn estimate(
 /// Up to `modes` distinct answers (at least one): the first is [`estimate`]'s; each further one
 /// solves again on the candidates that the answers before it do not explain (residual above
 /// `mode_residual`), which is where a second reading of a symmetric room shows up.
-pub fn estimate_modes(
+pub(crate) fn estimate_modes(
     compute: Compute,
     a: &FeatureMap,
     b: &FeatureMap,

@@ -81,7 +81,7 @@ pub fn minimise(
 const FAILED_LOSS: f64 = 8.0;
 
 /// Mean of ||R - R*||_F^2 + ||t - t*||^2 of `matcher` at `step` over maps with ground truth.
-pub fn pose_loss(
+pub(crate) fn pose_loss(
     compute: crate::gpu::Compute,
     maps: &[(super::FeatureMap, super::FeatureMap, crate::geom::Pose)],
     matcher: &super::Matcher,

@@ -79,7 +79,7 @@ impl Frame {
 
     /// Pixel (u, v) back-projected into the camera frame (OpenCV axes, metres), if it has a
     /// reading.
-    pub fn camera_point(&self, u: usize, v: usize) -> Option<nalgebra::Vector3<f64>> {
+    pub(crate) fn camera_point(&self, u: usize, v: usize) -> Option<nalgebra::Vector3<f64>> {
         let z = self.depth[v * self.width + u] as f64;
         let k = &self.intrinsics;
         (z > 0.0).then(|| {
@@ -93,7 +93,7 @@ impl Frame {
 
     /// Turns readings outside the plausible range (relpose::limits) into holes, as a sensor
     /// reports them; the loaders call it before [`Frame::validate`].
-    pub fn drop_implausible_depth(&mut self) {
+    pub(crate) fn drop_implausible_depth(&mut self) {
         let (lo, hi) = (MIN_DEPTH_M as f32, MAX_DEPTH_M as f32);
         for d in &mut self.depth {
             if d.is_finite() && *d > 0.0 && !(lo..=hi).contains(d) {
@@ -110,7 +110,7 @@ pub fn rgb8(c: [f32; 3]) -> [u8; 3] {
 
 /// Checks pinhole intrinsics for a `width x height` image: finite, a field of view on both
 /// axes within the limits, the principal point on the image. The problem in words otherwise.
-pub fn check_intrinsics(
+pub(crate) fn check_intrinsics(
     k: &Intrinsics,
     width: usize,
     height: usize,
@@ -163,9 +163,9 @@ pub struct Scan {
 }
 
 /// Most sensor keypoints a scan keeps.
-pub const SENSOR_KEYPOINTS: usize = 400;
+pub(crate) const SENSOR_KEYPOINTS: usize = 400;
 /// SIFT's contrast threshold for the sensor image's DoG.
-pub const SENSOR_CONTRAST: f32 = 0.02;
+pub(crate) const SENSOR_CONTRAST: f32 = 0.02;
 
 /// Face sizes accepted for scans.
 pub use crate::limits::{MAX_FACE, MIN_FACE};
@@ -175,7 +175,7 @@ pub fn check_face_size(size: u32) -> Result<()> {
 }
 
 /// What is wrong with a face size, if anything (for messages that name a file).
-pub fn face_size_problem(size: u32) -> Option<String> {
+pub(crate) fn face_size_problem(size: u32) -> Option<String> {
     (!(MIN_FACE..=MAX_FACE).contains(&size) || size % 2 != 0)
         .then(|| format!("face size {size}: expected an even number from {MIN_FACE} to {MAX_FACE}"))
 }
@@ -183,7 +183,7 @@ pub fn face_size_problem(size: u32) -> Option<String> {
 /// The panorama pixel of face 1 (face size `size`) that the centre of sensor pixel (u, v)
 /// falls on, nearest, for a pinhole camera with intrinsics `k` looking along face 1's axis;
 /// `None` outside the face.
-pub fn face_pixel(k: &Intrinsics, u: usize, v: usize, size: u32) -> Option<usize> {
+pub(crate) fn face_pixel(k: &Intrinsics, u: usize, v: usize, size: u32) -> Option<usize> {
     let s = size as usize;
     let half = 0.5 * s as f64;
     let x = (u as f64 + 0.5 - k.cx) / k.fx;

@@ -65,10 +65,10 @@ pub fn depth_range(depth: &[f32]) -> (f32, f32) {
 }
 
 /// The font of every label relpose draws (plots, scale bars), embedded: DejaVu Sans.
-pub const FONT: &str = "sans-serif";
+pub(crate) const FONT: &str = "sans-serif";
 
 /// Registers [`FONT`] with plotters once.
-pub fn register_font() {
+pub(crate) fn register_font() {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| {
         // The bytes are a valid TrueType font; a failure would leave text out, not panic.
@@ -185,7 +185,7 @@ pub fn stack(size: u32, rows: &[&dyn Fn(usize) -> [u8; 3]], scale: u32) -> RgbIm
 }
 
 /// Images laid out in a grid of `columns`, left to right then top to bottom.
-pub fn grid(images: &[RgbImage], columns: usize) -> RgbImage {
+pub(crate) fn grid(images: &[RgbImage], columns: usize) -> RgbImage {
     let columns = columns.max(1);
     let (cw, ch) = images
         .iter()

@@ -9,7 +9,7 @@ use crate::geom::Pose;
 use crate::rng::Rng;
 
 /// Points whose nearest neighbour in the other scan is within this distance count as overlap.
-pub const OVERLAP_DISTANCE: f32 = 0.08;
+pub(crate) const OVERLAP_DISTANCE: f32 = 0.08;
 
 /// Camera-to-room pose of a camera at `position` (room frame, y up) turned by `yaw` about the
 /// vertical, then tilted by `pitch` (about its x axis) and `roll` (about its optical axis).
@@ -107,7 +107,7 @@ impl ObservedCloud {
     }
 
     /// A cloud of points already in the room (or world) frame, such as a real frame's.
-    pub fn from_points(points: Vec<[f32; 3]>) -> ObservedCloud {
+    pub(crate) fn from_points(points: Vec<[f32; 3]>) -> ObservedCloud {
         let tree = ImmutableKdTree::new_from_slice(&points);
         ObservedCloud { points, tree }
     }

@@ -22,7 +22,7 @@ use crate::gpu::Gpu;
 use crate::limits::{MAX_MANIFEST_BYTES, MAX_VIEWS_PER_ROOM};
 use crate::rng::Rng;
 
-pub const FORMAT_VERSION: u32 = 1;
+pub(crate) const FORMAT_VERSION: u32 = 1;
 pub const VIEWS_PER_ROOM: usize = 25;
 const MANIFEST: &str = "manifest.json";
 
@@ -86,7 +86,7 @@ pub fn split_of(room_seed: u64) -> Split {
 
 /// A name that is one file or folder stem: letters, digits, `_` and `-` only, so that joined to
 /// a folder it stays inside it.
-pub fn is_plain_name(name: &str) -> bool {
+pub(crate) fn is_plain_name(name: &str) -> bool {
     !name.is_empty()
         && name.len() <= 255
         && name
@@ -94,7 +94,7 @@ pub fn is_plain_name(name: &str) -> bool {
             .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
 }
 
-pub fn room_dir(root: &Path, index: usize) -> PathBuf {
+pub(crate) fn room_dir(root: &Path, index: usize) -> PathBuf {
     root.join(format!("room_{index:05}"))
 }
 
@@ -246,7 +246,11 @@ fn write_view(dir: &Path, name: &str, view: &View) -> Result<()> {
 
 /// The rendered depth of one view (its `depth.exr`, channel Z), checked: the manifest's size,
 /// every value 0 (no surface) or a depth within the limits.
-pub fn read_view_depth(room_dir: &Path, manifest: &Manifest, index: usize) -> Result<Vec<f32>> {
+pub(crate) fn read_view_depth(
+    room_dir: &Path,
+    manifest: &Manifest,
+    index: usize,
+) -> Result<Vec<f32>> {
     let entry = view_entry(room_dir, manifest, index)?;
     let path = room_dir.join(format!("{}.depth.exr", entry.name));
     let s = manifest.face_size as usize;

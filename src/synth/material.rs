@@ -4,7 +4,7 @@ use glam::Vec3;
 
 use super::room::{Material, Pattern};
 
-pub fn hash2(x: i32, y: i32, seed: u32) -> f32 {
+pub(crate) fn hash2(x: i32, y: i32, seed: u32) -> f32 {
     let mut h = (x as u32).wrapping_mul(0x8da6_b343)
         ^ (y as u32).wrapping_mul(0xd816_3841)
         ^ seed.wrapping_mul(0xcb1a_b31f);
@@ -16,7 +16,7 @@ pub fn hash2(x: i32, y: i32, seed: u32) -> f32 {
     (h >> 8) as f32 / 16_777_216.0
 }
 
-pub fn value_noise(u: f32, v: f32, seed: u32) -> f32 {
+pub(crate) fn value_noise(u: f32, v: f32, seed: u32) -> f32 {
     let (fu, fv) = (u.floor(), v.floor());
     let (iu, iv) = (fu as i32, fv as i32);
     let (tu, tv) = (u - fu, v - fv);
@@ -31,7 +31,7 @@ pub fn value_noise(u: f32, v: f32, seed: u32) -> f32 {
     top + (bottom - top) * sv
 }
 
-pub fn fbm(u: f32, v: f32, seed: u32) -> f32 {
+pub(crate) fn fbm(u: f32, v: f32, seed: u32) -> f32 {
     let n = 0.5 * value_noise(u, v, seed)
         + 0.25 * value_noise(2.0 * u, 2.0 * v, seed.wrapping_add(1))
         + 0.125 * value_noise(4.0 * u, 4.0 * v, seed.wrapping_add(2));
@@ -44,7 +44,7 @@ fn smoothstep(e0: f32, e1: f32, x: f32) -> f32 {
 }
 
 /// Colour of material `m` at world point `p` on a surface with axis-aligned normal `n`.
-pub fn material_color(m: &Material, p: Vec3, n: Vec3, seed: u32) -> Vec3 {
+pub(crate) fn material_color(m: &Material, p: Vec3, n: Vec3, seed: u32) -> Vec3 {
     let (mut a, mut b) = (p.x, p.y);
     if n.x.abs() > 0.5 {
         a = p.z;

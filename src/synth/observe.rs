@@ -95,7 +95,7 @@ impl Observation {
 
 /// The seed of view `view` of room `room`'s observation (FNV-1a of the room's name, mixed with
 /// the view's index): every command that observes that view draws the same sensor and noise.
-pub fn view_seed(room: &str, view: usize) -> u64 {
+pub(crate) fn view_seed(room: &str, view: usize) -> u64 {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
     for b in room.bytes() {
         h = (h ^ b as u64).wrapping_mul(0x0100_0000_01b3);

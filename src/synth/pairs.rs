@@ -42,7 +42,7 @@ pub struct PairSet {
 }
 
 /// The pair-list format this relpose reads and writes.
-pub const PAIRS_FORMAT_VERSION: u32 = 1;
+pub(crate) const PAIRS_FORMAT_VERSION: u32 = 1;
 
 impl PairSet {
     pub fn read(path: &Path) -> Result<PairSet> {
