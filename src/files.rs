@@ -54,7 +54,7 @@ pub(crate) fn create_out_dir(dir: &Path) -> Result<()> {
 
 /// Refuses an output path that holds something other than a regular file: the atomic rename
 /// would replace whatever is there, a FIFO or a device node included. Commands call it before
-/// their work, [`write_atomic`] again before writing.
+/// their work, `write_atomic` again before writing.
 pub fn check_out(path: &Path) -> Result<()> {
     match std::fs::metadata(path) {
         Ok(meta) if !meta.is_file() => Err(Error::bad_file(

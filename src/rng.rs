@@ -26,7 +26,7 @@ impl Rng {
         (Rng::new(seed), seed)
     }
 
-    /// The generator's whole state, to checkpoint it ([`Rng::from_state`] resumes it).
+    /// The generator's whole state, to checkpoint it (`Rng::from_state` resumes it).
     pub fn state(&self) -> u64 {
         self.0
     }

@@ -3,7 +3,7 @@
 //! complete again with both, match again; 3 steps in all, then an optional robust ICP on the
 //! observed points.
 //!
-//! Every step's matcher answers (two modes each, see [`crate::pose::estimate_modes`]), a
+//! Every step's matcher answers (two modes each, see `crate::pose::estimate_modes`), a
 //! match of the observed faces alone and the identity are kept as hypotheses. Each is scored by how well it
 //! makes each scan's observed points agree with the other scan's step-0 completion (completed
 //! alone, so that no hypothesis has been copied into it); the best one is warped with in the

@@ -40,7 +40,7 @@ pub struct RobustFit {
     /// A candidate with residual below this counts as an inlier for the confidence.
     pub inlier_residual: f64,
     /// Candidates with a residual above this under one answer seed the next mode
-    /// ([`super::estimate_modes`]).
+    /// (`super::estimate_modes`).
     pub mode_residual: f64,
 }
 

@@ -99,7 +99,7 @@ pub(crate) fn pose_loss(
     total / maps.len().max(1) as f64
 }
 
-/// Fits the g's of recurrent steps `0..layers` one after the other on [`pose_loss`], each
+/// Fits the g's of recurrent steps `0..layers` one after the other on `pose_loss`, each
 /// starting from the one before; later steps copy the last one fitted. `maps_for(step,
 /// matcher)` gives the maps the matcher sees at that step with the parameters fitted so far;
 /// `report` is told each step's trace.

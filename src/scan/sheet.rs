@@ -152,7 +152,7 @@ pub fn stack_sides(size: u32, rows: u32, scale: u32) -> (u64, u64) {
     (4 * s * scale, (n * s + (n - 1) * GAP as u64) * scale)
 }
 
-/// Refuses a picture larger than [`MAX_PICTURE_SIDE`] on either side, before it is drawn.
+/// Refuses a picture larger than `MAX_PICTURE_SIDE` on either side, before it is drawn.
 pub fn check_picture(width: u64, height: u64) -> Result<()> {
     if width > MAX_PICTURE_SIDE || height > MAX_PICTURE_SIDE {
         return Err(Error::BadInput(format!(

@@ -104,7 +104,7 @@ pub fn read_manifest(room_dir: &Path) -> Result<Manifest> {
 }
 
 /// A manifest from its text, checked: the format version, a face size within the limits and
-/// the face intrinsics it implies, 1 to [`MAX_VIEWS_PER_ROOM`] views whose names are plain file
+/// the face intrinsics it implies, 1 to `MAX_VIEWS_PER_ROOM` views whose names are plain file
 /// stems in the room's folder (nothing outside the dataset is ever read), finite room numbers.
 /// `path` names the file in messages.
 pub fn parse_manifest(text: &str, path: &Path) -> Result<Manifest> {
