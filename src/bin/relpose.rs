@@ -774,6 +774,18 @@ fn load_net(config: &str, weights: &std::path::Path) -> Result<relpose::net::can
     relpose::net::candle::CandleNet::load(spec, weights, &candle_core::Device::Cpu)
 }
 
+/// `--weights` if given (in configuration `config`), else the shipped model; with its name.
+fn load_net_or_shipped(
+    config: &str,
+    weights: &Option<PathBuf>,
+) -> Result<(relpose::net::candle::CandleNet, PathBuf)> {
+    use relpose::pipeline::shipped;
+    Ok(match weights {
+        Some(w) => (load_net(config, w)?, w.clone()),
+        None => (shipped::net()?, PathBuf::from(shipped::WEIGHTS_NAME)),
+    })
+}
+
 /// The completion network on the device asked for (`gpu` is what [`open_gpu`] opened for it).
 fn completer<'a>(
     net: &'a relpose::net::candle::CandleNet,
@@ -802,13 +814,7 @@ fn eval_descriptors(
     use relpose::eval::descriptors::{Tally, print_recall, score_pair};
     use relpose::net::complete::{NetInput, Planes};
     use relpose::pipeline::{Descriptors, feature_map};
-    let (net, weights_name) = match weights {
-        Some(w) => (load_net(config, w)?, w.clone()),
-        None => (
-            relpose::pipeline::shipped::net()?,
-            PathBuf::from(relpose::pipeline::shipped::WEIGHTS_NAME),
-        ),
-    };
+    let (net, weights_name) = load_net_or_shipped(config, weights)?;
     let set = relpose::synth::pairs::PairSet::read(pairs)?;
     let loaded = relpose::eval::oracle::load_pairs(data, &set, Some(per_bucket))?;
     let chosen = relpose::eval::oracle::select(&set, Some(per_bucket));
@@ -1222,16 +1228,13 @@ struct PipelineParts {
     net: relpose::net::candle::CandleNet,
     gpu: Option<Gpu>,
     params: relpose::pipeline::PipelineParams,
-    weights_name: String,
+    weights_name: PathBuf,
 }
 
 impl PipelineArgs {
     fn load(&self) -> Result<PipelineParts> {
         use relpose::pipeline::{PipelineParams, shipped};
-        let (net, weights_name) = match &self.weights {
-            Some(w) => (load_net(&self.config, w)?, w.display().to_string()),
-            None => (shipped::net()?, shipped::WEIGHTS_NAME.to_string()),
-        };
+        let (net, weights_name) = load_net_or_shipped(&self.config, &self.weights)?;
         let mut params = match &self.params {
             Some(p) => PipelineParams::read(p)?,
             None => shipped::params()?,
@@ -1277,7 +1280,7 @@ impl PipelineParts {
         format!(
             "completing with {} ({}), matching on {}",
             aligner.completer.describe(),
-            self.weights_name,
+            self.weights_name.display(),
             match aligner.compute {
                 Compute::Gpu(g) => g.info().name.clone(),
                 Compute::Cpu => "the CPU".to_string(),
@@ -1768,7 +1771,7 @@ fn eval_align(
     let parts = args.load()?;
     check_face_sizes(
         &parts.net,
-        std::path::Path::new(&parts.weights_name),
+        &parts.weights_name,
         loaded.first().map(|p| p.1.size),
         data,
     )?;
