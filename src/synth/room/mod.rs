@@ -204,16 +204,7 @@ impl Room {
                 z1: d,
             }]
         };
-        let mut room = Room {
-            seed,
-            kind,
-            floor,
-            height,
-            parts: Vec::new(),
-            instances: vec![Instance { class: 255 }],
-            materials: Vec::new(),
-            footprints: Vec::new(),
-        };
+        let mut room = Room::bare(seed, kind, floor, height);
         room.shell(&mut rng);
         room.openings(&mut rng);
         match kind {
@@ -230,22 +221,28 @@ impl Room {
     /// An empty box room [0, w] x [0, height] x [0, d]: floor, ceiling, four walls, nothing else.
     pub fn empty_box(w: f32, d: f32, height: f32) -> Room {
         let mut rng = Rng::new(0);
-        let mut room = Room {
-            seed: 0,
-            kind: RoomKind::LivingRoom,
-            floor: vec![Rect {
-                x0: 0.0,
-                z0: 0.0,
-                x1: w,
-                z1: d,
-            }],
+        let floor = vec![Rect {
+            x0: 0.0,
+            z0: 0.0,
+            x1: w,
+            z1: d,
+        }];
+        let mut room = Room::bare(0, RoomKind::LivingRoom, floor, height);
+        room.shell(&mut rng);
+        room
+    }
+
+    /// A room with its outline and nothing in it yet (instance 0 is "nothing").
+    fn bare(seed: u64, kind: RoomKind, floor: Vec<Rect>, height: f32) -> Room {
+        Room {
+            seed,
+            kind,
+            floor,
             height,
             parts: Vec::new(),
             instances: vec![Instance { class: 255 }],
             materials: Vec::new(),
             footprints: Vec::new(),
-        };
-        room.shell(&mut rng);
-        room
+        }
     }
 }
