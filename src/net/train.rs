@@ -405,26 +405,19 @@ fn losses(
             .mean_all()
             .map_err(e)?;
         let xn = fb.index_select(&idx(neg)?, 1).map_err(e)?;
-        // Squared distance to the negative; with several per positive, the hardest one.
-        let dneg = if neg.len() == n {
-            (&xa - &xn)
-                .map_err(e)?
-                .sqr()
-                .map_err(e)?
-                .sum(0)
-                .map_err(e)?
-        } else {
-            let k = neg.len() / n;
-            let xn = xn.reshape((dim, n, k)).map_err(e)?;
-            xn.broadcast_sub(&xa.unsqueeze(2).map_err(e)?)
-                .map_err(e)?
-                .sqr()
-                .map_err(e)?
-                .sum(0)
-                .map_err(e)?
-                .min(1)
-                .map_err(e)?
-        };
+        // Squared distance to the hardest of each positive's k negatives (k = 1: the one).
+        let k = neg.len() / n;
+        let dneg = xn
+            .reshape((dim, n, k))
+            .map_err(e)?
+            .broadcast_sub(&xa.unsqueeze(2).map_err(e)?)
+            .map_err(e)?
+            .sqr()
+            .map_err(e)?
+            .sum(0)
+            .map_err(e)?
+            .min(1)
+            .map_err(e)?;
         let dneg = match opts.descriptor_hinge {
             Hinge::Squared => dneg,
             // The small offset keeps the root's gradient finite where a negative coincides.
