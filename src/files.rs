@@ -115,10 +115,12 @@ pub fn write_png_rgb(path: &Path, img: &image::RgbImage) -> Result<()> {
     })
 }
 
-/// `value` as pretty JSON. Writing can only fail on a map with non-string keys, which no type
-/// of this crate has; the error still says what was being written.
-pub fn json_pretty<T: serde::Serialize>(value: &T, what: &str) -> Result<Vec<u8>> {
-    serde_json::to_vec_pretty(value).map_err(|e| Error::BadInput(format!("{what} as JSON: {e}")))
+/// Writes `value` to `path` as pretty JSON, atomically. Serialising can only fail on a map with
+/// non-string keys, which no type of this crate has; the error still says what was written.
+pub fn write_json<T: serde::Serialize>(path: &Path, value: &T, what: &str) -> Result<()> {
+    let json = serde_json::to_vec_pretty(value)
+        .map_err(|e| Error::BadInput(format!("{what} as JSON: {e}")))?;
+    write_bytes_atomic(path, &json)
 }
 
 /// Parses JSON into `T`; a problem names the key where it is (`matcher.fit.alternations:

@@ -695,8 +695,7 @@ fn synth(command: &Option<SynthCommand>, generate: &SynthGenerate) -> Result<()>
                     bar.set_position(done as u64);
                 })?;
             bar.finish_and_clear();
-            let json = relpose::files::json_pretty(&set, "pair list")?;
-            relpose::files::write_bytes_atomic(out, &json)?;
+            relpose::files::write_json(out, &set, "pair list")?;
             for name in relpose::geom::Bucket::ALL {
                 let n = set.count(name);
                 let note = if n < *per_bucket {
@@ -858,8 +857,7 @@ fn eval_descriptors(
     );
     print!("{}", print_recall(&rows));
     if let Some(path) = json {
-        let text = relpose::files::json_pretty(&rows, "recall rows")?;
-        relpose::files::write_bytes_atomic(path, &text)?;
+        relpose::files::write_json(path, &rows, "recall rows")?;
         println!("wrote {}", path.display());
     }
     Ok(())
@@ -930,10 +928,7 @@ fn eval_completion(
             })
             .collect();
         let v = serde_json::json!({"rows": [row("model", &model), row("nearest-column", &baseline)], "per_angle": per_angle, "views": loaded.len()});
-        relpose::files::write_bytes_atomic(
-            path,
-            &relpose::files::json_pretty(&v, "completion rows")?,
-        )?;
+        relpose::files::write_json(path, &v, "completion rows")?;
         println!("wrote {}", path.display());
     }
     Ok(())
@@ -1130,8 +1125,7 @@ fn tune(
         |_, _| Ok(maps.clone()),
         print_trace,
     )?;
-    let json = relpose::files::json_pretty(&matcher, "matcher parameters")?;
-    relpose::files::write_bytes_atomic(out, &json)?;
+    relpose::files::write_json(out, &matcher, "matcher parameters")?;
     println!("wrote {}", out.display());
     Ok(())
 }
@@ -1414,8 +1408,7 @@ fn align(
         r.seconds, t.completion, t.warp, t.matching, t.scoring, t.refinement
     );
     if let Some(path) = json {
-        let text = relpose::files::json_pretty(&r, "alignment")?;
-        relpose::files::write_bytes_atomic(path, &text)?;
+        relpose::files::write_json(path, &r, "alignment")?;
         println!("wrote {}", path.display());
     }
     if let Some(path) = ply {
@@ -1913,8 +1906,7 @@ fn tune_pipeline(
         descriptors: aligner.options.descriptors,
         matcher: aligner.matcher.clone(),
     };
-    let json = relpose::files::json_pretty(&params, "pipeline parameters")?;
-    relpose::files::write_bytes_atomic(out, &json)?;
+    relpose::files::write_json(out, &params, "pipeline parameters")?;
     println!("wrote {}", out.display());
     Ok(())
 }

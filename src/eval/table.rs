@@ -170,8 +170,7 @@ pub fn write_json(path: &Path, rows: &[Row]) -> Result<()> {
     struct Out<'a> {
         rows: &'a [Row],
     }
-    let json = crate::files::json_pretty(&Out { rows }, "rows")?;
-    crate::files::write_bytes_atomic(path, &json)
+    crate::files::write_json(path, &Out { rows }, "rows")
 }
 
 /// What is wrong with a row read from a file, if anything: shares are 0-100, errors and

@@ -762,8 +762,7 @@ pub fn run(
         }
         t
     };
-    let options_json = crate::files::json_pretty(&opts, "training options")?;
-    crate::files::write_bytes_atomic(&out.join("options.json"), &options_json)?;
+    crate::files::write_json(&out.join("options.json"), &opts, "training options")?;
     report(RunEvent::Started {
         parameters: trainer.net.spec.parameter_count(),
         first_step: trainer.step,

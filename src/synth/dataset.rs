@@ -13,8 +13,7 @@ use super::render::{Renderer, RoomMesh, View};
 use super::room::Room;
 use crate::error::{Error, Result};
 use crate::files::{
-    ExrPrecision, read_exr, read_image, read_text_limited, write_atomic, write_bytes_atomic,
-    write_exr,
+    ExrPrecision, read_exr, read_image, read_text_limited, write_atomic, write_exr, write_json,
 };
 use crate::geom::cube::pixel_point;
 use crate::geom::{Intrinsics, Pose};
@@ -416,8 +415,7 @@ fn generate_room(
         room,
         views,
     };
-    let json = crate::files::json_pretty(&manifest, "manifest")?;
-    write_bytes_atomic(&dir.join(MANIFEST), &json)
+    write_json(&dir.join(MANIFEST), &manifest, "manifest")
 }
 
 /// Whether room `index` is already complete for this seed and face size.
