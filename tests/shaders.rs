@@ -102,15 +102,17 @@ fn every_wgsl_file_is_embedded() {
     assert!(shaders::source("no_such_kernel").is_err());
 }
 
-/// The text of `fn name(` up to the closing brace at the start of a line, in `file`.
-fn function_body(file: &str, name: &str) -> Option<String> {
+/// `fn name(` in `file`: whether `#[test]` stands right before it, and its text up to the
+/// closing brace at the start of a line.
+fn find_function(file: &str, name: &str) -> Option<(bool, String)> {
     let text = std::fs::read_to_string(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(file))
         .unwrap_or_else(|e| panic!("{file}: {e}"));
     let start = text.find(&format!("fn {name}("))?;
     let end = text[start..]
         .find("\n}\n")
         .map_or(text.len(), |e| start + e + 2);
-    Some(text[start..end].to_string())
+    let is_test = text[..start].trim_end().ends_with("#[test]");
+    Some((is_test, text[start..end].to_string()))
 }
 
 /// A struct member: name, byte offset, byte size.
@@ -192,14 +194,14 @@ fn every_kernel_has_its_twin_its_test_and_matching_layouts() {
     let mut problems = Vec::new();
     for k in &table {
         let (twin_file, twin) = k.twin;
-        if function_body(twin_file, twin).is_none() {
+        if find_function(twin_file, twin).is_none() {
             problems.push(format!("{}: no fn {twin} in {twin_file}", k.name));
         }
         let (test_file, test) = k.test;
-        match function_body(test_file, test) {
+        match find_function(test_file, test) {
             None => problems.push(format!("{}: no fn {test} in {test_file}", k.name)),
-            Some(body) => {
-                if !body.contains("#[test]") && !test_attribute_before(test_file, test) {
+            Some((is_test, body)) => {
+                if !is_test {
                     problems.push(format!("{}: {test} is not a #[test]", k.name));
                 }
                 if !body.contains(k.unwritten_check) {
@@ -218,14 +220,6 @@ fn every_kernel_has_its_twin_its_test_and_matching_layouts() {
         }
     }
     assert!(problems.is_empty(), "\n{}", problems.join("\n"));
-}
-
-/// Whether `#[test]` is the line before `fn name(` in `file`.
-fn test_attribute_before(file: &str, name: &str) -> bool {
-    let text = std::fs::read_to_string(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(file))
-        .unwrap();
-    text.find(&format!("fn {name}("))
-        .is_some_and(|i| text[..i].trim_end().ends_with("#[test]"))
 }
 
 /// The layout check finds what it claims to: a moved field, a missing one, a size mismatch.
