@@ -62,6 +62,13 @@ impl Rng {
         (self.f64() * n as f64) as usize % n
     }
 
+    /// Shuffles `v` in place (Fisher-Yates, from the back).
+    pub fn shuffle<T>(&mut self, v: &mut [T]) {
+        for i in (1..v.len()).rev() {
+            v.swap(i, self.below(i + 1));
+        }
+    }
+
     /// Standard normal (Box-Muller).
     pub fn normal(&mut self) -> f64 {
         let u1 = self.f64().max(1e-300);

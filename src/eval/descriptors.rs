@@ -48,10 +48,8 @@ pub fn queries(
     }
     let cloud: Vec<[f32; 3]> = valid_b.iter().map(|&j| b.surface[j]).collect();
     let tree: ImmutableKdTree<f32, 3> = ImmutableKdTree::new_from_slice(&cloud);
-    // A random order (Fisher-Yates), taken until every class is full.
-    for k in (1..valid_a.len()).rev() {
-        valid_a.swap(k, rng.below(k + 1));
-    }
+    // A random order, taken until every class is full.
+    rng.shuffle(&mut valid_a);
     let mut counts = [0usize; 4];
     let mut out = Vec::new();
     for i in valid_a {

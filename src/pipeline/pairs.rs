@@ -98,9 +98,7 @@ pub fn frame_pairs(
         }
     }
     let mut rng = Rng::new(seed);
-    for i in (1..all.len()).rev() {
-        all.swap(i, rng.below(i + 1));
-    }
+    rng.shuffle(&mut all);
     let mut counts = [0usize; 3];
     all.retain(|p| {
         counts[p.bucket.index()] += 1;

@@ -104,12 +104,6 @@ impl PairSet {
     }
 }
 
-fn shuffle<T>(v: &mut [T], rng: &mut Rng) {
-    for i in (1..v.len()).rev() {
-        v.swap(i, rng.below(i + 1));
-    }
-}
-
 /// The observed clouds of all views of a room, for overlap queries.
 /// Each view's observed points in the room frame; `None` for a view that the observation
 /// sees nothing of (such views make no pairs).
@@ -169,7 +163,7 @@ pub fn sample_pairs(
     let mut rooms = rooms_in_split(root, split)?;
     let face_size = rooms[0].1.face_size;
     let mut rng = Rng::new(seed);
-    shuffle(&mut rooms, &mut rng);
+    rng.shuffle(&mut rooms);
     // Each room's candidate pairs in a fixed random order; a pair is taken at most once.
     let mut candidates: Vec<Vec<(usize, usize)>> = rooms
         .iter()
@@ -178,7 +172,7 @@ pub fn sample_pairs(
             let mut c: Vec<(usize, usize)> = (0..n)
                 .flat_map(|a| (a + 1..n).map(move |b| (a, b)))
                 .collect();
-            shuffle(&mut c, &mut rng);
+            rng.shuffle(&mut c);
             c
         })
         .collect();
