@@ -448,3 +448,70 @@ fn weight_files_get_the_usual_permissions() {
     let mode = |p: &std::path::Path| std::fs::metadata(p).unwrap().permissions().mode() & 0o777;
     assert_eq!(mode(&path), mode(&plain));
 }
+
+/// A confidence head adds one output channel (the predicted depth error), runs the same on
+/// WGSL as on candle, is found in a weights file by its tensors, and becomes the completion's
+/// `depth_error` in metres; weights without it give none.
+#[test]
+fn confidence_head_on_both_paths_and_in_weight_files() {
+    let mut rng = rng("net_confidence");
+    let plain = tiny();
+    let spec = ModelSpec::new(NetConfig {
+        confidence: true,
+        ..plain.config
+    })
+    .unwrap();
+    assert_eq!(spec.config.out_channels(), plain.config.out_channels() + 1);
+    assert_eq!(spec.parameters().len(), plain.parameters().len() + 2);
+    let mut net = CandleNet::init(spec.clone(), &Device::Cpu, rng.next_u64()).unwrap();
+    // A bias that puts the head's output on both sides of zero.
+    let bias = rng.vec_f32(1, -0.1, 0.1);
+    net.params.insert(
+        "head.c1.bias".into(),
+        Tensor::from_vec(bias, 1, &Device::Cpu).unwrap(),
+    );
+    let inputs = random_inputs(&spec, &mut rng);
+    let a = Completer::Candle(&net).complete_named(&inputs).unwrap();
+    let b = Completer::Wgsl(WgslNet::from_candle(gpu(), &net).unwrap())
+        .complete_named(&inputs)
+        .unwrap();
+    let (ea, eb) = (a.depth_error.unwrap(), b.depth_error.unwrap());
+    assert_eq!(ea.len(), a.depth.len());
+    assert!(ea.iter().all(|e| e.is_finite() && *e >= 0.0));
+    assert!(
+        ea.iter().any(|e| *e > 0.0),
+        "the head's output is not all clamped"
+    );
+    assert!(max_rel(&eb, &ea) < 1e-4);
+    // The channel is the raw output in depth units, clamped at zero.
+    let (h, w) = (spec.config.face as usize, 4 * spec.config.face as usize);
+    let t: HashMap<String, Tensor> = inputs
+        .iter()
+        .map(|(n, v)| (n.clone(), tensor(v, &[1, v.len() / (h * w), h, w])))
+        .collect();
+    let raw = values(&net.forward(&t).unwrap());
+    let k = spec.config.confidence_channel().unwrap();
+    for i in [0, h * w / 3, h * w - 1] {
+        let want = (raw[k * h * w + i] * 3.0).max(0.0);
+        assert!((ea[i] - want).abs() <= 1e-5 * want.max(1.0), "pixel {i}");
+    }
+    let dir = common::scratch("net_confidence");
+    let path = dir.join("c.safetensors");
+    net.save(&path).unwrap();
+    let back = CandleNet::load(plain.clone(), &path, &Device::Cpu).unwrap();
+    assert!(
+        back.spec.config.confidence,
+        "the head is read from the file"
+    );
+    let old = dir.join("plain.safetensors");
+    CandleNet::init(plain.clone(), &Device::Cpu, 1)
+        .unwrap()
+        .save(&old)
+        .unwrap();
+    let old = CandleNet::load(plain.clone(), &old, &Device::Cpu).unwrap();
+    assert!(!old.spec.config.confidence);
+    let c = Completer::Candle(&old)
+        .complete_named(&random_inputs(&plain, &mut rng))
+        .unwrap();
+    assert!(c.depth_error.is_none());
+}

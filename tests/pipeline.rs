@@ -69,6 +69,7 @@ fn perfect_completion(v: &View) -> Completion {
             .flat_map(|c| c.map(|x| x as f32 / 255.0))
             .collect(),
         descriptor_dim: 3,
+        depth_error: None,
     }
 }
 

@@ -552,3 +552,70 @@ fn degenerate_problems_are_errors_or_zero_confidence() {
         Err(e) => panic!("{e}"),
     }
 }
+
+/// Candidates' prior weights: affinity where both ends are observed, `unobserved_weight` times
+/// it where either was completed, and further down by exp(-e / error_scale_m) where the
+/// completion estimates its depth error e; a scale of 0 ignores the estimate.
+#[test]
+fn completed_candidates_are_weighted_by_the_completions_own_error() {
+    use relpose::pose::{CandidateFilter, FeatureMap};
+    let mut rng = rng("pose_confidence_prior");
+    let s = 8u32;
+    let n = (4 * s * s) as usize;
+    let dim = 4;
+    let descriptor = rng.vec_f32(n * dim, -1.0, 1.0);
+    let error = rng.vec_f32(n, 0.0, 1.0);
+    let map = |observed: Vec<u8>, depth_error: Option<Vec<f32>>| FeatureMap {
+        size: s,
+        color: vec![[0.5; 3]; n],
+        depth: vec![2.0; n],
+        normal: vec![[0.0, 0.0, 1.0]; n],
+        descriptor: descriptor.clone(),
+        dim,
+        observed,
+        depth_error,
+        sensor_keypoints: Vec::new(),
+    };
+    let observed: Vec<u8> = (0..n).map(|i| (i % 3 != 0) as u8).collect();
+    let a = map(observed.clone(), Some(error.clone()));
+    let b = map(observed.clone(), Some(error.clone()));
+    let keys: Vec<usize> = (0..n).step_by(5).collect();
+    let g = 0.7f32;
+    for scale in [0.0, 0.3] {
+        let filter = CandidateFilter {
+            error_scale_m: scale,
+            ..CandidateFilter::default()
+        };
+        let c = filter
+            .candidates(Compute::Cpu, &a, &keys, &b, &keys, g)
+            .unwrap();
+        assert!(c.len() > keys.len(), "{} candidates", c.len());
+        let weight = |i: usize| match (observed[i], scale > 0.0) {
+            (1, _) => 1.0,
+            (_, false) => 0.5,
+            (_, true) => 0.5 * (-(error[i] as f64) / scale).exp(),
+        };
+        let mut completed = 0;
+        for (&(pa, pb, d), prior) in c.pixels.iter().zip(&c.prior) {
+            let want = (-d as f64 / (2.0 * (g * g) as f64)).exp() * weight(pa).min(weight(pb));
+            assert!(
+                (prior - want).abs() <= 1e-5 * want.max(1e-3),
+                "{pa} {pb}: {prior} vs {want}"
+            );
+            completed += (observed[pa] == 0 || observed[pb] == 0) as usize;
+        }
+        assert!(completed > 0, "no candidate has a completed end");
+    }
+    // Without an estimate the scale changes nothing.
+    let (a0, b0) = (map(observed.clone(), None), map(observed.clone(), None));
+    let prior = |scale| {
+        CandidateFilter {
+            error_scale_m: scale,
+            ..CandidateFilter::default()
+        }
+        .candidates(Compute::Cpu, &a0, &keys, &b0, &keys, g)
+        .unwrap()
+        .prior
+    };
+    assert_eq!(prior(0.0), prior(0.3));
+}

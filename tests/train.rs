@@ -334,3 +334,119 @@ fn bad_training_options_and_a_diverged_run_are_errors() {
     assert!(e.contains("diverged") && e.contains("at step"), "{e}");
     assert!(e.contains("checkpoint.safetensors"), "{e}");
 }
+
+/// The descriptor stage trains on the whole ground-truth panorama with the descriptor loss
+/// alone; a completion run then pulls towards that teacher and fits a confidence head to its
+/// own depth error, starting from weights without the head. Both terms fall.
+#[test]
+fn descriptor_stage_teacher_pull_and_confidence_head_train() {
+    use relpose::net::train::{RunOptions, Stage, run};
+    let data = tiny_dataset("train_teacher");
+    let dir = common::scratch("train_teacher_out");
+    let mut teacher_opts = tiny_options(6);
+    teacher_opts.stage = Stage::Descriptor;
+    teacher_opts.descriptor_margin = 1.0;
+    teacher_opts.descriptor_hinge = relpose::net::train::Hinge::Distance;
+    let mut t = Trainer::new(teacher_opts.clone(), &data).unwrap();
+    let (parts, total) = t.step().unwrap();
+    assert_eq!(
+        total, parts[4],
+        "the descriptor stage's loss is its descriptor term"
+    );
+    // The descriptor stage sees every pixel with depth, not the observed face.
+    let whole = relpose::net::train::ground_truth_input(
+        &dataset::read_view(
+            &dataset::list_rooms(&data).unwrap()[0],
+            &dataset::read_manifest(&dataset::list_rooms(&data).unwrap()[0]).unwrap(),
+            0,
+        )
+        .unwrap(),
+    )
+    .unwrap();
+    let n = whole["own.dm"].len() / 2;
+    assert!(whole["own.dm"][n..].iter().filter(|m| **m == 1.0).count() > n / 2);
+    assert!(whole["warp.dm"].iter().all(|v| *v == 0.0));
+    let teacher_dir = dir.join("teacher");
+    teacher_opts.steps = 3;
+    let run_opts = |out: std::path::PathBuf, init| RunOptions {
+        out,
+        resume: false,
+        init,
+        validate_every: 0,
+        validate_views: 1,
+    };
+    run(
+        teacher_opts,
+        &data,
+        &run_opts(teacher_dir.clone(), None),
+        |_| {},
+    )
+    .unwrap();
+    let teacher = teacher_dir.join("weights.safetensors");
+
+    let mut o = tiny_options(7);
+    o.teacher = Some(teacher.clone());
+    o.pull_weight = 1.0;
+    o.confidence_weight = 1.0;
+    o.config.confidence = true;
+    o.steps = 1;
+    // Fine-tuning from weights without the head: the head keeps its initialisation.
+    let student_dir = dir.join("student");
+    run(
+        o.clone(),
+        &data,
+        &run_opts(student_dir.clone(), Some(teacher.clone())),
+        |_| {},
+    )
+    .unwrap();
+    let loaded = relpose::net::candle::CandleNet::load(
+        relpose::net::ModelSpec::new(common::tiny_net_config()).unwrap(),
+        &student_dir.join("weights.safetensors"),
+        &candle_core::Device::Cpu,
+    )
+    .unwrap();
+    assert!(
+        loaded.spec.config.confidence,
+        "the head is read from the weights"
+    );
+    let mut s = Trainer::new(o.clone(), &data).unwrap();
+    let parts: Vec<[f64; 7]> = (0..30).map(|_| s.step().unwrap().0).collect();
+    let mean = |k: usize, r: std::ops::Range<usize>| {
+        parts[r.clone()].iter().map(|p| p[k]).sum::<f64>() / r.len() as f64
+    };
+    for (k, name) in [(5, "pull"), (6, "confidence")] {
+        let (first, last) = (mean(k, 0..5), mean(k, 25..30));
+        assert!(
+            first > 0.0 && last < 0.8 * first,
+            "{name} {first:.4} -> {last:.4}"
+        );
+    }
+    // Without a teacher or a head the terms are zero.
+    let mut plain = Trainer::new(tiny_options(7), &data).unwrap();
+    let p = plain.step().unwrap().0;
+    assert_eq!((p[5], p[6]), (0.0, 0.0));
+}
+
+#[test]
+fn teacher_and_confidence_options_are_checked() {
+    use relpose::net::train::Stage;
+    let mut pull_alone = tiny_options(1);
+    pull_alone.pull_weight = 1.0;
+    let mut headless = tiny_options(1);
+    headless.confidence_weight = 1.0;
+    let mut taught_teacher = tiny_options(1);
+    taught_teacher.stage = Stage::Descriptor;
+    taught_teacher.teacher = Some("t.safetensors".into());
+    let mut negative = tiny_options(1);
+    negative.config.confidence = true;
+    negative.confidence_weight = -1.0;
+    for (o, want) in [
+        (pull_alone, "teacher"),
+        (headless, "confidence head"),
+        (taught_teacher, "descriptor stage"),
+        (negative, "confidence_weight"),
+    ] {
+        let err = o.check().unwrap_err().to_string();
+        assert!(err.contains(want), "{err}");
+    }
+}

@@ -351,6 +351,11 @@ enum EvalCommand {
         per_class: usize,
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// Give the network each view's whole ground-truth panorama (a descriptor-stage
+        /// network, `train --stage descriptor`); the plain descriptors are then the ground
+        /// truth's colour + semantics
+        #[arg(long)]
+        ground_truth: bool,
         /// Write the rows as JSON
         #[arg(long)]
         json: Option<PathBuf>,
@@ -408,6 +413,11 @@ enum EvalCommand {
         /// suited to each input's descriptors
         #[arg(long)]
         params: Option<PathBuf>,
+        /// Also match ground-truth cube maps with the descriptors this network gives each
+        /// whole ground-truth panorama (a descriptor-stage network): rows learned-complete and
+        /// both-complete, with --params or else the shipped pipeline's step-0 matcher
+        #[arg(long)]
+        descriptor_net: Option<PathBuf>,
         #[arg(long, value_enum, default_value_t = DeviceChoice::Auto)]
         device: DeviceChoice,
     },
@@ -805,13 +815,15 @@ fn completer<'a>(
 fn eval_descriptors(
     pairs: &std::path::Path,
     data: &std::path::Path,
-    (weights, config): (&Option<PathBuf>, &str),
+    (weights, config, ground_truth): (&Option<PathBuf>, &str, bool),
     (per_bucket, per_class, seed): (usize, usize, u64),
     json: &Option<PathBuf>,
     device: DeviceChoice,
 ) -> Result<()> {
     use relpose::eval::descriptors::{Tally, print_recall, score_pair};
+    use relpose::eval::oracle::learned_feature_map;
     use relpose::net::complete::{NetInput, Planes};
+    use relpose::net::train::ground_truth_input;
     use relpose::pipeline::{Descriptors, feature_map};
     let (net, weights_name) = load_net_or_shipped(config, weights)?;
     let set = relpose::synth::pairs::PairSet::read(pairs)?;
@@ -834,12 +846,26 @@ fn eval_descriptors(
     let mut tallies = vec![Tally::default(); kinds.len()];
     let bar = progress_bar(scans.len(), "pairs");
     for (i, ((_, sa, sb, _), (_, va, vb, _))) in scans.iter().zip(&loaded).enumerate() {
-        let complete = |s: &Scan| completer.complete(&NetInput::alone(Planes::of_scan(s)));
-        let (ca, cb) = (complete(sa)?, complete(sb)?);
-        let maps: Vec<_> = kinds
-            .iter()
-            .map(|&(_, k)| (feature_map(sa, Some(&ca), k), feature_map(sb, Some(&cb), k)))
-            .collect();
+        let maps: Vec<_> = if ground_truth {
+            let complete = |v| completer.complete_named(&ground_truth_input(v)?);
+            let (ca, cb) = (complete(va)?, complete(vb)?);
+            kinds
+                .iter()
+                .map(|&(_, k)| {
+                    (
+                        learned_feature_map(va, &ca, k),
+                        learned_feature_map(vb, &cb, k),
+                    )
+                })
+                .collect()
+        } else {
+            let complete = |s: &Scan| completer.complete(&NetInput::alone(Planes::of_scan(s)));
+            let (ca, cb) = (complete(sa)?, complete(sb)?);
+            kinds
+                .iter()
+                .map(|&(_, k)| (feature_map(sa, Some(&ca), k), feature_map(sb, Some(&cb), k)))
+                .collect()
+        };
         let mut rng = relpose::rng::Rng::new(seed ^ (chosen[i] as u64).wrapping_mul(0x9E37_79B9));
         score_pair((va, vb), (sa, sb), &maps, per_class, &mut rng, &mut tallies);
         bar.set_position(i as u64 + 1);
@@ -850,8 +876,12 @@ fn eval_descriptors(
         .zip(&tallies)
         .flat_map(|((name, _), t)| t.rows(name))
         .collect();
+    let given = match ground_truth {
+        true => "given its whole ground-truth panorama",
+        false => "completed alone (observed pixels kept)",
+    };
     println!(
-        "{} pairs; each view completed alone (observed pixels kept), {} weights",
+        "{} pairs; each view {given}, {} weights",
         scans.len(),
         weights_name.display()
     );
@@ -974,8 +1004,8 @@ fn complete(
 }
 
 fn eval(command: &EvalCommand) -> Result<()> {
-    use relpose::eval::oracle::{OracleInput, load_pairs, run};
-    let (pairs, data, json, per_bucket, mode, params, device) = match command {
+    use relpose::eval::oracle::{OracleInput, learned_feature_map, load_pairs, run, run_maps};
+    let (pairs, data, json, per_bucket, mode, params, (descriptor_net, device)) = match command {
         EvalCommand::Completion {
             weights,
             data,
@@ -998,13 +1028,14 @@ fn eval(command: &EvalCommand) -> Result<()> {
             per_bucket,
             per_class,
             seed,
+            ground_truth,
             json,
             device,
         } => {
             return eval_descriptors(
                 pairs,
                 data,
-                (weights, config),
+                (weights, config, *ground_truth),
                 (*per_bucket, *per_class, *seed),
                 json,
                 *device,
@@ -1017,8 +1048,17 @@ fn eval(command: &EvalCommand) -> Result<()> {
             per_bucket,
             mode,
             params,
+            descriptor_net,
             device,
-        } => (pairs, data, json, per_bucket, mode, params, device),
+        } => (
+            pairs,
+            data,
+            json,
+            per_bucket,
+            mode,
+            params,
+            (descriptor_net, device),
+        ),
         EvalCommand::Table {
             results,
             method,
@@ -1081,6 +1121,43 @@ fn eval(command: &EvalCommand) -> Result<()> {
         let rows = relpose::eval::rows(input.name(), &results);
         print!("{}", relpose::eval::print_table(&rows));
         all_rows.extend(rows);
+    }
+    if let Some(weights) = descriptor_net {
+        use relpose::net::complete::Completer;
+        use relpose::net::train::ground_truth_input;
+        use relpose::pipeline::Descriptors;
+        let net = load_net("small", weights)?;
+        let mut matcher = match params {
+            Some(p) => read_matcher(p)?,
+            None => relpose::pipeline::shipped::params()?.matcher,
+        };
+        matcher.fit.mode = *mode;
+        // Each view's descriptors once, for both rows.
+        let describe = |v| Completer::Candle(&net).complete_named(&ground_truth_input(v)?);
+        let learned: Vec<_> = loaded
+            .iter()
+            .map(|(_, a, b, _)| Ok((describe(a)?, describe(b)?)))
+            .collect::<Result<_>>()?;
+        for (name, kind) in [
+            ("learned-complete", Descriptors::Learned),
+            ("both-complete", Descriptors::Both),
+        ] {
+            let bar = progress_bar(loaded.len(), &format!("pairs ({name})"));
+            let map = |i: usize| {
+                let ((_, a, b, _), (la, lb)) = (&loaded[i], &learned[i]);
+                Ok((
+                    learned_feature_map(a, la, kind),
+                    learned_feature_map(b, lb, kind),
+                ))
+            };
+            let results = run_maps(compute, &loaded, map, &matcher, |i| {
+                bar.set_position(i as u64)
+            })?;
+            bar.finish_and_clear();
+            let rows = relpose::eval::rows(name, &results);
+            print!("{}", relpose::eval::print_table(&rows));
+            all_rows.extend(rows);
+        }
     }
     if let Some(path) = json {
         relpose::eval::write_json(path, &all_rows)?;
@@ -1152,6 +1229,11 @@ fn train(
     opts.descriptor_samples = descriptor.descriptor_samples;
     opts.hard_negatives = descriptor.hard_negatives;
     opts.descriptor_hinge = descriptor.descriptor_hinge;
+    opts.stage = descriptor.stage;
+    opts.teacher = descriptor.teacher.clone();
+    opts.pull_weight = descriptor.pull_weight;
+    opts.confidence_weight = descriptor.confidence_weight;
+    opts.config.confidence = descriptor.confidence_weight > 0.0;
     opts.steps = steps;
     opts.pairs_per_batch = pairs_per_batch;
     opts.seed = seed;
@@ -1215,6 +1297,22 @@ struct DescriptorLossArgs {
     /// still pushes apart descriptors that have collapsed together
     #[arg(long, value_enum, default_value_t = relpose::net::train::Hinge::Squared)]
     descriptor_hinge: relpose::net::train::Hinge,
+    /// What to train: the completion network, or the descriptor network (the same network
+    /// given whole ground-truth panoramas, on the descriptor loss alone) that a completion run
+    /// can then pull towards with --teacher
+    #[arg(long, value_enum, default_value_t = relpose::net::train::Stage::Completion)]
+    stage: relpose::net::train::Stage,
+    /// Weights of a descriptor-stage network: pull the completion's descriptors towards its
+    /// descriptors of the ground-truth panorama
+    #[arg(long)]
+    teacher: Option<PathBuf>,
+    /// Weight of that pull (squared L2 per pixel) in the total
+    #[arg(long, default_value_t = 0.0)]
+    pull_weight: f64,
+    /// Add a confidence head (the completion's own depth error per pixel) with this weight on
+    /// its L1 loss; 0 = no head
+    #[arg(long, default_value_t = 0.0)]
+    confidence_weight: f64,
 }
 
 /// The network, the adapter and the parameters an alignment needs, loaded once.

@@ -12,6 +12,8 @@ use super::table::PairResult;
 use crate::error::{Error, Result};
 use crate::geom::Bucket;
 use crate::geom::{rotation_error_deg, translation_error};
+use crate::net::complete::Completion;
+use crate::pipeline::Descriptors;
 use crate::pose::{FeatureMap, Matcher, estimate};
 use crate::scan::Compute;
 use crate::synth::View;
@@ -22,6 +24,7 @@ use crate::synth::pairs::PairSet;
     Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize,
 )]
 #[serde(rename_all = "kebab-case")]
+/// What the pose module is given in the oracle benchmark.
 pub enum OracleInput {
     /// Ground-truth completions (all 4 faces), descriptors = the room-frame surface point.
     OracleComplete,
@@ -32,12 +35,14 @@ pub enum OracleInput {
 }
 
 impl OracleInput {
+    /// Every input, in the order the benchmark runs them.
     pub const ALL: [OracleInput; 3] = [
         OracleInput::OracleComplete,
         OracleInput::OracleObserved,
         OracleInput::PlainComplete,
     ];
 
+    /// The method name in results tables.
     pub fn name(self) -> &'static str {
         match self {
             OracleInput::OracleComplete => "oracle-complete",
@@ -95,6 +100,7 @@ pub fn feature_map(view: &View, input: OracleInput) -> FeatureMap {
         normal: view.normal.clone(),
         descriptor,
         dim,
+        depth_error: None,
     }
 }
 
@@ -167,17 +173,57 @@ pub fn load_pairs(
     Ok(out)
 }
 
+/// A ground-truth cube map with the descriptors of `learned`, a network's output for the whole
+/// ground-truth panorama (a descriptor-stage network's setting): learned alone, or after the
+/// plain colour + semantic ones as the pipeline's `both` does.
+pub fn learned_feature_map(view: &View, learned: &Completion, kind: Descriptors) -> FeatureMap {
+    let mut map = feature_map(view, OracleInput::PlainComplete);
+    let k = learned.descriptor_dim;
+    let own = |i: usize| &learned.descriptor[i * k..(i + 1) * k];
+    let (plain, d) = (std::mem::take(&mut map.descriptor), map.dim);
+    map.descriptor = match kind {
+        Descriptors::ColorSemantic => plain,
+        Descriptors::Learned => (0..view.depth.len())
+            .flat_map(|i| own(i).to_vec())
+            .collect(),
+        Descriptors::Both => (0..view.depth.len())
+            .flat_map(|i| plain[i * d..(i + 1) * d].iter().chain(own(i)).copied())
+            .collect(),
+    };
+    map.dim = match kind {
+        Descriptors::ColorSemantic => d,
+        Descriptors::Learned => k,
+        Descriptors::Both => d + k,
+    };
+    map
+}
+
 /// Runs the module on every loaded pair with the given input kind.
 pub fn run(
     compute: Compute,
     pairs: &[(Bucket, View, View, crate::geom::Pose)],
     input: OracleInput,
     matcher: &Matcher,
+    progress: impl FnMut(usize),
+) -> Result<Vec<PairResult>> {
+    let map = |i: usize| {
+        let (_, a, b, _) = &pairs[i];
+        Ok((feature_map(a, input), feature_map(b, input)))
+    };
+    run_maps(compute, pairs, map, matcher, progress)
+}
+
+/// Runs the module on every loaded pair with the feature maps `maps` makes of pair i's views.
+pub fn run_maps(
+    compute: Compute,
+    pairs: &[(Bucket, View, View, crate::geom::Pose)],
+    mut maps: impl FnMut(usize) -> Result<(FeatureMap, FeatureMap)>,
+    matcher: &Matcher,
     mut progress: impl FnMut(usize),
 ) -> Result<Vec<PairResult>> {
     let mut out = Vec::with_capacity(pairs.len());
-    for (i, (bucket, a, b, truth)) in pairs.iter().enumerate() {
-        let (fa, fb) = (feature_map(a, input), feature_map(b, input));
+    for (i, (bucket, a, _, truth)) in pairs.iter().enumerate() {
+        let (fa, fb) = maps(i)?;
         let start = Instant::now();
         let est = estimate(compute, &fa, &fb, matcher, 0)?;
         let seconds = start.elapsed().as_secs_f64();

@@ -8,11 +8,13 @@ use std::path::Path;
 use candle_core::{DType, Device, Tensor};
 
 use super::cpu_ops;
-use super::spec::{Layer, LayerKind, ModelSpec};
+use super::spec::{Layer, LayerKind, ModelSpec, NetConfig};
 use crate::error::{Error, Result};
 use crate::rng::Rng;
 
+/// GroupNorm's epsilon.
 pub const GROUP_NORM_EPS: f64 = 1e-5;
+/// LeakyReLU's slope below zero.
 pub const LEAKY_SLOPE: f64 = 0.1;
 
 pub(crate) fn net_err(e: candle_core::Error) -> Error {
@@ -130,8 +132,11 @@ pub fn group_norm_leaky(
 
 /// The network's parameters by name, with the spec that says how to use them.
 pub struct CandleNet {
+    /// The network's layers and shapes.
     pub spec: ModelSpec,
+    /// Parameters by name ([`ModelSpec::parameters`]).
     pub params: HashMap<String, Tensor>,
+    /// Where the parameters live.
     pub device: Device,
     /// Use the GEMM-based custom ops of `cpu_ops` (on by default on the CPU; off means
     /// candle's stock ops, the reference, which other devices always use).
@@ -293,6 +298,15 @@ impl CandleNet {
         path: &Path,
         device: &Device,
     ) -> Result<CandleNet> {
+        // The weights say whether they carry a confidence head: the same configuration
+        // otherwise, so the name `small` reads models with and without one.
+        let spec = match loaded.contains_key("head.c1.weight") && !spec.config.confidence {
+            true => ModelSpec::new(NetConfig {
+                confidence: true,
+                ..spec.config
+            })?,
+            false => spec,
+        };
         let mut params = HashMap::new();
         for (name, shape) in spec.parameters() {
             let t = loaded

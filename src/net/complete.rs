@@ -7,7 +7,7 @@ use std::collections::HashMap;
 use candle_core::{Device, Tensor};
 
 use super::candle::{CandleNet, net_err};
-use super::spec::DEPTH_UNIT_M;
+use super::spec::{DEPTH_UNIT_M, NetConfig};
 use super::wgsl::WgslNet;
 use crate::error::{Error, Result};
 use crate::gpu::Gpu;
@@ -17,23 +17,28 @@ use crate::warp::Warped;
 /// The network's answer for one cube map.
 #[derive(Clone, Debug)]
 pub struct Completion {
+    /// Face size s.
     pub size: u32,
+    /// RGB in [0, 1] per pixel.
     pub color: Vec<[f32; 3]>,
+    /// Unit normal per pixel, camera frame.
     pub normal: Vec<[f32; 3]>,
+    /// Depth per pixel, metres.
     pub depth: Vec<f32>,
+    /// Class index per pixel (the arg-max of the logits).
     pub semantic: Vec<u8>,
     /// `pixels x dim`.
     pub descriptor: Vec<f32>,
+    /// Channels per pixel of `descriptor`.
     pub descriptor_dim: usize,
+    /// The network's own estimate of its depth error per pixel (metres, >= 0), from the
+    /// confidence head; `None` for weights without one.
+    pub depth_error: Option<Vec<f32>>,
 }
 
 /// Splits the output channels (out_channels x pixels) into a completion.
-pub(crate) fn split_output(
-    out: &[f32],
-    size: u32,
-    classes: usize,
-    descriptor_dim: usize,
-) -> Completion {
+pub(crate) fn split_output(out: &[f32], c: &NetConfig) -> Completion {
+    let (size, classes, descriptor_dim) = (c.face, c.classes, c.descriptor_dim);
     let n = (4 * size * size) as usize;
     let ch = |c: usize, i: usize| out[c * n + i];
     Completion {
@@ -59,6 +64,9 @@ pub(crate) fn split_output(
             .flat_map(|i| (0..descriptor_dim).map(move |k| ch(7 + classes + k, i)))
             .collect(),
         descriptor_dim,
+        depth_error: c
+            .confidence_channel()
+            .map(|k| (0..n).map(|i| (ch(k, i) * DEPTH_UNIT_M).max(0.0)).collect()),
     }
 }
 
@@ -66,8 +74,11 @@ pub(crate) fn split_output(
 /// metres, `s x 4s`; the mask is where depth is known (depth > 0).
 #[derive(Clone, Copy, Debug)]
 pub struct Planes<'a> {
+    /// RGB in [0, 1] per pixel.
     pub color: &'a [[f32; 3]],
+    /// Unit normal per pixel, camera frame.
     pub normal: &'a [[f32; 3]],
+    /// Depth per pixel, metres (0 = unknown).
     pub depth: &'a [f32],
 }
 
@@ -95,11 +106,14 @@ impl<'a> Planes<'a> {
 /// (and the training's pair samples), the other scan warped into it; `None` = completed alone.
 #[derive(Clone, Copy, Debug)]
 pub struct NetInput<'a> {
+    /// This scan's own observed cube map.
     pub own: Planes<'a>,
+    /// The other scan warped into it, if any.
     pub warped: Option<Planes<'a>>,
 }
 
 impl<'a> NetInput<'a> {
+    /// A scan completed without the other one.
     pub fn alone(own: Planes<'a>) -> NetInput<'a> {
         NetInput { own, warped: None }
     }
@@ -162,7 +176,9 @@ pub(crate) fn input_planes(prefix: &str, p: &Planes) -> Vec<(String, Vec<f32>)> 
 
 /// Where completion runs: the WGSL kernels on a GPU, or the candle model on the CPU.
 pub enum Completer<'a> {
+    /// WGSL kernels on a GPU.
     Wgsl(WgslNet<'a>),
+    /// The candle model on the CPU.
     Candle(&'a CandleNet),
 }
 
@@ -205,9 +221,8 @@ impl<'a> Completer<'a> {
         match self {
             Completer::Candle(net) => complete_cpu(net, inputs),
             Completer::Wgsl(net) => {
-                let c = net.spec.config;
                 let out = net.forward(inputs)?;
-                Ok(split_output(&out, c.face, c.classes, c.descriptor_dim))
+                Ok(split_output(&out, &net.spec.config))
             }
         }
     }
@@ -249,8 +264,7 @@ pub(crate) fn complete_cpu(
         .flatten_all()
         .and_then(|x| x.to_vec1())
         .map_err(net_err)?;
-    let c = net.spec.config;
-    Ok(split_output(&out, c.face, c.classes, c.descriptor_dim))
+    Ok(split_output(&out, &net.spec.config))
 }
 
 impl crate::geom::cube::CubeMap for Completion {

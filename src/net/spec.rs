@@ -6,7 +6,7 @@
 //! (normal + mask), `own.dm` (depth + mask) and the same three for the other scan warped into
 //! this cube map, `warp.*`. The encoder branches share their weights between the two streams.
 //! Outputs, concatenated in this order: rgb 3, normal 3, depth 1, semantic logits 15,
-//! descriptor `descriptor_dim`.
+//! descriptor `descriptor_dim`, and with a confidence head the predicted depth error 1.
 
 use serde::{Deserialize, Serialize};
 
@@ -18,6 +18,7 @@ pub(crate) const DEPTH_UNIT_M: f32 = 3.0;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
+/// What a layer computes.
 pub enum LayerKind {
     /// k x k convolution, circular padding along the width, zeros along the height, no bias,
     /// then GroupNorm and LeakyReLU(0.1).
@@ -30,34 +31,50 @@ pub enum LayerKind {
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+/// One layer of the network.
 pub struct Layer {
     /// Name of the tensor this layer produces.
     pub name: String,
     /// Prefix of its parameters (`{weights}.weight`, `.gamma`, `.beta`, `.bias`); layers that
     /// share weights share the prefix.
     pub weights: String,
+    /// What it computes.
     pub kind: LayerKind,
     /// Tensors concatenated along channels, in order, as the input.
     pub inputs: Vec<String>,
+    /// Channels of its concatenated input.
     pub in_channels: usize,
+    /// Channels it produces.
     pub out_channels: usize,
+    /// Kernel side k.
     pub kernel: usize,
+    /// Stride (transposed convolutions: the upsampling factor).
     pub stride: usize,
+    /// Padding on each side.
     pub padding: usize,
+    /// tanh on the output (heads only).
     pub tanh: bool,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+/// The network's size and outputs: everything [`ModelSpec::new`] builds the layers from.
 pub struct NetConfig {
     /// Face size s; the panorama is s x 4s.
     pub face: u32,
     /// Base width: 64 in the reference (`paper`), 16 for `small`.
     pub ngf: usize,
+    /// Learned descriptor channels.
     pub descriptor_dim: usize,
+    /// Semantic classes (logits).
     pub classes: usize,
+    /// GroupNorm groups.
     pub groups: usize,
     /// tanh on the descriptor.
     pub descriptor_tanh: bool,
+    /// A confidence head: one more output channel, the completion's own depth error (in depth
+    /// units) predicted per pixel (DESIGN.md §4). Weights without it read as `false`.
+    #[serde(default)]
+    pub confidence: bool,
 }
 
 impl NetConfig {
@@ -70,6 +87,7 @@ impl NetConfig {
             classes: 15,
             groups: 8,
             descriptor_tanh: true,
+            confidence: false,
         }
     }
 
@@ -83,6 +101,7 @@ impl NetConfig {
             classes: 15,
             groups: 4,
             descriptor_tanh: true,
+            confidence: false,
         }
     }
 
@@ -95,9 +114,11 @@ impl NetConfig {
             classes: 15,
             groups: 8,
             descriptor_tanh: true,
+            confidence: false,
         }
     }
 
+    /// `small` or `paper`.
     pub fn by_name(name: &str) -> Result<Self> {
         match name {
             "small" => Ok(Self::small()),
@@ -108,15 +129,25 @@ impl NetConfig {
         }
     }
 
-    /// Output channels: rgb 3, normal 3, depth 1, semantic logits, descriptor.
+    /// Output channels: rgb 3, normal 3, depth 1, semantic logits, descriptor, and the
+    /// predicted depth error when there is a confidence head.
     pub fn out_channels(&self) -> usize {
-        7 + self.classes + self.descriptor_dim
+        7 + self.classes + self.descriptor_dim + self.confidence as usize
+    }
+
+    /// Where the predicted depth error sits among the output channels, if there is one.
+    pub fn confidence_channel(&self) -> Option<usize> {
+        self.confidence
+            .then_some(7 + self.classes + self.descriptor_dim)
     }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+/// The whole network as a list of layers, built from a [`NetConfig`].
 pub struct ModelSpec {
+    /// What it was built from.
     pub config: NetConfig,
+    /// Layers in execution order.
     pub layers: Vec<Layer>,
     /// The network input tensors with their channel counts.
     pub inputs: Vec<(String, usize)>,
@@ -161,6 +192,7 @@ impl Builder {
 }
 
 impl ModelSpec {
+    /// The layers of the network `config` describes; a configuration that cannot be built is an error.
     pub fn new(config: NetConfig) -> Result<ModelSpec> {
         let g = config.ngf;
         if g < 4 || g % 2 != 0 {
@@ -331,6 +363,20 @@ impl ModelSpec {
                 tanh,
             );
         }
+        // The confidence head reads what the depth head reads: its error follows its features.
+        if config.confidence {
+            b.add(
+                "out.c",
+                "head.c1",
+                Head,
+                &["h.d2", "own.d1"],
+                1,
+                1,
+                1,
+                0,
+                false,
+            );
+        }
         for l in &b.layers {
             if l.kind != Head && l.out_channels % config.groups != 0 {
                 return Err(Error::BadInput(format!(
@@ -344,8 +390,10 @@ impl ModelSpec {
             layers: b.layers,
             inputs: inputs.iter().map(|(n, c)| (n.to_string(), *c)).collect(),
             outputs: ["out.rgb", "out.n", "out.d", "out.s", "out.f"]
+                .into_iter()
+                .chain(config.confidence.then_some("out.c"))
                 .map(String::from)
-                .to_vec(),
+                .collect(),
         })
     }
 
@@ -377,6 +425,7 @@ impl ModelSpec {
         out
     }
 
+    /// Scalars over all parameters.
     pub fn parameter_count(&self) -> usize {
         self.parameters()
             .iter()

@@ -28,21 +28,33 @@ use crate::synth::observe::Observation;
 use crate::warp::warp_scan;
 
 #[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+/// Everything a training run depends on; written to `options.json` beside its checkpoints.
 pub struct TrainOptions {
+    /// The network trained.
     pub config: NetConfig,
     /// Pairs per batch (each pair is two samples).
     pub pairs_per_batch: usize,
+    /// Total optimisation steps.
     pub steps: usize,
+    /// Adam's learning rate.
     pub lr: f64,
+    /// Adam's first-moment decay.
     pub beta1: f64,
+    /// Adam's second-moment decay.
     pub beta2: f64,
+    /// Seeds the initialisation and every draw of the run.
     pub seed: u64,
     /// Share of samples that see the other view warped in.
     pub pair_fraction: f64,
+    /// Standard deviation of the warp's rotation noise, degrees.
     pub rotation_noise_deg: f64,
+    /// Standard deviation of the warp's translation noise per axis, metres.
     pub translation_noise_m: f64,
+    /// Weight of the semantic cross-entropy.
     pub semantic_weight: f64,
+    /// Weight of the contrastive descriptor loss.
     pub descriptor_weight: f64,
+    /// Hinge margin of the descriptor loss's negatives.
     pub descriptor_margin: f64,
     /// Pixels sampled per pair for the descriptor loss.
     pub descriptor_samples: usize,
@@ -54,15 +66,55 @@ pub struct TrainOptions {
     /// What the negatives' hinge acts on (the original: the squared distance).
     #[serde(default)]
     pub descriptor_hinge: Hinge,
+    /// Write a checkpoint and the weights every this many steps.
     pub checkpoint_every: usize,
     /// Steps after this one use `lr * lr_drop_factor` (none: constant lr).
     #[serde(default)]
     pub lr_drop_at: Option<usize>,
     #[serde(default = "default_lr_drop_factor")]
+    /// What `lr_drop_at` multiplies the rate by.
     pub lr_drop_factor: f64,
     /// What each sample observes of its view (and of the other view warped in).
     #[serde(default)]
     pub observation: Observation,
+    /// What the run trains: the completion network, or the descriptor network.
+    #[serde(default)]
+    pub stage: Stage,
+    /// Weights of a descriptor-stage network: the completion's descriptors are pulled towards
+    /// its descriptors of the ground-truth panorama (squared L2 over pixels with depth).
+    #[serde(default)]
+    pub teacher: Option<PathBuf>,
+    /// Weight of that pull in the total.
+    #[serde(default)]
+    pub pull_weight: f64,
+    /// Weight of the confidence head's L1 loss on the completion's own depth error (needs a
+    /// network configuration with `confidence`).
+    #[serde(default)]
+    pub confidence_weight: f64,
+}
+
+/// What a run trains (DESIGN.md §4, the descriptor stage): the paper first trains a descriptor
+/// network on ground-truth complete panoramas with the contrastive loss alone, then pulls the
+/// completion's descriptor head towards it.
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum Stage {
+    /// The completion network: every loss, on what each sample observes.
+    #[default]
+    Completion,
+    /// The descriptor network: the same network given the whole ground-truth panorama,
+    /// trained on the descriptor loss alone (the other weights do not apply).
+    Descriptor,
 }
 
 /// The descriptor loss's hinge on a negative: `relu(margin - d²)` (the original) has no
@@ -82,7 +134,9 @@ pub struct TrainOptions {
 #[serde(rename_all = "kebab-case")]
 pub enum Hinge {
     #[default]
+    /// `relu(margin - d²)`.
     Squared,
+    /// `relu(margin - d)`.
     Distance,
 }
 
@@ -132,6 +186,23 @@ impl TrainOptions {
                 self.descriptor_samples
             ));
         }
+        for (name, v) in [
+            ("pull_weight", self.pull_weight),
+            ("confidence_weight", self.confidence_weight),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(format!("{name} is {v}; expected a finite value >= 0"));
+            }
+        }
+        if self.pull_weight > 0.0 && self.teacher.is_none() {
+            return bad("pull_weight needs a teacher (a descriptor-stage network)".into());
+        }
+        if self.teacher.is_some() && self.stage == Stage::Descriptor {
+            return bad("the descriptor stage trains the teacher; it has none".into());
+        }
+        if self.confidence_weight > 0.0 && !self.config.confidence {
+            return bad("confidence_weight needs a network with a confidence head".into());
+        }
         if self.hard_negatives > MAX_HARD_NEGATIVES {
             return bad(format!(
                 "hard_negatives is {}; expected at most {MAX_HARD_NEGATIVES}",
@@ -141,6 +212,7 @@ impl TrainOptions {
         Ok(())
     }
 
+    /// The paper's settings (DESIGN.md §4) for `config`.
     pub fn new(config: NetConfig) -> Self {
         TrainOptions {
             config,
@@ -163,19 +235,56 @@ impl TrainOptions {
             lr_drop_at: None,
             lr_drop_factor: default_lr_drop_factor(),
             observation: Observation::Full,
+            stage: Stage::Completion,
+            teacher: None,
+            pull_weight: 0.0,
+            confidence_weight: 0.0,
         }
     }
 }
 
 /// The network's inputs and targets for one view, channels-first.
 pub struct Sample {
+    /// The network's input planes by name.
     pub inputs: HashMap<String, Vec<f32>>,
+    /// Ground-truth RGB planes.
     pub rgb: Vec<f32>,
+    /// Ground-truth normal planes (camera frame).
     pub normal: Vec<f32>,
+    /// Ground-truth depth, metres (0 = none).
     pub depth: Vec<f32>,
     /// Class index per pixel, 255 = none.
     pub semantic: Vec<u32>,
+    /// 1 where there is ground-truth depth (the pixels the losses count).
     pub valid: Vec<f32>,
+    /// The whole ground-truth panorama as network input: the descriptor stage's input, and
+    /// the teacher's when a completion run has one (set by the trainer).
+    pub ground_truth: Option<HashMap<String, Vec<f32>>>,
+}
+
+impl Sample {
+    /// One input plane: of the ground truth when asked and there is one, else as observed.
+    fn input(&self, name: &str, ground_truth: bool) -> &[f32] {
+        match (ground_truth, &self.ground_truth) {
+            (true, Some(g)) => &g[name],
+            _ => &self.inputs[name],
+        }
+    }
+}
+
+/// The network's inputs for a view seen whole: every pixel with depth, as rendered.
+pub fn ground_truth_input(view: &View) -> Result<HashMap<String, Vec<f32>>> {
+    let color: Vec<[f32; 3]> = view
+        .color
+        .iter()
+        .map(|c| c.map(|v| v as f32 / 255.0))
+        .collect();
+    NetInput::alone(Planes {
+        color: &color,
+        normal: &view.normal,
+        depth: &view.depth,
+    })
+    .named()
 }
 
 /// Descriptor-loss correspondences of one pair: the two samples' batch indices, pixels of A,
@@ -225,6 +334,7 @@ pub fn make_sample(
         depth: view.depth.clone(),
         semantic: view.semantic.iter().map(|&c| c as u32).collect(),
         valid: view.depth.iter().map(|d| (*d > 0.0) as u8 as f32).collect(),
+        ground_truth: None,
     })
 }
 
@@ -303,14 +413,27 @@ fn correspondences(
     (ia, ib, neg)
 }
 
-/// The losses of one batch: (total, [rgb, normal, depth, semantic, descriptor]) as tensors.
+/// The loss terms a step reports, in this order.
+pub const LOSS_TERMS: [&str; 7] = [
+    "rgb",
+    "normal",
+    "depth",
+    "semantic",
+    "descriptor",
+    "pull",
+    "confidence",
+];
+
+/// The losses of one batch: the total as a tensor and each of [`LOSS_TERMS`]. `teacher` holds
+/// the teacher's descriptors of each sample's ground truth (B x dim x s x 4s), if any.
 fn losses(
     pred: &Tensor,
+    teacher: Option<&Tensor>,
     batch: &[Sample],
     corr: &[PairCorrespondences],
     opts: &TrainOptions,
     device: &Device,
-) -> Result<(Tensor, [f64; 5])> {
+) -> Result<(Tensor, [f64; 7])> {
     let (b, _, h, w) = pred.dims4().map_err(net_err)?;
     let hw = (h, w);
     let e = net_err;
@@ -342,9 +465,22 @@ fn losses(
         .flat_map(|s| s.depth.iter().map(|d| d / DEPTH_UNIT_M))
         .collect();
     let depth = Tensor::from_vec(depth, (b, 1, h, w), device).map_err(e)?;
-    let l_d = l1(6, 1, depth)?
+    let l_d = l1(6, 1, depth.clone())?
         .affine(DEPTH_UNIT_M as f64, 0.0)
         .map_err(e)?;
+    // The confidence head learns the depth head's own error (in depth units), which it must
+    // not change: the target is detached.
+    let l_c = match opts.config.confidence_channel() {
+        Some(k) => {
+            let error = (pred.narrow(1, 6, 1).map_err(e)? - &depth)
+                .map_err(e)?
+                .abs()
+                .map_err(e)?
+                .detach();
+            l1(k, 1, error)?
+        }
+        None => Tensor::zeros((), DType::F32, device).map_err(e)?,
+    };
     let classes = opts.config.classes;
     let logits = pred
         .narrow(1, 7, classes)
@@ -437,10 +573,37 @@ fn losses(
                 .map_err(e)?)
         .map_err(e)?;
     }
-    let total = (((&l_rgb + &l_n).map_err(e)? + &l_d).map_err(e)?
-        + l_s.affine(opts.semantic_weight, 0.0).map_err(e)?)
-    .map_err(e)?;
-    let total = (total + l_f.affine(opts.descriptor_weight, 0.0).map_err(e)?).map_err(e)?;
+    // Squared L2 to the teacher's descriptors, per pixel with depth.
+    let l_p = match teacher {
+        Some(t) => (&f - t)
+            .map_err(e)?
+            .sqr()
+            .map_err(e)?
+            .sum_keepdim(1)
+            .map_err(e)?
+            .broadcast_mul(&valid)
+            .map_err(e)?
+            .sum_all()
+            .map_err(e)?
+            .affine(1.0 / count, 0.0)
+            .map_err(e)?,
+        None => Tensor::zeros((), DType::F32, device).map_err(e)?,
+    };
+    let total = match opts.stage {
+        Stage::Descriptor => l_f.clone(),
+        Stage::Completion => {
+            let mut total = ((&l_rgb + &l_n).map_err(e)? + &l_d).map_err(e)?;
+            for (term, weight) in [
+                (&l_s, opts.semantic_weight),
+                (&l_f, opts.descriptor_weight),
+                (&l_p, opts.pull_weight),
+                (&l_c, opts.confidence_weight),
+            ] {
+                total = (total + term.affine(weight, 0.0).map_err(e)?).map_err(e)?;
+            }
+            total
+        }
+    };
     let scalar = |t: &Tensor| t.to_scalar::<f32>().map(|v| v as f64).map_err(e);
     Ok((
         total,
@@ -450,22 +613,30 @@ fn losses(
             scalar(&l_d)?,
             scalar(&l_s)?,
             scalar(&l_f)?,
+            scalar(&l_p)?,
+            scalar(&l_c)?,
         ],
     ))
 }
 
 /// A training run's state.
 pub struct Trainer {
+    /// The run's options.
     pub opts: TrainOptions,
+    /// The network being trained.
     pub net: CandleNet,
     vars: Vec<(String, Var, Var, Var)>, // name, parameter, first and second moment
+    /// Steps taken.
     pub step: usize,
     rng: Rng,
     rooms: Vec<(PathBuf, Manifest)>,
     device: Device,
+    /// The descriptor-stage network a completion run pulls towards.
+    teacher: Option<CandleNet>,
 }
 
 impl Trainer {
+    /// A fresh run on the train split of `data`, from `opts.seed`'s initialisation.
     pub fn new(opts: TrainOptions, data: &Path) -> Result<Trainer> {
         let device = Device::Cpu;
         let spec = ModelSpec::new(opts.config)?;
@@ -487,6 +658,16 @@ impl Trainer {
             };
             return Err(Error::bad_file(dir.join("manifest.json"), problem));
         }
+        let teacher = match &opts.teacher {
+            Some(path) => {
+                let config = NetConfig {
+                    confidence: false,
+                    ..opts.config
+                };
+                Some(CandleNet::load(ModelSpec::new(config)?, path, &device)?)
+            }
+            None => None,
+        };
         let mut t = Trainer {
             rng: Rng::new(opts.seed ^ 0x7A11),
             opts,
@@ -495,6 +676,7 @@ impl Trainer {
             step: 0,
             rooms,
             device,
+            teacher,
         };
         t.make_vars()?;
         Ok(t)
@@ -537,12 +719,16 @@ impl Trainer {
                     self.opts.translation_noise_m,
                 )
                 .compose(&to_own);
-                samples.push(make_sample(
+                let mut sample = make_sample(
                     own,
                     paired.then_some((other, &noisy)),
                     self.opts.observation,
                     &mut self.rng,
-                )?);
+                )?;
+                if self.opts.stage == Stage::Descriptor || self.teacher.is_some() {
+                    sample.ground_truth = Some(ground_truth_input(own)?);
+                }
+                samples.push(sample);
             }
             let (pa, pb, neg) = correspondences(
                 &va,
@@ -562,23 +748,50 @@ impl Trainer {
         Ok((samples, corr))
     }
 
-    /// One optimisation step; returns the loss terms (rgb, normal, depth, semantic, descriptor)
-    /// and the total.
-    pub fn step(&mut self) -> Result<([f64; 5], f64)> {
+    /// One optimisation step; returns the loss terms ([`LOSS_TERMS`]) and the total.
+    pub fn step(&mut self) -> Result<([f64; 7], f64)> {
         let (samples, corr) = self.batch()?;
         let hw = (
             self.opts.config.face as usize,
             4 * self.opts.config.face as usize,
         );
-        let mut inputs = HashMap::new();
-        for (name, channels) in self.net.spec.inputs.clone() {
-            inputs.insert(
-                name.clone(),
-                stack(&samples, |s| &s.inputs[&name], channels, hw, &self.device)?,
-            );
-        }
-        let pred = self.net.forward(&inputs)?;
-        let (total, parts) = losses(&pred, &samples, &corr, &self.opts, &self.device)?;
+        let stacked = |ground_truth: bool| -> Result<HashMap<String, Tensor>> {
+            let mut inputs = HashMap::new();
+            for (name, channels) in self.net.spec.inputs.clone() {
+                let plane = stack(
+                    &samples,
+                    |s| s.input(&name, ground_truth),
+                    channels,
+                    hw,
+                    &self.device,
+                )?;
+                inputs.insert(name.clone(), plane);
+            }
+            Ok(inputs)
+        };
+        let pred = self
+            .net
+            .forward(&stacked(self.opts.stage == Stage::Descriptor)?)?;
+        let teacher = match &self.teacher {
+            Some(t) => {
+                let c = t.spec.config;
+                Some(
+                    t.forward(&stacked(true)?)?
+                        .narrow(1, 7 + c.classes, c.descriptor_dim)
+                        .map_err(net_err)?
+                        .detach(),
+                )
+            }
+            None => None,
+        };
+        let (total, parts) = losses(
+            &pred,
+            teacher.as_ref(),
+            &samples,
+            &corr,
+            &self.opts,
+            &self.device,
+        )?;
         let grads = total.backward().map_err(net_err)?;
         self.step += 1;
         let t = self.step as i32;
@@ -679,10 +892,14 @@ impl Trainer {
     }
 
     /// Replaces the parameters by those of a weights file of the same network (f32 or f16),
-    /// keeping Adam's moments at zero: the start of a fine-tuning run.
+    /// keeping Adam's moments at zero: the start of a fine-tuning run. A confidence head the
+    /// file lacks keeps its initialisation (a model gaining one).
     pub(crate) fn load_weights(&mut self, path: &Path) -> Result<()> {
         let loaded = super::candle::read_tensors(path, &self.device)?;
         for (name, p, _, _) in &self.vars {
+            if name.starts_with("head.c1.") && !loaded.contains_key(name) {
+                continue;
+            }
             let src = loaded
                 .get(name)
                 .ok_or_else(|| Error::bad_file(path, format!("has no tensor {name}")))?;
@@ -719,18 +936,26 @@ pub struct RunOptions {
     pub init: Option<PathBuf>,
     /// Validate on the val split every this many steps (0 = never).
     pub validate_every: usize,
+    /// Views of the val split used for validation.
     pub validate_views: usize,
 }
 
 /// What [`run`] reports as it goes.
 pub enum RunEvent {
+    /// The run begins.
     Started {
+        /// The network's parameter count.
         parameters: usize,
+        /// The step it starts from (above 0 when resumed).
         first_step: usize,
     },
+    /// A step was taken.
     Step {
+        /// Steps taken so far.
         step: usize,
+        /// That step's total loss.
         loss: f64,
+        /// Samples per second since the run began.
         rate: f64,
     },
     /// A line for the person watching (validation results, a fallback taken).
@@ -783,7 +1008,8 @@ pub fn run(
             }
         },
     };
-    let validate_every = if val_views.is_empty() {
+    // Completion errors say nothing of a descriptor-stage network.
+    let validate_every = if val_views.is_empty() || opts.stage == Stage::Descriptor {
         0
     } else {
         run.validate_every
@@ -807,10 +1033,15 @@ pub fn run(
             loss: total,
             rate,
         });
+        let terms: String = LOSS_TERMS
+            .iter()
+            .zip(parts)
+            .map(|(name, v)| format!(" {name} {v:.5}"))
+            .collect();
         let _ = writeln!(
             log,
-            "step {} loss {total:.5} rgb {:.5} normal {:.5} depth {:.5} semantic {:.5} descriptor {:.5} samples/s {rate:.2}",
-            trainer.step, parts[0], parts[1], parts[2], parts[3], parts[4]
+            "step {} loss {total:.5}{terms} samples/s {rate:.2}",
+            trainer.step
         );
         if trainer.step % opts.checkpoint_every == 0 || trainer.step == opts.steps {
             trainer.save_checkpoint(&checkpoint)?;

@@ -53,6 +53,7 @@ pub struct AlignOptions {
     pub steps: usize,
     /// Complete the scans; false matches the observed faces only ("ours-nc").
     pub completion: bool,
+    /// Which descriptors the matcher uses.
     pub descriptors: Descriptors,
     /// Matcher modes kept per step.
     pub modes: usize,
@@ -64,6 +65,7 @@ pub struct AlignOptions {
     pub identity_hypothesis: bool,
     /// Hypotheses returned (distinct by at least `distinct_deg`).
     pub hypotheses: usize,
+    /// Least rotation between two returned hypotheses, degrees.
     pub distinct_deg: f64,
     /// ICP on the observed points at the end; `None` = off.
     pub refine: Option<Refinement>,
@@ -106,6 +108,7 @@ pub struct Hypothesis {
 /// One recurrent step's answer.
 #[derive(Clone, Debug, Serialize)]
 pub struct StepResult {
+    /// Its index (0 = the first step).
     pub step: usize,
     /// The matcher's first mode at this step.
     pub pose: Pose,
@@ -113,6 +116,7 @@ pub struct StepResult {
     pub confidence: f64,
     /// The agreement score of that pose.
     pub score: f64,
+    /// Seconds the step took.
     pub seconds: f64,
     /// Why the matcher gave up at this step, if it did.
     pub failure: Option<crate::pose::MatchFailure>,
@@ -121,10 +125,15 @@ pub struct StepResult {
 /// Seconds spent per stage of one alignment.
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct Timings {
+    /// Running the network.
     pub completion: f64,
+    /// Warping each scan into the other's cube map.
     pub warp: f64,
+    /// Keypoints, matching and the robust fit.
     pub matching: f64,
+    /// Scoring hypotheses.
     pub scoring: f64,
+    /// The final ICP refinement.
     pub refinement: f64,
 }
 
@@ -142,9 +151,13 @@ impl Timings {
 /// The maps the matcher saw at one step, for pictures.
 #[derive(Clone, Debug)]
 pub struct StepMaps {
+    /// What the matcher saw of A.
     pub a: FeatureMap,
+    /// What the matcher saw of B.
     pub b: FeatureMap,
+    /// A's class per pixel.
     pub semantic_a: Vec<u8>,
+    /// B's class per pixel.
     pub semantic_b: Vec<u8>,
 }
 
@@ -158,21 +171,29 @@ pub struct Alignment {
     pub confidence: f64,
     /// Distinct hypotheses, best first (the first is `pose`).
     pub hypotheses: Vec<Hypothesis>,
+    /// Every recurrent step's answer.
     pub steps: Vec<StepResult>,
     /// The refinement of the chosen pose, when it ran.
     pub refinement: Option<Refined>,
+    /// Seconds the whole alignment took.
     pub seconds: f64,
+    /// Those seconds by stage.
     pub timings: Timings,
     #[serde(skip)]
+    /// The maps of each step, for pictures (kept only when asked for).
     pub maps: Vec<StepMaps>,
 }
 
 /// The recurrent pipeline: a completion network, the matcher's parameters (per step) and where
 /// the kernels run.
 pub struct Aligner<'a> {
+    /// Runs the completion network.
     pub completer: Completer<'a>,
+    /// The pose module's parameters.
     pub matcher: Matcher,
+    /// Where the kernels run.
     pub compute: Compute<'a>,
+    /// Steps, descriptors and hypotheses.
     pub options: AlignOptions,
 }
 
@@ -510,6 +531,7 @@ pub fn feature_map(scan: &Scan, completion: Option<&Completion>, kind: Descripto
         descriptor,
         dim,
         observed: scan.mask.clone(),
+        depth_error: completion.and_then(|c| c.depth_error.clone()),
         sensor_keypoints: scan.keypoints.clone(),
     }
 }
@@ -591,7 +613,9 @@ pub fn agreement(a: &Scan, b: &Scan, map_a: &FeatureMap, map_b: &FeatureMap, pos
 /// parameters per recurrent step (`relpose tune --pipeline` writes it).
 #[derive(Clone, Debug, PartialEq, Serialize, serde::Deserialize)]
 pub struct PipelineParams {
+    /// Which descriptors the matcher uses.
     pub descriptors: Descriptors,
+    /// The matcher's parameters.
     pub matcher: Matcher,
 }
 
@@ -603,6 +627,7 @@ impl PipelineParams {
         Self::parse(&text, path)
     }
 
+    /// Parses parameters read from `path` (named in errors).
     pub fn parse(text: &str, path: &std::path::Path) -> Result<PipelineParams> {
         let p = match crate::files::parse_json::<PipelineParams>(text) {
             Ok(p) => p,
@@ -637,6 +662,7 @@ pub mod shipped {
 
     /// The `small` completion network (f16 safetensors).
     pub(crate) const WEIGHTS: &[u8] = include_bytes!("../../assets/model/small64-f16.safetensors");
+    /// The shipped weights' path in the repository (for messages and results).
     pub const WEIGHTS_NAME: &str = "assets/model/small64-f16.safetensors";
     /// The fitted pipeline parameters for it.
     pub(crate) const PARAMS: &str = include_str!("../../assets/model/pipeline-small64.json");
@@ -653,6 +679,7 @@ pub mod shipped {
         )
     }
 
+    /// The shipped pipeline parameters.
     pub fn params() -> Result<PipelineParams> {
         PipelineParams::parse(PARAMS, Path::new(PARAMS_NAME))
     }

@@ -30,8 +30,11 @@ pub(crate) fn layout() -> crate::gpu::kernels::HostLayout {
 
 /// A descriptor map: `pixels x dim` values, a weight per pixel (0 = not a candidate).
 pub struct DescriptorMap<'a> {
+    /// `pixels x dim` values.
     pub descriptors: &'a [f32],
+    /// A weight per pixel (0 = not a candidate).
     pub weights: &'a [f32],
+    /// Channels per pixel.
     pub dim: usize,
     /// Panorama width (4s), for wrapping column distances.
     pub width: usize,
@@ -40,6 +43,7 @@ pub struct DescriptorMap<'a> {
 /// Exclusion zone per query: (column, row, radius); radius < 0 = none.
 pub type Exclusion = [f32; 4];
 
+/// No exclusion zone.
 pub const NONE: Exclusion = [0.0, 0.0, -1.0, 0.0];
 
 /// CPU twin of the kernel: per query (index, squared distance) of the nearest allowed pixel;
@@ -252,6 +256,10 @@ pub struct CandidateFilter {
     pub top_per_point: usize,
     /// Prior weight of candidates with a point outside the observed regions.
     pub unobserved_weight: f64,
+    /// Where a completion estimates its own depth error e (a confidence head), a completed
+    /// point's weight is further scaled by exp(-e / error_scale_m); 0 = not used.
+    #[serde(default)]
+    pub error_scale_m: f64,
 }
 
 impl Default for CandidateFilter {
@@ -261,6 +269,7 @@ impl Default for CandidateFilter {
             min_affinity: 1e-2,
             top_per_point: 5,
             unobserved_weight: 0.5,
+            error_scale_m: 0.0,
         }
     }
 }
@@ -271,16 +280,19 @@ impl Default for CandidateFilter {
 pub struct Candidates {
     /// (pixel in A, pixel in B, |f_A - f_B|^2) per candidate.
     pub pixels: Vec<(usize, usize, f32)>,
+    /// The candidates in the kernels' layout.
     pub candidates: Vec<Candidate>,
-    /// Affinity, lowered by `unobserved_weight` where a point was completed.
+    /// Affinity, lowered where a point was completed (by the weight of its less trusted end).
     pub prior: Vec<f64>,
 }
 
 impl Candidates {
+    /// Candidates held.
     pub fn len(&self) -> usize {
         self.pixels.len()
     }
 
+    /// True without candidates.
     pub fn is_empty(&self) -> bool {
         self.pixels.is_empty()
     }
@@ -296,7 +308,27 @@ impl CandidateFilter {
         super::check_count("candidates.top_per_point", self.top_per_point, 1, 1000)?;
         super::check_scale("candidates.suppression", self.suppression as f64)?;
         super::check_unit("candidates.min_affinity", self.min_affinity as f64)?;
-        super::check_unit("candidates.unobserved_weight", self.unobserved_weight)
+        super::check_unit("candidates.unobserved_weight", self.unobserved_weight)?;
+        if !(self.error_scale_m.is_finite() && self.error_scale_m >= 0.0) {
+            return Err(format!(
+                "candidates.error_scale_m is {}; expected a finite value >= 0",
+                self.error_scale_m
+            ));
+        }
+        Ok(())
+    }
+
+    /// A point's prior weight: 1 where observed, `unobserved_weight` where completed, lowered
+    /// by the completion's own depth-error estimate where there is one and `error_scale_m` > 0.
+    fn point_weight(&self, map: &FeatureMap, pixel: usize) -> f64 {
+        if map.observed[pixel] == 1 {
+            return 1.0;
+        }
+        let trust = match (&map.depth_error, self.error_scale_m > 0.0) {
+            (Some(e), true) => (-(e[pixel] as f64) / self.error_scale_m).exp(),
+            _ => 1.0,
+        };
+        self.unobserved_weight * trust
     }
 
     /// Matches A's keypoints into B and B's into A, keeps distinct pairs whose affinity under
@@ -352,8 +384,10 @@ impl CandidateFilter {
         let prior = raw
             .iter()
             .map(|&(pa, pb, d)| {
-                let seen = a.observed[pa] == 1 && b.observed[pb] == 1;
-                affinity(d, g_feat) as f64 * if seen { 1.0 } else { self.unobserved_weight }
+                // The less trusted end sets the weight: one completed end gives
+                // `unobserved_weight`, as two do.
+                let w = self.point_weight(a, pa).min(self.point_weight(b, pb));
+                affinity(d, g_feat) as f64 * w
             })
             .collect();
         Ok(Candidates {

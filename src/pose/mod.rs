@@ -28,16 +28,24 @@ use crate::scan::Compute;
 /// descriptor per pixel. Pixels with depth 0 are never matched.
 #[derive(Clone, Debug)]
 pub struct FeatureMap {
+    /// Face size s.
     pub size: u32,
     /// RGB in [0, 1]; keypoints are detected on the observed face's colour.
     pub color: Vec<[f32; 3]>,
+    /// Depth per pixel, metres (0 = none).
     pub depth: Vec<f32>,
+    /// Unit normal per pixel, camera frame.
     pub normal: Vec<[f32; 3]>,
     /// `pixels x dim` values.
     pub descriptor: Vec<f32>,
+    /// Channels per pixel of `descriptor`.
     pub dim: usize,
     /// 1 where the scan observed the pixel (as opposed to completed it).
     pub observed: Vec<u8>,
+    /// The completion's own estimate of its depth error (metres) per pixel, where its network
+    /// has a confidence head; the matcher weights completed candidates by it
+    /// ([`CandidateFilter::error_scale_m`]).
+    pub depth_error: Option<Vec<f32>>,
     /// Keypoints found on the sensor image ([`crate::Scan::keypoints`]); when there are any
     /// they replace the DoG of the observed face.
     pub sensor_keypoints: Vec<u32>,
@@ -53,6 +61,7 @@ impl FeatureMap {
             || self.normal.len() != n
             || self.observed.len() != n
             || self.descriptor.len() != n * self.dim
+            || self.depth_error.as_ref().is_some_and(|e| e.len() != n)
         {
             return bad(format!(
                 "arrays do not match face size {} and descriptor dim {}",
@@ -68,6 +77,11 @@ impl FeatureMap {
         if self.depth.iter().any(|d| !d.is_finite() || *d < 0.0) {
             return bad("depth must be finite and >= 0".into());
         }
+        if let Some(e) = &self.depth_error
+            && e.iter().any(|v| !v.is_finite() || *v < 0.0)
+        {
+            return bad("depth error must be finite and >= 0".into());
+        }
         Ok(())
     }
 
@@ -82,10 +96,15 @@ impl FeatureMap {
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Matcher {
+    /// Which pixels become keypoints.
     pub keypoints: KeypointParams,
+    /// Which descriptor matches become candidates.
     pub candidates: CandidateFilter,
+    /// The pairwise consistency's g's per step.
     pub consistency: ConsistencyTerms,
+    /// The spectral step.
     pub spectral: SpectralStep,
+    /// The robust fit.
     pub fit: RobustFit,
     /// Seeds the random keypoints.
     pub seed: u64,
@@ -162,9 +181,13 @@ impl Matcher {
 pub struct Correspondence {
     /// Pixel indices in A's and B's panoramas.
     pub pixel_a: usize,
+    /// B's pixel index.
     pub pixel_b: usize,
+    /// Its descriptor affinity.
     pub affinity: f32,
+    /// Its final robust weight.
     pub weight: f64,
+    /// Its residual under the estimate, metres.
     pub residual: f64,
 }
 
@@ -179,6 +202,7 @@ pub struct PoseEstimate {
     /// The last spectral step's leading eigenvalue divided by the number of candidates
     /// (0 without a spectral step).
     pub spectral_score: f64,
+    /// The candidates with their weights and residuals.
     pub correspondences: Vec<Correspondence>,
     /// Why the module returned the identity with confidence 0, when it did.
     pub failure: Option<MatchFailure>,
@@ -188,11 +212,19 @@ pub struct PoseEstimate {
 #[derive(Clone, Debug, PartialEq, Serialize, thiserror::Error)]
 #[serde(rename_all = "kebab-case")]
 pub enum MatchFailure {
+    /// Too few keypoints in A or B to match.
     #[error("too few keypoints ({a} in A, {b} in B)")]
-    TooFewKeypoints { a: usize, b: usize },
+    TooFewKeypoints {
+        /// Keypoints found in A.
+        a: usize,
+        /// Keypoints found in B.
+        b: usize,
+    },
     #[error("{0} candidate correspondences survive the affinity pruning")]
+    /// Too few candidates survive the affinity pruning.
     TooFewCandidates(usize),
     #[error("the fit is degenerate: {0}")]
+    /// The robust fit found no pose.
     DegenerateFit(String),
 }
 
