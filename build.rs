@@ -22,8 +22,8 @@ fn list(dir: &Path) -> Vec<(String, String)> {
     out
 }
 
-fn table(name: &str, items: &[(String, String)]) -> String {
-    let mut s = format!("pub static {name}: &[(&str, &str)] = &[\n");
+fn table(name: &str, doc: &str, items: &[(String, String)]) -> String {
+    let mut s = format!("/// {doc}\npub static {name}: &[(&str, &str)] = &[\n");
     for (stem, path) in items {
         s += &format!("    ({stem:?}, include_str!({path:?})),\n");
     }
@@ -34,7 +34,15 @@ fn main() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders");
     println!("cargo:rerun-if-changed={}", root.display());
     println!("cargo:rerun-if-changed={}", root.join("include").display());
-    let code = table("KERNELS", &list(&root)) + &table("INCLUDES", &list(&root.join("include")));
+    let code = table(
+        "KERNELS",
+        "Every kernel under `shaders/`: (name, WGSL source).",
+        &list(&root),
+    ) + &table(
+        "INCLUDES",
+        "Every file under `shaders/include/`: (name, WGSL source).",
+        &list(&root.join("include")),
+    );
     let out = Path::new(&env::var("OUT_DIR").unwrap()).join("shaders.rs");
     fs::write(out, code).unwrap();
 }

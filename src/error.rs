@@ -2,20 +2,30 @@
 
 use std::path::PathBuf;
 
+/// The crate's result type: errors are [`Error`].
 pub type Result<T, E = Error> = std::result::Result<T, E>;
 
 #[derive(Debug, thiserror::Error)]
+/// Everything that can go wrong, each naming what it concerns (a file, a shader, an input).
 pub enum Error {
     #[error("{path}: {source}")]
+    /// A file could not be read or written.
     Io {
+        /// The file.
         path: PathBuf,
         #[source]
+        /// What the operating system said.
         source: std::io::Error,
     },
 
     /// A file exists but its content is unusable (undecodable, wrong bit depth, wrong size, ...).
     #[error("{path}: {problem}")]
-    BadFile { path: PathBuf, problem: String },
+    BadFile {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong with it.
+        problem: String,
+    },
 
     /// Input that is not tied to one file (arguments, in-memory arrays).
     #[error("invalid input: {0}")]
@@ -32,7 +42,12 @@ pub enum Error {
 
     /// A shader did not compile or validate; the message is naga's.
     #[error("shader `{name}`: {message}")]
-    Shader { name: String, message: String },
+    Shader {
+        /// The kernel's name.
+        name: String,
+        /// naga's message.
+        message: String,
+    },
 
     /// A geometric problem without a unique answer (too few points, collinear points, zero weights).
     #[error("degenerate input: {0}")]
@@ -40,6 +55,7 @@ pub enum Error {
 }
 
 impl Error {
+    /// An I/O failure on `path`.
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         Error::Io {
             path: path.into(),
@@ -47,6 +63,7 @@ impl Error {
         }
     }
 
+    /// A file whose content is unusable, with what is wrong with it.
     pub fn bad_file(path: impl Into<PathBuf>, problem: impl Into<String>) -> Self {
         Error::BadFile {
             path: path.into(),

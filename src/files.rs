@@ -82,6 +82,7 @@ pub(crate) fn write_atomic(path: &Path, write: impl FnOnce(&Path) -> Result<()>)
     result
 }
 
+/// Writes `bytes` to `path` atomically (a temporary file, then a rename).
 pub fn write_bytes_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     write_atomic(path, |tmp| {
         std::fs::write(tmp, bytes).map_err(|e| Error::io(tmp, e))
@@ -271,12 +272,16 @@ pub(crate) fn check_dimensions(path: &Path, w: u32, h: u32) -> Result<()> {
 
 /// The channels of an EXR file's first layer, as f32, with the layer's width and height.
 pub struct ExrChannels {
+    /// Pixels per row.
     pub width: usize,
+    /// Rows.
     pub height: usize,
+    /// Each channel's name and its `width x height` samples, row-major.
     pub channels: Vec<(String, Vec<f32>)>,
 }
 
 impl ExrChannels {
+    /// The samples of the channel called `name`, if there is one.
     pub fn get(&self, name: &str) -> Option<&[f32]> {
         self.channels
             .iter()
@@ -355,6 +360,7 @@ pub fn decode_exr(bytes: &[u8], path: &Path) -> Result<ExrChannels> {
 /// How [`write_exr`] stores samples.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ExrPrecision {
+    /// 32-bit floats.
     F32,
     /// Half floats: for data that is half precision already (rendered normals).
     F16,

@@ -38,6 +38,9 @@
 //! # }
 //! ```
 
+// Everything public is documented; CI (clippy -D warnings) holds it there.
+#![warn(missing_docs)]
+
 pub mod error;
 pub mod eval;
 pub mod geom;

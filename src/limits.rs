@@ -5,6 +5,7 @@
 // Images (colour and depth frames, dataset views).
 /// Sides of an image, in pixels.
 pub const MIN_IMAGE_SIDE: u32 = 16;
+/// Largest image side accepted, pixels.
 pub const MAX_IMAGE_SIDE: u32 = 8192;
 /// Pixels of one image (2048 x 2048, 2560 x 1600): a frame's resampling keeps 24 bytes per
 /// pixel in one GPU buffer, which must stay within the 128 MiB a storage binding may hold on
@@ -28,6 +29,7 @@ pub(crate) const MAX_FOV_DEG: f64 = 170.0;
 // Cube maps and pictures.
 /// Cube-map face size s (even).
 pub const MIN_FACE: u32 = 8;
+/// Largest face size accepted.
 pub const MAX_FACE: u32 = 1024;
 /// Sides of a picture relpose writes (sheets, previews): `--scale` is checked against it.
 pub(crate) const MAX_PICTURE_SIDE: u64 = 16384;

@@ -14,23 +14,29 @@ use crate::scan::{Compute, Scan};
 
 /// Points to warp, in the source camera frame.
 pub struct WarpSource<'a> {
+    /// Points, source camera frame.
     pub points: &'a [Vec3],
+    /// Their normals.
     pub normals: &'a [Vec3],
+    /// Their colours, RGB in [0, 1].
     pub colors: &'a [[f32; 3]],
 }
 
 /// The warped scan as the target's `s x 4s` panorama.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Warped {
+    /// Face size s.
     pub size: u32,
     /// z-depth along each target face's axis; 0 where nothing landed.
     pub depth: Vec<f32>,
     /// In the target camera frame.
     pub normal: Vec<[f32; 3]>,
+    /// RGB in [0, 1] per pixel.
     pub color: Vec<[f32; 3]>,
 }
 
 impl Warped {
+    /// 1 where a point landed.
     pub fn mask(&self) -> Vec<u8> {
         self.depth.iter().map(|d| (*d > 0.0) as u8).collect()
     }

@@ -58,14 +58,21 @@ pub fn nearest_column(scan: &Scan, truth_semantic: &[u8]) -> (Vec<f32>, Vec<[f32
 pub struct CompletionErrors {
     /// Views added.
     pub views: usize,
+    /// Unobserved pixels with ground-truth depth.
     pub pixels: usize,
+    /// Sum of their absolute depth errors, metres.
     pub depth_abs: f64,
+    /// Sum of their normal angle errors, degrees.
     pub normal_deg: f64,
+    /// Unobserved pixels with a class whose predicted class is right.
     pub semantic_right: usize,
+    /// Unobserved pixels with a class.
     pub semantic_pixels: usize,
+    /// Per [`ANGLE_BINS`] bin of angular distance: (pixels, depth error sum, normal error sum).
     pub per_angle: Vec<(usize, f64, f64)>,
 }
 
+/// Bins of 15° of angular distance from the observed face (0-135°).
 pub const ANGLE_BINS: usize = 9;
 
 impl Default for CompletionErrors {
@@ -132,14 +139,17 @@ impl CompletionErrors {
         }
     }
 
+    /// Mean absolute depth error over unobserved pixels, metres.
     pub fn depth_l1(&self) -> f64 {
         self.depth_abs / self.pixels.max(1) as f64
     }
 
+    /// Mean normal angle error over unobserved pixels, degrees.
     pub fn normal_mean_deg(&self) -> f64 {
         self.normal_deg / self.pixels.max(1) as f64
     }
 
+    /// Share of unobserved pixels with a class whose class is predicted right, percent.
     pub fn semantic_accuracy(&self) -> f64 {
         100.0 * self.semantic_right as f64 / self.semantic_pixels.max(1) as f64
     }

@@ -26,8 +26,11 @@ pub const CLASSES: [&str; 4] = ["obs-obs", "obs-unobs", "unobs-obs", "unobs-unob
 /// One query: a pixel of A, its partner pixel of B, and its class (index into [`CLASSES`]).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Query {
+    /// Pixel of A.
     pub a: usize,
+    /// Its ground-truth partner pixel in B.
     pub b: usize,
+    /// Index into [`CLASSES`].
     pub class: usize,
 }
 
@@ -73,7 +76,9 @@ pub fn queries(
 /// Hits per radius and the ranks of the true partners, per class.
 #[derive(Clone, Debug, Default)]
 pub struct Tally {
+    /// Per class, queries whose nearest descriptor lies within 1, 5 and 20 pixels.
     pub hits: [[usize; 3]; 4],
+    /// Per class, each query's partner rank (1 = nearest descriptor).
     pub ranks: [Vec<usize>; 4],
 }
 
@@ -159,12 +164,19 @@ impl Tally {
 /// B's candidates by descriptor distance (1 = nearest).
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct RecallRow {
+    /// Which descriptors (`plain`, `learned`, `both`).
     pub descriptors: String,
+    /// One of [`CLASSES`], or `all`.
     pub class: String,
+    /// Queries counted.
     pub queries: usize,
+    /// Share of queries whose nearest descriptor lies within 1 pixel of the partner.
     pub recall_1px: f64,
+    /// The same within 5 pixels.
     pub recall_5px: f64,
+    /// The same within 20 pixels.
     pub recall_20px: f64,
+    /// The partners' median rank among B's pixels (1 = nearest).
     pub median_rank: f64,
 }
 

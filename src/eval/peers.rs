@@ -51,11 +51,17 @@ pub fn frame_points(frame: &Frame) -> Vec<Point> {
 
 /// One pair to export: the scans by name (a name written once, however many pairs use it).
 pub struct ExportPair {
+    /// The pair's identifier, as the list gives it.
     pub id: Value,
+    /// Scan A's name.
     pub a: String,
+    /// Scan B's name.
     pub b: String,
+    /// The ground-truth pose from A to B, if known.
     pub truth: Option<Pose>,
+    /// The overlap bucket's name, if known.
     pub bucket: Option<String>,
+    /// The observed overlap, if known.
     pub overlap: Option<f64>,
 }
 

@@ -14,41 +14,60 @@ use crate::geom::Bucket;
 pub struct PairResult {
     /// None for a result whose line named no bucket (it counts in "all" only).
     pub bucket: Option<Bucket>,
+    /// Rotation error of the estimate, degrees.
     pub rot_err_deg: f64,
+    /// Translation error at scan A's observed centroid, metres.
     pub trans_err_m: f64,
+    /// Seconds the method took for the pair.
     pub seconds: f64,
+    /// The method's confidence in its answer, in [0, 1].
     pub confidence: f64,
 }
 
 #[derive(Clone, Debug, Serialize, serde::Deserialize, PartialEq)]
+/// One line of a results table: a method on one bucket (DESIGN.md §6).
 pub struct Row {
+    /// The method's name.
     pub method: String,
+    /// The bucket's name, or `all`.
     pub bucket: String,
+    /// Pairs counted.
     pub pairs: usize,
     #[serde(deserialize_with = "nan_if_null")]
+    /// Share of pairs with a rotation error under 3°.
     pub rot_lt_3: f64,
     #[serde(deserialize_with = "nan_if_null")]
+    /// Share under 10°.
     pub rot_lt_10: f64,
     #[serde(deserialize_with = "nan_if_null")]
+    /// Share under 45°.
     pub rot_lt_45: f64,
     #[serde(deserialize_with = "nan_if_null")]
+    /// Mean rotation error, degrees.
     pub rot_mean: f64,
     #[serde(deserialize_with = "nan_if_null")]
+    /// Median rotation error, degrees.
     pub rot_median: f64,
     #[serde(rename = "trans_lt_0.1")]
     #[serde(deserialize_with = "nan_if_null")]
+    /// Share of pairs with a translation error under 0.1 m.
     pub trans_lt_0_1: f64,
     #[serde(rename = "trans_lt_0.25")]
     #[serde(deserialize_with = "nan_if_null")]
+    /// Share under 0.25 m.
     pub trans_lt_0_25: f64,
     #[serde(rename = "trans_lt_0.5")]
     #[serde(deserialize_with = "nan_if_null")]
+    /// Share under 0.5 m.
     pub trans_lt_0_5: f64,
     #[serde(deserialize_with = "nan_if_null")]
+    /// Mean translation error, metres.
     pub trans_mean: f64,
     #[serde(deserialize_with = "nan_if_null")]
+    /// Median translation error, metres.
     pub trans_median: f64,
     #[serde(deserialize_with = "nan_if_null")]
+    /// Mean seconds per pair.
     pub seconds_per_pair: f64,
 }
 

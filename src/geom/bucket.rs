@@ -15,6 +15,7 @@ pub enum Bucket {
 }
 
 impl Bucket {
+    /// The three buckets, highest overlap first.
     pub const ALL: [Bucket; 3] = [Bucket::High, Bucket::Medium, Bucket::Low];
 
     /// The bucket of an overlap ratio.

@@ -21,6 +21,7 @@ use glam::{Mat3, Vec3};
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct CubeFace(pub u32);
 
+/// The four side faces, in panorama order.
 pub const FACES: [CubeFace; 4] = [CubeFace(0), CubeFace(1), CubeFace(2), CubeFace(3)];
 
 impl CubeFace {
@@ -71,9 +72,12 @@ pub(crate) fn points_where(depth: &[f32], s: u32, keep: impl Fn(usize) -> bool) 
 /// none). The scan, its warp into another cube map, the network's completion, the matcher's
 /// feature map and a rendered view implement it, so that their pixel geometry is written once.
 pub trait CubeMap {
+    /// Face size s.
     fn size(&self) -> u32;
+    /// Depth per pixel, metres (0 = none).
     fn depth(&self) -> &[f32];
 
+    /// Pixels of the panorama, `4 s^2`.
     fn pixels(&self) -> usize {
         (4 * self.size() * self.size()) as usize
     }
@@ -112,9 +116,11 @@ pub fn pixel_point(column: u32, row: u32, depth: f32, s: u32) -> Vec3 {
 /// Where a point of the camera frame lands on the cube map.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct CubeHit {
+    /// The face it lands on.
     pub face: CubeFace,
     /// Continuous face coordinates in `[0, s]` (pixel index = floor).
     pub u: f32,
+    /// Continuous row coordinate in `[0, s]`.
     pub v: f32,
     /// z-depth along the face's axis.
     pub depth: f32,

@@ -10,10 +10,15 @@ use crate::error::{Error, Result};
 /// Correspondences for [`fit_rigid`]: `p1[i]` (scan A) corresponds to `p2[i]` (scan B).
 /// `n1`, `n2` may be empty (no normal term) or as long as the points.
 pub struct HornInput<'a> {
+    /// Points of scan A.
     pub p1: &'a [Vector3<f64>],
+    /// Their partners in scan B.
     pub p2: &'a [Vector3<f64>],
+    /// Normals of A's points (or empty).
     pub n1: &'a [Vector3<f64>],
+    /// Normals of B's points (or empty).
     pub n2: &'a [Vector3<f64>],
+    /// A weight per correspondence.
     pub weights: &'a [f64],
     /// Weight of the normal term (0 = points only).
     pub mu: f64,

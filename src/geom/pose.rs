@@ -8,7 +8,9 @@ use crate::limits::MAX_TRANSLATION_M;
 /// (see [`Pose::between_cameras`]).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Pose {
+    /// Rotation.
     pub r: Matrix3<f64>,
+    /// Translation, metres.
     pub t: Vector3<f64>,
 }
 
@@ -19,6 +21,7 @@ impl Default for Pose {
 }
 
 impl Pose {
+    /// No motion.
     pub fn identity() -> Self {
         Pose {
             r: Matrix3::identity(),
@@ -26,6 +29,7 @@ impl Pose {
         }
     }
 
+    /// From a rotation and a translation.
     pub fn new(r: Matrix3<f64>, t: Vector3<f64>) -> Self {
         Pose { r, t }
     }
@@ -43,6 +47,7 @@ impl Pose {
         }
     }
 
+    /// The pose that undoes this one.
     pub fn inverse(&self) -> Pose {
         let rt = self.r.transpose();
         Pose {
@@ -51,6 +56,7 @@ impl Pose {
         }
     }
 
+    /// `R p + t`.
     pub fn apply_point(&self, p: &Vector3<f64>) -> Vector3<f64> {
         self.r * p + self.t
     }
@@ -136,6 +142,7 @@ impl Pose {
         Pose { r: *r.matrix(), t }
     }
 
+    /// As a homogeneous 4x4 matrix.
     pub fn to_matrix4_nalgebra(&self) -> Matrix4<f64> {
         let m = self.to_matrix4();
         Matrix4::from_fn(|i, j| m[i][j])

@@ -8,6 +8,7 @@ use crate::error::{Error, Result};
 
 /// A storage buffer of `len` elements of `T`.
 pub struct GpuBuffer<T: Pod> {
+    /// The wgpu buffer, for binding.
     pub buffer: wgpu::Buffer,
     len: usize,
     _t: PhantomData<T>,
@@ -55,18 +56,22 @@ impl<T: Pod> GpuBuffer<T> {
         Self::from_slice(gpu, &vec![value; len])
     }
 
+    /// A buffer of `len` zero elements.
     pub fn zeros(gpu: &Gpu, len: usize) -> Result<Self> {
         Self::filled(gpu, len, T::zeroed())
     }
 
+    /// Elements held.
     pub fn len(&self) -> usize {
         self.len
     }
 
+    /// True when it holds no element.
     pub fn is_empty(&self) -> bool {
         self.len == 0
     }
 
+    /// Overwrites the buffer with `data` (exactly `len` elements).
     pub fn write(&self, gpu: &Gpu, data: &[T]) -> Result<()> {
         if data.len() != self.len {
             return Err(Error::BadInput(format!(
@@ -105,11 +110,13 @@ impl<T: Pod> GpuBuffer<T> {
 
 /// A uniform buffer holding one `T` (kernel parameters).
 pub struct Uniform<T: Pod> {
+    /// The wgpu buffer, for binding.
     pub buffer: wgpu::Buffer,
     _t: PhantomData<T>,
 }
 
 impl<T: Pod> Uniform<T> {
+    /// A uniform holding `value`.
     pub fn new(gpu: &Gpu, value: &T) -> Result<Self> {
         let buffer = gpu.scoped(|| {
             gpu.device

@@ -9,6 +9,7 @@
 pub struct HostLayout {
     /// The struct's name in the kernel's WGSL.
     pub wgsl: &'static str,
+    /// `size_of` the Rust struct, bytes.
     pub size: usize,
     /// Every field: name, byte offset, byte size (names starting with `_` are padding).
     pub fields: Vec<(&'static str, usize, usize)>,

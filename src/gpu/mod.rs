@@ -70,6 +70,7 @@ impl Recording {
         Ok(())
     }
 
+    /// True when nothing was recorded.
     pub fn is_empty(&self) -> bool {
         self.steps.is_empty()
     }
@@ -78,15 +79,20 @@ impl Recording {
 /// One kernel launch: the kernel's buffers are bound in order to `@group(0) @binding(0..)`.
 #[derive(Clone, Copy)]
 pub struct Dispatch<'a> {
+    /// The kernel's name (its file under `shaders/`, without `.wgsl`).
     pub kernel: &'static str,
+    /// Its buffers, bound in order.
     pub buffers: &'a [&'a wgpu::Buffer],
+    /// Workgroups along x, y and z.
     pub workgroups: [u32; 3],
 }
 
 /// Where a computation runs: on a [`Gpu`] (WGSL kernels) or on the CPU (their Rust twins).
 #[derive(Clone, Copy, Debug)]
 pub enum Compute<'a> {
+    /// The WGSL kernels on this device.
     Gpu(&'a Gpu),
+    /// The Rust twins.
     Cpu,
 }
 
@@ -106,8 +112,11 @@ impl<'a> Compute<'a> {
     }
 }
 
+/// A wgpu device and queue with relpose's compiled kernels: one opened by relpose, or the caller's own.
 pub struct Gpu {
+    /// The device the kernels run on.
     pub device: wgpu::Device,
+    /// Its queue.
     pub queue: wgpu::Queue,
     info: wgpu::AdapterInfo,
     kernels: Mutex<HashMap<&'static str, Arc<wgpu::ComputePipeline>>>,
@@ -213,10 +222,12 @@ impl Gpu {
         Self::enumerate().iter().map(|a| a.get_info()).collect()
     }
 
+    /// The adapter's name, type and driver.
     pub fn info(&self) -> &wgpu::AdapterInfo {
         &self.info
     }
 
+    /// The device's limits.
     pub fn limits(&self) -> wgpu::Limits {
         self.device.limits()
     }

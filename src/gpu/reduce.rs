@@ -8,8 +8,11 @@ const WG: usize = 256;
 const MAX_GROUPS: usize = 256;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
+/// How [`reduce_into`] combines values.
 pub enum ReduceOp {
+    /// The sum.
     Sum,
+    /// The largest value.
     Max,
 }
 

@@ -117,13 +117,18 @@ pub(crate) fn bias_layout() -> crate::gpu::kernels::HostLayout {
 
 /// A tensor on the GPU: channels x height x width.
 pub struct GpuTensor {
+    /// The values, channel-major.
     pub data: GpuBuffer<f32>,
+    /// Channels.
     pub channels: usize,
+    /// Rows.
     pub height: usize,
+    /// Columns.
     pub width: usize,
 }
 
 impl GpuTensor {
+    /// A tensor of zeros.
     pub fn zeros(gpu: &Gpu, channels: usize, height: usize, width: usize) -> Result<GpuTensor> {
         Ok(GpuTensor {
             data: GpuBuffer::zeros(gpu, channels * height * width)?,
@@ -405,6 +410,7 @@ pub mod ops {
 /// The network's parameters on the GPU and the spec to run them by.
 pub struct WgslNet<'a> {
     gpu: &'a Gpu,
+    /// The layers it runs.
     pub spec: ModelSpec,
     params: HashMap<String, GpuBuffer<f32>>,
 }
@@ -440,6 +446,7 @@ impl<'a> WgslNet<'a> {
         })
     }
 
+    /// The device it runs on.
     pub fn gpu(&self) -> &'a Gpu {
         self.gpu
     }

@@ -31,7 +31,9 @@ pub struct PairLine {
     pub line: usize,
     /// The input's fields as given.
     pub fields: Map<String, Value>,
+    /// Scan A as the line gives it.
     pub a: String,
+    /// Scan B as the line gives it.
     pub b: String,
     /// Ground truth A→B.
     pub truth: Option<Pose>,
@@ -123,8 +125,11 @@ pub(crate) type PairList = Vec<(usize, std::result::Result<PairLine, String>)>;
 
 /// What aligning one pair gave.
 pub struct Outcome {
+    /// The pose from A's camera frame to B's.
     pub pose: Pose,
+    /// The pipeline's confidence, in [0, 1].
     pub confidence: f64,
+    /// Seconds the alignment took.
     pub seconds: f64,
     /// Centroid of A's observed points (camera frame), for the translation error.
     pub centroid_a: Vector3<f64>,
@@ -223,10 +228,13 @@ pub fn resume(out: &Path, pairs: &PairList) -> Result<HashSet<usize>> {
 /// How a batch went.
 #[derive(Clone, Debug, Default)]
 pub struct Summary {
+    /// Pairs in the list.
     pub pairs: usize,
     /// Finished in an earlier run.
     pub skipped: usize,
+    /// Aligned in this run.
     pub aligned: usize,
+    /// Failed (reported in the results file, the batch going on).
     pub failed: usize,
 }
 
@@ -312,8 +320,11 @@ pub fn run_pairs(
 /// method its line names (`"method"`, as `eval align --results` and the peers' scripts write;
 /// `None` for `relpose batch`'s lines), and how many lines had no ground truth or an error.
 pub struct Results {
+    /// Each scored pair with the method its line names.
     pub pairs: Vec<(Option<String>, crate::eval::PairResult)>,
+    /// Lines without a ground-truth pose.
     pub no_truth: usize,
+    /// Lines that record a failure.
     pub failed: usize,
 }
 

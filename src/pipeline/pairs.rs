@@ -23,8 +23,11 @@ pub(crate) const OVERLAP_POINTS: usize = 5000;
 pub struct FramePair {
     /// The frames' stems (`DIR/frame-000010`).
     pub a: PathBuf,
+    /// The second frame's stem.
     pub b: PathBuf,
+    /// Share of one frame's points within 0.08 m of the other's, the larger of the two directions.
     pub overlap: f32,
+    /// The overlap bucket.
     pub bucket: Bucket,
     /// Ground truth: A's camera frame into B's.
     pub pose: Pose,

@@ -14,8 +14,11 @@ use crate::scan::{Frame, Scan};
 /// Points with unit normals in one camera frame, and a colour each (for the PLY overlay).
 #[derive(Clone, Debug, Default)]
 pub struct Cloud {
+    /// Points, metres.
     pub points: Vec<Vector3<f64>>,
+    /// Unit normals.
     pub normals: Vec<Vector3<f64>>,
+    /// Colours.
     pub colors: Vec<[u8; 3]>,
 }
 
@@ -73,10 +76,12 @@ impl Cloud {
         c
     }
 
+    /// Points held.
     pub fn len(&self) -> usize {
         self.points.len()
     }
 
+    /// True without points.
     pub fn is_empty(&self) -> bool {
         self.points.is_empty()
     }
@@ -100,9 +105,11 @@ impl Cloud {
 /// ICP settings.
 #[derive(Clone, Debug, PartialEq, Serialize, serde::Deserialize)]
 pub struct Refinement {
+    /// ICP iterations at most.
     pub iterations: usize,
     /// Pairs farther apart than this are ignored; shrinks linearly to `min_distance`.
     pub max_distance: f64,
+    /// The pairing distance at the last iteration, metres.
     pub min_distance: f64,
     /// Scale of the Cauchy weight on point-to-plane residuals, metres.
     pub kernel: f64,
@@ -129,8 +136,11 @@ pub struct Refined {
     pub pose: Pose,
     /// Share of A's points with a partner in B within the inlier distance, before and after.
     pub inliers_before: f64,
+    /// The same after refinement.
     pub inliers_after: f64,
+    /// Whether the refined pose replaced the unrefined one.
     pub kept: bool,
+    /// ICP iterations run.
     pub iterations: usize,
 }
 
@@ -141,6 +151,7 @@ pub struct Target<'a> {
 }
 
 impl<'a> Target<'a> {
+    /// A target for ICP: `cloud` with a search tree over its points.
     pub fn new(cloud: &'a Cloud) -> Target<'a> {
         let pts: Vec<[f64; 3]> = cloud.points.iter().map(|p| [p.x, p.y, p.z]).collect();
         Target {

@@ -24,16 +24,20 @@ pub(crate) const FRAME_CLOUD_POINTS: usize = 20_000;
 /// Where a scan comes from.
 #[derive(Clone, Debug, PartialEq)]
 pub enum ScanSpec {
+    /// A sensor frame.
     Frame(FrameSource),
     /// A view of a synthetic dataset: the room folder and the view's file stem.
     Synthetic {
+        /// The room folder.
         room: PathBuf,
+        /// The view's file stem (`view_03`).
         view: String,
     },
 }
 
 /// A loaded scan with what else its source gives.
 pub struct Loaded {
+    /// The scan.
     pub scan: Scan,
     /// The frame at full resolution, for real frames.
     pub frame: Option<Frame>,

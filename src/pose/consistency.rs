@@ -9,16 +9,21 @@ use crate::gpu::{Dispatch, Gpu, GpuBuffer, Uniform};
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct Candidate {
+    /// The point in A, camera frame.
     pub p1: [f32; 3],
     /// Index of the keypoint it comes from (candidates of one keypoint exclude each other).
     pub source: u32,
+    /// Its normal.
     pub n1: [f32; 3],
     /// Pixel it lands on, in a numbering shared by both directions (see `module.rs`).
     pub target_pixel: u32,
+    /// The point in B, camera frame.
     pub p2: [f32; 3],
     /// |f(q1) - f(q2)|^2.
     pub feat: f32,
+    /// Its normal.
     pub n2: [f32; 3],
+    /// Padding to the WGSL struct's 16-byte alignment.
     pub _pad: f32,
 }
 
@@ -161,6 +166,7 @@ pub fn consistency_gpu_into(
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ConsistencyTerms {
+    /// The g's of each recurrent step (the last repeats for later steps).
     pub steps: Vec<Sigmas>,
     /// Pairs of candidates whose points are closer than this (metres) do not constrain each other.
     pub min_separation: f32,

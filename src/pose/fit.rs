@@ -29,9 +29,11 @@ pub enum MatchMode {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RobustFit {
+    /// Which parts of the module run (the appendix's ablations).
     pub mode: MatchMode,
     /// Spectral step + IRLS rounds, this many times (mode `both`).
     pub alternations: usize,
+    /// IRLS rounds after each spectral step.
     pub irls_rounds: usize,
     /// IRLS weights are a_c / (eps^2 + r(c)).
     pub eps: f64,
@@ -81,11 +83,15 @@ impl RobustFit {
 /// The robust part of the module on given candidates.
 #[derive(Clone, Debug)]
 pub struct Solved {
+    /// The fitted pose from A to B.
     pub pose: Pose,
+    /// Each candidate's residual under that pose, metres.
     pub residuals: Vec<f64>,
     /// The final weight of each candidate (robust weights; the prior for closed form).
     pub weights: Vec<f64>,
+    /// Weighted share of inlier candidates, in [0, 1].
     pub confidence: f64,
+    /// The last spectral step's leading eigenvalue per candidate.
     pub spectral_score: f64,
 }
 

@@ -43,6 +43,7 @@ pub(crate) fn normalize_layout() -> crate::gpu::kernels::HostLayout {
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PowerIteration {
+    /// Iterations at most.
     pub max_iterations: usize,
     /// Stop when |x_new - x|^2 falls below this.
     pub tolerance: f32,
@@ -97,10 +98,13 @@ pub fn normalize_cpu(y: &[f32], x: &mut [f32]) -> (f32, f32) {
 /// The result of a power iteration.
 #[derive(Clone, Debug)]
 pub struct Eigen {
+    /// The unit eigenvector.
     pub vector: Vec<f32>,
     /// |A x| at the end: the leading eigenvalue when converged.
     pub value: f32,
+    /// Iterations run.
     pub iterations: usize,
+    /// Whether it converged within the tolerance.
     pub converged: bool,
 }
 
@@ -159,6 +163,7 @@ pub fn power_iteration_cpu(w: &[f32], r: &[f32], delta: f32, opts: &PowerIterati
 pub struct SpectralGpu<'a> {
     gpu: &'a Gpu,
     n: usize,
+    /// The consistency matrix W (n x n).
     pub w: &'a GpuBuffer<f32>,
     r: GpuBuffer<f32>,
     x: GpuBuffer<f32>,
@@ -168,6 +173,7 @@ pub struct SpectralGpu<'a> {
 }
 
 impl<'a> SpectralGpu<'a> {
+    /// Buffers for an n x n problem on `w`.
     pub fn new(gpu: &'a Gpu, w: &'a GpuBuffer<f32>, n: usize) -> Result<Self> {
         Ok(SpectralGpu {
             gpu,
@@ -308,6 +314,7 @@ impl<'a> SpectralGpu<'a> {
 pub struct SpectralStep {
     /// W_ij is clipped to max(0, W_ij (delta - r_i - r_j)).
     pub delta: f32,
+    /// The power iteration that finds the leading eigenvector.
     pub power: PowerIteration,
 }
 

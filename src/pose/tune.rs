@@ -10,6 +10,7 @@ pub fn to_vec(g: &super::Sigmas) -> Vec<f64> {
         .collect()
 }
 
+/// Back from [`to_vec`]'s vector.
 pub fn from_vec(v: &[f64]) -> super::Sigmas {
     super::Sigmas {
         feat: v[0].exp() as f32,
@@ -22,6 +23,7 @@ pub fn from_vec(v: &[f64]) -> super::Sigmas {
 /// One optimisation's trace.
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct TuneTrace {
+    /// The loss after each step.
     pub losses: Vec<f64>,
 }
 

@@ -25,20 +25,28 @@ pub enum FrameSource {
     SevenScenes(PathBuf),
     /// The `index`-th entry of a TUM sequence's rgb.txt.
     Tum {
+        /// The sequence folder (with rgb.txt and depth.txt).
         dir: PathBuf,
+        /// Which entry of rgb.txt.
         index: usize,
+        /// The camera's intrinsics.
         intrinsics: Intrinsics,
     },
     /// A colour image and a depth image (16-bit PNG in 1/scale metres, or EXR in metres * 1/scale).
     Generic {
+        /// The colour image.
         color: PathBuf,
+        /// The depth image.
         depth: PathBuf,
+        /// The camera's intrinsics.
         intrinsics: Intrinsics,
+        /// Depth units per metre (1000 for millimetres).
         depth_scale: f64,
     },
 }
 
 impl FrameSource {
+    /// Reads the frame, checking what it reads.
     pub fn load(&self) -> Result<Frame> {
         match self {
             FrameSource::SevenScenes(p) => load_7scenes(p),

@@ -24,11 +24,15 @@ pub use crate::gpu::Compute;
 /// intrinsics.
 #[derive(Clone, Debug)]
 pub struct Frame {
+    /// Image width, pixels.
     pub width: usize,
+    /// Image height, pixels.
     pub height: usize,
+    /// The camera's intrinsics.
     pub intrinsics: Intrinsics,
     /// Metres along the optical axis, row-major; 0 = no reading.
     pub depth: Vec<f32>,
+    /// Colour per pixel, row-major.
     pub color: Vec<[u8; 3]>,
     /// Camera-to-world, when the source has ground truth.
     pub camera_to_world: Option<Pose>,
@@ -158,7 +162,9 @@ pub struct Scan {
     /// depth, strongest first (empty for a synthetic view of the whole face, whose face DoG
     /// is already at full resolution).
     pub keypoints: Vec<u32>,
+    /// Where the camera was (ground truth), if the source says.
     pub camera_to_world: Option<Pose>,
+    /// The file or view it came from, for messages.
     pub source: PathBuf,
 }
 
@@ -170,6 +176,7 @@ pub(crate) const SENSOR_CONTRAST: f32 = 0.02;
 /// Face sizes accepted for scans.
 pub use crate::limits::{MAX_FACE, MIN_FACE};
 
+/// An error unless `size` is an even face size in [`MIN_FACE`, `MAX_FACE`].
 pub fn check_face_size(size: u32) -> Result<()> {
     face_size_problem(size).map_or(Ok(()), |p| Err(Error::BadInput(p)))
 }
@@ -264,6 +271,7 @@ impl Scan {
         })
     }
 
+    /// Pixels per row.
     pub fn width(&self) -> u32 {
         4 * self.size
     }

@@ -102,6 +102,7 @@ pub struct ObservedCloud {
 }
 
 impl ObservedCloud {
+    /// A's observed points (depth on the front face), in the room frame, with a search tree.
     pub fn new(depth: &[f32], size: u32, camera_to_room: &Pose) -> ObservedCloud {
         ObservedCloud::from_points(to_room(&observed_points(depth, size), camera_to_room))
     }

@@ -22,14 +22,19 @@ use crate::limits::{MAX_MANIFEST_BYTES, MAX_VIEWS_PER_ROOM};
 use crate::rng::Rng;
 
 pub(crate) const FORMAT_VERSION: u32 = 1;
+/// Views rendered per room.
 pub const VIEWS_PER_ROOM: usize = 25;
 const MANIFEST: &str = "manifest.json";
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
+/// Which part of a dataset a room belongs to.
 pub enum Split {
+    /// Rooms trained on.
     Train,
+    /// Rooms parameters are fitted on.
     Val,
+    /// Rooms results are reported on.
     Test,
 }
 
@@ -46,6 +51,7 @@ impl std::str::FromStr for Split {
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+/// One view of a room.
 pub struct ViewEntry {
     /// File stem of the view's files, e.g. `view_07`.
     pub name: String,
@@ -54,15 +60,23 @@ pub struct ViewEntry {
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+/// What a room folder holds: `manifest.json`.
 pub struct Manifest {
+    /// Its format's version.
     pub format_version: u32,
+    /// Face size s of its views.
     pub face_size: u32,
     /// Per-face pinhole: focal s/2, principal point s/2, pixel u covering [u, u+1).
     pub face_intrinsics: Intrinsics,
+    /// The seed of the dataset it belongs to.
     pub dataset_seed: u64,
+    /// The room's index in it.
     pub room_index: usize,
+    /// The room's split.
     pub split: Split,
+    /// The room itself.
     pub room: Room,
+    /// Its views.
     pub views: Vec<ViewEntry>,
 }
 
@@ -97,6 +111,7 @@ pub(crate) fn room_dir(root: &Path, index: usize) -> PathBuf {
     root.join(format!("room_{index:05}"))
 }
 
+/// Reads and checks a room folder's `manifest.json`.
 pub fn read_manifest(room_dir: &Path) -> Result<Manifest> {
     let path = room_dir.join(MANIFEST);
     parse_manifest(&read_text_limited(&path, MAX_MANIFEST_BYTES)?, &path)

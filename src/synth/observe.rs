@@ -32,6 +32,7 @@ pub enum Observation {
 /// One drawn sensor: its window and whether it adds noise.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Sensor {
+    /// Horizontal field of view, degrees.
     pub horizontal_fov_deg: f64,
     /// Width over height.
     pub aspect: f64,
@@ -122,10 +123,12 @@ pub fn depth_sigma(z: f32) -> f32 {
 }
 
 impl Sensor {
+    /// Image height in pixels.
     pub fn height(&self) -> usize {
         ((self.width as f64 / self.aspect).round() as usize).max(1)
     }
 
+    /// The sensor's pinhole intrinsics.
     pub fn intrinsics(&self) -> Intrinsics {
         let (w, h) = (self.width as f64, self.height() as f64);
         let f = 0.5 * w / (0.5 * self.horizontal_fov_deg.to_radians()).tan();

@@ -17,27 +17,37 @@ use crate::limits::{MAX_LIST_BYTES, MAX_PAIRS, MAX_VIEWS_PER_ROOM};
 use crate::rng::Rng;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+/// One test pair: two views of a room.
 pub struct Pair {
     /// Room folder name inside the dataset.
     pub room: String,
     /// View indices of scan A and scan B.
     pub a: usize,
+    /// View index of scan B.
     pub b: usize,
+    /// The pair's overlap ratio in [0, 1] (DESIGN.md §5).
     pub overlap: f32,
+    /// The overlap bucket.
     pub bucket: Bucket,
     /// Maps points of A's camera frame into B's: `p_B = R p_A + t`.
     pub pose: Pose,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+/// A pair list (`relpose synth pairs`).
 pub struct PairSet {
+    /// Its format's version.
     pub format_version: u32,
+    /// Face size s of the dataset it was drawn from.
     pub face_size: u32,
+    /// The split it was drawn from.
     pub split: Split,
+    /// The seed it was drawn with.
     pub seed: u64,
     /// What each view's scan observes (overlaps are of the observed points).
     #[serde(default)]
     pub observation: Observation,
+    /// The pairs.
     pub pairs: Vec<Pair>,
 }
 
@@ -45,6 +55,7 @@ pub struct PairSet {
 pub(crate) const PAIRS_FORMAT_VERSION: u32 = 1;
 
 impl PairSet {
+    /// Reads and checks a pair list.
     pub fn read(path: &Path) -> Result<PairSet> {
         PairSet::parse(&read_text_limited(path, MAX_LIST_BYTES)?, path)
     }
@@ -99,6 +110,7 @@ impl PairSet {
         Ok(set)
     }
 
+    /// Pairs in `bucket`.
     pub fn count(&self, bucket: Bucket) -> usize {
         self.pairs.iter().filter(|p| p.bucket == bucket).count()
     }

@@ -17,7 +17,9 @@ const FAR: f32 = 100.0;
 /// Everything a camera sees, as `s x 4s` panoramas (row-major).
 #[derive(Clone, Debug, PartialEq)]
 pub struct View {
+    /// Face size s.
     pub size: u32,
+    /// Colour per pixel.
     pub color: Vec<[u8; 3]>,
     /// z-depth along each face's axis; 0 where nothing was hit.
     pub depth: Vec<f32>,
@@ -187,6 +189,7 @@ pub struct RoomMesh {
 }
 
 impl RoomMesh {
+    /// The room's boxes as one vertex buffer on `gpu`.
     pub fn new(gpu: &Gpu, room: &Room) -> Result<RoomMesh> {
         let tris = triangles(room);
         let parts: Vec<PartInfo> = room
@@ -237,6 +240,7 @@ pub struct Renderer {
 }
 
 impl Renderer {
+    /// A renderer of `size`-pixel faces.
     pub fn new(gpu: &Gpu, size: u32) -> Result<Renderer> {
         crate::scan::check_face_size(size)?;
         let source = crate::gpu::shaders::source("render_room")?;
@@ -320,6 +324,7 @@ impl Renderer {
         })
     }
 
+    /// Its face size.
     pub fn size(&self) -> u32 {
         self.size
     }

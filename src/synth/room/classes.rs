@@ -19,9 +19,13 @@ pub const CLASSES: [&str; 15] = [
     "curtain",
 ];
 
+/// Class indices that code refers to by name.
 pub mod class {
+    /// The ceiling.
     pub const CEILING: u8 = 0;
+    /// Walls.
     pub const WALL: u8 = 1;
+    /// The floor.
     pub const FLOOR: u8 = 2;
     pub(crate) const WINDOW: u8 = 3;
     pub(crate) const BED: u8 = 4;

@@ -18,9 +18,13 @@ use crate::rng::Rng;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
+/// What a room is furnished as.
 pub enum RoomKind {
+    /// A bedroom.
     Bedroom,
+    /// A living room.
     LivingRoom,
+    /// An office.
     Office,
 }
 
@@ -29,15 +33,22 @@ pub enum RoomKind {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[repr(u32)]
 pub enum Pattern {
+    /// One colour, with faint noise.
     Plain = 0,
+    /// Fractal noise between the two colours.
     Noise = 1,
+    /// Stripes.
     Stripes = 2,
+    /// Wood grain.
     Wood = 3,
+    /// Tiles with grout.
     Tiles = 4,
+    /// A checkerboard.
     Checker = 5,
 }
 
 impl Pattern {
+    /// Every pattern.
     pub const ALL: [Pattern; 6] = [
         Pattern::Plain,
         Pattern::Noise,
@@ -72,38 +83,53 @@ impl<'de> serde::Deserialize<'de> for Pattern {
 /// A procedural surface material; see `shaders/include/material.wgsl` and [`super::material`].
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Material {
+    /// Its pattern.
     pub pattern: Pattern,
+    /// Pattern cycles per metre (surface coordinates are multiplied by it).
     pub scale: f32,
+    /// The pattern's angle, radians.
     pub angle: f32,
+    /// First colour, RGB in [0, 1].
     pub color_a: [f32; 3],
+    /// Second colour.
     pub color_b: [f32; 3],
 }
 
 /// An axis-aligned box: one piece of an object (an object may have several).
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Part {
+    /// Least corner, metres (room frame).
     pub min: [f32; 3],
+    /// Greatest corner.
     pub max: [f32; 3],
     /// Index into [`Room::instances`].
     pub instance: u32,
+    /// Index into [`Room::materials`].
     pub material: u32,
 }
 
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+/// One object: what its parts' pixels are labelled.
 pub struct Instance {
+    /// Its semantic class.
     pub class: u8,
 }
 
 /// A floor rectangle [x0, x1] x [z0, z1].
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Rect {
+    /// Least x.
     pub x0: f32,
+    /// Least z.
     pub z0: f32,
+    /// Greatest x.
     pub x1: f32,
+    /// Greatest z.
     pub z1: f32,
 }
 
 impl Rect {
+    /// Whether (x, z) lies inside, at least `margin` from the edges.
     pub fn contains(&self, x: f32, z: f32, margin: f32) -> bool {
         x >= self.x0 + margin
             && x <= self.x1 - margin
@@ -124,15 +150,21 @@ impl Rect {
 }
 
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+/// A synthetic room: floor plan, furniture as boxes, materials.
 pub struct Room {
+    /// The seed it was generated from.
     pub seed: u64,
+    /// What it is furnished as.
     pub kind: RoomKind,
     /// The floor: one rectangle, or two disjoint ones sharing an edge (L shape).
     pub floor: Vec<Rect>,
+    /// Ceiling height, metres.
     pub height: f32,
+    /// Every box.
     pub parts: Vec<Part>,
     /// Instance 0 is reserved for "nothing" (what an empty render pixel holds).
     pub instances: Vec<Instance>,
+    /// Materials, by index.
     pub materials: Vec<Material>,
     /// Footprints of furniture standing on the floor (cameras keep out of them).
     pub footprints: Vec<Rect>,
@@ -173,6 +205,7 @@ impl Room {
         });
     }
 
+    /// The room of `seed`.
     pub fn generate(seed: u64) -> Room {
         let mut rng = Rng::new(seed);
         let kind = [RoomKind::Bedroom, RoomKind::LivingRoom, RoomKind::Office][rng.below(3)];

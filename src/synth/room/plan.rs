@@ -217,6 +217,7 @@ impl Room {
         None
     }
 
+    /// The floor's bounding box, (x0, z0, x1, z1).
     pub fn bounds(&self) -> (f32, f32, f32, f32) {
         let mut b = (f32::MAX, f32::MAX, f32::MIN, f32::MIN);
         for r in &self.floor {
