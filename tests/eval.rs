@@ -355,3 +355,112 @@ fn eval_descriptors_command_writes_every_kind_and_class() {
     ]);
     assert_eq!(zero.status.code(), Some(2));
 }
+
+/// A network's descriptors on ground-truth cube maps: learned alone keeps them as given, both
+/// puts them after the plain 18 channels, and the geometry is the ground truth's. Surface
+/// points as the "learned" descriptors find every partner, as the oracle's do.
+#[test]
+fn learned_descriptors_on_ground_truth_maps() {
+    use relpose::eval::descriptors::{Tally, queries};
+    use relpose::eval::oracle::{OracleInput, feature_map, learned_feature_map, load_pairs};
+    use relpose::net::complete::Completion;
+    use relpose::pipeline::Descriptors;
+    let root = common::scratch("learned_gt_maps");
+    let (data, pairs) = common::synth_pairs(&root, 32, 5, 1);
+    let set = relpose::synth::pairs::PairSet::read(&pairs).unwrap();
+    let loaded = load_pairs(&data, &set, Some(2)).unwrap();
+    let surface = |v: &relpose::synth::View| Completion {
+        size: v.size,
+        color: vec![[0.0; 3]; v.depth.len()],
+        normal: vec![[0.0; 3]; v.depth.len()],
+        depth: vec![0.0; v.depth.len()],
+        semantic: vec![0; v.depth.len()],
+        descriptor: v.surface.iter().flatten().copied().collect(),
+        descriptor_dim: 3,
+        depth_error: None,
+    };
+    let mut rng = common::rng("learned_gt_maps");
+    let mut tally = Tally::default();
+    for (_, va, vb, _) in &loaded {
+        let (ca, cb) = (surface(va), surface(vb));
+        let plain = feature_map(va, OracleInput::PlainComplete);
+        let learned = learned_feature_map(va, &ca, Descriptors::Learned);
+        let both = learned_feature_map(va, &ca, Descriptors::Both);
+        assert_eq!((learned.dim, both.dim), (3, plain.dim + 3));
+        assert_eq!(learned.depth, va.depth, "the ground truth's geometry");
+        assert_eq!(learned.descriptor, ca.descriptor);
+        let n = va.depth.len();
+        let i = n / 3;
+        assert_eq!(
+            &both.descriptor[i * 21..i * 21 + 18],
+            &plain.descriptor[i * 18..i * 18 + 18]
+        );
+        assert_eq!(
+            &both.descriptor[i * 21 + 18..i * 21 + 21],
+            &ca.descriptor[i * 3..i * 3 + 3]
+        );
+        let scan = |v| relpose::Scan::from_view(v, None, "view".into());
+        let (sa, sb) = (scan(va), scan(vb));
+        let q = queries(va, vb, &sa.mask, &sb.mask, 10, &mut rng);
+        tally.add(
+            &learned,
+            &learned_feature_map(vb, &cb, Descriptors::Learned),
+            &q,
+        );
+    }
+    let all = tally.rows("learned").last().unwrap().clone();
+    assert!(all.queries > 0 && all.recall_5px == 100.0, "{all:?}");
+}
+
+/// `eval descriptors --ground-truth` and `eval oracle --descriptor-net` run a network on whole
+/// ground-truth panoramas and say so.
+#[test]
+fn ground_truth_descriptor_commands_run() {
+    let root = common::scratch("eval_gt_descriptors_cli");
+    let (data, pairs) = common::synth_pairs(&root, 64, 4, 1);
+    let (p, d) = (pairs.to_str().unwrap(), data.to_str().unwrap());
+    let out = common::relpose_ok(&[
+        "eval",
+        "descriptors",
+        p,
+        "--data",
+        d,
+        "--per-class",
+        "5",
+        "--ground-truth",
+        "--device",
+        "cpu",
+    ]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("whole ground-truth panorama"), "{stdout}");
+    let json = root.join("rows.json");
+    let weights = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/assets/model/small64-f16.safetensors"
+    );
+    common::relpose_ok(&[
+        "eval",
+        "oracle",
+        p,
+        "--data",
+        d,
+        "--per-bucket",
+        "1",
+        "--descriptor-net",
+        weights,
+        "--device",
+        "cpu",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    let methods: std::collections::BTreeSet<String> = v["rows"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["method"].as_str().unwrap().to_string())
+        .collect();
+    for m in ["plain-complete", "learned-complete", "both-complete"] {
+        assert!(methods.contains(m), "{methods:?}");
+    }
+}
