@@ -515,3 +515,38 @@ fn confidence_head_on_both_paths_and_in_weight_files() {
         .unwrap();
     assert!(c.depth_error.is_none());
 }
+
+/// Descriptor skips change the descriptor head's inputs only, run the same on WGSL as on
+/// candle, and are read from a weights file by its shapes (with or without a confidence head).
+#[test]
+fn descriptor_skips_on_both_paths_and_in_weight_files() {
+    let mut rng = rng("net_descriptor_skips");
+    let plain = tiny();
+    let dir = common::scratch("net_descriptor_skips");
+    for confidence in [false, true] {
+        let spec = ModelSpec::new(NetConfig {
+            descriptor_skips: true,
+            confidence,
+            ..plain.config
+        })
+        .unwrap();
+        let shapes: HashMap<_, _> = plain.parameters().into_iter().collect();
+        for (name, shape) in spec.parameters() {
+            let changed = shapes.get(&name) != Some(&shape);
+            let expected = name.starts_with("head.f") && name.ends_with(".weight")
+                || name.starts_with("head.c1.");
+            assert_eq!(changed, expected, "{name}");
+        }
+        let net = CandleNet::init(spec.clone(), &Device::Cpu, rng.next_u64()).unwrap();
+        let inputs = random_inputs(&spec, &mut rng);
+        let a = Completer::Candle(&net).complete_named(&inputs).unwrap();
+        let b = Completer::Wgsl(WgslNet::from_candle(gpu(), &net).unwrap())
+            .complete_named(&inputs)
+            .unwrap();
+        assert!(max_rel(&b.descriptor, &a.descriptor) < 1e-4);
+        let path = dir.join(format!("skips-{confidence}.safetensors"));
+        net.save(&path).unwrap();
+        let back = CandleNet::load(plain.clone(), &path, &Device::Cpu).unwrap();
+        assert_eq!(back.spec, spec, "read from the file");
+    }
+}

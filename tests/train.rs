@@ -450,3 +450,41 @@ fn teacher_and_confidence_options_are_checked() {
         assert!(err.contains(want), "{err}");
     }
 }
+
+/// Fine-tuning into descriptor skips: the descriptor head's reshaped weights start fresh, every
+/// other parameter comes from the file.
+#[test]
+fn init_into_descriptor_skips_keeps_the_rest() {
+    use relpose::net::train::{RunOptions, run};
+    let data = tiny_dataset("train_skips");
+    let dir = common::scratch("train_skips_out");
+    let mut o = tiny_options(3);
+    o.steps = 1;
+    let opts = |out: std::path::PathBuf, init| RunOptions {
+        out,
+        resume: false,
+        init,
+        validate_every: 0,
+        validate_views: 1,
+    };
+    let first = run(o.clone(), &data, &opts(dir.join("a"), None), |_| {}).unwrap();
+    o.config.descriptor_skips = true;
+    o.lr = 1e-30;
+    let init = dir.join("a/weights.safetensors");
+    let second = run(o, &data, &opts(dir.join("b"), Some(init)), |_| {}).unwrap();
+    let values = |t: &candle_core::Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    for (name, t) in &second.net.params {
+        let before = &first.net.params[name];
+        if before.dims() == t.dims() {
+            let (x, y) = (values(before), values(t));
+            let worst = x
+                .iter()
+                .zip(&y)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f32::max);
+            assert!(worst < 1e-6, "{name} moved by {worst}");
+        } else {
+            assert!(name.starts_with("head.f"), "{name} changed shape");
+        }
+    }
+}

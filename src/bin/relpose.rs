@@ -1234,6 +1234,7 @@ fn train(
     opts.pull_weight = descriptor.pull_weight;
     opts.confidence_weight = descriptor.confidence_weight;
     opts.config.confidence = descriptor.confidence_weight > 0.0;
+    opts.config.descriptor_skips = descriptor.descriptor_skips;
     opts.steps = steps;
     opts.pairs_per_batch = pairs_per_batch;
     opts.seed = seed;
@@ -1313,6 +1314,10 @@ struct DescriptorLossArgs {
     /// its L1 loss; 0 = no head
     #[arg(long, default_value_t = 0.0)]
     confidence_weight: f64,
+    /// Give the descriptor head skips from the own colour encoder (full-resolution features);
+    /// --init from weights without them starts that head fresh
+    #[arg(long)]
+    descriptor_skips: bool,
 }
 
 /// The network, the adapter and the parameters an alignment needs, loaded once.

@@ -130,6 +130,32 @@ pub fn group_norm_leaky(
     candle_nn::ops::leaky_relu(&y, LEAKY_SLOPE)
 }
 
+/// `spec` with its optional parts (confidence head, descriptor skips) as the tensors `loaded`
+/// have them; `spec` itself when no variant fits (loading then names what is wrong).
+fn optional_parts_of(spec: ModelSpec, loaded: &HashMap<String, Tensor>) -> Result<ModelSpec> {
+    let fits = |s: &ModelSpec| {
+        s.parameters().iter().all(|(name, shape)| {
+            loaded
+                .get(name)
+                .is_some_and(|t| t.dims() == shape.as_slice())
+        })
+    };
+    // The fullest variant first: a file with a part also fits the variants without it.
+    for (confidence, descriptor_skips) in
+        [(true, true), (true, false), (false, true), (false, false)]
+    {
+        let variant = ModelSpec::new(NetConfig {
+            confidence,
+            descriptor_skips,
+            ..spec.config
+        })?;
+        if fits(&variant) {
+            return Ok(variant);
+        }
+    }
+    Ok(spec)
+}
+
 /// The network's parameters by name, with the spec that says how to use them.
 pub struct CandleNet {
     /// The network's layers and shapes.
@@ -298,15 +324,9 @@ impl CandleNet {
         path: &Path,
         device: &Device,
     ) -> Result<CandleNet> {
-        // The weights say whether they carry a confidence head: the same configuration
-        // otherwise, so the name `small` reads models with and without one.
-        let spec = match loaded.contains_key("head.c1.weight") && !spec.config.confidence {
-            true => ModelSpec::new(NetConfig {
-                confidence: true,
-                ..spec.config
-            })?,
-            false => spec,
-        };
+        // The weights say which optional parts they have (a confidence head, descriptor
+        // skips): the same configuration otherwise, so the name `small` reads them all.
+        let spec = optional_parts_of(spec, &loaded)?;
         let mut params = HashMap::new();
         for (name, shape) in spec.parameters() {
             let t = loaded

@@ -75,6 +75,11 @@ pub struct NetConfig {
     /// units) predicted per pixel (DESIGN.md §4). Weights without it read as `false`.
     #[serde(default)]
     pub confidence: bool,
+    /// The descriptor head takes skips from the own colour encoder (as the colour head does)
+    /// instead of upsampling the decoder's s/4 features alone. Weights without them read as
+    /// `false`.
+    #[serde(default)]
+    pub descriptor_skips: bool,
 }
 
 impl NetConfig {
@@ -88,6 +93,7 @@ impl NetConfig {
             groups: 8,
             descriptor_tanh: true,
             confidence: false,
+            descriptor_skips: false,
         }
     }
 
@@ -102,6 +108,7 @@ impl NetConfig {
             groups: 4,
             descriptor_tanh: true,
             confidence: false,
+            descriptor_skips: false,
         }
     }
 
@@ -115,6 +122,7 @@ impl NetConfig {
             groups: 8,
             descriptor_tanh: true,
             confidence: false,
+            descriptor_skips: false,
         }
     }
 
@@ -325,37 +333,50 @@ impl ModelSpec {
                 false,
             );
         }
-        for (head, out, tanh) in [
-            ("s", config.classes, false),
-            ("f", config.descriptor_dim, config.descriptor_tanh),
+        for (head, out, tanh, skips) in [
+            ("s", config.classes, false, false),
+            (
+                "f",
+                config.descriptor_dim,
+                config.descriptor_tanh,
+                config.descriptor_skips,
+            ),
         ] {
+            // With skips, each stage also reads the own colour encoder at its resolution.
+            let with = |x: String, skip: &str| match skips {
+                true => vec![x, skip.to_string()],
+                false => vec![x],
+            };
+            let ins = with("dx4".into(), "own.rgb3");
             b.add(
                 &format!("h.{head}3"),
                 &format!("head.{head}3"),
                 ConvTranspose,
-                &["dx4"],
+                &ins.iter().map(String::as_str).collect::<Vec<_>>(),
                 g,
                 4,
                 2,
                 1,
                 false,
             );
+            let ins = with(format!("h.{head}3"), "own.rgb2");
             b.add(
                 &format!("h.{head}2"),
                 &format!("head.{head}2"),
                 ConvTranspose,
-                &[&format!("h.{head}3")],
+                &ins.iter().map(String::as_str).collect::<Vec<_>>(),
                 g,
                 4,
                 2,
                 1,
                 false,
             );
+            let ins = with(format!("h.{head}2"), "own.rgb1");
             b.add(
                 &format!("out.{head}"),
                 &format!("head.{head}1"),
                 Head,
-                &[&format!("h.{head}2")],
+                &ins.iter().map(String::as_str).collect::<Vec<_>>(),
                 out,
                 1,
                 1,

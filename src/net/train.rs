@@ -660,8 +660,10 @@ impl Trainer {
         }
         let teacher = match &opts.teacher {
             Some(path) => {
+                // The teacher's own optional parts are read from its file.
                 let config = NetConfig {
                     confidence: false,
+                    descriptor_skips: false,
                     ..opts.config
                 };
                 Some(CandleNet::load(ModelSpec::new(config)?, path, &device)?)
@@ -892,12 +894,19 @@ impl Trainer {
     }
 
     /// Replaces the parameters by those of a weights file of the same network (f32 or f16),
-    /// keeping Adam's moments at zero: the start of a fine-tuning run. A confidence head the
-    /// file lacks keeps its initialisation (a model gaining one).
+    /// keeping Adam's moments at zero: the start of a fine-tuning run. Parts the file lacks
+    /// keep their initialisation where the model gains them: a confidence head, and the
+    /// descriptor head when it gains skips (its shapes change).
     pub(crate) fn load_weights(&mut self, path: &Path) -> Result<()> {
         let loaded = super::candle::read_tensors(path, &self.device)?;
         for (name, p, _, _) in &self.vars {
-            if name.starts_with("head.c1.") && !loaded.contains_key(name) {
+            let gained = (name.starts_with("head.c1.") && !loaded.contains_key(name))
+                || (self.opts.config.descriptor_skips
+                    && name.starts_with("head.f")
+                    && loaded
+                        .get(name)
+                        .is_some_and(|t| t.dims() != p.as_tensor().dims()));
+            if gained {
                 continue;
             }
             let src = loaded
