@@ -19,6 +19,20 @@ fn tiny_options(seed: u64) -> TrainOptions {
     o
 }
 
+/// A run into `out` without validation, from `init` if given.
+fn run_opts(
+    out: std::path::PathBuf,
+    init: Option<std::path::PathBuf>,
+) -> relpose::net::train::RunOptions {
+    relpose::net::train::RunOptions {
+        out,
+        resume: false,
+        init,
+        validate_every: 0,
+        validate_views: 1,
+    }
+}
+
 fn tiny_dataset(name: &str) -> std::path::PathBuf {
     let root = common::scratch(name);
     // Enough rooms that the train split is not empty (80% of rooms land there).
@@ -340,7 +354,7 @@ fn bad_training_options_and_a_diverged_run_are_errors() {
 /// own depth error, starting from weights without the head. Both terms fall.
 #[test]
 fn descriptor_stage_teacher_pull_and_confidence_head_train() {
-    use relpose::net::train::{RunOptions, Stage, run};
+    use relpose::net::train::{Stage, run};
     let data = tiny_dataset("train_teacher");
     let dir = common::scratch("train_teacher_out");
     let mut teacher_opts = tiny_options(6);
@@ -368,13 +382,6 @@ fn descriptor_stage_teacher_pull_and_confidence_head_train() {
     assert!(whole["warp.dm"].iter().all(|v| *v == 0.0));
     let teacher_dir = dir.join("teacher");
     teacher_opts.steps = 3;
-    let run_opts = |out: std::path::PathBuf, init| RunOptions {
-        out,
-        resume: false,
-        init,
-        validate_every: 0,
-        validate_views: 1,
-    };
     run(
         teacher_opts,
         &data,
@@ -455,23 +462,16 @@ fn teacher_and_confidence_options_are_checked() {
 /// other parameter comes from the file.
 #[test]
 fn init_into_descriptor_skips_keeps_the_rest() {
-    use relpose::net::train::{RunOptions, run};
+    use relpose::net::train::run;
     let data = tiny_dataset("train_skips");
     let dir = common::scratch("train_skips_out");
     let mut o = tiny_options(3);
     o.steps = 1;
-    let opts = |out: std::path::PathBuf, init| RunOptions {
-        out,
-        resume: false,
-        init,
-        validate_every: 0,
-        validate_views: 1,
-    };
-    let first = run(o.clone(), &data, &opts(dir.join("a"), None), |_| {}).unwrap();
+    let first = run(o.clone(), &data, &run_opts(dir.join("a"), None), |_| {}).unwrap();
     o.config.descriptor_skips = true;
     o.lr = 1e-30;
     let init = dir.join("a/weights.safetensors");
-    let second = run(o, &data, &opts(dir.join("b"), Some(init)), |_| {}).unwrap();
+    let second = run(o, &data, &run_opts(dir.join("b"), Some(init)), |_| {}).unwrap();
     let values = |t: &candle_core::Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
     for (name, t) in &second.net.params {
         let before = &first.net.params[name];

@@ -132,7 +132,10 @@ pub fn group_norm_leaky(
 
 /// `spec` with its optional parts (confidence head, descriptor skips) as the tensors `loaded`
 /// have them; `spec` itself when no variant fits (loading then names what is wrong).
-fn optional_parts_of(spec: ModelSpec, loaded: &HashMap<String, Tensor>) -> Result<ModelSpec> {
+pub(crate) fn optional_parts_of(
+    spec: ModelSpec,
+    loaded: &HashMap<String, Tensor>,
+) -> Result<ModelSpec> {
     let fits = |s: &ModelSpec| {
         s.parameters().iter().all(|(name, shape)| {
             loaded

@@ -61,7 +61,7 @@ pub(crate) fn split_output(out: &[f32], c: &NetConfig) -> Completion {
             })
             .collect(),
         descriptor: (0..n)
-            .flat_map(|i| (0..descriptor_dim).map(move |k| ch(7 + classes + k, i)))
+            .flat_map(|i| (0..descriptor_dim).map(move |k| ch(c.descriptor_channel() + k, i)))
             .collect(),
         descriptor_dim,
         depth_error: c

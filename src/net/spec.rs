@@ -140,13 +140,18 @@ impl NetConfig {
     /// Output channels: rgb 3, normal 3, depth 1, semantic logits, descriptor, and the
     /// predicted depth error when there is a confidence head.
     pub fn out_channels(&self) -> usize {
-        7 + self.classes + self.descriptor_dim + self.confidence as usize
+        self.descriptor_channel() + self.descriptor_dim + self.confidence as usize
+    }
+
+    /// The first descriptor channel among the outputs.
+    pub fn descriptor_channel(&self) -> usize {
+        7 + self.classes
     }
 
     /// Where the predicted depth error sits among the output channels, if there is one.
     pub fn confidence_channel(&self) -> Option<usize> {
         self.confidence
-            .then_some(7 + self.classes + self.descriptor_dim)
+            .then_some(self.descriptor_channel() + self.descriptor_dim)
     }
 }
 

@@ -511,7 +511,9 @@ fn losses(
         .affine(-1.0 / sem_n, 0.0)
         .map_err(e)?;
     let dim = opts.config.descriptor_dim;
-    let f = pred.narrow(1, 7 + classes, dim).map_err(e)?;
+    let f = pred
+        .narrow(1, opts.config.descriptor_channel(), dim)
+        .map_err(e)?;
     let mut l_f = Tensor::zeros((), DType::F32, device).map_err(e)?;
     for PairCorrespondences {
         sample_a: ia,
@@ -779,7 +781,7 @@ impl Trainer {
                 let c = t.spec.config;
                 Some(
                     t.forward(&stacked(true)?)?
-                        .narrow(1, 7 + c.classes, c.descriptor_dim)
+                        .narrow(1, c.descriptor_channel(), c.descriptor_dim)
                         .map_err(net_err)?
                         .detach(),
                 )
@@ -894,19 +896,32 @@ impl Trainer {
     }
 
     /// Replaces the parameters by those of a weights file of the same network (f32 or f16),
-    /// keeping Adam's moments at zero: the start of a fine-tuning run. Parts the file lacks
-    /// keep their initialisation where the model gains them: a confidence head, and the
-    /// descriptor head when it gains skips (its shapes change).
+    /// keeping Adam's moments at zero: the start of a fine-tuning run. Optional parts the file's
+    /// network lacks keep their initialisation where this one gains them: a confidence head,
+    /// and the descriptor head when it gains skips (its shapes change).
     pub(crate) fn load_weights(&mut self, path: &Path) -> Result<()> {
         let loaded = super::candle::read_tensors(path, &self.device)?;
+        // The file's own network: this one with the optional parts the file has (this one
+        // itself when no variant fits, so that every parameter is then required); and the
+        // network without optional parts, whose parameters the file must always have.
+        let in_file =
+            super::candle::optional_parts_of(self.net.spec.clone(), &loaded)?.parameters();
+        let base = ModelSpec::new(NetConfig {
+            confidence: false,
+            descriptor_skips: false,
+            ..self.opts.config
+        })?
+        .parameters();
+        let has = |params: &[(String, Vec<usize>)], name: &str, shape: &[usize]| {
+            params
+                .iter()
+                .any(|(n, s)| n == name && s.as_slice() == shape)
+        };
         for (name, p, _, _) in &self.vars {
-            let gained = (name.starts_with("head.c1.") && !loaded.contains_key(name))
-                || (self.opts.config.descriptor_skips
-                    && name.starts_with("head.f")
-                    && loaded
-                        .get(name)
-                        .is_some_and(|t| t.dims() != p.as_tensor().dims()));
-            if gained {
+            // A parameter of an optional part this network gains over the file's (a
+            // confidence head, reshaped descriptor skips) keeps its initialisation.
+            let shape = p.as_tensor().dims();
+            if !has(&in_file, name, shape) && !has(&base, name, shape) {
                 continue;
             }
             let src = loaded
