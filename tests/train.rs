@@ -488,3 +488,66 @@ fn init_into_descriptor_skips_keeps_the_rest() {
         }
     }
 }
+
+/// The fused CPU pass of Adam gives the composed candle ops' bits, over several steps of fresh
+/// gradients (some zero, some large), and leaves a parameter without a gradient alone.
+#[test]
+fn fused_adam_matches_the_composed_update_bit_for_bit() {
+    use candle_core::backprop::GradStore;
+    use candle_core::{Device, Tensor};
+    use relpose::net::adam::Adam;
+    use relpose::net::candle::CandleNet;
+    use relpose::net::{ModelSpec, NetConfig};
+
+    let mut rng = common::rng("fused_adam_matches_the_composed_update_bit_for_bit");
+    let spec = ModelSpec::new(NetConfig::tiny()).unwrap();
+    let seed = rng.below(1000) as u64;
+    let make = |composed: bool| {
+        let mut net = CandleNet::init(spec.clone(), &Device::Cpu, seed).unwrap();
+        let mut adam = Adam::new(&mut net, 0.5, 0.999).unwrap();
+        adam.composed = composed;
+        adam
+    };
+    let (composed, fused) = (make(true), make(false));
+    let skipped = fused.vars[0].name.clone();
+    for t in 1..=4 {
+        let (mut for_composed, mut for_fused) = (GradStore::default(), GradStore::default());
+        for (a, b) in composed.vars.iter().zip(&fused.vars) {
+            if a.name == skipped {
+                continue;
+            }
+            let p = a.param.as_tensor();
+            let scale = [0.0, 1e-3, 1.0, 50.0][rng.below(4)];
+            let g: Vec<f32> = (0..p.elem_count())
+                .map(|_| (rng.normal() * scale) as f32)
+                .collect();
+            let g = Tensor::from_vec(g, p.dims(), &Device::Cpu).unwrap();
+            for_composed.insert(p, g.clone());
+            for_fused.insert(b.param.as_tensor(), g);
+        }
+        let lr = 2e-4 * t as f64;
+        composed.step(&for_composed, t, lr).unwrap();
+        fused.step(&for_fused, t, lr).unwrap();
+    }
+    let bits = |t: &Tensor| -> Vec<u32> {
+        let v: Vec<f32> = t.flatten_all().unwrap().to_vec1().unwrap();
+        v.iter().map(|x| x.to_bits()).collect()
+    };
+    let abs_sum = |t: &Tensor| -> f32 { t.abs().unwrap().sum_all().unwrap().to_scalar().unwrap() };
+    let mut moved = 0;
+    for (a, b) in composed.vars.iter().zip(&fused.vars) {
+        for (x, y) in [(&a.param, &b.param), (&a.m, &b.m), (&a.v, &b.v)] {
+            assert_eq!(bits(x.as_tensor()), bits(y.as_tensor()), "{}", a.name);
+        }
+        moved += (abs_sum(b.m.as_tensor()) > 0.0) as usize;
+    }
+    assert_eq!(
+        abs_sum(fused.vars[0].m.as_tensor()),
+        0.0,
+        "{skipped} had no gradient"
+    );
+    assert!(
+        moved >= fused.vars.len() / 2,
+        "only {moved} parameters moved"
+    );
+}

@@ -4,16 +4,17 @@
 //! room; a pair sample sees the other view warped into its cube map by the ground-truth pose
 //! perturbed (rotation angle ~ N(0, 18°), translation N(0, 0.1 m) per axis), an alone sample
 //! sees nothing there. Adam (lr 2e-4, betas 0.5 / 0.999, optionally a tenth of that after a
-//! given step), written here so that its moments are
-//! checkpointed: a checkpoint is one safetensors file (weights, moments, step, generator
-//! state) written atomically, and resuming from it continues exactly.
+//! given step; `adam.rs`) keeps named moments, so that a checkpoint is one safetensors file
+//! (weights, moments, step, generator state) written atomically, and resuming from it
+//! continues exactly.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-use candle_core::{DType, Device, Tensor, Var};
+use candle_core::{DType, Device, Tensor};
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 
+use super::adam::{Adam, AdamVar};
 use super::candle::{CandleNet, net_err};
 use super::complete::{NetInput, Planes, planes};
 use super::spec::{DEPTH_UNIT_M, ModelSpec, NetConfig};
@@ -627,7 +628,7 @@ pub struct Trainer {
     pub opts: TrainOptions,
     /// The network being trained.
     pub net: CandleNet,
-    vars: Vec<(String, Var, Var, Var)>, // name, parameter, first and second moment
+    adam: Adam,
     /// Steps taken.
     pub step: usize,
     rng: Rng,
@@ -642,7 +643,7 @@ impl Trainer {
     pub fn new(opts: TrainOptions, data: &Path) -> Result<Trainer> {
         let device = Device::Cpu;
         let spec = ModelSpec::new(opts.config)?;
-        let net = CandleNet::init(spec, &device, opts.seed)?;
+        let mut net = CandleNet::init(spec, &device, opts.seed)?;
         let rooms = rooms_in_split(data, Split::Train)?;
         for (dir, m) in &rooms {
             let problem = if m.face_size != opts.config.face {
@@ -672,35 +673,18 @@ impl Trainer {
             }
             None => None,
         };
-        let mut t = Trainer {
+        // The parameters become Adam's variables.
+        let adam = Adam::new(&mut net, opts.beta1, opts.beta2)?;
+        Ok(Trainer {
             rng: Rng::new(opts.seed ^ 0x7A11),
             opts,
+            adam,
             net,
-            vars: Vec::new(),
             step: 0,
             rooms,
             device,
             teacher,
-        };
-        t.make_vars()?;
-        Ok(t)
-    }
-
-    fn make_vars(&mut self) -> Result<()> {
-        let mut names: Vec<String> = self.net.params.keys().cloned().collect();
-        names.sort();
-        self.vars.clear();
-        for name in names {
-            let p = Var::from_tensor(&self.net.params[&name]).map_err(net_err)?;
-            let zeros = p.as_tensor().zeros_like().map_err(net_err)?;
-            let (m, v) = (
-                Var::from_tensor(&zeros).map_err(net_err)?,
-                Var::from_tensor(&zeros).map_err(net_err)?,
-            );
-            self.net.params.insert(name.clone(), p.as_tensor().clone());
-            self.vars.push((name, p, m, v));
-        }
-        Ok(())
+        })
     }
 
     fn batch(&mut self) -> Result<(Vec<Sample>, Vec<PairCorrespondences>)> {
@@ -798,43 +782,20 @@ impl Trainer {
         )?;
         let grads = total.backward().map_err(net_err)?;
         self.step += 1;
-        let t = self.step as i32;
-        let (b1, b2) = (self.opts.beta1, self.opts.beta2);
         let lr = match self.opts.lr_drop_at {
             Some(at) if self.step > at => self.opts.lr * self.opts.lr_drop_factor,
             _ => self.opts.lr,
         };
-        let e = net_err;
-        for (_, p, m, v) in &self.vars {
-            let Some(g) = grads.get(p.as_tensor()) else {
-                continue;
-            };
-            let m_new = (m.as_tensor().affine(b1, 0.0).map_err(e)?
-                + g.affine(1.0 - b1, 0.0).map_err(e)?)
-            .map_err(e)?;
-            let v_new = (v.as_tensor().affine(b2, 0.0).map_err(e)?
-                + g.sqr().map_err(e)?.affine(1.0 - b2, 0.0).map_err(e)?)
-            .map_err(e)?;
-            let m_hat = m_new.affine(1.0 / (1.0 - b1.powi(t)), 0.0).map_err(e)?;
-            let v_hat = v_new.affine(1.0 / (1.0 - b2.powi(t)), 0.0).map_err(e)?;
-            let update = m_hat
-                .div(&v_hat.sqrt().map_err(e)?.affine(1.0, 1e-8).map_err(e)?)
-                .map_err(e)?
-                .affine(lr, 0.0)
-                .map_err(e)?;
-            p.set(&(p.as_tensor() - update).map_err(e)?).map_err(e)?;
-            m.set(&m_new).map_err(e)?;
-            v.set(&v_new).map_err(e)?;
-        }
-        let total = total.to_scalar::<f32>().map_err(e)? as f64;
+        self.adam.step(&grads, self.step, lr)?;
+        let total = total.to_scalar::<f32>().map_err(net_err)? as f64;
         Ok((parts, total))
     }
 
     /// Writes weights, Adam moments, step and generator state into one file, atomically.
     pub fn save_checkpoint(&self, path: &Path) -> Result<()> {
         let mut all: HashMap<String, Tensor> = HashMap::new();
-        for (name, p, m, v) in &self.vars {
-            all.insert(name.clone(), p.as_tensor().clone());
+        for AdamVar { name, param, m, v } in &self.adam.vars {
+            all.insert(name.clone(), param.as_tensor().clone());
             all.insert(format!("adam.m.{name}"), m.as_tensor().clone());
             all.insert(format!("adam.v.{name}"), v.as_tensor().clone());
         }
@@ -859,9 +820,9 @@ impl Trainer {
                 .get(k)
                 .ok_or_else(|| Error::bad_file(path, format!("checkpoint has no tensor {k}")))
         };
-        for (name, p, m, v) in &t.vars {
+        for AdamVar { name, param, m, v } in &t.adam.vars {
             for (var, key) in [
-                (p, name.clone()),
+                (param, name.clone()),
                 (m, format!("adam.m.{name}")),
                 (v, format!("adam.v.{name}")),
             ] {
@@ -917,7 +878,7 @@ impl Trainer {
                 .iter()
                 .any(|(n, s)| n == name && s.as_slice() == shape)
         };
-        for (name, p, _, _) in &self.vars {
+        for AdamVar { name, param: p, .. } in &self.adam.vars {
             // A parameter of an optional part this network gains over the file's (a
             // confidence head, reshaped descriptor skips) keeps its initialisation.
             let shape = p.as_tensor().dims();
