@@ -67,6 +67,8 @@ fn gemm_convolutions_match_candle_values_and_gradients() {
         (3, 8, 16, 16, 64, 4, 2, 1),
         (1, 5, 3, 6, 10, 3, 1, 1),
         (2, 3, 7, 8, 24, 1, 1, 0),
+        // Long enough (4096 output pixels) for the dot-product weight gradient.
+        (2, 3, 4, 33, 130, 3, 1, 1),
     ] {
         let (x, wt) = (var(&mut rng, &[b, c, h, w]), var(&mut rng, &[o, c, k, k]));
         check(
@@ -77,7 +79,12 @@ fn gemm_convolutions_match_candle_values_and_gradients() {
             |t| conv2d_circular(&t[0], &t[1], s, p).unwrap(),
         );
     }
-    for (b, c, o, h, w) in [(2, 16, 8, 4, 16), (3, 6, 10, 5, 7), (1, 8, 8, 1, 4)] {
+    for (b, c, o, h, w) in [
+        (2, 16, 8, 4, 16),
+        (3, 6, 10, 5, 7),
+        (1, 8, 8, 1, 4),
+        (2, 4, 2, 33, 127),
+    ] {
         let (x, wt) = (var(&mut rng, &[b, c, h, w]), var(&mut rng, &[c, o, 4, 4]));
         check(
             &format!("conv-transpose {c}->{o} {h}x{w}"),
@@ -106,6 +113,66 @@ fn fused_group_norm_leaky_matches_candle_values_and_gradients() {
             |t| group_norm_leaky(&t[0], &t[1], &t[2], groups).unwrap(),
         );
     }
+}
+
+/// The fused L1 sum against candle's sub, abs, mask and sum: the same value (to rounding, the
+/// sums run in another order) and the very same gradient, with and without a mask, ties
+/// (x = target) included; the target gets no gradient.
+#[test]
+fn fused_l1_matches_candle_value_and_gradient_exactly() {
+    let mut rng = rng("cpu_ops_l1");
+    for (b, c, h, w, masked) in [(2, 3, 8, 32, true), (1, 5, 4, 6, false), (3, 1, 5, 7, true)] {
+        let x = var(&mut rng, &[b, c, h, w]);
+        let mut t = values(x.as_tensor());
+        for v in t.iter_mut().step_by(7) {
+            *v = rng.f64() as f32 * 2.0 - 1.0;
+        }
+        // Every third element a tie, where the gradient's sign is candle's +1.
+        for v in t.iter_mut().skip(1).step_by(3) {
+            *v = f32::NAN;
+        }
+        let xs = values(x.as_tensor());
+        let t: Vec<f32> = t
+            .iter()
+            .zip(&xs)
+            .map(|(t, x)| if t.is_nan() { *x } else { *t })
+            .collect();
+        let target =
+            Var::from_tensor(&Tensor::from_vec(t, (b, c, h, w), &Device::Cpu).unwrap()).unwrap();
+        let mask: Vec<f32> = (0..b * h * w)
+            .map(|_| (rng.below(3) > 0) as u8 as f32)
+            .collect();
+        let mask = Tensor::from_vec(mask, (b, 1, h, w), &Device::Cpu).unwrap();
+        let scale = rng.f64() * 3.0 + 0.1;
+        let fused = cpu_ops::l1_sum(x.as_tensor(), target.as_tensor(), masked.then_some(&mask))
+            .unwrap()
+            .affine(scale, 0.0)
+            .unwrap();
+        let diff = (x.as_tensor() - target.as_tensor()).unwrap().abs().unwrap();
+        let diff = if masked {
+            diff.broadcast_mul(&mask).unwrap()
+        } else {
+            diff
+        };
+        let reference = diff.sum_all().unwrap().affine(scale, 0.0).unwrap();
+        let (f, r): (f32, f32) = (fused.to_scalar().unwrap(), reference.to_scalar().unwrap());
+        assert!(
+            (f - r).abs() <= 1e-5 * r.abs().max(1.0),
+            "l1 {f} against {r}"
+        );
+        let (gf, gr) = (fused.backward().unwrap(), reference.backward().unwrap());
+        let bits = |t: &Tensor| -> Vec<u32> { values(t).iter().map(|v| v.to_bits()).collect() };
+        assert_eq!(
+            bits(gf.get(x.as_tensor()).unwrap()),
+            bits(gr.get(x.as_tensor()).unwrap())
+        );
+        assert!(gf.get(target.as_tensor()).is_none(), "the target is data");
+    }
+    let x = var(&mut rng, &[1, 2, 3, 4]);
+    let other = var(&mut rng, &[1, 2, 3, 5]);
+    assert!(cpu_ops::l1_sum(x.as_tensor(), other.as_tensor(), None).is_err());
+    let bad_mask = Tensor::zeros((1, 2, 3, 4), candle_core::DType::F32, &Device::Cpu).unwrap();
+    assert!(cpu_ops::l1_sum(x.as_tensor(), x.as_tensor(), Some(&bad_mask)).is_err());
 }
 
 /// The op's backward pass against central differences of `sum(op(params) * r)` (in f64, from

@@ -6,7 +6,9 @@
 //! tensor that does not need one (the network inputs). The composite candle ops in `candle.rs`
 //! remain the reference, checked against these in tests, and the path on other devices.
 
-use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor, bail};
+use candle_core::{
+    CpuStorage, CustomOp1, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor, bail,
+};
 use rayon::prelude::*;
 
 /// Where the taps of a k x k window land: the `small` grid (a convolution's output, a
@@ -136,6 +138,63 @@ fn gemm(
     }
 }
 
+/// `c (+)= a · bᵀ` for a m x k and b n x k, both row-major: the weight gradients, whose rows
+/// run over every pixel. When the product is small and k long (the thin full-resolution
+/// layers: 8 x 36 outputs over 16384 pixels), sgemm's packing costs several times the
+/// arithmetic, so each entry is then a dot product of two contiguous rows, split over k.
+fn gemm_weight_grad(
+    (m, k, n): (usize, usize, usize),
+    a: &[f32],
+    b: &[f32],
+    c: &mut [f32],
+    accumulate: bool,
+) {
+    if m * n > 512 || k < 4096 {
+        return gemm((m, k, n), a, false, b, true, c, accumulate);
+    }
+    const CHUNK: usize = 1024;
+    let parts: Vec<Vec<f32>> = (0..k.div_ceil(CHUNK))
+        .into_par_iter()
+        .map(|q| {
+            let ks = q * CHUNK..((q + 1) * CHUNK).min(k);
+            let mut out = vec![0.0; m * n];
+            for (i, out) in out.chunks_mut(n).enumerate() {
+                let row = &a[i * k..][ks.clone()];
+                for (j, o) in out.iter_mut().enumerate() {
+                    *o = dot(row, &b[j * k..][ks.clone()]);
+                }
+            }
+            out
+        })
+        .collect();
+    if !accumulate {
+        c[..m * n].fill(0.0);
+    }
+    for part in parts {
+        for (c, v) in c.iter_mut().zip(part) {
+            *c += v;
+        }
+    }
+}
+
+/// Σ a_i b_i over 16 lanes (so that it vectorises), then the tail.
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut lanes = [0.0f32; 16];
+    let (ca, cb) = (a.chunks_exact(16), b.chunks_exact(16));
+    let tail: f32 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
+    for (x, y) in ca.zip(cb) {
+        for ((l, x), y) in lanes.iter_mut().zip(x).zip(y) {
+            *l += x * y;
+        }
+    }
+    lanes.iter().sum::<f32>() + tail
+}
+
 fn f32_slice<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a [f32]> {
     let CpuStorage::F32(v) = s else {
         bail!("{what}: only f32 is supported")
@@ -236,7 +295,7 @@ impl CustomOp2 for Conv {
         for i in 0..b {
             let gy = &gy[i * c_out * n..][..c_out * n];
             win.gather(&x[i * c_in * h * w..][..c_in * h * w], &mut cols);
-            gemm((c_out, n, rows), gy, false, &cols, true, &mut gw, i > 0);
+            gemm_weight_grad((c_out, n, rows), gy, &cols, &mut gw, i > 0);
             if want_gx {
                 gemm((rows, c_out, n), &wt, true, gy, false, &mut cols, false);
                 win.scatter_add(&cols, &mut gx[i * c_in * h * w..][..c_in * h * w]);
@@ -323,7 +382,7 @@ impl CustomOp2 for ConvTranspose {
         for i in 0..b {
             win.gather(&gy[i * c_out * big..][..c_out * big], &mut cols);
             let x = &x[i * c_in * n..][..c_in * n];
-            gemm((c_in, n, rows), x, false, &cols, true, &mut gw, i > 0);
+            gemm_weight_grad((c_in, n, rows), x, &cols, &mut gw, i > 0);
             if want_gx {
                 let gx = &mut gx[i * c_in * n..][..c_in * n];
                 gemm((c_in, rows, n), &wt, false, &cols, false, gx, false);
@@ -393,10 +452,13 @@ impl CustomOp3 for GroupNormLeaky {
             .for_each(|(i, (y, x))| {
                 let (mean, rstd) = moments(x, self.eps);
                 let c0 = (i % self.groups) * per_group;
-                for (j, (y, x)) in y.iter_mut().zip(x).enumerate() {
-                    let ch = c0 + j / hw;
-                    let v = gamma[ch] * (x - mean) * rstd + beta[ch];
-                    *y = if v > 0.0 { v } else { self.slope * v };
+                // A channel at a time, so the inner loop has no division and vectorises.
+                for (ch, (y, x)) in (c0..).zip(y.chunks_mut(hw).zip(x.chunks(hw))) {
+                    let (g, b) = (gamma[ch], beta[ch]);
+                    for (y, x) in y.iter_mut().zip(x) {
+                        let v = g * (x - mean) * rstd + b;
+                        *y = if v > 0.0 { v } else { self.slope * v };
+                    }
                 }
             });
         Ok((CpuStorage::F32(y), l1.shape().clone()))
@@ -430,24 +492,35 @@ impl CustomOp3 for GroupNormLeaky {
                 let c0 = (i % self.groups) * per_group;
                 let (mut g_gamma, mut g_beta) = (vec![0.0f64; per_group], vec![0.0f64; per_group]);
                 let (mut sum, mut sum_xhat) = (0.0f64, 0.0f64);
-                // First pass: the gradient before the leaky slope and the affine map.
-                for j in 0..len {
-                    let ch = j / hw;
-                    let xhat = (x[j] - mean) * rstd;
-                    let v = gamma[c0 + ch] * xhat + beta[c0 + ch];
-                    let g = if v > 0.0 { gy[j] } else { self.slope * gy[j] };
-                    g_gamma[ch] += (g * xhat) as f64;
-                    g_beta[ch] += g as f64;
-                    let g_xhat = g * gamma[c0 + ch];
-                    sum += g_xhat as f64;
-                    sum_xhat += (g_xhat * xhat) as f64;
-                    gx[j] = g_xhat;
+                // First pass: the gradient before the leaky slope and the affine map, a
+                // channel at a time (no division per value; every sum keeps its order).
+                for (ch, ((gx, x), gy)) in gx
+                    .chunks_mut(hw)
+                    .zip(x.chunks(hw))
+                    .zip(gy.chunks(hw))
+                    .enumerate()
+                {
+                    let (gam, bet) = (gamma[c0 + ch], beta[c0 + ch]);
+                    let (mut g_gam, mut g_bet) = (0.0f64, 0.0f64);
+                    for ((gx, &x), &gy) in gx.iter_mut().zip(x).zip(gy) {
+                        let xhat = (x - mean) * rstd;
+                        let v = gam * xhat + bet;
+                        let g = if v > 0.0 { gy } else { self.slope * gy };
+                        g_gam += (g * xhat) as f64;
+                        g_bet += g as f64;
+                        let g_xhat = g * gam;
+                        sum += g_xhat as f64;
+                        sum_xhat += (g_xhat * xhat) as f64;
+                        *gx = g_xhat;
+                    }
+                    g_gamma[ch] = g_gam;
+                    g_beta[ch] = g_bet;
                 }
                 let n = len as f64;
                 let (mean_g, mean_gx) = ((sum / n) as f32, (sum_xhat / n) as f32);
-                for j in 0..len {
-                    let xhat = (x[j] - mean) * rstd;
-                    gx[j] = rstd * (gx[j] - mean_g - xhat * mean_gx);
+                for (gx, &x) in gx.iter_mut().zip(x) {
+                    let xhat = (x - mean) * rstd;
+                    *gx = rstd * (*gx - mean_g - xhat * mean_gx);
                 }
                 (c0, g_gamma, g_beta)
             })
@@ -509,4 +582,86 @@ pub fn group_norm_leaky(
             slope: slope as f32,
         },
     )
+}
+
+/// Σ |x − target| (times `mask`, one value per pixel shared by every channel), as one op whose
+/// gradient for x is `(grad · mask) · sign(x − target)` with sign(0) = 1: exactly what
+/// candle's sub, abs, broadcast_mul and sum_all give (the reference; a test compares), without
+/// their broadcast temporaries. The target gets no gradient: it is data.
+pub fn l1_sum(x: &Tensor, target: &Tensor, mask: Option<&Tensor>) -> Result<Tensor> {
+    if x.dims() != target.dims() {
+        bail!(
+            "l1: prediction {:?} and target {:?} differ",
+            x.dims(),
+            target.dims()
+        );
+    }
+    let (b, _, h, w) = x.dims4()?;
+    let mask = match mask {
+        Some(m) if m.dims() != [b, 1, h, w] => {
+            bail!(
+                "l1: the mask is {:?}, expected {:?}",
+                m.dims(),
+                [b, 1, h, w]
+            )
+        }
+        Some(m) => Some(to_vec(m)?),
+        None => None,
+    };
+    let target = to_vec(&target.detach())?;
+    x.contiguous()?.apply_op1(L1 { target, mask })
+}
+
+struct L1 {
+    target: Vec<f32>,
+    mask: Option<Vec<f32>>,
+}
+
+impl L1 {
+    /// The mask value of each element's pixel, if there is a mask.
+    fn weights<'a>(&'a self, l: &Layout) -> Result<impl Fn(usize) -> f32 + 'a> {
+        let (_, c, h, w) = dims4(l, "l1")?;
+        let (hw, chw) = (h * w, c * h * w);
+        Ok(move |i: usize| match &self.mask {
+            Some(m) => m[(i / chw) * hw + i % hw],
+            None => 1.0,
+        })
+    }
+}
+
+impl CustomOp1 for L1 {
+    fn name(&self) -> &'static str {
+        "l1-sum"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let x = f32_slice(s, l, "l1")?;
+        let weight = self.weights(l)?;
+        let sum: f64 = x
+            .iter()
+            .zip(&self.target)
+            .enumerate()
+            .map(|(i, (x, t))| ((x - t).abs() * weight(i)) as f64)
+            .sum();
+        Ok((CpuStorage::F32(vec![sum as f32]), Shape::from(())))
+    }
+
+    fn bwd(&self, x_t: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
+        let g = grad
+            .to_dtype(candle_core::DType::F32)?
+            .flatten_all()?
+            .to_vec1::<f32>()?[0];
+        let x = to_vec(x_t)?;
+        let weight = self.weights(x_t.layout())?;
+        let gx: Vec<f32> = x
+            .iter()
+            .zip(&self.target)
+            .enumerate()
+            .map(|(i, (x, t))| {
+                let sign = if x - t >= 0.0 { 1.0 } else { -1.0 };
+                (g * weight(i)) * sign
+            })
+            .collect();
+        input_grad(true, gx, x_t)
+    }
 }

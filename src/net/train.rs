@@ -445,15 +445,10 @@ fn losses(
         .to_scalar::<f32>()
         .map_err(e)?
         .max(1.0) as f64;
+    // One fused op (the composed sub, abs, mask and sum give the same gradient).
     let l1 = |lo: usize, n: usize, target: Tensor| -> Result<Tensor> {
         let p = pred.narrow(1, lo, n).map_err(e)?;
-        (p - target)
-            .map_err(e)?
-            .abs()
-            .map_err(e)?
-            .broadcast_mul(&valid)
-            .map_err(e)?
-            .sum_all()
+        super::cpu_ops::l1_sum(&p, &target, Some(&valid))
             .map_err(e)?
             .affine(1.0 / (count * n as f64), 0.0)
             .map_err(e)
