@@ -402,11 +402,28 @@ struct GroupNormLeaky {
     slope: f32,
 }
 
+/// Partial sums kept apart, so that the f64 sums over a group vectorise instead of waiting on
+/// one accumulator per value.
+const LANES: usize = 8;
+
+/// Σ f(x) over `v` in f64, in [`LANES`] partial sums.
+fn lane_sum(v: &[f32], f: impl Fn(f32) -> f64) -> f64 {
+    let mut lanes = [0.0f64; LANES];
+    let chunks = v.chunks_exact(LANES);
+    let tail: f64 = chunks.remainder().iter().map(|&x| f(x)).sum();
+    for chunk in chunks {
+        for (l, &x) in lanes.iter_mut().zip(chunk) {
+            *l += f(x);
+        }
+    }
+    lanes.iter().sum::<f64>() + tail
+}
+
 /// Mean and 1 / standard deviation of one group, in f64.
 fn moments(v: &[f32], eps: f64) -> (f32, f32) {
     let n = v.len() as f64;
-    let mean = v.iter().map(|&x| x as f64).sum::<f64>() / n;
-    let var = v.iter().map(|&x| (x as f64 - mean).powi(2)).sum::<f64>() / n;
+    let mean = lane_sum(v, |x| x as f64) / n;
+    let var = lane_sum(v, |x| (x as f64 - mean).powi(2)) / n;
     (mean as f32, (1.0 / (var + eps).sqrt()) as f32)
 }
 
@@ -493,7 +510,7 @@ impl CustomOp3 for GroupNormLeaky {
                 let (mut g_gamma, mut g_beta) = (vec![0.0f64; per_group], vec![0.0f64; per_group]);
                 let (mut sum, mut sum_xhat) = (0.0f64, 0.0f64);
                 // First pass: the gradient before the leaky slope and the affine map, a
-                // channel at a time (no division per value; every sum keeps its order).
+                // channel at a time (no division per value), its four sums in lanes.
                 for (ch, ((gx, x), gy)) in gx
                     .chunks_mut(hw)
                     .zip(x.chunks(hw))
@@ -501,20 +518,45 @@ impl CustomOp3 for GroupNormLeaky {
                     .enumerate()
                 {
                     let (gam, bet) = (gamma[c0 + ch], beta[c0 + ch]);
-                    let (mut g_gam, mut g_bet) = (0.0f64, 0.0f64);
-                    for ((gx, &x), &gy) in gx.iter_mut().zip(x).zip(gy) {
+                    // Per value: its gradient before the affine map, and the four addends
+                    // (gamma's and beta's gradients, Σ g_xhat, Σ g_xhat · xhat).
+                    let term = |gx: &mut f32, x: f32, gy: f32| -> [f64; 4] {
                         let xhat = (x - mean) * rstd;
                         let v = gam * xhat + bet;
                         let g = if v > 0.0 { gy } else { self.slope * gy };
-                        g_gam += (g * xhat) as f64;
-                        g_bet += g as f64;
                         let g_xhat = g * gam;
-                        sum += g_xhat as f64;
-                        sum_xhat += (g_xhat * xhat) as f64;
                         *gx = g_xhat;
+                        [
+                            (g * xhat) as f64,
+                            g as f64,
+                            g_xhat as f64,
+                            (g_xhat * xhat) as f64,
+                        ]
+                    };
+                    let mut lanes = [[0.0f64; LANES]; 4];
+                    let chunks = gx
+                        .chunks_exact_mut(LANES)
+                        .zip(x.chunks_exact(LANES))
+                        .zip(gy.chunks_exact(LANES));
+                    for ((gx, x), gy) in chunks {
+                        for l in 0..LANES {
+                            let t = term(&mut gx[l], x[l], gy[l]);
+                            for (lane, t) in lanes.iter_mut().zip(t) {
+                                lane[l] += t;
+                            }
+                        }
                     }
+                    let done = hw - hw % LANES;
+                    for ((gx, &x), &gy) in gx[done..].iter_mut().zip(&x[done..]).zip(&gy[done..]) {
+                        for (lane, t) in lanes.iter_mut().zip(term(gx, x, gy)) {
+                            lane[0] += t;
+                        }
+                    }
+                    let [g_gam, g_bet, s, s_xhat] = lanes.map(|l| l.iter().sum::<f64>());
                     g_gamma[ch] = g_gam;
                     g_beta[ch] = g_bet;
+                    sum += s;
+                    sum_xhat += s_xhat;
                 }
                 let n = len as f64;
                 let (mean_g, mean_gx) = ((sum / n) as f32, (sum_xhat / n) as f32);
