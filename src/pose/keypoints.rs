@@ -70,28 +70,34 @@ pub(crate) fn dog_layout() -> crate::gpu::kernels::HostLayout {
 
 /// CPU twin of one `blur.wgsl` pass.
 pub fn blur_cpu(src: &[f32], width: usize, height: usize, sigma: f32, direction: u32) -> Vec<f32> {
+    use rayon::prelude::*;
     let radius = (3.0 * sigma).ceil() as i64;
-    // The taps once, not per pixel: the same values in the same order.
+    // The taps and their sum once, not per pixel: the same values in the same order.
     let taps: Vec<f32> = (-radius..=radius)
         .map(|k| (-((k * k) as f32) / (2.0 * sigma * sigma)).exp())
         .collect();
+    let norm = taps.iter().fold(0f32, |n, t| n + t);
+    let (w, h) = (width as i64, height as i64);
     let mut out = vec![0f32; src.len()];
-    for y in 0..height as i64 {
-        for x in 0..width as i64 {
-            let (mut sum, mut norm) = (0f32, 0f32);
-            for k in -radius..=radius {
-                let wk = taps[(k + radius) as usize];
-                let (sx, sy) = if direction == 0 {
-                    ((x + k).clamp(0, width as i64 - 1), y)
-                } else {
-                    (x, (y + k).clamp(0, height as i64 - 1))
-                };
-                sum += wk * src[(sy * width as i64 + sx) as usize];
-                norm += wk;
+    // Rows in parallel; each pixel's sum in tap order, so the values match one thread's.
+    out.par_chunks_mut(width.max(1))
+        .enumerate()
+        .for_each(|(y, out_row)| {
+            let y = y as i64;
+            for (x, o) in out_row.iter_mut().enumerate() {
+                let x = x as i64;
+                let mut sum = 0f32;
+                for (k, wk) in (-radius..=radius).zip(&taps) {
+                    let (sx, sy) = if direction == 0 {
+                        ((x + k).clamp(0, w - 1), y)
+                    } else {
+                        (x, (y + k).clamp(0, h - 1))
+                    };
+                    sum += wk * src[(sy * w + sx) as usize];
+                }
+                *o = sum / norm;
             }
-            out[(y * width as i64 + x) as usize] = sum / norm;
-        }
-    }
+        });
     out
 }
 

@@ -104,12 +104,16 @@ pub fn top_two_cpu(queries: &[f32], map: &DescriptorMap, suppression: f32) -> Ve
         .par_chunks_exact(dim)
         .map(|q| {
             let mut row = vec![0f32; pixels];
-            for (k, &qk) in q.iter().enumerate() {
-                for (d, b) in row
-                    .iter_mut()
-                    .zip(&by_channel[k * pixels..(k + 1) * pixels])
-                {
-                    *d += (qk - b) * (qk - b);
+            // A block of pixels at a time through every channel, so that the running sums
+            // stay in the nearest cache; each pixel's sum is still in channel order.
+            const BLOCK: usize = 512;
+            for (block, sums) in row.chunks_mut(BLOCK).enumerate() {
+                let p0 = block * BLOCK;
+                for (k, &qk) in q.iter().enumerate() {
+                    let channel = &by_channel[k * pixels + p0..][..sums.len()];
+                    for (d, b) in sums.iter_mut().zip(channel) {
+                        *d += (qk - b) * (qk - b);
+                    }
                 }
             }
             let (mut bd, mut bi) = (f32::MAX, u32::MAX);
@@ -127,19 +131,26 @@ pub fn top_two_cpu(queries: &[f32], map: &DescriptorMap, suppression: f32) -> Ve
             }
             let (c0, r0) = (bi as i64 % w, bi as i64 / w);
             let (mut sd, mut si) = (f32::MAX, u32::MAX);
-            for (p, &d) in row.iter().enumerate() {
-                if map.weights[p] <= 0.0 {
-                    continue;
-                }
-                let dc0 = ((p as i64 % w) - c0).abs();
-                let dc = dc0.min(w - dc0);
-                let dr = ((p as i64 / w) - r0).abs();
-                if dc.max(dr) as f32 <= suppression {
-                    continue;
-                }
-                if d < sd {
-                    sd = d;
-                    si = p as u32;
+            // Row by row, in pixel order as before, so that no pixel costs a division.
+            for (r, (dists, weights)) in row
+                .chunks(w as usize)
+                .zip(map.weights.chunks(w as usize))
+                .enumerate()
+            {
+                let dr = (r as i64 - r0).abs();
+                for (c, (&d, &weight)) in dists.iter().zip(weights).enumerate() {
+                    if weight <= 0.0 {
+                        continue;
+                    }
+                    let dc0 = (c as i64 - c0).abs();
+                    let dc = dc0.min(w - dc0);
+                    if dc.max(dr) as f32 <= suppression {
+                        continue;
+                    }
+                    if d < sd {
+                        sd = d;
+                        si = (r * w as usize + c) as u32;
+                    }
                 }
             }
             let mut peaks = vec![(bi, bd)];
