@@ -123,19 +123,17 @@ fn fused_l1_matches_candle_value_and_gradient_exactly() {
     let mut rng = rng("cpu_ops_l1");
     for (b, c, h, w, masked) in [(2, 3, 8, 32, true), (1, 5, 4, 6, false), (3, 1, 5, 7, true)] {
         let x = var(&mut rng, &[b, c, h, w]);
-        let mut t = values(x.as_tensor());
-        for v in t.iter_mut().step_by(7) {
-            *v = rng.f64() as f32 * 2.0 - 1.0;
-        }
-        // Every third element a tie, where the gradient's sign is candle's +1.
-        for v in t.iter_mut().skip(1).step_by(3) {
-            *v = f32::NAN;
-        }
-        let xs = values(x.as_tensor());
-        let t: Vec<f32> = t
-            .iter()
-            .zip(&xs)
-            .map(|(t, x)| if t.is_nan() { *x } else { *t })
+        // Every third element a tie (target = x), where the gradient's sign is candle's +1.
+        let t: Vec<f32> = values(x.as_tensor())
+            .into_iter()
+            .enumerate()
+            .map(|(i, x)| {
+                if i % 3 == 1 {
+                    x
+                } else {
+                    rng.f64() as f32 * 2.0 - 1.0
+                }
+            })
             .collect();
         let target =
             Var::from_tensor(&Tensor::from_vec(t, (b, c, h, w), &Device::Cpu).unwrap()).unwrap();

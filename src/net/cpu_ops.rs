@@ -117,46 +117,33 @@ fn gemm(
     let (rsa, csa) = if a_transposed { (1, m) } else { (k, 1) };
     let (rsb, csb) = if b_transposed { (1, k) } else { (n, 1) };
     let beta = if accumulate { 1.0 } else { 0.0 };
+    // (rows, columns, left operand with its row and column strides, right operand, c's
+    // strides). Few output rows over many pixels (the thin layers): sgemm's kernels fill far
+    // better computing cᵀ = bᵀ aᵀ, the same operands through swapped strides, written straight
+    // into c's layout; 1.5-3x faster here, with the same bits.
+    let (rows, cols, (l, rsl, csl), (r, rsr, csr), (rsc, csc)) = if m <= 64 && n > m {
+        (n, m, (b, csb, rsb), (a, csa, rsa), (1, n))
+    } else {
+        (m, n, (a, rsa, csa), (b, rsb, csb), (n, 1))
+    };
     // SAFETY: the strides address only elements inside the slices, checked above.
     unsafe {
-        if m <= 64 && n > m {
-            // Few output rows over many pixels (the thin layers): sgemm's kernels fill far
-            // better computing cᵀ = bᵀ aᵀ, the same operands through swapped strides, written
-            // straight into c's layout. 1.5-3x faster here, with the same bits.
-            matrixmultiply::sgemm(
-                n,
-                k,
-                m,
-                1.0,
-                b.as_ptr(),
-                csb as isize,
-                rsb as isize,
-                a.as_ptr(),
-                csa as isize,
-                rsa as isize,
-                beta,
-                c.as_mut_ptr(),
-                1,
-                n as isize,
-            );
-        } else {
-            matrixmultiply::sgemm(
-                m,
-                k,
-                n,
-                1.0,
-                a.as_ptr(),
-                rsa as isize,
-                csa as isize,
-                b.as_ptr(),
-                rsb as isize,
-                csb as isize,
-                beta,
-                c.as_mut_ptr(),
-                n as isize,
-                1,
-            );
-        }
+        matrixmultiply::sgemm(
+            rows,
+            k,
+            cols,
+            1.0,
+            l.as_ptr(),
+            rsl as isize,
+            csl as isize,
+            r.as_ptr(),
+            rsr as isize,
+            csr as isize,
+            beta,
+            c.as_mut_ptr(),
+            rsc as isize,
+            csc as isize,
+        );
     }
 }
 
@@ -682,14 +669,25 @@ struct L1 {
 }
 
 impl L1 {
-    /// The mask value of each element's pixel, if there is a mask.
-    fn weights<'a>(&'a self, l: &Layout) -> Result<impl Fn(usize) -> f32 + 'a> {
+    /// Each element's |x − target| term and its mask value, one (sample, channel) plane at a
+    /// time so that no element costs a division.
+    fn terms<'a>(
+        &'a self,
+        x: &'a [f32],
+        l: &Layout,
+    ) -> Result<impl Iterator<Item = ((&'a f32, &'a f32), f32)> + 'a> {
         let (_, c, h, w) = dims4(l, "l1")?;
-        let (hw, chw) = (h * w, c * h * w);
-        Ok(move |i: usize| match &self.mask {
-            Some(m) => m[(i / chw) * hw + i % hw],
-            None => 1.0,
-        })
+        let hw = h * w;
+        Ok(x.chunks(hw)
+            .zip(self.target.chunks(hw))
+            .enumerate()
+            .flat_map(move |(plane, (x, t))| {
+                let mask = self.mask.as_ref().map(|m| &m[(plane / c) * hw..][..hw]);
+                x.iter()
+                    .zip(t)
+                    .enumerate()
+                    .map(move |(i, xt)| (xt, mask.map_or(1.0, |m| m[i])))
+            }))
     }
 }
 
@@ -700,12 +698,9 @@ impl CustomOp1 for L1 {
 
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
         let x = f32_slice(s, l, "l1")?;
-        let weight = self.weights(l)?;
-        let sum: f64 = x
-            .iter()
-            .zip(&self.target)
-            .enumerate()
-            .map(|(i, (x, t))| ((x - t).abs() * weight(i)) as f64)
+        let sum: f64 = self
+            .terms(x, l)?
+            .map(|((x, t), weight)| ((x - t).abs() * weight) as f64)
             .sum();
         Ok((CpuStorage::F32(vec![sum as f32]), Shape::from(())))
     }
@@ -716,14 +711,11 @@ impl CustomOp1 for L1 {
             .flatten_all()?
             .to_vec1::<f32>()?[0];
         let x = to_vec(x_t)?;
-        let weight = self.weights(x_t.layout())?;
-        let gx: Vec<f32> = x
-            .iter()
-            .zip(&self.target)
-            .enumerate()
-            .map(|(i, (x, t))| {
+        let gx: Vec<f32> = self
+            .terms(&x, x_t.layout())?
+            .map(|((x, t), weight)| {
                 let sign = if x - t >= 0.0 { 1.0 } else { -1.0 };
-                (g * weight(i)) * sign
+                (g * weight) * sign
             })
             .collect();
         input_grad(true, gx, x_t)

@@ -117,21 +117,19 @@ pub fn power_iteration_cpu(w: &[f32], r: &[f32], delta: f32, opts: &PowerIterati
     // column_j then runs over contiguous entries (vectorised), each y_i still summed in j
     // order with the entries matvec_cpu computes, so the iterates are the same.
     let mut columns = vec![0f32; n * n];
-    // Built a band of columns at a time in parallel, reading W in tiles, so that neither
-    // side walks the whole matrix with a stride of n (the same value per entry).
-    const TILE: usize = 64;
+    // Built a band of 64 columns at a time in parallel: each task reads a short run of every
+    // row of W instead of walking the whole matrix with a stride of n (the same value per
+    // entry).
+    const BAND: usize = 64;
     columns
-        .par_chunks_mut((TILE * n).max(1))
+        .par_chunks_mut((BAND * n).max(1))
         .enumerate()
         .for_each(|(band, out)| {
-            let j0 = band * TILE;
-            for i0 in (0..n).step_by(TILE) {
-                for i in i0..(i0 + TILE).min(n) {
-                    let row = &w[i * n..(i + 1) * n];
-                    for (dj, col) in out.chunks_exact_mut(n).enumerate() {
-                        let j = j0 + dj;
-                        col[i] = (row[j] * (delta - r[i] - r[j])).max(0.0);
-                    }
+            let j0 = band * BAND;
+            for (i, row) in w.chunks_exact(n).enumerate() {
+                for (dj, col) in out.chunks_exact_mut(n).enumerate() {
+                    let j = j0 + dj;
+                    col[i] = (row[j] * (delta - r[i] - r[j])).max(0.0);
                 }
             }
         });
