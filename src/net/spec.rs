@@ -126,13 +126,23 @@ impl NetConfig {
         }
     }
 
-    /// `small` or `paper`.
+    /// `small`'s layers on 128 px faces: the same parameters, so `small` weights load into
+    /// it (for fine-tuning at the larger face, and for comparing face sizes).
+    pub fn small128() -> Self {
+        NetConfig {
+            face: 128,
+            ..Self::small()
+        }
+    }
+
+    /// `small`, `small128` or `paper`.
     pub fn by_name(name: &str) -> Result<Self> {
         match name {
             "small" => Ok(Self::small()),
+            "small128" => Ok(Self::small128()),
             "paper" => Ok(Self::paper()),
             _ => Err(Error::BadInput(format!(
-                "network config `{name}`: expected small or paper"
+                "network config `{name}`: expected small, small128 or paper"
             ))),
         }
     }
