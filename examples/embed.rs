@@ -29,6 +29,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     // faster there.
     let mut aligner = Aligner::new(completer, params.matcher, Compute::preferred(Some(&gpu)));
     aligner.options.descriptors = params.descriptors;
+    // Sensor frames (these are Kinect frames) go to the sensor model, as in `relpose align`.
+    let sensor_net = shipped::sensor_net()?;
+    aligner.window = Some(shipped::window_model(Completer::auto(
+        &sensor_net,
+        Some(&gpu),
+    )?)?);
 
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/sample");
     let fa = load_7scenes(&root.join("frame-000010"))?;

@@ -28,6 +28,9 @@
 //! let compute = relpose::Compute::preferred(Some(&gpu)); // the twins on a CPU adapter (lavapipe)
 //! let mut aligner = Aligner::new(completer, params.matcher, compute);
 //! aligner.options.descriptors = params.descriptors;
+//! let sensor_net = shipped::sensor_net()?; // for sensor frames, as `relpose align` does
+//! let sensor = relpose::net::complete::Completer::auto(&sensor_net, Some(&gpu))?;
+//! aligner.window = Some(shipped::window_model(sensor)?);
 //! let frame_a = relpose::scan::load_7scenes("assets/sample/frame-000010".as_ref())?;
 //! let frame_b = relpose::scan::load_7scenes("assets/sample/frame-000050".as_ref())?;
 //! let a = relpose::Scan::from_frame(&frame_a, 64, relpose::Compute::Gpu(&gpu))?;

@@ -872,3 +872,128 @@ fn real_frames_carry_keypoints_found_at_the_sensors_resolution() {
     let (va, _, _) = two_views(&mut rng("sensor_keys"), 16);
     assert!(Scan::from_view(&va, None, "v".into()).keypoints.is_empty());
 }
+
+/// A sensor frame of the given depth (0 = no reading) and one flat grey, 160 x 120 at focal 100.
+fn flat_grey_frame(depth: impl Fn(usize, usize) -> f32) -> relpose::scan::Frame {
+    let (width, height) = (160, 120);
+    relpose::scan::Frame {
+        width,
+        height,
+        intrinsics: relpose::geom::Intrinsics {
+            fx: 100.0,
+            fy: 100.0,
+            cx: 79.5,
+            cy: 59.5,
+        },
+        depth: (0..width * height)
+            .map(|i| depth(i % width, i / width))
+            .collect(),
+        color: vec![[128, 128, 128]; width * height],
+        camera_to_world: None,
+        source: "flat grey".into(),
+    }
+}
+
+/// Keypoints come from the depth too: a box in front of a wall, in one flat grey, has no
+/// colour keypoints but depth keypoints on the box's outline; a slanted wall full of holes in
+/// the same grey has none (the holes are filled before the DoG, so they do not fire).
+#[test]
+fn sensor_keypoints_come_from_depth_as_well_as_colour() {
+    let (s, w) = (64usize, 256usize);
+    let boxed = flat_grey_frame(|u, v| {
+        if (60..100).contains(&u) && (40..75).contains(&v) {
+            1.5
+        } else {
+            2.5
+        }
+    });
+    let scan = Scan::from_frame(&boxed, 64, Compute::Cpu).unwrap();
+    assert!(scan.keypoints.len() >= 4, "{:?}", scan.keypoints);
+    for &k in &scan.keypoints {
+        let (x, y) = ((k as usize % w) as i64, (k as usize / w) as i64);
+        assert_eq!(x as usize / s, 1);
+        // Within 3 face pixels of the box's outline: both depths are near.
+        let near: Vec<f32> = (-3i64..=3)
+            .flat_map(|dy| (-3i64..=3).map(move |dx| (x + dx, y + dy)))
+            .filter(|&(u, v)| (0..w as i64).contains(&u) && (0..s as i64).contains(&v))
+            .map(|(u, v)| scan.depth[v as usize * w + u as usize])
+            .filter(|&d| d > 0.0)
+            .collect();
+        assert!(
+            near.iter().any(|&d| d < 2.0) && near.iter().any(|&d| d > 2.0),
+            "keypoint {k} is not on the box's outline"
+        );
+    }
+    let mut rng = rng("depth_holes");
+    let holes: Vec<bool> = (0..160 * 120).map(|_| rng.f64() < 0.1).collect();
+    let holed = flat_grey_frame(|u, v| {
+        let blob = (u as i64 - 40).pow(2) + (v as i64 - 60).pow(2) < 64;
+        if holes[v * 160 + u] || blob {
+            0.0
+        } else {
+            2.0 + 0.01 * u as f32
+        }
+    });
+    let scan = Scan::from_frame(&holed, 64, Compute::Cpu).unwrap();
+    assert!(scan.keypoints.is_empty(), "{:?}", scan.keypoints);
+}
+
+/// Pairs where a scan sees only a window of its front face go to the window model: its
+/// network, matcher and descriptors; pairs of whole faces keep the first.
+#[test]
+fn sensor_windows_are_aligned_with_the_window_model() {
+    use relpose::pipeline::{WindowModel, observed_share};
+    let mut rng = rng("window_model");
+    let net = tiny_completer_net(&mut rng);
+    let other = tiny_completer_net(&mut rng);
+    let (va, _, _) = two_views(&mut rng, 32);
+    let whole = Scan::from_view(&va, None, "whole".into());
+    // A window of the middle half of the face's width and height: a quarter of its pixels.
+    let mut window = whole.clone();
+    let (s, w) = (32usize, 128usize);
+    for y in 0..s {
+        for x in 0..s {
+            if !(8..24).contains(&x) || !(8..24).contains(&y) {
+                let i = y * w + s + x;
+                window.mask[i] = 0;
+                window.depth[i] = 0.0;
+            }
+        }
+    }
+    assert_eq!(observed_share(&whole), 1.0);
+    assert_eq!(observed_share(&window), 0.25);
+    let mut blind = Matcher::default();
+    blind.keypoints.max_keypoints = 1;
+    blind.keypoints.random_keypoints = 0;
+    let mut al = Aligner::new(Completer::Candle(&net), Matcher::default(), Compute::Cpu);
+    al.options.refine = None;
+    al.window = Some(WindowModel {
+        completer: Completer::Candle(&other),
+        matcher: blind,
+        descriptors: Descriptors::Learned,
+        below_share: 0.8,
+    });
+    let window_model = al.window.as_ref().unwrap();
+    for (a, b, windowed) in [
+        (&whole, &whole, false),
+        (&window, &whole, true),
+        (&whole, &window, true),
+    ] {
+        let (c, m, d) = al.model_for(a, b);
+        assert_eq!(std::ptr::eq(c, &window_model.completer), windowed);
+        assert_eq!(std::ptr::eq(m, &window_model.matcher), windowed);
+        assert_eq!(
+            d,
+            if windowed {
+                Descriptors::Learned
+            } else {
+                al.options.descriptors
+            }
+        );
+    }
+    // The window's matcher is the one that runs: it finds too few keypoints to match.
+    let r = al.align(&window, &whole).unwrap();
+    assert!(r.steps.iter().all(|s| s.failure.is_some()));
+    let r = al.align(&whole, &whole).unwrap();
+    assert!(r.steps.iter().all(|s| s.failure.is_none()));
+}

@@ -236,6 +236,11 @@ struct PipelineArgs {
     /// Do not keep "the scans did not move" (the identity) as a hypothesis
     #[arg(long)]
     no_identity: bool,
+    /// Align every pair with one model: without it (and without --weights and --params),
+    /// pairs where a scan sees only a sensor's window of its front face go to the shipped
+    /// sensor model and its parameters
+    #[arg(long)]
+    one_model: bool,
     /// Where kernels run: auto = the GPU adapter if one opens (the network runs on candle when
     /// that adapter is a CPU one, e.g. lavapipe)
     #[arg(long, value_enum, default_value_t = DeviceChoice::Auto)]
@@ -1326,6 +1331,9 @@ struct PipelineParts {
     gpu: Option<Gpu>,
     params: relpose::pipeline::PipelineParams,
     weights_name: PathBuf,
+    /// The shipped sensor model, for pairs with a sensor window; `None` when --weights,
+    /// --params or --one-model chose one model for every pair.
+    sensor: Option<relpose::net::candle::CandleNet>,
 }
 
 impl PipelineArgs {
@@ -1336,6 +1344,10 @@ impl PipelineArgs {
             Some(p) => PipelineParams::read(p)?,
             None => shipped::params()?,
         };
+        let sensor = match self.weights.is_none() && self.params.is_none() && !self.one_model {
+            true => Some(shipped::sensor_net()?),
+            false => None,
+        };
         if let Some(d) = self.descriptors {
             params.descriptors = d;
         }
@@ -1344,6 +1356,7 @@ impl PipelineArgs {
             gpu: open_gpu(self.device)?,
             params,
             weights_name,
+            sensor,
         })
     }
 
@@ -1363,19 +1376,39 @@ impl PipelineArgs {
 
 impl PipelineParts {
     fn aligner(&self, args: &PipelineArgs) -> Result<relpose::Aligner<'_>> {
-        let completer = completer(&self.net, self.gpu.as_ref(), args.device)?;
+        let main = completer(&self.net, self.gpu.as_ref(), args.device)?;
         let compute = match args.device {
             DeviceChoice::Auto => Compute::preferred(self.gpu.as_ref()),
             _ => Compute::of(self.gpu.as_ref()),
         };
-        let mut a = relpose::Aligner::new(completer, self.params.matcher.clone(), compute);
+        let mut a = relpose::Aligner::new(main, self.params.matcher.clone(), compute);
         a.options = args.options(&self.params);
+        if let Some(net) = &self.sensor {
+            let mut window = relpose::pipeline::shipped::window_model(completer(
+                net,
+                self.gpu.as_ref(),
+                args.device,
+            )?)?;
+            if let Some(d) = args.descriptors {
+                window.descriptors = d;
+            }
+            a.window = Some(window);
+        }
         Ok(a)
     }
 
     fn describe(&self, aligner: &relpose::Aligner) -> String {
+        use relpose::pipeline::shipped;
+        let window = match &aligner.window {
+            Some(_) => format!(
+                "; pairs where a scan sees under {:.0}% of its front face: {}",
+                100.0 * shipped::SENSOR_BELOW_SHARE,
+                shipped::SENSOR_WEIGHTS_NAME
+            ),
+            None => String::new(),
+        };
         format!(
-            "completing with {} ({}), matching on {}",
+            "completing with {} ({}{window}), matching on {}",
             aligner.completer.describe(),
             self.weights_name.display(),
             match aligner.compute {
@@ -1438,6 +1471,19 @@ fn align(
     let p = r.pose;
     println!("A = {}", la.scan.source.display());
     println!("B = {}", lb.scan.source.display());
+    if let Some(w) = &aligner.window {
+        use relpose::pipeline::observed_share;
+        let (sa, sb) = (observed_share(&la.scan), observed_share(&lb.scan));
+        let model = match sa.min(sb) < w.below_share {
+            true => "the sensor model",
+            false => "the whole-face model",
+        };
+        println!(
+            "A sees {:.0}% of its front face, B {:.0}%: aligned with {model}",
+            100.0 * sa,
+            100.0 * sb
+        );
+    }
     println!(
         "The pose maps points of A's camera frame into B's (OpenCV axes: x right, y down, z forward; metres): p_B = R p_A + t"
     );
@@ -1880,6 +1926,7 @@ fn eval_align(
     let scans = pair_scans(&set, &chosen, &loaded)?;
     let base = aligner.options.clone();
     let base_matcher = aligner.matcher.clone();
+    let base_window_matcher = aligner.window.as_ref().map(|w| w.matcher.clone());
     let mut all_rows = Vec::new();
     let mut lines = String::new();
     let mut wanted = eval_methods(&base, ablations);
@@ -1893,8 +1940,14 @@ fn eval_align(
     for (name, options, mode) in wanted {
         aligner.options = options;
         aligner.matcher = base_matcher.clone();
+        if let (Some(w), Some(m)) = (&mut aligner.window, &base_window_matcher) {
+            w.matcher = m.clone();
+        }
         if let Some(mode) = mode {
             aligner.matcher.fit.mode = mode;
+            if let Some(w) = &mut aligner.window {
+                w.matcher.fit.mode = mode;
+            }
         }
         let bar = progress_bar(scans.len(), &format!("pairs ({name})"));
         let mut out = Vec::new();
@@ -2113,6 +2166,7 @@ fn main() -> ExitCode {
                 steps: 3,
                 no_refine: true,
                 no_identity: false,
+                one_model: true,
                 device: *device,
             },
             *per_bucket,

@@ -195,6 +195,33 @@ pub struct Aligner<'a> {
     pub compute: Compute<'a>,
     /// Steps, descriptors and hypotheses.
     pub options: AlignOptions,
+    /// A second network and matcher for pairs where a scan sees only a sensor's window of its
+    /// front face; `None` aligns every pair with the first.
+    pub window: Option<WindowModel<'a>>,
+}
+
+/// The network and matcher for sensor windows: a model trained on whole faces completes a
+/// Kinect frame's window (about a fifth of the face) badly, so such pairs get their own.
+pub struct WindowModel<'a> {
+    /// Runs the window model's network (the same face size as the aligner's).
+    pub completer: Completer<'a>,
+    /// The matcher's parameters fitted for it.
+    pub matcher: Matcher,
+    /// The descriptors its matcher compares.
+    pub descriptors: Descriptors,
+    /// A pair uses this model when either scan observes less than this share of its front
+    /// face's pixels.
+    pub below_share: f64,
+}
+
+/// The share of a scan's front-face pixels that it observed.
+pub fn observed_share(scan: &Scan) -> f64 {
+    let s = scan.size as usize;
+    let w = 4 * s;
+    let seen = (0..s * s)
+        .filter(|i| scan.mask[(i / s) * w + s + i % s] == 1)
+        .count();
+    seen as f64 / (s * s).max(1) as f64
 }
 
 impl<'a> Aligner<'a> {
@@ -205,6 +232,18 @@ impl<'a> Aligner<'a> {
             matcher,
             compute,
             options: AlignOptions::default(),
+            window: None,
+        }
+    }
+
+    /// The network, matcher and descriptors that align `a` with `b`: the window model's
+    /// when there is one and either scan observes less than its share of the front face.
+    pub fn model_for(&self, a: &Scan, b: &Scan) -> (&Completer<'a>, &Matcher, Descriptors) {
+        match &self.window {
+            Some(w) if observed_share(a).min(observed_share(b)) < w.below_share => {
+                (&w.completer, &w.matcher, w.descriptors)
+            }
+            _ => (&self.completer, &self.matcher, self.options.descriptors),
         }
     }
 
@@ -241,7 +280,8 @@ impl<'a> Aligner<'a> {
     ) -> Result<Alignment> {
         let start = Instant::now();
         let o = &self.options;
-        self.matcher.validate()?;
+        let (completer, matcher, descriptors) = self.model_for(a, b);
+        matcher.validate()?;
         if o.steps == 0 || o.steps > crate::limits::MAX_STEPS {
             return Err(Error::BadInput(format!(
                 "{} recurrent steps; expected 1 to {}",
@@ -249,7 +289,7 @@ impl<'a> Aligner<'a> {
                 crate::limits::MAX_STEPS
             )));
         }
-        let s = self.completer.face_size();
+        let s = completer.face_size();
         for (name, scan) in [("A", a), ("B", b)] {
             if scan.size != s {
                 return Err(Error::bad_file(
@@ -288,7 +328,7 @@ impl<'a> Aligner<'a> {
                 timings.warp += t.elapsed().as_secs_f64();
                 let t = Instant::now();
                 let complete = |scan: &Scan, w: Option<&crate::warp::Warped>| {
-                    self.completer.complete(&NetInput {
+                    completer.complete(&NetInput {
                         own: Planes::of_scan(scan),
                         warped: w.map(Planes::of_warped),
                     })
@@ -300,22 +340,22 @@ impl<'a> Aligner<'a> {
             } else {
                 (None, None)
             };
-            let fa = feature_map(a, ca.as_ref(), o.descriptors);
-            let fb = feature_map(b, cb.as_ref(), o.descriptors);
+            let fa = feature_map(a, ca.as_ref(), descriptors);
+            let fb = feature_map(b, cb.as_ref(), descriptors);
             if judge.is_none() {
                 judge = Some((fa.clone(), fb.clone()));
             }
             let (ja, jb) = judge.as_ref().expect("set above");
             let t = Instant::now();
-            let modes = estimate_modes(self.compute, &fa, &fb, &self.matcher, step, o.modes)?;
+            let modes = estimate_modes(self.compute, &fa, &fb, matcher, step, o.modes)?;
             let mut extra = Vec::new();
             if !observed_done && o.completion {
                 observed_done = true;
                 let (oa, ob) = (
-                    feature_map(a, None, o.descriptors),
-                    feature_map(b, None, o.descriptors),
+                    feature_map(a, None, descriptors),
+                    feature_map(b, None, descriptors),
                 );
-                extra = estimate_modes(self.compute, &oa, &ob, &self.matcher, 0, o.modes)?;
+                extra = estimate_modes(self.compute, &oa, &ob, matcher, 0, o.modes)?;
             }
             timings.matching += t.elapsed().as_secs_f64();
             let t = Instant::now();
@@ -668,19 +708,56 @@ pub mod shipped {
     pub(crate) const PARAMS: &str = include_str!("../../assets/model/pipeline-small64.json");
     pub(crate) const PARAMS_NAME: &str = "assets/model/pipeline-small64.json";
 
+    /// The `small` network fine-tuned on sensor windows, for scans that see only part of
+    /// their front face.
+    pub(crate) const SENSOR_WEIGHTS: &[u8] =
+        include_bytes!("../../assets/model/small64-sensor-f16.safetensors");
+    /// The sensor model's path in the repository.
+    pub const SENSOR_WEIGHTS_NAME: &str = "assets/model/small64-sensor-f16.safetensors";
+    /// The pipeline parameters fitted for the sensor model on sensor windows.
+    pub(crate) const SENSOR_PARAMS: &str =
+        include_str!("../../assets/model/pipeline-sensor64.json");
+    pub(crate) const SENSOR_PARAMS_NAME: &str = "assets/model/pipeline-sensor64.json";
+    /// A pair goes to the sensor model when either scan observes less than this share of its
+    /// front face. The whole-face model only ever saw the whole face (share 1); a Kinect frame
+    /// covers about 0.2 of it, a 90° 4:3 sensor 0.75.
+    pub const SENSOR_BELOW_SHARE: f64 = 0.8;
+
+    fn load(weights: &'static [u8], name: &str) -> Result<CandleNet> {
+        let spec = ModelSpec::new(NetConfig::small())?;
+        CandleNet::load_bytes(spec, weights, Path::new(name), &candle_core::Device::Cpu)
+    }
+
     /// The shipped network on the CPU.
     pub fn net() -> Result<CandleNet> {
-        let spec = ModelSpec::new(NetConfig::small())?;
-        CandleNet::load_bytes(
-            spec,
-            WEIGHTS,
-            Path::new(WEIGHTS_NAME),
-            &candle_core::Device::Cpu,
-        )
+        load(WEIGHTS, WEIGHTS_NAME)
     }
 
     /// The shipped pipeline parameters.
     pub fn params() -> Result<PipelineParams> {
         PipelineParams::parse(PARAMS, Path::new(PARAMS_NAME))
+    }
+
+    /// The shipped sensor model on the CPU.
+    pub fn sensor_net() -> Result<CandleNet> {
+        load(SENSOR_WEIGHTS, SENSOR_WEIGHTS_NAME)
+    }
+
+    /// The pipeline parameters fitted for the sensor model.
+    pub fn sensor_params() -> Result<PipelineParams> {
+        PipelineParams::parse(SENSOR_PARAMS, Path::new(SENSOR_PARAMS_NAME))
+    }
+
+    /// What the shipped pipeline does with sensor windows: `completer` runs the sensor model
+    /// ([`sensor_net`]), matched with [`sensor_params`], for pairs where a scan observes less
+    /// than [`SENSOR_BELOW_SHARE`] of its front face. Set it as [`super::Aligner::window`].
+    pub fn window_model(completer: super::Completer<'_>) -> Result<super::WindowModel<'_>> {
+        let params = sensor_params()?;
+        Ok(super::WindowModel {
+            completer,
+            matcher: params.matcher,
+            descriptors: params.descriptors,
+            below_share: SENSOR_BELOW_SHARE,
+        })
     }
 }

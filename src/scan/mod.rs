@@ -202,38 +202,107 @@ pub(crate) fn face_pixel(k: &Intrinsics, u: usize, v: usize, size: u32) -> Optio
     Some(fv as usize * 4 * s + s + fu as usize)
 }
 
-/// DoG keypoints of a frame's grey image at the sensor's resolution (a Kinect frame covers
-/// about 40 x 30 pixels of a 64-pixel face, where the face's own DoG finds a handful), mapped
-/// to the face-1 pixels they fall on; pixels without depth are dropped, repeats kept once.
+/// DoG keypoints of a frame at the sensor's resolution (a Kinect frame covers about 40 x 30
+/// pixels of a 64-pixel face, where the face's own DoG finds a handful), mapped to the
+/// face-1 pixels they fall on, strongest first: those of its grey image, then, while there
+/// is room, those of its depth (a bare wall's furniture corners, where colour finds none).
+/// Colour leads because alternating the two was no better on val pairs (assets/model/
+/// README.md). Pixels without depth are dropped, repeats kept once.
 fn sensor_keypoints(frame: &Frame, size: u32, depth: &[f32], compute: Compute) -> Result<Vec<u32>> {
     let (w, h) = (frame.width, frame.height);
+    let dog = |image: &[f32]| {
+        crate::pose::keypoints::dog_keypoints(
+            compute,
+            image,
+            w,
+            h,
+            SENSOR_CONTRAST,
+            4 * SENSOR_KEYPOINTS,
+        )
+    };
     let grey: Vec<f32> = frame
         .color
         .iter()
         .map(|c| (c[0] as f32 + c[1] as f32 + c[2] as f32) / (3.0 * 255.0))
         .collect();
-    let found = crate::pose::keypoints::dog_keypoints(
-        compute,
-        &grey,
-        w,
-        h,
-        SENSOR_CONTRAST,
-        4 * SENSOR_KEYPOINTS,
-    )?;
     let mut seen = std::collections::HashSet::new();
     let mut out = Vec::new();
-    for (u, v) in found {
-        let Some(p) = face_pixel(&frame.intrinsics, u, v, size) else {
-            continue;
-        };
-        if depth[p] > 0.0 && seen.insert(p) {
-            out.push(p as u32);
+    let mut take = |found: Vec<(usize, usize)>, out: &mut Vec<u32>| {
+        for (u, v) in found {
             if out.len() == SENSOR_KEYPOINTS {
-                break;
+                return;
+            }
+            let Some(p) = face_pixel(&frame.intrinsics, u, v, size) else {
+                continue;
+            };
+            if depth[p] > 0.0 && seen.insert(p) {
+                out.push(p as u32);
+            }
+        }
+    };
+    take(dog(&grey)?, &mut out);
+    if out.len() < SENSOR_KEYPOINTS {
+        let on_depth = dog(&depth_image_for_dog(frame))?
+            .into_iter()
+            .filter(|&(u, v)| frame.depth[v * w + u] > 0.0)
+            .collect();
+        take(on_depth, &mut out);
+    }
+    Ok(out)
+}
+
+/// Depth range that [`depth_image_for_dog`] maps onto [0, 1], metres.
+const DOG_DEPTH_RANGE: (f32, f32) = (0.4, 5.0);
+
+/// The frame's depth as an image for the DoG: log depth scaled so that the sensor's range
+/// spans [0, 1] (a step is then a relative change, the same at 1 m and at 4 m, and the grey
+/// image's contrast threshold reads as about 2% of the depth), with the holes filled by
+/// normalised convolution so that their rims do not fire.
+pub(crate) fn depth_image_for_dog(frame: &Frame) -> Vec<f32> {
+    use crate::pose::keypoints::blur_cpu;
+    let (w, h) = (frame.width, frame.height);
+    let (near, far) = DOG_DEPTH_RANGE;
+    let scale = 1.0 / (far / near).ln();
+    let mut image: Vec<f32> = frame
+        .depth
+        .iter()
+        .map(|&d| {
+            if d > 0.0 {
+                ((d.clamp(near, far) / near).ln() * scale).max(0.0)
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    let mut known: Vec<f32> = frame
+        .depth
+        .iter()
+        .map(|&d| (d > 0.0) as u8 as f32)
+        .collect();
+    // Small holes from nearby readings, larger ones from further; what is still empty gets
+    // the mean, which the DoG sees as flat.
+    for sigma in [3.0, 12.0] {
+        if !known.contains(&0.0) {
+            break;
+        }
+        let blur = |x: &[f32]| blur_cpu(&blur_cpu(x, w, h, sigma, 0), w, h, sigma, 1);
+        let weighted: Vec<f32> = image.iter().zip(&known).map(|(v, k)| v * k).collect();
+        let (num, den) = (blur(&weighted), blur(&known));
+        for i in 0..image.len() {
+            if known[i] == 0.0 && den[i] > 1e-3 {
+                image[i] = num[i] / den[i];
+                known[i] = 1.0;
             }
         }
     }
-    Ok(out)
+    let filled = known.iter().filter(|&&k| k > 0.0).count().max(1);
+    let mean = image.iter().zip(&known).map(|(v, k)| v * k).sum::<f32>() / filled as f32;
+    for (v, k) in image.iter_mut().zip(&known) {
+        if *k == 0.0 {
+            *v = mean;
+        }
+    }
+    image
 }
 
 impl Scan {
