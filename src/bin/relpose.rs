@@ -1344,9 +1344,11 @@ impl PipelineArgs {
             Some(p) => PipelineParams::read(p)?,
             None => shipped::params()?,
         };
-        let sensor = match self.weights.is_none() && self.params.is_none() && !self.one_model {
-            true => Some(shipped::sensor_net()?),
-            false => None,
+        let one_model = self.one_model || self.weights.is_some() || self.params.is_some();
+        let sensor = if one_model {
+            None
+        } else {
+            Some(shipped::sensor_net()?)
         };
         if let Some(d) = self.descriptors {
             params.descriptors = d;
@@ -1471,12 +1473,13 @@ fn align(
     let p = r.pose;
     println!("A = {}", la.scan.source.display());
     println!("B = {}", lb.scan.source.display());
-    if let Some(w) = &aligner.window {
+    if aligner.window.is_some() {
         use relpose::pipeline::observed_share;
         let (sa, sb) = (observed_share(&la.scan), observed_share(&lb.scan));
-        let model = match sa.min(sb) < w.below_share {
-            true => "the sensor model",
-            false => "the whole-face model",
+        let model = if aligner.uses_window(&la.scan, &lb.scan) {
+            "the sensor model"
+        } else {
+            "the whole-face model"
         };
         println!(
             "A sees {:.0}% of its front face, B {:.0}%: aligned with {model}",

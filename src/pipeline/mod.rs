@@ -216,10 +216,10 @@ pub struct WindowModel<'a> {
 
 /// The share of a scan's front-face pixels that it observed.
 pub fn observed_share(scan: &Scan) -> f64 {
+    use crate::geom::cube::{FRONT, pixel_face};
     let s = scan.size as usize;
-    let w = 4 * s;
-    let seen = (0..s * s)
-        .filter(|i| scan.mask[(i / s) * w + s + i % s] == 1)
+    let seen = (0..scan.mask.len())
+        .filter(|&i| pixel_face(i, scan.size) == FRONT && scan.mask[i] == 1)
         .count();
     seen as f64 / (s * s).max(1) as f64
 }
@@ -236,13 +236,19 @@ impl<'a> Aligner<'a> {
         }
     }
 
-    /// The network, matcher and descriptors that align `a` with `b`: the window model's
-    /// when there is one and either scan observes less than its share of the front face.
+    /// Whether `a` and `b` go to the window model: there is one, and either scan observes
+    /// less than its share of the front face.
+    pub fn uses_window(&self, a: &Scan, b: &Scan) -> bool {
+        self.window
+            .as_ref()
+            .is_some_and(|w| observed_share(a).min(observed_share(b)) < w.below_share)
+    }
+
+    /// The network, matcher and descriptors that align `a` with `b`: the window model's when
+    /// [`Aligner::uses_window`], else the aligner's own.
     pub fn model_for(&self, a: &Scan, b: &Scan) -> (&Completer<'a>, &Matcher, Descriptors) {
         match &self.window {
-            Some(w) if observed_share(a).min(observed_share(b)) < w.below_share => {
-                (&w.completer, &w.matcher, w.descriptors)
-            }
+            Some(w) if self.uses_window(a, b) => (&w.completer, &w.matcher, w.descriptors),
             _ => (&self.completer, &self.matcher, self.options.descriptors),
         }
     }

@@ -258,7 +258,7 @@ const DOG_DEPTH_RANGE: (f32, f32) = (0.4, 5.0);
 /// spans [0, 1] (a step is then a relative change, the same at 1 m and at 4 m, and the grey
 /// image's contrast threshold reads as about 2% of the depth), with the holes filled by
 /// normalised convolution so that their rims do not fire.
-pub(crate) fn depth_image_for_dog(frame: &Frame) -> Vec<f32> {
+fn depth_image_for_dog(frame: &Frame) -> Vec<f32> {
     use crate::pose::keypoints::blur_cpu;
     let (w, h) = (frame.width, frame.height);
     let (near, far) = DOG_DEPTH_RANGE;
