@@ -231,6 +231,21 @@ const FORMATS: [wgpu::TextureFormat; 4] = [
     wgpu::TextureFormat::Rgba32Float,
 ];
 
+/// A render failure on wgpu's GL backend (what wgpu falls back to when a machine has no
+/// Vulkan driver) says so and names the fix: GL cannot render into the renderer's 32-bit float
+/// targets, and wgpu's raw message ("Format R32Float is not renderable") does not say why.
+fn with_backend_hint(backend: wgpu::Backend, adapter: &str, message: &str) -> String {
+    if backend == wgpu::Backend::Gl {
+        format!(
+            "{message} (the adapter is {adapter} on OpenGL, which cannot render relpose's float \
+             targets; relpose needs Vulkan, Metal or DX12: on Debian/Ubuntu \
+             `apt-get install mesa-vulkan-drivers` gives a CPU Vulkan adapter, lavapipe)"
+        )
+    } else {
+        message.to_string()
+    }
+}
+
 /// The render pipeline and its targets for one face size.
 pub struct Renderer {
     size: u32,
@@ -320,7 +335,7 @@ impl Renderer {
         })
         .map_err(|e| Error::Shader {
             name: "render_room".into(),
-            message: e.to_string(),
+            message: with_backend_hint(gpu.info().backend, &gpu.info().name, &e.to_string()),
         })
     }
 
@@ -627,5 +642,24 @@ impl crate::geom::cube::CubeMap for View {
 
     fn depth(&self) -> &[f32] {
         &self.depth
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::with_backend_hint;
+
+    #[test]
+    fn a_gl_failure_names_the_vulkan_package() {
+        let raw = "Color state [1] is invalid: Format R32Float is not renderable";
+        let gl = with_backend_hint(wgpu::Backend::Gl, "llvmpipe", raw);
+        assert!(gl.starts_with(raw), "{gl}");
+        assert!(gl.contains("llvmpipe on OpenGL"), "{gl}");
+        assert!(gl.contains("apt-get install mesa-vulkan-drivers"), "{gl}");
+        // Other backends keep wgpu's message as it is.
+        assert_eq!(
+            with_backend_hint(wgpu::Backend::Vulkan, "llvmpipe", raw),
+            raw
+        );
     }
 }
