@@ -13,7 +13,7 @@ use crate::error::{Error, Result};
 use crate::geom::Bucket;
 use crate::geom::{rotation_error_deg, translation_error};
 use crate::net::complete::Completion;
-use crate::pipeline::Descriptors;
+use crate::pipeline::{Descriptors, PLAIN_DIM, join_descriptors, push_plain};
 use crate::pose::{FeatureMap, Matcher, estimate};
 use crate::scan::Compute;
 use crate::synth::View;
@@ -76,13 +76,15 @@ pub fn feature_map(view: &View, input: OracleInput) -> FeatureMap {
             (view.surface.iter().flatten().copied().collect(), 3)
         }
         OracleInput::PlainComplete => {
-            // Camera-frame normals are left out: they turn with the unknown relative rotation.
-            let mut d = Vec::with_capacity(n * 18);
+            let mut d = Vec::with_capacity(n * PLAIN_DIM);
             for i in 0..n {
-                d.extend(view.color[i].map(|c| c as f32 / 255.0));
-                d.extend((0..15u8).map(|k| if view.semantic[i] == k { 0.5 } else { 0.0 }));
+                push_plain(
+                    &mut d,
+                    view.color[i].map(|c| c as f32 / 255.0),
+                    view.semantic[i],
+                );
             }
-            (d, 18)
+            (d, PLAIN_DIM)
         }
     };
     FeatureMap {
@@ -178,23 +180,9 @@ pub fn load_pairs(
 /// plain colour + semantic ones as the pipeline's `both` does.
 pub fn learned_feature_map(view: &View, learned: &Completion, kind: Descriptors) -> FeatureMap {
     let mut map = feature_map(view, OracleInput::PlainComplete);
-    let k = learned.descriptor_dim;
-    let own = |i: usize| &learned.descriptor[i * k..(i + 1) * k];
-    let (plain, d) = (std::mem::take(&mut map.descriptor), map.dim);
-    map.descriptor = match kind {
-        Descriptors::ColorSemantic => plain,
-        Descriptors::Learned => (0..view.depth.len())
-            .flat_map(|i| own(i).to_vec())
-            .collect(),
-        Descriptors::Both => (0..view.depth.len())
-            .flat_map(|i| plain[i * d..(i + 1) * d].iter().chain(own(i)).copied())
-            .collect(),
-    };
-    map.dim = match kind {
-        Descriptors::ColorSemantic => d,
-        Descriptors::Learned => k,
-        Descriptors::Both => d + k,
-    };
+    let plain = std::mem::take(&mut map.descriptor);
+    (map.descriptor, map.dim) =
+        join_descriptors(kind, plain, &learned.descriptor, learned.descriptor_dim);
     map
 }
 

@@ -511,6 +511,39 @@ fn distinct(mut h: Vec<Hypothesis>, min_deg: f64, count: usize) -> Vec<Hypothesi
     out
 }
 
+/// Length of the plain descriptor: colour (3) and the class one-hot (15).
+pub(crate) const PLAIN_DIM: usize = 18;
+
+/// Appends one pixel's plain descriptor: its colour (0-1) and its class one-hot at 0.5.
+/// Camera-frame normals are left out: they turn with the unknown relative rotation.
+pub(crate) fn push_plain(out: &mut Vec<f32>, color: [f32; 3], class: u8) {
+    out.extend(color);
+    out.extend((0..15u8).map(|k| if class == k { 0.5 } else { 0.0 }));
+}
+
+/// The per-pixel descriptors of `kind` from the plain ones (`PLAIN_DIM` per pixel) and the
+/// learned ones (`learned_dim` per pixel): one, the other, or both with the plain first.
+pub(crate) fn join_descriptors(
+    kind: Descriptors,
+    plain: Vec<f32>,
+    learned: &[f32],
+    learned_dim: usize,
+) -> (Vec<f32>, usize) {
+    match kind {
+        Descriptors::ColorSemantic => (plain, PLAIN_DIM),
+        Descriptors::Learned => (learned.to_vec(), learned_dim),
+        Descriptors::Both if learned_dim == 0 => (plain, PLAIN_DIM),
+        Descriptors::Both => (
+            plain
+                .chunks_exact(PLAIN_DIM)
+                .zip(learned.chunks_exact(learned_dim))
+                .flat_map(|(p, l)| p.iter().chain(l).copied())
+                .collect(),
+            PLAIN_DIM + learned_dim,
+        ),
+    }
+}
+
 /// The matcher's input for a scan and (optionally) its completion: observed pixels as
 /// observed, the rest from the completion; descriptors as chosen. Without a completion only
 /// the observed pixels have depth and semantics are unknown.
@@ -536,39 +569,15 @@ pub fn feature_map(scan: &Scan, completion: Option<&Completion>, kind: Descripto
         })
         .collect();
     let semantic = |i: usize| completion.map_or(scan.semantic[i], |c| c.semantic[i]);
-    let plain = |i: usize, out: &mut Vec<f32>| {
-        out.extend(color[i]);
-        let class = semantic(i);
-        out.extend((0..15u8).map(|k| if class == k { 0.5 } else { 0.0 }));
-    };
-    let learned_dim = completion.map_or(0, |c| c.descriptor_dim);
-    let learned = |i: usize, out: &mut Vec<f32>| {
-        if let Some(c) = completion {
-            out.extend_from_slice(&c.descriptor[i * learned_dim..(i + 1) * learned_dim]);
-        }
-    };
-    // Without a completion there are no learned channels: colour + semantics stand in.
-    let kind = if completion.is_none() {
-        Descriptors::ColorSemantic
-    } else {
-        kind
-    };
-    let dim = match kind {
-        Descriptors::Learned => learned_dim,
-        Descriptors::ColorSemantic => 18,
-        Descriptors::Both => learned_dim + 18,
-    };
-    let mut descriptor = Vec::with_capacity(n * dim);
-    for i in 0..n {
-        match kind {
-            Descriptors::Learned => learned(i, &mut descriptor),
-            Descriptors::ColorSemantic => plain(i, &mut descriptor),
-            Descriptors::Both => {
-                plain(i, &mut descriptor);
-                learned(i, &mut descriptor);
-            }
-        }
+    let mut plain = Vec::with_capacity(n * PLAIN_DIM);
+    for (i, c) in color.iter().enumerate() {
+        push_plain(&mut plain, *c, semantic(i));
     }
+    // Without a completion there are no learned channels: colour + semantics stand in.
+    let (descriptor, dim) = match completion {
+        None => (plain, PLAIN_DIM),
+        Some(c) => join_descriptors(kind, plain, &c.descriptor, c.descriptor_dim),
+    };
     FeatureMap {
         size: scan.size,
         color,
