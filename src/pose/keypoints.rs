@@ -71,33 +71,55 @@ pub(crate) fn dog_layout() -> crate::gpu::kernels::HostLayout {
 /// CPU twin of one `blur.wgsl` pass.
 pub fn blur_cpu(src: &[f32], width: usize, height: usize, sigma: f32, direction: u32) -> Vec<f32> {
     use rayon::prelude::*;
-    let radius = (3.0 * sigma).ceil() as i64;
+    let radius = (3.0 * sigma).ceil() as usize;
     // The taps and their sum once, not per pixel: the same values in the same order.
-    let taps: Vec<f32> = (-radius..=radius)
+    let taps: Vec<f32> = (-(radius as i64)..=radius as i64)
         .map(|k| (-((k * k) as f32) / (2.0 * sigma * sigma)).exp())
         .collect();
     let norm = taps.iter().fold(0f32, |n, t| n + t);
-    let (w, h) = (width as i64, height as i64);
     let mut out = vec![0f32; src.len()];
-    // Rows in parallel; each pixel's sum in tap order, so the values match one thread's.
-    out.par_chunks_mut(width.max(1))
-        .enumerate()
-        .for_each(|(y, out_row)| {
-            let y = y as i64;
-            for (x, o) in out_row.iter_mut().enumerate() {
-                let x = x as i64;
-                let mut sum = 0f32;
-                for (k, wk) in (-radius..=radius).zip(&taps) {
-                    let (sx, sy) = if direction == 0 {
-                        ((x + k).clamp(0, w - 1), y)
-                    } else {
-                        (x, (y + k).clamp(0, h - 1))
-                    };
-                    sum += wk * src[(sy * w + sx) as usize];
+    if width == 0 || height == 0 {
+        return out;
+    }
+    // A whole row of sums at a time, one tap after another over contiguous values
+    // (vectorised): each pixel's sum still runs in tap order with the kernel's clamped
+    // neighbours, so the values are the per-pixel loop's. Rows in parallel.
+    let finish = |out_row: &mut [f32], sums: &[f32]| {
+        for (o, s) in out_row.iter_mut().zip(sums) {
+            *o = s / norm;
+        }
+    };
+    if direction == 0 {
+        out.par_chunks_mut(width)
+            .zip(src.par_chunks(width))
+            .for_each(|(out_row, row)| {
+                // The row with its end values repeated: the clamp at the borders.
+                let mut padded = Vec::with_capacity(width + 2 * radius);
+                padded.extend(std::iter::repeat_n(row[0], radius));
+                padded.extend_from_slice(row);
+                padded.extend(std::iter::repeat_n(row[width - 1], radius));
+                let mut sums = vec![0f32; width];
+                for (k, wk) in taps.iter().enumerate() {
+                    for (s, v) in sums.iter_mut().zip(&padded[k..k + width]) {
+                        *s += wk * v;
+                    }
                 }
-                *o = sum / norm;
-            }
-        });
+                finish(out_row, &sums);
+            });
+    } else {
+        out.par_chunks_mut(width)
+            .enumerate()
+            .for_each(|(y, out_row)| {
+                let mut sums = vec![0f32; width];
+                for (k, wk) in taps.iter().enumerate() {
+                    let sy = (y + k).saturating_sub(radius).min(height - 1);
+                    for (s, v) in sums.iter_mut().zip(&src[sy * width..(sy + 1) * width]) {
+                        *s += wk * v;
+                    }
+                }
+                finish(out_row, &sums);
+            });
+    }
     out
 }
 
@@ -412,5 +434,61 @@ impl KeypointParams {
         out.sort_unstable();
         out.dedup();
         Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::blur_cpu;
+
+    /// One pixel at a time, as `blur.wgsl` computes it.
+    fn blur_per_pixel(src: &[f32], w: usize, h: usize, sigma: f32, direction: u32) -> Vec<f32> {
+        let radius = (3.0 * sigma).ceil() as i64;
+        let taps: Vec<f32> = (-radius..=radius)
+            .map(|k| (-((k * k) as f32) / (2.0 * sigma * sigma)).exp())
+            .collect();
+        let norm = taps.iter().fold(0f32, |n, t| n + t);
+        let (wi, hi) = (w as i64, h as i64);
+        (0..src.len())
+            .map(|p| {
+                let (x, y) = ((p % w) as i64, (p / w) as i64);
+                let mut sum = 0f32;
+                for (k, wk) in (-radius..=radius).zip(&taps) {
+                    let (sx, sy) = if direction == 0 {
+                        ((x + k).clamp(0, wi - 1), y)
+                    } else {
+                        (x, (y + k).clamp(0, hi - 1))
+                    };
+                    sum += wk * src[(sy * wi + sx) as usize];
+                }
+                sum / norm
+            })
+            .collect()
+    }
+
+    #[test]
+    fn row_at_a_time_blur_is_the_per_pixel_one() {
+        let (mut rng, seed) = crate::rng::Rng::fresh();
+        // Images narrower and lower than the widest kernel, so that both borders clamp.
+        for (w, h, sigma) in [
+            (37usize, 23usize, 1.6f32),
+            (9, 40, 5.08),
+            (5, 3, 12.0),
+            (1, 1, 2.0),
+        ] {
+            let src = rng.vec_f32(w * h, -1.0, 1.0);
+            for direction in [0, 1] {
+                let got = blur_cpu(&src, w, h, sigma, direction);
+                let want = blur_per_pixel(&src, w, h, sigma, direction);
+                let same = got
+                    .iter()
+                    .zip(&want)
+                    .all(|(a, b)| a.to_bits() == b.to_bits());
+                assert!(
+                    same,
+                    "{w}x{h}, sigma {sigma}, direction {direction}, seed {seed}"
+                );
+            }
+        }
     }
 }

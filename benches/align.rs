@@ -1,0 +1,141 @@
+//! One full alignment of the two shipped sample frames, by stage, beside Open3D's RANSAC
+//! tutorial pipeline on the same two frames, in one run. `cargo bench --bench align`.
+//!
+//! relpose runs as `relpose align` does on this machine: the shipped models, the matcher's
+//! kernels on the GPU unless the adapter is a CPU one (then their Rust twins), refinement on
+//! the frames' full-resolution points. The peer is `benches/peers/open3d_pair.py`, run with
+//! the Python of `RELPOSE_PEERS_PYTHON`, else `peers-env/bin/python` (benches/peers/README.md
+//! makes it, with `peers-lib/` for Open3D's libusb); without either it is skipped with a
+//! message. It runs first: a peer run after relpose's timings was slower (idle thread pools).
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Instant;
+
+use relpose::net::complete::Completer;
+use relpose::pipeline::{Aligner, Timings, refine::Cloud, shipped};
+use relpose::{Compute, Gpu, Scan, scan::load_7scenes};
+
+const RUNS: usize = 3;
+
+/// Open3D's median seconds per pair over `RUNS` runs, or why it was skipped.
+fn run_open3d(root: &Path, a: &Path, b: &Path) -> Result<f64, String> {
+    let python = std::env::var_os("RELPOSE_PEERS_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root.join("peers-env/bin/python"));
+    if !python.exists() {
+        return Err(format!(
+            "{} not found (benches/peers/README.md makes it; or set RELPOSE_PEERS_PYTHON)",
+            python.display()
+        ));
+    }
+    let lib = root.join("peers-lib");
+    let library_path = match std::env::var("LD_LIBRARY_PATH") {
+        Ok(p) if !p.is_empty() => format!("{}:{p}", lib.display()),
+        _ => lib.display().to_string(),
+    };
+    let out = Command::new(&python)
+        .arg(root.join("benches/peers/open3d_pair.py"))
+        .args([a, b])
+        .args(["--repeat", &RUNS.to_string(), "--threads", "2"])
+        .current_dir(root.join("benches/peers"))
+        .env("LD_LIBRARY_PATH", library_path)
+        .output()
+        .map_err(|e| format!("running {}: {e}", python.display()))?;
+    let text = String::from_utf8_lossy(&out.stdout);
+    if !out.status.success() {
+        return Err(format!(
+            "open3d_pair.py failed ({}): {}",
+            out.status,
+            String::from_utf8_lossy(&out.stderr).trim()
+        ));
+    }
+    for line in text.lines() {
+        if line.starts_with("rotation error") {
+            println!("  Open3D RANSAC: {line}");
+        }
+    }
+    text.lines()
+        .find_map(|l| l.strip_prefix("seconds per pair (median of "))
+        .and_then(|l| l.split(": ").nth(1))
+        .and_then(|s| s.trim().parse::<f64>().ok())
+        .ok_or_else(|| format!("no time in open3d_pair.py's output:\n{text}"))
+}
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let (sa, sb) = (
+        root.join("assets/sample/frame-000010"),
+        root.join("assets/sample/frame-000050"),
+    );
+    let open3d = run_open3d(root, &sa, &sb);
+
+    let gpu = Gpu::new().ok();
+    let compute = Compute::preferred(gpu.as_ref());
+    let (net, sensor_net) = (shipped::net()?, shipped::sensor_net()?);
+    let params = shipped::params()?;
+    let mut aligner = Aligner::new(
+        Completer::auto(&net, gpu.as_ref())?,
+        params.matcher,
+        compute,
+    );
+    aligner.options.descriptors = params.descriptors;
+    aligner.window = Some(shipped::window_model(Completer::auto(
+        &sensor_net,
+        gpu.as_ref(),
+    )?)?);
+    let (fa, fb) = (load_7scenes(&sa)?, load_7scenes(&sb)?);
+    let size = aligner.completer.face_size();
+    println!(
+        "the sample pair (frame-000010, frame-000050), {RUNS} runs after a warm-up; matcher on {}",
+        match compute {
+            Compute::Cpu => "the CPU".to_string(),
+            Compute::Gpu(g) => g.info().name.clone(),
+        }
+    );
+
+    let mut runs: Vec<(f64, f64, f64, Timings)> = Vec::new();
+    let mut error = f64::NAN;
+    for run in 0..=RUNS {
+        let start = Instant::now();
+        let a = Scan::from_frame(&fa, size, compute)?;
+        let b = Scan::from_frame(&fb, size, compute)?;
+        let (ca, cb) = (
+            Cloud::from_frame(&fa, 20_000),
+            Cloud::from_frame(&fb, 20_000),
+        );
+        let resample = start.elapsed().as_secs_f64();
+        let start = Instant::now();
+        let result = aligner.align_with_clouds(&a, &b, Some((&ca, &cb)))?;
+        let align = start.elapsed().as_secs_f64();
+        if let (Some(ma), Some(mb)) = (fa.camera_to_world, fb.camera_to_world) {
+            let truth = relpose::Pose::between_cameras(&ma, &mb);
+            error = relpose::geom::rotation_error_deg(&result.pose, &truth);
+        }
+        if run > 0 {
+            runs.push((resample + align, resample, align, result.timings));
+        }
+    }
+    runs.sort_by(|x, y| x.0.total_cmp(&y.0));
+    let (total, resample, _, t) = runs[runs.len() / 2].clone();
+    println!(
+        "  relpose: rotation error {error:.2} deg; {total:.3} s per pair (median): resample + clouds \
+         {resample:.3}, completion {:.3}, warp {:.3}, matching {:.3} (keypoints, candidates, \
+         spectral + IRLS), scoring {:.3}, refinement {:.3}",
+        t.completion, t.warp, t.matching, t.scoring, t.refinement
+    );
+    println!(
+        "  relpose per pair, all {RUNS} runs: {:?} s",
+        runs.iter()
+            .map(|r| (r.0 * 1000.0).round() / 1000.0)
+            .collect::<Vec<_>>()
+    );
+    match open3d {
+        Err(why) => println!("Open3D peer skipped: {why}"),
+        Ok(o) => {
+            println!("  Open3D RANSAC tutorial pipeline: {o:.3} s per pair (median)");
+            println!("relpose/Open3D per pair: {:.1}x", total / o);
+        }
+    }
+    Ok(())
+}
