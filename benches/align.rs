@@ -63,6 +63,7 @@ fn run_open3d(root: &Path, a: &Path, b: &Path) -> Result<f64, String> {
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
+    relpose::net::keep_freed_memory();
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let (sa, sb) = (
         root.join("assets/sample/frame-000010"),

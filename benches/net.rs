@@ -15,6 +15,7 @@ use relpose::net::{LayerKind, ModelSpec, NetConfig};
 use relpose::rng::Rng;
 
 fn main() {
+    relpose::net::keep_freed_memory();
     let gpu = common::gpu_or_exit("net bench");
     let roof = common::print_roofline(&gpu);
     let spec = ModelSpec::new(NetConfig::small()).unwrap();

@@ -174,6 +174,7 @@ fn run_torch(
 }
 
 fn main() {
+    relpose::net::keep_freed_memory();
     let spec = ModelSpec::new(NetConfig::small()).unwrap();
     let mut net = CandleNet::init(spec.clone(), &Device::Cpu, 1).unwrap();
     let inference_net = CandleNet::init(spec.clone(), &Device::Cpu, 1).unwrap();

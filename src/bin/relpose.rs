@@ -2072,6 +2072,7 @@ fn tune_pipeline(
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    relpose::net::keep_freed_memory();
     let result = match &cli.command {
         Command::Info => info(),
         Command::Scan {

@@ -10,3 +10,22 @@ pub mod train;
 pub mod wgsl;
 
 pub use spec::{Layer, LayerKind, ModelSpec, NetConfig};
+
+/// Makes glibc's allocator keep freed memory for reuse instead of handing it back to the
+/// system after every layer. A forward pass allocates a few MB per layer and frees it at
+/// once; by default glibc returns such blocks (mmap, then trimming the heap), so the next
+/// layer's buffers are fresh pages that the kernel faults in and zeroes: about 4,000 page
+/// faults per forward pass of the `small` net, a quarter of its time on the CPU
+/// (`cargo bench --bench train`'s inference). Process-wide, so the command line and the
+/// benches call it and a host application decides for itself; a no-op off glibc.
+pub fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        // Blocks under 32 MB come from the heap, and up to 256 MB of free heap stays mapped.
+        // SAFETY: mallopt only changes the allocator's thresholds; any value is valid.
+        unsafe {
+            libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+            libc::mallopt(libc::M_TRIM_THRESHOLD, 256 << 20);
+        }
+    }
+}
