@@ -21,15 +21,7 @@ fn candidates(n: usize, rng: &mut Rng) -> Vec<Candidate> {
             rng.range(0.5, 5.0) as f32,
         ]
     };
-    let unit = |rng: &mut Rng| {
-        let (a, b, c) = (
-            rng.normal() as f32,
-            rng.normal() as f32,
-            rng.normal() as f32,
-        );
-        let l = (a * a + b * b + c * c).sqrt();
-        [a / l, b / l, c / l]
-    };
+    let unit = |rng: &mut Rng| rng.unit_vector().to_array();
     (0..n)
         .map(|i| Candidate {
             p1: v(rng),

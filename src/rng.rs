@@ -80,6 +80,16 @@ impl Rng {
         (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
     }
 
+    /// A direction uniform on the unit sphere (a normalised standard normal triple).
+    pub fn unit_vector(&mut self) -> glam::Vec3 {
+        glam::Vec3::new(
+            self.normal() as f32,
+            self.normal() as f32,
+            self.normal() as f32,
+        )
+        .normalize()
+    }
+
     /// `n` values uniform in [lo, hi).
     pub fn vec_f32(&mut self, n: usize, lo: f32, hi: f32) -> Vec<f32> {
         (0..n).map(|_| lo + (hi - lo) * self.f32()).collect()

@@ -5,7 +5,6 @@
 mod common;
 
 use common::{POISON, assert_close, gpu, rng};
-use glam::Vec3;
 use nalgebra::Vector3;
 use relpose::gpu::GpuBuffer;
 use relpose::pose::consistency::{consistency_cpu, consistency_gpu_into};
@@ -170,15 +169,7 @@ fn random_candidates(rng: &mut Rng, n: usize) -> Vec<Candidate> {
             rng.range(0.5, 5.0) as f32,
         ]
     };
-    let unit = |rng: &mut Rng| {
-        Vec3::new(
-            rng.normal() as f32,
-            rng.normal() as f32,
-            rng.normal() as f32,
-        )
-        .normalize()
-        .to_array()
-    };
+    let unit = |rng: &mut Rng| rng.unit_vector().to_array();
     (0..n)
         .map(|i| Candidate {
             p1: v(rng),

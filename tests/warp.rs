@@ -26,16 +26,7 @@ fn warp_matches_twin_on_random_points() {
                 )
             })
             .collect();
-        let normals: Vec<Vec3> = (0..count)
-            .map(|_| {
-                Vec3::new(
-                    rng.normal() as f32,
-                    rng.normal() as f32,
-                    rng.normal() as f32,
-                )
-                .normalize()
-            })
-            .collect();
+        let normals: Vec<Vec3> = (0..count).map(|_| rng.unit_vector()).collect();
         let colors: Vec<[f32; 3]> = (0..count)
             .map(|_| [rng.f32(), rng.f32(), rng.f32()])
             .collect();

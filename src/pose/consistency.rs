@@ -300,15 +300,6 @@ mod tests {
             normal: 0.5,
             direction: 0.3,
         };
-        let unit = |rng: &mut crate::rng::Rng| {
-            Vec3::new(
-                rng.normal() as f32,
-                rng.normal() as f32,
-                rng.normal() as f32,
-            )
-            .normalize()
-            .to_array()
-        };
         let n = 120;
         // A's points are B's moved a little, so that some pairs agree and most do not.
         let c: Vec<Candidate> = (0..n)
@@ -320,7 +311,7 @@ mod tests {
                 ];
                 let jitter = if i % 3 == 0 { 0.02 } else { 1.0 };
                 let p2 = p1.map(|v| v + (rng.normal() * jitter) as f32);
-                let n1 = unit(&mut rng);
+                let n1 = rng.unit_vector().to_array();
                 Candidate {
                     p1,
                     source: i as u32,
@@ -328,7 +319,11 @@ mod tests {
                     target_pixel: i as u32,
                     p2,
                     feat: rng.range(0.0, 0.05) as f32,
-                    n2: if i % 3 == 0 { n1 } else { unit(&mut rng) },
+                    n2: if i % 3 == 0 {
+                        n1
+                    } else {
+                        rng.unit_vector().to_array()
+                    },
                     _pad: 0.0,
                 }
             })
