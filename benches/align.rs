@@ -95,17 +95,20 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
     );
 
+    // (total, resampling with the sensor keypoints, refinement clouds, the aligner's stages)
     let mut runs: Vec<(f64, f64, f64, Timings)> = Vec::new();
     let mut error = f64::NAN;
     for run in 0..=RUNS {
         let start = Instant::now();
         let a = Scan::from_frame(&fa, size, compute)?;
         let b = Scan::from_frame(&fb, size, compute)?;
+        let resample = start.elapsed().as_secs_f64();
+        let start = Instant::now();
         let (ca, cb) = (
             Cloud::from_frame(&fa, 20_000),
             Cloud::from_frame(&fb, 20_000),
         );
-        let resample = start.elapsed().as_secs_f64();
+        let clouds = start.elapsed().as_secs_f64();
         let start = Instant::now();
         let result = aligner.align_with_clouds(&a, &b, Some((&ca, &cb)))?;
         let align = start.elapsed().as_secs_f64();
@@ -114,15 +117,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             error = relpose::geom::rotation_error_deg(&result.pose, &truth);
         }
         if run > 0 {
-            runs.push((resample + align, resample, align, result.timings));
+            runs.push((resample + clouds + align, resample, clouds, result.timings));
         }
     }
     runs.sort_by(|x, y| x.0.total_cmp(&y.0));
-    let (total, resample, _, t) = runs[runs.len() / 2].clone();
+    let (total, resample, clouds, t) = runs[runs.len() / 2].clone();
     println!(
-        "  relpose: rotation error {error:.2} deg; {total:.3} s per pair (median): resample + clouds \
-         {resample:.3}, completion {:.3}, warp {:.3}, matching {:.3} (keypoints, candidates, \
-         spectral + IRLS), scoring {:.3}, refinement {:.3}",
+        "  relpose: rotation error {error:.2} deg; {total:.3} s per pair (median): resample with \
+         the sensor keypoints {resample:.3}, clouds {clouds:.3}, completion {:.3}, warp {:.3}, \
+         matching {:.3} (keypoints on the faces, candidates, spectral + IRLS), scoring {:.3}, \
+         refinement {:.3}",
         t.completion, t.warp, t.matching, t.scoring, t.refinement
     );
     println!(
