@@ -13,7 +13,7 @@ use std::process::Command;
 use std::time::Instant;
 
 use relpose::net::complete::Completer;
-use relpose::pipeline::{Aligner, Timings, refine::Cloud, shipped};
+use relpose::pipeline::{Aligner, Timings, refine::Cloud, shipped, spec::FRAME_CLOUD_POINTS};
 use relpose::{Compute, Gpu, Scan, scan::load_7scenes};
 
 const RUNS: usize = 3;
@@ -105,8 +105,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let resample = start.elapsed().as_secs_f64();
         let start = Instant::now();
         let (ca, cb) = (
-            Cloud::from_frame(&fa, 20_000),
-            Cloud::from_frame(&fb, 20_000),
+            Cloud::from_frame(&fa, FRAME_CLOUD_POINTS),
+            Cloud::from_frame(&fb, FRAME_CLOUD_POINTS),
         );
         let clouds = start.elapsed().as_secs_f64();
         let start = Instant::now();

@@ -5,7 +5,7 @@
 use std::path::Path;
 
 use relpose::net::complete::Completer;
-use relpose::pipeline::{Aligner, refine::Cloud, shipped};
+use relpose::pipeline::{Aligner, refine::Cloud, shipped, spec::FRAME_CLOUD_POINTS};
 use relpose::{Compute, Gpu, Scan, scan::load_7scenes};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -43,8 +43,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let a = Scan::from_frame(&fa, size, Compute::Gpu(&gpu))?;
     let b = Scan::from_frame(&fb, size, Compute::Gpu(&gpu))?;
     let (ca, cb) = (
-        Cloud::from_frame(&fa, 20_000),
-        Cloud::from_frame(&fb, 20_000),
+        Cloud::from_frame(&fa, FRAME_CLOUD_POINTS),
+        Cloud::from_frame(&fb, FRAME_CLOUD_POINTS),
     );
     let result = aligner.align_with_clouds(&a, &b, Some((&ca, &cb)))?;
 

@@ -15,9 +15,10 @@ pub use spec::{Layer, LayerKind, ModelSpec, NetConfig};
 /// system after every layer. A forward pass allocates a few MB per layer and frees it at
 /// once; by default glibc returns such blocks (mmap, then trimming the heap), so the next
 /// layer's buffers are fresh pages that the kernel faults in and zeroes: about 4,000 page
-/// faults per forward pass of the `small` net, a quarter of its time on the CPU
-/// (`cargo bench --bench train`'s inference). Process-wide, so the command line and the
-/// benches call it and a host application decides for itself; a no-op off glibc.
+/// faults per one-sample forward pass of the `small` net, and about a fifth of its time on the
+/// CPU (100 passes: 0.065-0.069 s each without this, 0.050-0.053 s with it). Process-wide, so
+/// the command line and the benches call it and a host application decides for itself; a
+/// no-op off glibc.
 pub fn keep_freed_memory() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     {

@@ -19,7 +19,7 @@ use crate::scan::{Frame, FrameSource, Scan, TUM_DEFAULT_INTRINSICS};
 use crate::synth::dataset::{read_manifest, read_view};
 
 /// Points at most in a frame's refinement cloud (a 640x480 frame has 307,200 pixels).
-pub(crate) const FRAME_CLOUD_POINTS: usize = 20_000;
+pub const FRAME_CLOUD_POINTS: usize = 20_000;
 
 /// Where a scan comes from.
 #[derive(Clone, Debug, PartialEq)]
