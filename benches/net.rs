@@ -1,6 +1,7 @@
 //! The completion network's forward pass (`small`, one sample): WGSL on this machine's adapter
 //! beside candle on the CPU, in one run; then each convolution layer's GFLOP/s on the GPU as a
-//! fraction of the tiled-matmul roofline measured here too. `cargo bench --bench net`.
+//! fraction of the tiled-matmul roofline measured here too (each layer four times in one
+//! submission, as a forward pass submits them). `cargo bench --bench net`.
 
 mod common;
 
@@ -105,21 +106,26 @@ fn main() {
             _ => (ops::conv_transpose as ops::ConvOp, ih * iw),
         };
         let flops = 2.0 * (l.out_channels * l.in_channels * l.kernel * l.kernel * pixels) as f64;
+        // A forward pass submits all its layers at once, so each layer is timed as REPEAT
+        // copies in one submission: the submit-and-wait, paid once per pass, is spread out.
+        const REPEAT: usize = 4;
         let s = time(&mut || {
             let mut rec = Recording::default();
-            op(
-                &gpu,
-                &mut rec,
-                &x,
-                &weight,
-                l.out_channels,
-                l.kernel,
-                l.stride,
-                l.padding,
-            )
-            .unwrap();
+            for _ in 0..REPEAT {
+                op(
+                    &gpu,
+                    &mut rec,
+                    &x,
+                    &weight,
+                    l.out_channels,
+                    l.kernel,
+                    l.stride,
+                    l.padding,
+                )
+                .unwrap();
+            }
             gpu.submit(rec).unwrap();
-        });
+        }) / REPEAT as f64;
         let shape = format!("{}x{}x{}->{}", l.in_channels, ih, iw, l.out_channels);
         println!(
             "{:<14} {:>16} {:>9.3} {:>9.4} {:>9.1}%",

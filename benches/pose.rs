@@ -1,13 +1,15 @@
 //! The pose module's heavy kernels at N = 500, 2000, 4000 candidates: the consistency matrix
 //! and 20 power iterations, on the adapter beside the CPU twin (one thread), in the same run;
 //! as a ratio, and the power iteration's GFLOP/s as a fraction of the matmul roofline measured
-//! here too. `cargo bench --bench pose`.
+//! here too; and the bytes of W it reads per second beside the adapter's buffer-copy bandwidth
+//! on the same matrix (a matvec reads each entry once, so that copy is what bounds it).
+//! `cargo bench --bench pose`.
 
 mod common;
 
 use std::time::Instant;
 
-use relpose::gpu::GpuBuffer;
+use relpose::gpu::{GpuBuffer, Recording};
 use relpose::pose::consistency::{consistency_cpu, consistency_gpu_into};
 use relpose::pose::spectral::{PowerIteration, SpectralGpu, power_iteration_cpu};
 use relpose::pose::{Candidate, Sigmas};
@@ -40,8 +42,18 @@ fn main() {
     let gpu = common::gpu_or_exit("pose bench");
     let roof = common::print_roofline(&gpu);
     println!(
-        "{:>5} | {:>10} {:>10} {:>7} | {:>10} {:>10} {:>7} {:>9}",
-        "N", "W gpu s", "W cpu s", "cpu/gpu", "PI gpu s", "PI cpu s", "cpu/gpu", "%roofline"
+        "{:>5} | {:>10} {:>10} {:>7} | {:>10} {:>10} {:>7} {:>9} | {:>8} {:>8} {:>6}",
+        "N",
+        "W gpu s",
+        "W cpu s",
+        "cpu/gpu",
+        "PI gpu s",
+        "PI cpu s",
+        "cpu/gpu",
+        "%roofline",
+        "PI GB/s",
+        "copy GB/s",
+        "%copy"
     );
     let g = Sigmas {
         feat: 0.2,
@@ -87,11 +99,27 @@ fn main() {
         let pi_cpu = t.elapsed().as_secs_f64();
         // Per matrix entry and iteration: sub, sub, mul, max, fma.
         let gflops = 5.0 * (n * n) as f64 * iterations as f64 / pi_gpu / 1e9;
+        // The bytes of W read per second, and a buffer copy of W (bytes copied per second).
+        let pi_gbs = 4.0 * (n * n) as f64 * iterations as f64 / pi_gpu / 1e9;
+        let copy = GpuBuffer::<f32>::zeros(&gpu, n * n).unwrap();
+        let mut copy_times: Vec<f64> = (0..4)
+            .map(|_| {
+                let mut rec = Recording::default();
+                rec.copy_into(&w, &copy, 0).unwrap();
+                let t = Instant::now();
+                gpu.submit(rec).unwrap();
+                t.elapsed().as_secs_f64()
+            })
+            .collect();
+        copy_times.remove(0); // warm-up
+        copy_times.sort_by(f64::total_cmp);
+        let copy_gbs = 4.0 * (n * n) as f64 / copy_times[1] / 1e9;
         println!(
-            "{n:>5} | {w_gpu:>10.4} {w_cpu:>10.4} {:>7.2} | {pi_gpu:>10.4} {pi_cpu:>10.4} {:>7.2} {:>8.1}%",
+            "{n:>5} | {w_gpu:>10.4} {w_cpu:>10.4} {:>7.2} | {pi_gpu:>10.4} {pi_cpu:>10.4} {:>7.2} {:>8.1}% | {pi_gbs:>8.2} {copy_gbs:>8.2} {:>5.1}%",
             w_cpu / w_gpu,
             pi_cpu / pi_gpu,
-            100.0 * gflops / roof.gpu_gflops
+            100.0 * gflops / roof.gpu_gflops,
+            100.0 * pi_gbs / copy_gbs
         );
     }
     println!(

@@ -1,10 +1,25 @@
-// The gather half of a transposed convolution: after cols = W^T x (the tiled matmul, W^T being
+// The gather half of a transposed convolution: after cols = W^T x (a 1 x 1 conv_gemm, W^T being
 // the out*k*k x in matrix of the weights), each output pixel sums the columns that land on it:
 // y[o][oy][ox] = sum over (ky, kx) with oy = iy s - p + ky in [0, Ho) and
 // ox = (ix s - p + kx) mod Wo, of cols[(o k + ky) k + kx][iy W + ix]. Rows beyond the padding
 // are cropped, columns wrap around. CPU twin: src/net/candle.rs `conv_transpose2d_circular`.
+// Params: mirrored by src/net/wgsl.rs `ConvParams`.
 
-#include conv
+struct Params {
+    channels: u32, // of the output
+    height: u32, // of the input
+    width: u32,
+    kernel: u32,
+    stride: u32,
+    padding: u32,
+    out_height: u32,
+    out_width: u32,
+}
+
+// i modulo n in [0, n), for negative i too: the panorama's columns wrap around.
+fn wrap(i: i32, n: i32) -> i32 {
+    return (i % n + n) % n;
+}
 
 @group(0) @binding(0) var<storage, read> cols: array<f32>;
 @group(0) @binding(1) var<storage, read_write> y: array<f32>;

@@ -1,6 +1,5 @@
 // y = A x for the spectral step (DESIGN.md §4.4): A[i][j] = max(0, W[i][j] (delta - r_i - r_j))
 // when `plain` is 0, A = W when it is 1 (for the robust fit's a_c = x_c sum_j W[c][j] x_j).
-// One workgroup per row; the row's products are folded as a tree.
 // CPU twin: src/pose/spectral.rs `matvec_cpu`.
 
 struct Params {
@@ -20,31 +19,41 @@ struct Params {
 @group(0) @binding(3) var<storage, read_write> y: array<f32>;
 @group(0) @binding(4) var<uniform> params: Params;
 
-const WG: u32 = 256u;
-var<workgroup> partial: array<f32, 256>;
+// A workgroup takes ROWS rows, LANES threads each; a thread sums every LANES-th product of its
+// row, then the row's LANES partial sums fold as a tree. Several rows per workgroup: with one
+// row per workgroup, its eight barrier rounds, not the products, took most of the time.
+const ROWS: u32 = 8u;
+const LANES: u32 = 32u;
+var<workgroup> partial: array<f32, 256>; // ROWS x LANES
 
 @compute @workgroup_size(256)
-fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>) {
-    let i = wid.x;
+fn main(@builtin(local_invocation_index) t: u32, @builtin(workgroup_id) wid: vec3<u32>) {
+    let n = params.n;
+    let i = wid.x * ROWS + t / LANES;
+    let lane = t % LANES;
     var acc = 0.0;
-    if i < params.n {
-        for (var j = lid.x; j < params.n; j += WG) {
-            var a = w[i * params.n + j];
-            if params.plain == 0u {
-                a = max(0.0, a * (params.delta - r[i] - r[j]));
+    if i < n {
+        let ri = params.delta - r[i];
+        let row = i * n;
+        if params.plain == 0u {
+            for (var j = lane; j < n; j += LANES) {
+                acc += max(0.0, w[row + j] * (ri - r[j])) * x[j];
             }
-            acc += a * x[j];
+        } else {
+            for (var j = lane; j < n; j += LANES) {
+                acc += w[row + j] * x[j];
+            }
         }
     }
-    partial[lid.x] = acc;
+    partial[t] = acc;
     workgroupBarrier();
-    for (var width = WG / 2u; width > 0u; width = width / 2u) {
-        if lid.x < width {
-            partial[lid.x] += partial[lid.x + width];
+    for (var width = LANES / 2u; width > 0u; width = width / 2u) {
+        if lane < width {
+            partial[t] += partial[t + width];
         }
         workgroupBarrier();
     }
-    if lid.x == 0u && i < params.n {
-        y[i] = partial[0];
+    if lane == 0u && i < n {
+        y[i] = partial[t];
     }
 }

@@ -70,11 +70,18 @@ fn poisoned(c: usize, h: usize, w: usize) -> GpuTensor {
 #[test]
 fn conv_matches_candle_with_circular_width() {
     let mut rng = rng("net_conv");
+    let mut kernels_run = std::collections::BTreeSet::new();
     for (c, o, h, w, k, s, p) in [
         (4, 8, 16, 64, 3, 1, 1),
         (8, 16, 16, 64, 4, 2, 1),
+        (6, 12, 5, 40, 3, 1, 1),
+        (7, 30, 6, 30, 3, 1, 1),
         (5, 3, 6, 10, 3, 1, 1),
         (3, 7, 8, 24, 1, 1, 0),
+        // Ragged in every direction of the 64 x 64 and 64 x 16 tiles, and in the 16-row slices.
+        (20, 70, 6, 10, 3, 1, 1),
+        (17, 100, 3, 11, 1, 1, 0),
+        (35, 65, 4, 12, 3, 2, 1),
     ] {
         let x = rng.vec_f32(c * h * w, -1.0, 1.0);
         let wt = rng.vec_f32(o * c * k * k, -0.5, 0.5);
@@ -87,13 +94,18 @@ fn conv_matches_candle_with_circular_width() {
             )
             .unwrap(),
         );
-        // Both the im2col matrix and the output start poisoned: every element must be written.
+        // The output starts poisoned: every element must be written.
         let input = upload(&x, c, h, w);
         let (ho, wo) = ops::conv_output(&input, k, s, p);
-        let cols = GpuBuffer::filled(gpu(), c * k * k * ho * wo, POISON).unwrap();
-        let y = poisoned(o, ho, wo);
+        kernels_run.insert(relpose::net::wgsl::conv_kernel(o, ho * wo).0);
+        let y = GpuTensor {
+            data: GpuBuffer::filled(gpu(), o * ho * wo, POISON).unwrap(),
+            channels: o,
+            height: ho,
+            width: wo,
+        };
         let wt = GpuBuffer::from_slice(gpu(), &wt).unwrap();
-        recorded(|rec| ops::conv_into(gpu(), rec, &input, &wt, (k, s, p), &cols, &y)).unwrap();
+        recorded(|rec| ops::conv_into(gpu(), rec, &input, &wt, (k, s, p), &y)).unwrap();
         let got = y.data.read(gpu()).unwrap();
         assert!(got.iter().all(|v| v.is_finite()), "conv: unwritten output");
         assert!(
@@ -102,6 +114,11 @@ fn conv_matches_candle_with_circular_width() {
             max_rel(&got, &want)
         );
     }
+    // Every tile shape's kernel was run.
+    let all: std::collections::BTreeSet<&str> = relpose::gpu::shaders::kernel_names()
+        .filter(|n| n.starts_with("conv_gemm_"))
+        .collect();
+    assert_eq!(kernels_run, all);
 }
 
 /// The circular transposed convolution computed directly: every input pixel scatters its

@@ -237,17 +237,24 @@ fn random_symmetric(rng: &mut Rng, n: usize) -> Vec<f32> {
 #[test]
 fn matvec_and_normalize_match_twins() {
     let mut rng = rng("matvec");
+    // Rows that fill no workgroup (8 rows of 32 lanes each) and a ragged last one.
+    for n in [5, 300] {
+        let w = random_symmetric(&mut rng, n);
+        let r = rng.vec_f32(n, 0.0, 20.0);
+        let x = rng.vec_f32(n, 0.0, 1.0);
+        let wb = GpuBuffer::from_slice(gpu(), &w).unwrap();
+        let s = SpectralGpu::new(gpu(), &wb, n).unwrap();
+        for delta in [Some(50.0f32), None] {
+            s.fill_outputs(POISON).unwrap();
+            let got = s.matvec(&r, &x, delta).unwrap();
+            assert_close("matvec", &got, &matvec_cpu(&w, &r, &x, delta), 1e-3, 1e-4);
+        }
+    }
     let n = 300;
     let w = random_symmetric(&mut rng, n);
-    let r = rng.vec_f32(n, 0.0, 20.0);
     let x = rng.vec_f32(n, 0.0, 1.0);
     let wb = GpuBuffer::from_slice(gpu(), &w).unwrap();
     let s = SpectralGpu::new(gpu(), &wb, n).unwrap();
-    for delta in [Some(50.0f32), None] {
-        s.fill_outputs(POISON).unwrap();
-        let got = s.matvec(&r, &x, delta).unwrap();
-        assert_close("matvec", &got, &matvec_cpu(&w, &r, &x, delta), 1e-3, 1e-4);
-    }
     let y = rng.vec_f32(n, -1.0, 1.0);
     s.fill_outputs(POISON).unwrap();
     let (gx, stats) = s.normalize_once(&y, &x).unwrap();

@@ -63,6 +63,15 @@ pub fn kernels() -> Vec<Kernel> {
         unwritten_check: "POISON",
     };
     let candle = "src/net/candle.rs";
+    // The implicit-GEMM convolution's tile shapes: one body, one twin, one test.
+    let gemm = |name| {
+        k(
+            name,
+            (candle, "conv2d_circular"),
+            ("tests/net.rs", "conv_matches_candle_with_circular_width"),
+            vec![net::wgsl::gemm_layout()],
+        )
+    };
     vec![
         k(
             "bias_act",
@@ -91,6 +100,11 @@ pub fn kernels() -> Vec<Kernel> {
             ("tests/pose.rs", "consistency_matrix_matches_twin"),
             pose::consistency::layouts(),
         ),
+        gemm("conv_gemm_16x256"),
+        gemm("conv_gemm_32x128"),
+        gemm("conv_gemm_64x16"),
+        gemm("conv_gemm_64x64"),
+        gemm("conv_gemm_8x256"),
         k(
             "dog_extrema",
             ("src/pose/keypoints.rs", "dog_extrema_cpu"),
@@ -102,12 +116,6 @@ pub fn kernels() -> Vec<Kernel> {
             (candle, "group_norm_leaky"),
             ("tests/net.rs", "group_norm_leaky_and_heads_match_candle"),
             vec![net::wgsl::norm_layout()],
-        ),
-        k(
-            "im2col",
-            (candle, "conv2d_circular"),
-            ("tests/net.rs", "conv_matches_candle_with_circular_width"),
-            vec![net::wgsl::conv_layout()],
         ),
         k(
             "match_descriptors",

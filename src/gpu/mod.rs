@@ -47,7 +47,7 @@ impl Recording {
     }
 
     /// Copies all of `src` into `dst` at element `offset` (channel concatenation).
-    pub(crate) fn copy_into<T: bytemuck::Pod>(
+    pub fn copy_into<T: bytemuck::Pod>(
         &mut self,
         src: &GpuBuffer<T>,
         dst: &GpuBuffer<T>,

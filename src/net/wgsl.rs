@@ -1,7 +1,8 @@
 //! WGSL inference of the completion network, built from the same [`ModelSpec`] as the candle
-//! model and loaded from its parameters. Convolutions are im2col (`shaders/im2col.wgsl`, with
-//! the circular width) followed by the tiled matmul; transposed convolutions the matmul
-//! followed by a gather (`shaders/col2im_transposed.wgsl`); then fused GroupNorm + LeakyReLU
+//! model and loaded from its parameters. Convolutions are implicit GEMMs (`shaders/conv_gemm_*`,
+//! with the circular width; no im2col buffer), in the tile shape that suits the layer;
+//! transposed convolutions the same kernel as a matmul followed by a gather
+//! (`shaders/col2im_transposed.wgsl`); then fused GroupNorm + LeakyReLU
 //! (`shaders/groupnorm_leaky.wgsl`), or bias (+ tanh) for the heads (`shaders/bias_act.wgsl`).
 //! One sample at a time, channels-first; a forward pass is one submission.
 
@@ -10,7 +11,6 @@ use std::collections::HashMap;
 use super::candle::{CandleNet, GROUP_NORM_EPS, LEAKY_SLOPE, net_err};
 use super::spec::{Layer, LayerKind, ModelSpec};
 use crate::error::{Error, Result};
-use crate::gpu::matmul::record_matmul;
 use crate::gpu::{Dispatch, Gpu, GpuBuffer, Recording, Uniform, groups};
 
 #[repr(C)]
@@ -26,7 +26,7 @@ struct ConvParams {
     out_width: u32,
 }
 
-/// The layout `im2col.wgsl` and `col2im_transposed.wgsl` must mirror.
+/// The layout `col2im_transposed.wgsl` must mirror.
 pub(crate) fn conv_layout() -> crate::gpu::kernels::HostLayout {
     crate::gpu::kernels::host_layout!(
         "Params",
@@ -44,7 +44,7 @@ pub(crate) fn conv_layout() -> crate::gpu::kernels::HostLayout {
 }
 
 impl ConvParams {
-    /// `channels` is the input's for im2col and the output's for the transposed gather.
+    /// `channels` is the output's (the transposed gather's).
     fn new(
         channels: usize,
         (h, w): (usize, usize),
@@ -65,6 +65,110 @@ impl ConvParams {
             out_width: u(wo),
         }
     }
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct GemmParams {
+    channels: u32,
+    height: u32,
+    width: u32,
+    kernel: u32,
+    stride: u32,
+    padding: u32,
+    out_height: u32,
+    out_width: u32,
+    out_channels: u32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
+}
+
+/// The layout the `conv_gemm_*` kernels must mirror.
+pub(crate) fn gemm_layout() -> crate::gpu::kernels::HostLayout {
+    crate::gpu::kernels::host_layout!(
+        "Params",
+        GemmParams {
+            channels,
+            height,
+            width,
+            kernel,
+            stride,
+            padding,
+            out_height,
+            out_width,
+            out_channels,
+            _pad0,
+            _pad1,
+            _pad2
+        }
+    )
+}
+
+/// The implicit-GEMM kernel for a product of `out_channels` x `pixels` outputs, and its tile
+/// (channels, pixels): 8-, 16- and 32-channel tiles for the thin layers and heads (a 64-channel
+/// tile would leave most of its threads idle), 16-pixel tiles for the bottleneck's few pixels.
+pub fn conv_kernel(out_channels: usize, pixels: usize) -> (&'static str, (usize, usize)) {
+    if out_channels <= 8 {
+        ("conv_gemm_8x256", (8, 256))
+    } else if out_channels <= 16 {
+        ("conv_gemm_16x256", (16, 256))
+    } else if pixels <= 32 {
+        ("conv_gemm_64x16", (64, 16))
+    } else if out_channels <= 32 {
+        ("conv_gemm_32x128", (32, 128))
+    } else {
+        ("conv_gemm_64x64", (64, 64))
+    }
+}
+
+/// Records `y = conv(x, weight)` (no bias) through the implicit-GEMM kernel that suits its
+/// shape: `x` is `channels x h x w`, `weight` `out_channels x (channels k k)`, `y`
+/// `out_channels x ho x wo`.
+fn record_conv_gemm(
+    gpu: &Gpu,
+    rec: &mut Recording,
+    (x, channels, (h, w)): (&GpuBuffer<f32>, usize, (usize, usize)),
+    weight: &GpuBuffer<f32>,
+    (k, stride, padding): (usize, usize, usize),
+    (y, out_channels, (ho, wo)): (&GpuBuffer<f32>, usize, (usize, usize)),
+) -> Result<()> {
+    ops::check_len("convolution input", x, channels * h * w)?;
+    ops::check_len(
+        "convolution weight",
+        weight,
+        out_channels * channels * k * k,
+    )?;
+    ops::check_len("convolution output", y, out_channels * ho * wo)?;
+    let (kernel, (tm, tn)) = conv_kernel(out_channels, ho * wo);
+    let u = |v: usize| v as u32;
+    let p = Uniform::new(
+        gpu,
+        &GemmParams {
+            channels: u(channels),
+            height: u(h),
+            width: u(w),
+            kernel: u(k),
+            stride: u(stride),
+            padding: u(padding),
+            out_height: u(ho),
+            out_width: u(wo),
+            out_channels: u(out_channels),
+            _pad0: 0,
+            _pad1: 0,
+            _pad2: 0,
+        },
+    )?;
+    rec.dispatch(Dispatch {
+        kernel,
+        buffers: &[&x.buffer, &weight.buffer, &y.buffer, &p.buffer],
+        workgroups: [
+            groups(ho * wo, tn as u32),
+            groups(out_channels, tm as u32),
+            1,
+        ],
+    });
+    Ok(())
 }
 
 #[repr(C)]
@@ -156,7 +260,7 @@ pub mod ops {
         usize,
     ) -> Result<GpuTensor>;
 
-    /// Convolution with circular width padding: im2col + matmul (no bias).
+    /// Convolution with circular width padding (no bias).
     #[allow(clippy::too_many_arguments)]
     pub fn conv(
         gpu: &Gpu,
@@ -169,9 +273,8 @@ pub mod ops {
         padding: usize,
     ) -> Result<GpuTensor> {
         let (ho, wo) = conv_output(x, k, stride, padding);
-        let cols = GpuBuffer::<f32>::zeros(gpu, x.channels * k * k * ho * wo)?;
         let y = GpuTensor::zeros(gpu, out_channels, ho, wo)?;
-        conv_into(gpu, rec, x, weight, (k, stride, padding), &cols, &y)?;
+        conv_into(gpu, rec, x, weight, (k, stride, padding), &y)?;
         Ok(y)
     }
 
@@ -183,38 +286,25 @@ pub mod ops {
         )
     }
 
-    /// [`conv`] into buffers the caller made (tests poison them): `cols` of (c k k) x (ho wo)
-    /// for the im2col matrix, `y` of the output's shape.
+    /// [`conv`] into an output the caller made (tests poison it), of the output's shape.
     pub fn conv_into(
         gpu: &Gpu,
         rec: &mut Recording,
         x: &GpuTensor,
         weight: &GpuBuffer<f32>,
         (k, stride, padding): (usize, usize, usize),
-        cols: &GpuBuffer<f32>,
         y: &GpuTensor,
     ) -> Result<()> {
         let (ho, wo) = conv_output(x, k, stride, padding);
-        let rows = x.channels * k * k;
-        check_len("conv im2col", cols, rows * ho * wo)?;
         check_shape("conv output", y, (ho, wo))?;
-        let p = Uniform::new(
+        record_conv_gemm(
             gpu,
-            &ConvParams::new(
-                x.channels,
-                (x.height, x.width),
-                k,
-                stride,
-                padding,
-                (ho, wo),
-            ),
-        )?;
-        rec.dispatch(Dispatch {
-            kernel: "im2col",
-            buffers: &[&x.data.buffer, &cols.buffer, &p.buffer],
-            workgroups: [groups(ho * wo, 64), groups(rows, 4), 1],
-        });
-        record_matmul(gpu, rec, weight, cols, &y.data, (y.channels, rows, ho * wo))
+            rec,
+            (&x.data, x.channels, (x.height, x.width)),
+            weight,
+            (k, stride, padding),
+            (&y.data, y.channels, (ho, wo)),
+        )
     }
 
     /// Transposed convolution whose output is `stride` times the input, circular in the width:
@@ -263,7 +353,15 @@ pub mod ops {
         let rows = y.channels * k * k;
         check_len("transposed conv columns", cols, rows * h * w)?;
         check_shape("transposed conv output", y, (ho, wo))?;
-        record_matmul(gpu, rec, weight_t, &x.data, cols, (rows, x.channels, h * w))?;
+        // The (out k k) x in weight matrix times the input: a 1 x 1 convolution.
+        record_conv_gemm(
+            gpu,
+            rec,
+            (&x.data, x.channels, (h, w)),
+            weight_t,
+            (1, 1, 0),
+            (cols, rows, (h, w)),
+        )?;
         let p = Uniform::new(
             gpu,
             &ConvParams::new(y.channels, (h, w), k, stride, padding, (ho, wo)),
@@ -344,13 +442,13 @@ pub mod ops {
         let out_channels = y.channels;
         check_len("head product", raw, out_channels * pixels)?;
         check_shape("head output", y, (x.height, x.width))?;
-        record_matmul(
+        record_conv_gemm(
             gpu,
             rec,
+            (&x.data, x.channels, (x.height, x.width)),
             weight,
-            &x.data,
-            raw,
-            (out_channels, x.channels, pixels),
+            (1, 1, 0),
+            (raw, out_channels, (x.height, x.width)),
         )?;
         let p = Uniform::new(
             gpu,
@@ -371,7 +469,7 @@ pub mod ops {
         Ok(())
     }
 
-    fn check_len(what: &str, b: &GpuBuffer<f32>, want: usize) -> Result<()> {
+    pub(super) fn check_len(what: &str, b: &GpuBuffer<f32>, want: usize) -> Result<()> {
         if b.len() != want {
             return Err(Error::BadInput(format!(
                 "{what}: buffer of {} values; expected {want}",

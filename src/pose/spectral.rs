@@ -61,6 +61,11 @@ impl Default for PowerIteration {
     }
 }
 
+/// Workgroups of `spectral_matvec.wgsl` for n rows: ROWS = 8 rows each.
+fn matvec_groups(n: usize) -> u32 {
+    (n as u32).div_ceil(8)
+}
+
 /// CPU twin of the matvec: `delta = None` is the plain `W x`.
 pub fn matvec_cpu(w: &[f32], r: &[f32], x: &[f32], delta: Option<f32>) -> Vec<f32> {
     use rayon::prelude::*;
@@ -248,7 +253,7 @@ impl<'a> SpectralGpu<'a> {
                 &self.y.buffer,
                 &p.buffer,
             ],
-            workgroups: [self.n as u32, 1, 1],
+            workgroups: [matvec_groups(self.n), 1, 1],
         }])?;
         self.y.read(self.gpu)
     }
@@ -268,7 +273,7 @@ impl<'a> SpectralGpu<'a> {
                 &self.y.buffer,
                 &p.buffer,
             ],
-            workgroups: [n as u32, 1, 1],
+            workgroups: [matvec_groups(n), 1, 1],
         };
         let norm_buffers = self.norm_buffers();
         let normalize = Dispatch {
