@@ -12,8 +12,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
 
-use relpose::net::complete::Completer;
-use relpose::pipeline::{Aligner, Timings, refine::Cloud, shipped, spec::FRAME_CLOUD_POINTS};
+use relpose::pipeline::{Timings, refine::Cloud, shipped, spec::FRAME_CLOUD_POINTS};
 use relpose::{Compute, Gpu, Scan, scan::load_7scenes};
 
 const RUNS: usize = 3;
@@ -72,19 +71,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let open3d = run_open3d(root, &sa, &sb);
 
     let gpu = Gpu::new().ok();
-    let compute = Compute::preferred(gpu.as_ref());
-    let (net, sensor_net) = (shipped::net()?, shipped::sensor_net()?);
-    let params = shipped::params()?;
-    let mut aligner = Aligner::new(
-        Completer::auto(&net, gpu.as_ref())?,
-        params.matcher,
-        compute,
-    );
-    aligner.options.descriptors = params.descriptors;
-    aligner.window = Some(shipped::window_model(Completer::auto(
-        &sensor_net,
-        gpu.as_ref(),
-    )?)?);
+    let models = shipped::Models::load()?;
+    let aligner = models.aligner(gpu.as_ref())?;
+    let compute = aligner.compute;
     let (fa, fb) = (load_7scenes(&sa)?, load_7scenes(&sb)?);
     let size = aligner.completer.face_size();
     println!(

@@ -4,8 +4,7 @@
 
 use std::path::Path;
 
-use relpose::net::complete::Completer;
-use relpose::pipeline::{Aligner, refine::Cloud, shipped, spec::FRAME_CLOUD_POINTS};
+use relpose::pipeline::{refine::Cloud, shipped, spec::FRAME_CLOUD_POINTS};
 use relpose::{Compute, Gpu, Scan, scan::load_7scenes};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -22,19 +21,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 
     // relpose borrows it: no second device is created.
     let gpu = Gpu::from_device(device.clone(), queue.clone());
-    let net = shipped::net()?;
-    let params = shipped::params()?;
-    let completer = Completer::auto(&net, Some(&gpu))?;
-    // The matcher's kernels on the GPU; on a CPU adapter (lavapipe) their Rust twins, which are
-    // faster there.
-    let mut aligner = Aligner::new(completer, params.matcher, Compute::preferred(Some(&gpu)));
-    aligner.options.descriptors = params.descriptors;
-    // Sensor frames (these are Kinect frames) go to the sensor model, as in `relpose align`.
-    let sensor_net = shipped::sensor_net()?;
-    aligner.window = Some(shipped::window_model(Completer::auto(
-        &sensor_net,
-        Some(&gpu),
-    )?)?);
+    // The shipped models, aligning as `relpose align` does: the sensor model for sensor windows
+    // (these are Kinect frames), the matcher's kernels on the GPU, or on a CPU adapter
+    // (lavapipe) their Rust twins, which are faster there.
+    let models = shipped::Models::load()?;
+    let aligner = models.aligner(Some(&gpu))?;
 
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/sample");
     let fa = load_7scenes(&root.join("frame-000010"))?;

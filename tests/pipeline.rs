@@ -997,3 +997,32 @@ fn sensor_windows_are_aligned_with_the_window_model() {
     let r = al.align(&whole, &whole).unwrap();
     assert!(r.steps.iter().all(|s| s.failure.is_none()));
 }
+
+/// `shipped::Models::aligner` is the aligner `relpose align` uses by default: the whole-face
+/// model with its own parameters, and the sensor model with the sensor parameters for windows.
+#[test]
+fn shipped_models_build_the_default_aligner() {
+    use relpose::pipeline::shipped;
+    let models = shipped::Models::load().unwrap();
+    let aligner = models.aligner(Some(gpu())).unwrap();
+    let (params, sensor) = (
+        shipped::params().unwrap(),
+        shipped::sensor_params().unwrap(),
+    );
+    assert_eq!(aligner.options.descriptors, params.descriptors);
+    assert_eq!(aligner.completer.face_size(), 64);
+    let window = aligner
+        .window
+        .as_ref()
+        .expect("the sensor model for windows");
+    assert_eq!(window.below_share, shipped::SENSOR_BELOW_SHARE);
+    assert_eq!(window.descriptors, sensor.descriptors);
+    assert_eq!(
+        format!("{:?}", window.matcher),
+        format!("{:?}", sensor.matcher)
+    );
+    assert_eq!(
+        format!("{:?}", aligner.matcher),
+        format!("{:?}", params.matcher)
+    );
+}

@@ -763,6 +763,44 @@ pub mod shipped {
         PipelineParams::parse(SENSOR_PARAMS, Path::new(SENSOR_PARAMS_NAME))
     }
 
+    /// The shipped models and parameters, loaded once, from which [`Models::aligner`] builds
+    /// the aligner that `relpose align` uses by default.
+    pub struct Models {
+        /// The whole-face model ([`net`]).
+        pub net: CandleNet,
+        /// The sensor-window model ([`sensor_net`]).
+        pub sensor_net: CandleNet,
+        /// The whole-face model's fitted parameters ([`params`]).
+        pub params: PipelineParams,
+    }
+
+    impl Models {
+        /// Loads both shipped models and the parameters (embedded in the library: no files).
+        pub fn load() -> Result<Models> {
+            Ok(Models {
+                net: net()?,
+                sensor_net: sensor_net()?,
+                params: params()?,
+            })
+        }
+
+        /// The default aligner: the whole-face model with its fitted matcher and descriptors,
+        /// the sensor model for pairs with a sensor window ([`window_model`]), each completing
+        /// on `gpu` or with candle ([`crate::net::complete::Completer::auto`]), and the matcher's
+        /// kernels on `gpu` unless it is a CPU adapter ([`crate::Compute::preferred`]).
+        pub fn aligner<'a>(&'a self, gpu: Option<&'a crate::Gpu>) -> Result<super::Aligner<'a>> {
+            use crate::net::complete::Completer;
+            let mut aligner = super::Aligner::new(
+                Completer::auto(&self.net, gpu)?,
+                self.params.matcher.clone(),
+                crate::Compute::preferred(gpu),
+            );
+            aligner.options.descriptors = self.params.descriptors;
+            aligner.window = Some(window_model(Completer::auto(&self.sensor_net, gpu)?)?);
+            Ok(aligner)
+        }
+    }
+
     /// What the shipped pipeline does with sensor windows: `completer` runs the sensor model
     /// ([`sensor_net`]), matched with [`sensor_params`], for pairs where a scan observes less
     /// than [`SENSOR_BELOW_SHARE`] of its front face. Set it as [`super::Aligner::window`].
