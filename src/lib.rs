@@ -20,23 +20,20 @@
 //! #     ..Default::default()
 //! # }))?;
 //! # std::env::set_current_dir(env!("CARGO_MANIFEST_DIR"))?;
-//! use relpose::pipeline::{Aligner, shipped};
+//! use relpose::pipeline::shipped;
 //! let gpu = relpose::Gpu::from_device(device.clone(), queue.clone()); // or relpose::Gpu::new()?
-//! let net = shipped::net()?;
-//! let params = shipped::params()?;
-//! let completer = relpose::net::complete::Completer::auto(&net, Some(&gpu))?;
-//! let compute = relpose::Compute::preferred(Some(&gpu)); // the twins on a CPU adapter (lavapipe)
-//! let mut aligner = Aligner::new(completer, params.matcher, compute);
-//! aligner.options.descriptors = params.descriptors;
-//! let sensor_net = shipped::sensor_net()?; // for sensor frames, as `relpose align` does
-//! let sensor = relpose::net::complete::Completer::auto(&sensor_net, Some(&gpu))?;
-//! aligner.window = Some(shipped::window_model(sensor)?);
+//! // Both shipped models and their parameters, aligning as `relpose align` does: the sensor model
+//! // for sensor frames, the matcher's kernels on the GPU or, on a CPU adapter (lavapipe), their
+//! // Rust twins. `Aligner::new` builds one from your own model and parameters.
+//! let models = shipped::Models::load()?;
+//! let aligner = models.aligner(Some(&gpu))?;
 //! let frame_a = relpose::scan::load_7scenes("assets/sample/frame-000010".as_ref())?;
 //! let frame_b = relpose::scan::load_7scenes("assets/sample/frame-000050".as_ref())?;
 //! let a = relpose::Scan::from_frame(&frame_a, 64, relpose::Compute::Gpu(&gpu))?;
 //! let b = relpose::Scan::from_frame(&frame_b, 64, relpose::Compute::Gpu(&gpu))?;
 //! let result = aligner.align(&a, &b)?;   // result.pose maps A's camera frame into B's
 //! # assert!(result.pose.r.iter().all(|v| v.is_finite()));
+//! # assert!(result.probability.is_some_and(|p| p > 0.0 && p < 1.0));
 //! # Ok(())
 //! # }
 //! ```
