@@ -3,23 +3,8 @@
 // y[o][oy][ox] = sum over (ky, kx) with oy = iy s - p + ky in [0, Ho) and
 // ox = (ix s - p + kx) mod Wo, of cols[(o k + ky) k + kx][iy W + ix]. Rows beyond the padding
 // are cropped, columns wrap around. CPU twin: src/net/candle.rs `conv_transpose2d_circular`.
-// Params: mirrored by src/net/wgsl.rs `ConvParams`.
 
-struct Params {
-    channels: u32, // of the output
-    height: u32, // of the input
-    width: u32,
-    kernel: u32,
-    stride: u32,
-    padding: u32,
-    out_height: u32,
-    out_width: u32,
-}
-
-// i modulo n in [0, n), for negative i too: the panorama's columns wrap around.
-fn wrap(i: i32, n: i32) -> i32 {
-    return (i % n + n) % n;
-}
+#include conv
 
 @group(0) @binding(0) var<storage, read> cols: array<f32>;
 @group(0) @binding(1) var<storage, read_write> y: array<f32>;
@@ -30,7 +15,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let pixel = gid.x;
     let o = gid.y + gid.z * 65535u * 4u;
     let pixels = params.out_height * params.out_width;
-    if pixel >= pixels || o >= params.channels {
+    if pixel >= pixels || o >= params.out_channels {
         return;
     }
     let oy = i32(pixel / params.out_width);

@@ -2,26 +2,14 @@
 // col[r][p], where col is im2col's matrix (r = (c k + ky) k + kx, p = oy Wo + ox; rows outside
 // [0, H) read as zero, columns wrap around the panorama) formed on the fly in workgroup memory,
 // never in a buffer. A 1 x 1 kernel on a C x 1 x N tensor makes it a plain matmul, which the
-// heads and the transposed convolutions use. The kernel files set the tile: TM output channels
-// x TN output pixels per workgroup of THREADS, each thread a block of RM (2 or 4) channels x 4
-// pixels (channels ty + TY i, pixels tx + TX j: neighbouring threads touch neighbouring
-// pixels), stepping through r in slices of BK. Every output sums r in order with fused multiply-adds, as the tiled matmul
-// does. Host: src/net/wgsl.rs `ops::conv_into`; CPU twin: candle's conv2d (`conv2d_circular`).
+// heads and the transposed convolutions use. The kernel files set the tile: TM output channels x
+// TN output pixels per workgroup of THREADS, each thread a block of RM (2 or 4) channels x 4
+// pixels (channels ty + TY i, pixels tx + TX j: neighbouring threads touch neighbouring pixels),
+// stepping through r in slices of BK. Every output sums r in order with fused multiply-adds, as
+// the tiled matmul does. Host: src/net/wgsl.rs `ops::conv_into`; CPU twin: candle's conv2d
+// (`conv2d_circular`).
 
-struct Params {
-    channels: u32, // of the input
-    height: u32,
-    width: u32,
-    kernel: u32,
-    stride: u32,
-    padding: u32,
-    out_height: u32,
-    out_width: u32,
-    out_channels: u32,
-    _pad0: u32,
-    _pad1: u32,
-    _pad2: u32,
-}
+#include conv
 
 @group(0) @binding(0) var<storage, read> x: array<f32>;
 @group(0) @binding(1) var<storage, read> weight: array<f32>;

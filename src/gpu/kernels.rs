@@ -69,7 +69,7 @@ pub fn kernels() -> Vec<Kernel> {
             name,
             (candle, "conv2d_circular"),
             ("tests/net.rs", "conv_matches_candle_with_circular_width"),
-            vec![net::wgsl::gemm_layout()],
+            vec![net::wgsl::conv_layout()],
         )
     };
     vec![

@@ -24,71 +24,18 @@ struct ConvParams {
     padding: u32,
     out_height: u32,
     out_width: u32,
-}
-
-/// The layout `col2im_transposed.wgsl` must mirror.
-pub(crate) fn conv_layout() -> crate::gpu::kernels::HostLayout {
-    crate::gpu::kernels::host_layout!(
-        "Params",
-        ConvParams {
-            channels,
-            height,
-            width,
-            kernel,
-            stride,
-            padding,
-            out_height,
-            out_width
-        }
-    )
-}
-
-impl ConvParams {
-    /// `channels` is the output's (the transposed gather's).
-    fn new(
-        channels: usize,
-        (h, w): (usize, usize),
-        k: usize,
-        stride: usize,
-        padding: usize,
-        (ho, wo): (usize, usize),
-    ) -> Self {
-        let u = |v: usize| v as u32;
-        ConvParams {
-            channels: u(channels),
-            height: u(h),
-            width: u(w),
-            kernel: u(k),
-            stride: u(stride),
-            padding: u(padding),
-            out_height: u(ho),
-            out_width: u(wo),
-        }
-    }
-}
-
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct GemmParams {
-    channels: u32,
-    height: u32,
-    width: u32,
-    kernel: u32,
-    stride: u32,
-    padding: u32,
-    out_height: u32,
-    out_width: u32,
     out_channels: u32,
     _pad0: u32,
     _pad1: u32,
     _pad2: u32,
 }
 
-/// The layout the `conv_gemm_*` kernels must mirror.
-pub(crate) fn gemm_layout() -> crate::gpu::kernels::HostLayout {
+/// The layout `shaders/include/conv.wgsl` must mirror (the `conv_gemm_*` kernels and
+/// `col2im_transposed.wgsl`).
+pub(crate) fn conv_layout() -> crate::gpu::kernels::HostLayout {
     crate::gpu::kernels::host_layout!(
         "Params",
-        GemmParams {
+        ConvParams {
             channels,
             height,
             width,
@@ -103,6 +50,31 @@ pub(crate) fn gemm_layout() -> crate::gpu::kernels::HostLayout {
             _pad2
         }
     )
+}
+
+impl ConvParams {
+    /// A convolution from `channels x h x w` to `out_channels x ho x wo`.
+    fn new(
+        (channels, h, w): (usize, usize, usize),
+        (k, stride, padding): (usize, usize, usize),
+        (out_channels, ho, wo): (usize, usize, usize),
+    ) -> Self {
+        let u = |v: usize| v as u32;
+        ConvParams {
+            channels: u(channels),
+            height: u(h),
+            width: u(w),
+            kernel: u(k),
+            stride: u(stride),
+            padding: u(padding),
+            out_height: u(ho),
+            out_width: u(wo),
+            out_channels: u(out_channels),
+            _pad0: 0,
+            _pad1: 0,
+            _pad2: 0,
+        }
+    }
 }
 
 /// The implicit-GEMM kernel for a product of `out_channels` x `pixels` outputs, and its tile
@@ -141,23 +113,13 @@ fn record_conv_gemm(
     )?;
     ops::check_len("convolution output", y, out_channels * ho * wo)?;
     let (kernel, (tm, tn)) = conv_kernel(out_channels, ho * wo);
-    let u = |v: usize| v as u32;
     let p = Uniform::new(
         gpu,
-        &GemmParams {
-            channels: u(channels),
-            height: u(h),
-            width: u(w),
-            kernel: u(k),
-            stride: u(stride),
-            padding: u(padding),
-            out_height: u(ho),
-            out_width: u(wo),
-            out_channels: u(out_channels),
-            _pad0: 0,
-            _pad1: 0,
-            _pad2: 0,
-        },
+        &ConvParams::new(
+            (channels, h, w),
+            (k, stride, padding),
+            (out_channels, ho, wo),
+        ),
     )?;
     rec.dispatch(Dispatch {
         kernel,
@@ -364,7 +326,11 @@ pub mod ops {
         )?;
         let p = Uniform::new(
             gpu,
-            &ConvParams::new(y.channels, (h, w), k, stride, padding, (ho, wo)),
+            &ConvParams::new(
+                (x.channels, h, w),
+                (k, stride, padding),
+                (y.channels, ho, wo),
+            ),
         )?;
         rec.dispatch(Dispatch {
             kernel: "col2im_transposed",
