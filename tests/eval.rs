@@ -21,6 +21,7 @@ fn table_rows_follow_the_protocol_and_json_format() {
         trans_err_m: trans,
         seconds: 0.5,
         confidence: 1.0,
+        probability: None,
     };
     let results = vec![
         r(0, 1.0, 0.05),

@@ -12,6 +12,7 @@ use relpose::net::ModelSpec;
 use relpose::net::candle::CandleNet;
 use relpose::net::complete::{Completer, Completion};
 use relpose::pipeline::batch::{Outcome, read_results, run};
+use relpose::pipeline::calibrate::Calibration;
 use relpose::pipeline::refine::{Cloud, Refinement, Target, refine};
 use relpose::pipeline::spec::ScanSpec;
 use relpose::pipeline::{Aligner, Descriptors, agreement, feature_map};
@@ -305,6 +306,8 @@ fn fake_outcome(seed: u64) -> Outcome {
         confidence: 0.5,
         seconds: 0.1,
         centroid_a: Vector3::new(0.0, 0.0, 2.0),
+        inliers: Some(0.25),
+        probability: Some(0.75),
     }
 }
 
@@ -972,6 +975,17 @@ fn sensor_windows_are_aligned_with_the_window_model() {
         matcher: blind,
         descriptors: Descriptors::Learned,
         below_share: 0.8,
+        // A curve of its own, far from the first model's, to tell which one answered.
+        calibration: Some(Calibration {
+            offset: -3.0,
+            slope: 0.1,
+            pairs: 1,
+        }),
+    });
+    al.calibration = Some(Calibration {
+        offset: 3.0,
+        slope: 0.1,
+        pairs: 1,
     });
     let window_model = al.window.as_ref().unwrap();
     for (a, b, windowed) in [
@@ -994,8 +1008,13 @@ fn sensor_windows_are_aligned_with_the_window_model() {
     // The window's matcher is the one that runs: it finds too few keypoints to match.
     let r = al.align(&window, &whole).unwrap();
     assert!(r.steps.iter().all(|s| s.failure.is_some()));
+    let p = window_model.calibration.unwrap().probability(r.confidence);
+    assert_eq!(r.probability, Some(p));
     let r = al.align(&whole, &whole).unwrap();
     assert!(r.steps.iter().all(|s| s.failure.is_none()));
+    let p = al.calibration.unwrap().probability(r.confidence);
+    assert_eq!(r.probability, Some(p));
+    assert!(p > 0.9 && window_model.calibration.unwrap().probability(r.confidence) < 0.1);
 }
 
 /// `shipped::Models::aligner` is the aligner `relpose align` uses by default: the whole-face
@@ -1024,5 +1043,102 @@ fn shipped_models_build_the_default_aligner() {
     assert_eq!(
         format!("{:?}", aligner.matcher),
         format!("{:?}", params.matcher)
+    );
+}
+
+/// `relpose calibrate` fits the curve to (confidence, rot_err < 10°) of the `ours` lines, skips
+/// other methods and failed pairs, names the file of a line without ground truth, and writes
+/// parameters that `--params` reads back with the calibration in them.
+#[test]
+fn calibrate_fits_results_into_parameters() {
+    use relpose::pipeline::{PipelineParams, calibrate::read_samples};
+    let dir = scratch("calibrate");
+    let results = dir.join("results.jsonl");
+    let mut lines = String::new();
+    let mut rng = rng("calibrate");
+    for i in 0..60 {
+        let c = rng.range(0.0, 0.5);
+        let right = rng.range(0.0, 0.6) < c;
+        let err = if right { 2.0 } else { 95.0 };
+        lines += &format!(
+            "{{\"method\": \"ours\", \"confidence\": {c}, \"rot_err\": {err}, \"line\": {i}}}\n"
+        );
+    }
+    lines += "{\"method\": \"identity\", \"confidence\": 0.0, \"rot_err\": 3.0}\n";
+    lines += "{\"a\": \"x\", \"b\": \"y\", \"error\": \"missing file\"}\n";
+    std::fs::write(&results, &lines).unwrap();
+    assert_eq!(read_samples(&results).unwrap().len(), 60);
+    let out = dir.join("params.json");
+    let run = relpose(&[
+        "calibrate",
+        results.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let p = PipelineParams::read(&out).unwrap();
+    let c = p.calibration.expect("a calibration");
+    assert_eq!(c.pairs, 60);
+    assert!(c.slope > 0.0 && c.probability(0.45) > c.probability(0.05));
+    // The rest is the shipped whole-face model's parameters.
+    assert_eq!(
+        p.matcher,
+        relpose::pipeline::shipped::params().unwrap().matcher
+    );
+
+    // A line without ground truth is an error that names the file.
+    std::fs::write(&results, "{\"method\": \"ours\", \"confidence\": 0.2}\n").unwrap();
+    let e = read_samples(&results).unwrap_err().to_string();
+    assert!(e.contains("results.jsonl") && e.contains("rot_err"), "{e}");
+    // A calibration that trusts lower confidences more is refused when read.
+    let bad = std::fs::read_to_string(&out)
+        .unwrap()
+        .replace(&format!("\"slope\": {}", c.slope), "\"slope\": -1.0");
+    std::fs::write(&out, bad).unwrap();
+    assert!(PipelineParams::read(&out).is_err());
+}
+
+/// Both shipped parameter files carry a calibration, and an alignment reports its probability.
+#[test]
+fn shipped_parameters_are_calibrated() {
+    use relpose::pipeline::shipped;
+    for p in [
+        shipped::params().unwrap(),
+        shipped::sensor_params().unwrap(),
+    ] {
+        let c = p.calibration.expect("shipped calibration");
+        assert!(c.pairs >= 100 && c.slope > 0.0);
+    }
+}
+
+#[test]
+fn probability_split_counts_each_side() {
+    use relpose::eval::PairResult;
+    use relpose::eval::table::probability_split;
+    let r = |rot: f64, probability: Option<f64>| PairResult {
+        bucket: None,
+        rot_err_deg: rot,
+        trans_err_m: 0.0,
+        seconds: 0.0,
+        confidence: 0.0,
+        probability,
+    };
+    assert!(probability_split(&[r(1.0, None)], 0.5).is_none());
+    let line = probability_split(
+        &[r(1.0, Some(0.7)), r(3.0, Some(0.5)), r(90.0, Some(0.2))],
+        0.5,
+    )
+    .unwrap();
+    assert!(
+        line.contains("0.5: 2 pairs, mean rotation error 2.00°, 100% under 10°"),
+        "{line}"
+    );
+    assert!(
+        line.contains("below: 1 pairs, mean rotation error 90.00°, 0% under 10°"),
+        "{line}"
     );
 }

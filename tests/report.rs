@@ -16,6 +16,7 @@ fn result(bucket: usize, rot: f64, confidence: f64) -> PairResult {
         trans_err_m: rot / 100.0,
         seconds: 0.25,
         confidence,
+        probability: None,
     }
 }
 

@@ -34,6 +34,23 @@ enum Command {
         #[command(subcommand)]
         command: EvalCommand,
     },
+    /// Fit the confidence's calibration (the chance that the rotation error is under 10°) to
+    /// the results of validation pairs and write the pipeline parameters with it
+    Calibrate {
+        /// Results with ground truth of the pipeline these parameters run: `eval align
+        /// --results` on val pairs (lines of method `ours`) or `relpose batch` output
+        results: PathBuf,
+        /// The pipeline parameters that gave them (default: the shipped ones)
+        #[arg(long)]
+        params: Option<PathBuf>,
+        /// The sensor model's parameters instead (`assets/model/pipeline-sensor64.json`), for
+        /// results of pairs it aligned
+        #[arg(long, conflicts_with = "params")]
+        sensor: bool,
+        /// Where to write the parameters with the calibration (JSON)
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Fit the pose module's g's on validation pairs (finite differences, backtracking line
     /// search, in log space) and write the matcher's parameters as JSON
     Tune {
@@ -1385,6 +1402,7 @@ impl PipelineParts {
         };
         let mut a = relpose::Aligner::new(main, self.params.matcher.clone(), compute);
         a.options = args.options(&self.params);
+        a.calibration = self.params.calibration;
         if let Some(net) = &self.sensor {
             let mut window = relpose::pipeline::shipped::window_model(completer(
                 net,
@@ -1511,6 +1529,11 @@ fn align(
         "confidence: {:.3} (0-1: how much better each scan's observed points agree with the other's completion under this pose than under the best distinct alternative)",
         r.confidence
     );
+    if let Some(p) = r.probability {
+        println!(
+            "probability of a rotation error under 10°: {p:.2} (the confidence through a calibration fitted on validation pairs)"
+        );
+    }
     for st in &r.steps {
         println!(
             "step {}: rotation {:>7.2}°, |t| {:.3} m, matcher confidence {:.3}, score {:.3}, {:.2} s{}",
@@ -1619,6 +1642,8 @@ fn batch(pairs: &std::path::Path, out: &std::path::Path, args: &PipelineArgs) ->
                 confidence: r.confidence,
                 seconds: r.seconds,
                 centroid_a: observed_centroid(&la.scan),
+                inliers: r.refinement.as_ref().map(|f| f.inliers_after),
+                probability: r.probability,
             })
         },
         |done, total| {
@@ -1653,11 +1678,17 @@ fn eval_table(results: &std::path::Path, method: &str, json: &Option<PathBuf>) -
             ),
         ));
     }
-    let rows: Vec<_> = relpose::eval::by_method(r.pairs, method)
-        .into_iter()
-        .flat_map(|(m, v)| relpose::eval::rows(&m, &v))
+    let by_method = relpose::eval::by_method(r.pairs, method);
+    let rows: Vec<_> = by_method
+        .iter()
+        .flat_map(|(m, v)| relpose::eval::rows(m, v))
         .collect();
     print!("{}", relpose::eval::print_table(&rows));
+    for (m, v) in &by_method {
+        if let Some(line) = relpose::eval::table::probability_split(v, 0.5) {
+            println!("{m}: {line}");
+        }
+    }
     if r.no_truth + r.failed > 0 {
         println!(
             "left out: {} pairs without ground truth, {} failed pairs",
@@ -1956,26 +1987,41 @@ fn eval_align(
         let mut out = Vec::new();
         let mut stages = relpose::pipeline::Timings::default();
         for (i, (bucket, a, b, truth)) in scans.iter().enumerate() {
-            let (pose, confidence, seconds, scores) = if name == "identity" {
-                (relpose::Pose::identity(), 0.0, 0.0, Vec::new())
+            let r = if name == "identity" {
+                None
             } else {
                 let r = aligner.align(a, b)?;
                 stages.add(&r.timings);
-                let scores: Vec<f64> = r.hypotheses.iter().map(|h| h.score).collect();
-                (r.pose, r.confidence, r.seconds, scores)
+                Some(r)
             };
+            let pose = r.as_ref().map_or(relpose::Pose::identity(), |r| r.pose);
+            let hypotheses = r.as_ref().map_or(&[][..], |r| &r.hypotheses[..]);
             let result = PairResult {
                 bucket: Some(*bucket),
                 rot_err_deg: rotation_error_deg(&pose, truth),
                 trans_err_m: translation_error(&pose, truth, &observed_centroid(a)),
-                seconds,
-                confidence,
+                seconds: r.as_ref().map_or(0.0, |r| r.seconds),
+                confidence: r.as_ref().map_or(0.0, |r| r.confidence),
+                probability: r.as_ref().and_then(|r| r.probability),
             };
+            // Per hypothesis (best first): its score, its refined inlier share and its
+            // rotation error, for studies of the selection and the confidence.
+            let scores: Vec<f64> = hypotheses.iter().map(|h| h.score).collect();
+            let inliers: Vec<f64> = hypotheses
+                .iter()
+                .map(|h| h.refinement.as_ref().map_or(0.0, |f| f.inliers_after))
+                .collect();
+            let errors: Vec<f64> = hypotheses
+                .iter()
+                .map(|h| rotation_error_deg(&h.pose, truth))
+                .collect();
             let p = &set.pairs[chosen[i]];
             lines += &serde_json::json!({"method": name, "room": p.room, "a": p.a, "b": p.b,
                 "bucket": bucket.name(), "overlap": p.overlap,
                 "rot_err": result.rot_err_deg, "trans_err": result.trans_err_m,
-                "confidence": confidence, "scores": scores, "seconds": seconds})
+                "confidence": result.confidence, "probability": result.probability,
+                "scores": scores, "inliers": inliers, "errors_deg": errors,
+                "seconds": result.seconds})
             .to_string();
             lines.push('\n');
             out.push(result);
@@ -1986,6 +2032,9 @@ fn eval_align(
         print!("{}", relpose::eval::print_table(&rows));
         if name != "identity" {
             print_confidence_split(&out);
+            if let Some(line) = relpose::eval::table::probability_split(&out, 0.5) {
+                println!("{line}");
+            }
             let n = out.len().max(1) as f64;
             println!(
                 "seconds per pair by stage: completion {:.3}, warp {:.3}, matching {:.3}, scoring {:.3}, refinement {:.3}",
@@ -2061,11 +2110,50 @@ fn tune_pipeline(
         .map(|(_, a, b, t)| (a, b, t))
         .collect();
     relpose::pipeline::tune::tune(&mut aligner, &scans, layers, iterations, print_trace)?;
+    // A new matcher changes what the confidence means: calibrate again (`relpose calibrate`).
     let params = relpose::pipeline::PipelineParams {
         descriptors: aligner.options.descriptors,
         matcher: aligner.matcher.clone(),
+        calibration: None,
     };
     relpose::files::write_json(out, &params, "pipeline parameters")?;
+    println!("wrote {}", out.display());
+    Ok(())
+}
+
+/// `relpose calibrate`: the calibration fitted to the results' (confidence, right answer)
+/// pairs, written into the parameters that gave them.
+fn calibrate(
+    results: &std::path::Path,
+    params: Option<&std::path::Path>,
+    sensor: bool,
+    out: &std::path::Path,
+) -> Result<()> {
+    use relpose::pipeline::calibrate::{Calibration, SUCCESS_DEG};
+    use relpose::pipeline::{PipelineParams, shipped};
+    let mut p = match (params, sensor) {
+        (Some(path), _) => PipelineParams::read(path)?,
+        (None, true) => shipped::sensor_params()?,
+        (None, false) => shipped::params()?,
+    };
+    let samples = relpose::pipeline::calibrate::read_samples(results)?;
+    let c =
+        Calibration::fit(&samples).map_err(|e| relpose::Error::bad_file(results, e.to_string()))?;
+    let right = samples.iter().filter(|s| s.1).count();
+    println!(
+        "{} pairs, {right} under {SUCCESS_DEG}°: probability = 1 / (1 + exp(-({:.3} + {:.3} ln(confidence + 0.001))))",
+        samples.len(),
+        c.offset,
+        c.slope
+    );
+    for conf in [0.01, 0.05, 0.1, 0.2, 0.3, 0.5] {
+        println!(
+            "  confidence {conf:.2}: probability {:.2}",
+            c.probability(conf)
+        );
+    }
+    p.calibration = Some(c);
+    relpose::files::write_json(out, &p, "pipeline parameters")?;
     println!("wrote {}", out.display());
     Ok(())
 }
@@ -2177,6 +2265,12 @@ fn main() -> ExitCode {
             (*iterations, *layers),
             out,
         ),
+        Command::Calibrate {
+            results,
+            params,
+            sensor,
+            out,
+        } => calibrate(results, params.as_deref(), *sensor, out),
         Command::Tune {
             pairs,
             data,

@@ -221,6 +221,7 @@ pub fn run_maps(
             trans_err_m: translation_error(&est.pose, truth, &observed_centroid(a)),
             seconds,
             confidence: est.confidence,
+            probability: None,
         });
         progress(i + 1);
     }

@@ -22,6 +22,43 @@ pub struct PairResult {
     pub seconds: f64,
     /// The method's confidence in its answer, in [0, 1].
     pub confidence: f64,
+    /// The calibrated chance that the rotation error is under 10°, where the method gives one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub probability: Option<f64>,
+}
+
+/// How the pairs whose calibrated probability is at least `threshold` fared, beside the rest:
+/// a line for the table's reader, or `None` when no pair has a probability.
+pub fn probability_split(results: &[PairResult], threshold: f64) -> Option<String> {
+    let with: Vec<(f64, f64)> = results
+        .iter()
+        .filter_map(|r| r.probability.map(|p| (p, r.rot_err_deg)))
+        .collect();
+    if with.is_empty() {
+        return None;
+    }
+    let part = |above: bool| {
+        let errs: Vec<f64> = with
+            .iter()
+            .filter(|(p, _)| (*p >= threshold) == above)
+            .map(|(_, e)| *e)
+            .collect();
+        let n = errs.len();
+        if n == 0 {
+            return "0 pairs".to_string();
+        }
+        let right = errs.iter().filter(|&&e| e < 10.0).count();
+        format!(
+            "{n} pairs, mean rotation error {:.2}°, {:.0}% under 10°",
+            errs.iter().sum::<f64>() / n as f64,
+            100.0 * right as f64 / n as f64
+        )
+    };
+    Some(format!(
+        "probability of an error under 10° at or above {threshold}: {}; below: {}",
+        part(true),
+        part(false)
+    ))
 }
 
 #[derive(Clone, Debug, Serialize, serde::Deserialize, PartialEq)]

@@ -4,7 +4,9 @@
 //! `{"matrix": 4x4}` or a bare row-major 4x4 list.
 //!
 //! Results are JSON Lines too: the input's fields, `"line"` (the pair's line in the list),
-//! `"estimate"`, `"confidence"`, `"seconds"`, and with ground truth `"rot_err"` (degrees) and
+//! `"estimate"`, `"confidence"`, `"probability"` (the calibrated chance of a rotation error
+//! under 10°, when the model has a calibration), `"seconds"`, `"inliers"` (the refined answer's
+//! inlier share, when refined), and with ground truth `"rot_err"` (degrees) and
 //! `"trans_err"` (metres); or `"error"` with the message. Each line is appended and flushed as
 //! its pair finishes. Rerun with the same output, finished pairs are skipped: the file is first
 //! rewritten (atomically) with its complete, successful lines that still match the list, so a
@@ -133,6 +135,11 @@ pub struct Outcome {
     pub seconds: f64,
     /// Centroid of A's observed points (camera frame), for the translation error.
     pub centroid_a: Vector3<f64>,
+    /// The refined answer's share of A's points with a point of B within the refinement's
+    /// inlier distance, when the answer was refined.
+    pub inliers: Option<f64>,
+    /// The calibrated chance that the rotation error is under 10° (`Alignment::probability`).
+    pub probability: Option<f64>,
 }
 
 /// The result line of a pair.
@@ -150,6 +157,12 @@ fn result_line(
                 serde_json::to_value(r.pose).unwrap_or(Value::Null),
             );
             o.insert("confidence".into(), r.confidence.into());
+            if let Some(share) = r.inliers {
+                o.insert("inliers".into(), share.into());
+            }
+            if let Some(p) = r.probability {
+                o.insert("probability".into(), p.into());
+            }
             o.insert("seconds".into(), r.seconds.into());
             if let Some(t) = truth {
                 o.insert("rot_err".into(), rotation_error_deg(&r.pose, t).into());
@@ -393,6 +406,7 @@ pub(crate) fn parse_results(text: &str, path: &Path) -> Result<Results> {
                 trans_err_m: trans,
                 seconds: num("seconds").unwrap_or(0.0),
                 confidence: num("confidence").unwrap_or(0.0),
+                probability: num("probability"),
             },
         ));
     }

@@ -10,6 +10,7 @@
 //! next step and is the answer. The score is the confidence.
 
 pub mod batch;
+pub mod calibrate;
 pub mod pairs;
 pub mod refine;
 pub mod show;
@@ -169,6 +170,10 @@ pub struct Alignment {
     /// In [0, 1]: the best hypothesis's score minus the best distinct alternative's (its score
     /// when there is none).
     pub confidence: f64,
+    /// The chance that the rotation error is under [`calibrate::SUCCESS_DEG`], from the
+    /// confidence through the calibration fitted on validation pairs for the model that
+    /// aligned the pair; `None` when that model has none.
+    pub probability: Option<f64>,
     /// Distinct hypotheses, best first (the first is `pose`).
     pub hypotheses: Vec<Hypothesis>,
     /// Every recurrent step's answer.
@@ -198,6 +203,8 @@ pub struct Aligner<'a> {
     /// A second network and matcher for pairs where a scan sees only a sensor's window of its
     /// front face; `None` aligns every pair with the first.
     pub window: Option<WindowModel<'a>>,
+    /// Turns the confidence into [`Alignment::probability`] for pairs the first model aligns.
+    pub calibration: Option<calibrate::Calibration>,
 }
 
 /// The network and matcher for sensor windows: a model trained on whole faces completes a
@@ -212,6 +219,8 @@ pub struct WindowModel<'a> {
     /// A pair uses this model when either scan observes less than this share of its front
     /// face's pixels.
     pub below_share: f64,
+    /// Turns the confidence into [`Alignment::probability`] for the pairs this model aligns.
+    pub calibration: Option<calibrate::Calibration>,
 }
 
 /// The share of a scan's front-face pixels that it observed.
@@ -233,6 +242,7 @@ impl<'a> Aligner<'a> {
             compute,
             options: AlignOptions::default(),
             window: None,
+            calibration: None,
         }
     }
 
@@ -467,9 +477,14 @@ impl<'a> Aligner<'a> {
             [only] => (only.pose, only.score),
             [first, second, ..] => (first.pose, (first.score - second.score).max(0.0)),
         };
+        let calibration = match &self.window {
+            Some(w) if self.uses_window(a, b) => w.calibration,
+            _ => self.calibration,
+        };
         Ok(Alignment {
             pose,
             confidence,
+            probability: calibration.map(|c| c.probability(confidence)),
             refinement: kept.first().and_then(|h| h.refinement.clone()),
             hypotheses: kept,
             steps,
@@ -672,6 +687,9 @@ pub struct PipelineParams {
     pub descriptors: Descriptors,
     /// The matcher's parameters.
     pub matcher: Matcher,
+    /// The confidence's calibration (`relpose calibrate`), when fitted.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibration: Option<calibrate::Calibration>,
 }
 
 impl PipelineParams {
@@ -690,6 +708,7 @@ impl PipelineParams {
                 Ok(matcher) => PipelineParams {
                     descriptors: Descriptors::default(),
                     matcher,
+                    calibration: None,
                 },
                 Err(_) => {
                     return Err(Error::bad_file(
@@ -702,6 +721,9 @@ impl PipelineParams {
         p.matcher
             .validate()
             .map_err(|e| Error::bad_file(path, e.to_string()))?;
+        if let Some(c) = &p.calibration {
+            c.check().map_err(|e| Error::bad_file(path, e))?;
+        }
         Ok(p)
     }
 }
@@ -796,6 +818,7 @@ pub mod shipped {
                 crate::Compute::preferred(gpu),
             );
             aligner.options.descriptors = self.params.descriptors;
+            aligner.calibration = self.params.calibration;
             aligner.window = Some(window_model(Completer::auto(&self.sensor_net, gpu)?)?);
             Ok(aligner)
         }
@@ -811,6 +834,7 @@ pub mod shipped {
             matcher: params.matcher,
             descriptors: params.descriptors,
             below_share: SENSOR_BELOW_SHARE,
+            calibration: params.calibration,
         })
     }
 }
