@@ -112,8 +112,7 @@ fn main() {
             })
             .collect();
         copy_times.remove(0); // warm-up
-        copy_times.sort_by(f64::total_cmp);
-        let copy_gbs = 4.0 * (n * n) as f64 / copy_times[1] / 1e9;
+        let copy_gbs = 4.0 * (n * n) as f64 / common::median(copy_times) / 1e9;
         println!(
             "{n:>5} | {w_gpu:>10.4} {w_cpu:>10.4} {:>7.2} | {pi_gpu:>10.4} {pi_cpu:>10.4} {:>7.2} {:>8.1}% | {pi_gbs:>8.2} {copy_gbs:>8.2} {:>5.1}%",
             w_cpu / w_gpu,

@@ -993,7 +993,15 @@ fn sensor_windows_are_aligned_with_the_window_model() {
         (&window, &whole, true),
         (&whole, &window, true),
     ] {
-        let (c, m, d) = al.model_for(a, b);
+        let (c, m, d, cal) = al.model_for(a, b);
+        assert_eq!(
+            cal,
+            if windowed {
+                window_model.calibration
+            } else {
+                al.calibration
+            }
+        );
         assert_eq!(std::ptr::eq(c, &window_model.completer), windowed);
         assert_eq!(std::ptr::eq(m, &window_model.matcher), windowed);
         assert_eq!(

@@ -47,7 +47,10 @@ pub fn probability_split(results: &[PairResult], threshold: f64) -> Option<Strin
         if n == 0 {
             return "0 pairs".to_string();
         }
-        let right = errs.iter().filter(|&&e| e < 10.0).count();
+        let right = errs
+            .iter()
+            .filter(|&&e| e < crate::pipeline::calibrate::SUCCESS_DEG)
+            .count();
         format!(
             "{n} pairs, mean rotation error {:.2}°, {:.0}% under 10°",
             errs.iter().sum::<f64>() / n as f64,

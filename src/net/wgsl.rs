@@ -105,6 +105,8 @@ fn record_conv_gemm(
     (k, stride, padding): (usize, usize, usize),
     (y, out_channels, (ho, wo)): (&GpuBuffer<f32>, usize, (usize, usize)),
 ) -> Result<()> {
+    // Every caller's product buffer is checked here (the heads' and the transposed
+    // convolutions' too), once.
     ops::check_len("convolution input", x, channels * h * w)?;
     ops::check_len(
         "convolution weight",
@@ -313,7 +315,6 @@ pub mod ops {
         let (h, w) = (x.height, x.width);
         let (ho, wo) = conv_transpose_output(x, k, stride, padding);
         let rows = y.channels * k * k;
-        check_len("transposed conv columns", cols, rows * h * w)?;
         check_shape("transposed conv output", y, (ho, wo))?;
         // The (out k k) x in weight matrix times the input: a 1 x 1 convolution.
         record_conv_gemm(
@@ -406,7 +407,6 @@ pub mod ops {
     ) -> Result<()> {
         let pixels = x.height * x.width;
         let out_channels = y.channels;
-        check_len("head product", raw, out_channels * pixels)?;
         check_shape("head output", y, (x.height, x.width))?;
         record_conv_gemm(
             gpu,

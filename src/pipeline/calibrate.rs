@@ -99,7 +99,9 @@ impl Calibration {
 
 /// (confidence, right answer) of every scored pair in a results file: `eval align --results`
 /// lines (of method `ours`; other methods are skipped) or `relpose batch` output (failed pairs
-/// are skipped).
+/// are skipped). Not through `batch::read_results`, which takes a missing confidence as 0 (the
+/// peers' lines may have none): a curve fitted to such zeros would be wrong, so a line without
+/// one is an error here.
 pub fn read_samples(path: &std::path::Path) -> Result<Vec<(f64, bool)>> {
     let text = crate::files::read_text_limited(path, crate::limits::MAX_LIST_BYTES)?;
     let mut samples = Vec::new();

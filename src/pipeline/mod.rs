@@ -254,12 +254,28 @@ impl<'a> Aligner<'a> {
             .is_some_and(|w| observed_share(a).min(observed_share(b)) < w.below_share)
     }
 
-    /// The network, matcher and descriptors that align `a` with `b`: the window model's when
-    /// [`Aligner::uses_window`], else the aligner's own.
-    pub fn model_for(&self, a: &Scan, b: &Scan) -> (&Completer<'a>, &Matcher, Descriptors) {
+    /// The network, matcher, descriptors and calibration that align `a` with `b`: the window
+    /// model's when [`Aligner::uses_window`], else the aligner's own.
+    pub fn model_for(
+        &self,
+        a: &Scan,
+        b: &Scan,
+    ) -> (
+        &Completer<'a>,
+        &Matcher,
+        Descriptors,
+        Option<calibrate::Calibration>,
+    ) {
         match &self.window {
-            Some(w) if self.uses_window(a, b) => (&w.completer, &w.matcher, w.descriptors),
-            _ => (&self.completer, &self.matcher, self.options.descriptors),
+            Some(w) if self.uses_window(a, b) => {
+                (&w.completer, &w.matcher, w.descriptors, w.calibration)
+            }
+            _ => (
+                &self.completer,
+                &self.matcher,
+                self.options.descriptors,
+                self.calibration,
+            ),
         }
     }
 
@@ -296,7 +312,7 @@ impl<'a> Aligner<'a> {
     ) -> Result<Alignment> {
         let start = Instant::now();
         let o = &self.options;
-        let (completer, matcher, descriptors) = self.model_for(a, b);
+        let (completer, matcher, descriptors, calibration) = self.model_for(a, b);
         matcher.validate()?;
         if o.steps == 0 || o.steps > crate::limits::MAX_STEPS {
             return Err(Error::BadInput(format!(
@@ -476,10 +492,6 @@ impl<'a> Aligner<'a> {
             [] => (Pose::identity(), 0.0),
             [only] => (only.pose, only.score),
             [first, second, ..] => (first.pose, (first.score - second.score).max(0.0)),
-        };
-        let calibration = match &self.window {
-            Some(w) if self.uses_window(a, b) => w.calibration,
-            _ => self.calibration,
         };
         Ok(Alignment {
             pose,
