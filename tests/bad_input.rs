@@ -767,3 +767,22 @@ fn a_problem_found_inside_the_pipeline_names_the_scans() {
         "`{text}` does not name the scans and the problem"
     );
 }
+
+#[test]
+fn a_reader_that_has_left_ends_the_output_without_a_panic() {
+    use std::process::{Command, Stdio};
+    // `relpose ... | head`: the pipe's reader is gone before the first line is written.
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader);
+    let table = root().join("assets/results/7scenes-dev/ours.jsonl");
+    let out = Command::new(env!("CARGO_BIN_EXE_relpose"))
+        .args(["eval", "table", table.to_str().unwrap()])
+        .stdout(writer)
+        .stderr(Stdio::piped())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!err.contains("panicked"), "{err}");
+    assert_ne!(out.status.code(), Some(101), "{err}");
+    assert!(err.is_empty(), "{err}");
+}

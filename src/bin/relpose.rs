@@ -2159,6 +2159,13 @@ fn calibrate(
 }
 
 fn main() -> ExitCode {
+    // Rust ignores SIGPIPE, so `relpose ... | head` panicked on the first write after the
+    // reader left; a command-line tool ends quietly there, as cat and grep do.
+    #[cfg(unix)]
+    // SAFETY: restoring a signal's default disposition before any thread is started.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     let cli = Cli::parse();
     relpose::net::keep_freed_memory();
     let result = match &cli.command {
