@@ -7,14 +7,15 @@ mod common;
 use common::{POISON, assert_close, gpu, rng};
 use nalgebra::Vector3;
 use relpose::gpu::GpuBuffer;
-use relpose::pose::consistency::{consistency_cpu, consistency_gpu_into};
+use relpose::pose::consistency::{consistency_cpu, consistency_cpu_columns, consistency_gpu_into};
 use relpose::pose::keypoints::{
     LEVELS, blur_cpu, blur_gpu_into, dog_extrema_cpu, dog_extrema_gpu_into, dog_keypoints,
     scale_space_cpu,
 };
 use relpose::pose::matching::{DescriptorMap, Exclusion, NONE, nearest_cpu, nearest_gpu_into};
 use relpose::pose::spectral::{
-    PowerIteration, SpectralGpu, matvec_cpu, normalize_cpu, power_iteration_cpu,
+    PowerIteration, SpectralGpu, matvec_columns, matvec_cpu, normalize_cpu,
+    power_iteration_columns, power_iteration_cpu, transposed,
 };
 use relpose::pose::{Candidate, MatchMode, Matcher, Sigmas, solve};
 use relpose::rng::Rng;
@@ -129,7 +130,8 @@ fn descriptor_matching_matches_twin_with_exclusions() {
 #[test]
 fn one_pass_top_two_equals_two_passes_of_the_kernel() {
     let mut rng = rng("top_two");
-    let (width, rows, dim, queries) = (48, 12, 7, 29);
+    // Pixels not a whole number of the CPU path's 8-pixel blocks, queries not of its groups of 4.
+    let (width, rows, dim, queries) = (46, 13, 7, 29);
     let pixels = width * rows;
     let descriptors = rng.vec_f32(pixels * dim, -1.0, 1.0);
     // Some queries see only a few allowed pixels, so that a second peak can be missing.
@@ -157,6 +159,15 @@ fn one_pass_top_two_equals_two_passes_of_the_kernel() {
         assert_eq!(c, g, "query {k}");
         if first[k].0 != u32::MAX {
             assert_eq!(one[k][0], first[k], "query {k}");
+            // The second peak too, to the bit: the nearest outside the box around the first.
+            let (c0, r0) = (first[k].0 as usize % width, first[k].0 as usize / width);
+            let box_ = [c0 as f32, r0 as f32, suppression, 0.0];
+            let second = nearest_cpu(&q[k * dim..][..dim], &map, &[box_])[0];
+            if second.0 == u32::MAX {
+                assert_eq!(one[k].len(), 1, "query {k}");
+            } else {
+                assert_eq!(one[k][1], second, "query {k}");
+            }
         }
     }
 }
@@ -269,10 +280,14 @@ fn matvec_and_normalize_match_twins() {
 #[test]
 fn cpu_power_iteration_repeats_the_twin_matvec_exactly() {
     let mut rng = rng("power_exact");
-    // Sizes that are and are not multiples of the CPU path's row block.
+    // Sizes that are and are not multiples of the CPU path's row block; W not symmetric, so a
+    // transposition in the column-major path shows, and residuals large enough that the clip
+    // max(W_ij (delta - r_i - r_j), 0) zeroes entries.
     let n = [1, 63, 64, 65, 130][rng.below(5)];
-    let w = random_symmetric(&mut rng, n);
-    let r = rng.vec_f32(n, 0.0, 10.0);
+    let w: Vec<f32> = (0..n * n)
+        .map(|_| if rng.f64() < 0.3 { 0.0 } else { rng.f32() })
+        .collect();
+    let r = rng.vec_f32(n, 0.0, 25.0);
     let delta = 30.0;
     let iterations = 1 + rng.below(12);
     let opts = PowerIteration {
@@ -281,15 +296,47 @@ fn cpu_power_iteration_repeats_the_twin_matvec_exactly() {
         check_every: 1,
     };
     let fast = power_iteration_cpu(&w, &r, delta, &opts);
+    let columns = transposed(&w, n);
+    let from_columns = power_iteration_columns(&columns, &r, delta, &opts);
     let mut x = vec![1.0 / (n as f32).sqrt(); n];
     let mut value = 0.0;
     for _ in 0..iterations {
         let y = matvec_cpu(&w, &r, &x, Some(delta));
         value = normalize_cpu(&y, &mut x).0;
     }
-    assert_eq!(fast.iterations, iterations);
-    assert_eq!(fast.vector, x, "n = {n}");
-    assert_eq!(fast.value, value);
+    for e in [&fast, &from_columns] {
+        assert_eq!(e.iterations, iterations);
+        assert_eq!(e.vector, x, "n = {n}");
+        assert_eq!(e.value, value);
+    }
+    // The plain W x that the spectral weights take, from the same column-major matrix.
+    let got = matvec_columns(&columns, &x);
+    let want = matvec_cpu(&w, &r, &x, None);
+    assert_eq!(
+        got.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+        want.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+    );
+}
+
+/// The CPU pipeline's column-major consistency matrix is the row-major twin transposed, to the
+/// bit.
+#[test]
+fn column_major_consistency_is_the_twin_transposed() {
+    let mut rng = rng("consistency_columns");
+    let n = 1 + rng.below(90);
+    let c = random_candidates(&mut rng, n);
+    let rows = consistency_cpu(&c, &G, 0.12);
+    let columns = consistency_cpu_columns(&c, &G, 0.12);
+    assert!(rows.iter().any(|v| *v > 0.0 && *v < 1.0) || n < 10);
+    for i in 0..n {
+        for j in 0..n {
+            assert_eq!(
+                rows[i * n + j].to_bits(),
+                columns[j * n + i].to_bits(),
+                "entry ({i}, {j})"
+            );
+        }
+    }
 }
 
 #[test]

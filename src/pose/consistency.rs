@@ -135,6 +135,27 @@ fn pair_term(
     (-0.5 * (sum + d5 * d5)).exp()
 }
 
+/// Entry (i, j) of the matrix: the CPU twin of one invocation of the kernel.
+fn entry(c: &[Candidate], i: usize, j: usize, g: &Sigmas, min_sep: f32) -> f32 {
+    let (a, b) = (&c[i], &c[j]);
+    if i == j {
+        (-a.feat / (g.feat * g.feat)).exp()
+    } else if a.source != b.source && a.target_pixel != b.target_pixel {
+        let (e1, e2) = (
+            Vec3::from(b.p1) - Vec3::from(a.p1),
+            Vec3::from(b.p2) - Vec3::from(a.p2),
+        );
+        let (l1, l2) = (e1.length(), e2.length());
+        if l1.min(l2) >= min_sep {
+            pair_term(a, b, e1, e2, l1, l2, g)
+        } else {
+            0.0
+        }
+    } else {
+        0.0
+    }
+}
+
 /// CPU twin: the row-major `n x n` matrix.
 pub fn consistency_cpu(c: &[Candidate], g: &Sigmas, min_sep: f32) -> Vec<f32> {
     use rayon::prelude::*;
@@ -142,27 +163,28 @@ pub fn consistency_cpu(c: &[Candidate], g: &Sigmas, min_sep: f32) -> Vec<f32> {
     let mut w = vec![0f32; n * n];
     // Rows are independent: in parallel, with the same values as one thread.
     w.par_chunks_mut(n.max(1)).enumerate().for_each(|(i, row)| {
-        for j in 0..n {
-            let (a, b) = (&c[i], &c[j]);
-            row[j] = if i == j {
-                (-a.feat / (g.feat * g.feat)).exp()
-            } else if a.source != b.source && a.target_pixel != b.target_pixel {
-                let (e1, e2) = (
-                    Vec3::from(b.p1) - Vec3::from(a.p1),
-                    Vec3::from(b.p2) - Vec3::from(a.p2),
-                );
-                let (l1, l2) = (e1.length(), e2.length());
-                if l1.min(l2) >= min_sep {
-                    pair_term(a, b, e1, e2, l1, l2, g)
-                } else {
-                    0.0
-                }
-            } else {
-                0.0
-            };
+        for (j, v) in row.iter_mut().enumerate() {
+            *v = entry(c, i, j, g, min_sep);
         }
     });
     w
+}
+
+/// The same matrix column-major (entry (i, j) at `j * n + i`), as the CPU power iteration reads
+/// it: the same values as [`consistency_cpu`], without a transposed copy.
+pub fn consistency_cpu_columns(c: &[Candidate], g: &Sigmas, min_sep: f32) -> Vec<f32> {
+    use rayon::prelude::*;
+    let n = c.len();
+    let mut columns = vec![0f32; n * n];
+    columns
+        .par_chunks_mut(n.max(1))
+        .enumerate()
+        .for_each(|(j, column)| {
+            for (i, v) in column.iter_mut().enumerate() {
+                *v = entry(c, i, j, g, min_sep);
+            }
+        });
+    columns
 }
 
 /// The matrix on the GPU, left there for the power iteration.

@@ -84,6 +84,53 @@ pub fn nearest_cpu(queries: &[f32], map: &DescriptorMap, exclude: &[Exclusion]) 
         .collect()
 }
 
+/// Pixels per block of [`top_two_cpu`]'s layout: one AVX register of f32.
+const LANES: usize = 8;
+/// Queries whose distances are summed together, so that each load of a pixel block's channel
+/// serves all of them.
+const QUERY_GROUP: usize = 4;
+
+/// Squared distances of `QUERY_GROUP` queries (`q`, `dim` each, the rest of the group padded
+/// with copies) to every pixel of `blocks` (`LANES` pixels x `dim` channels per block,
+/// channel-major inside), into `rows` (`QUERY_GROUP` rows of `blocks x LANES`). Each pixel's sum
+/// runs over the channels in order from 0, as [`nearest_cpu`]'s does, so the values are the
+/// same to the bit.
+#[inline(always)]
+fn group_distances(q: &[f32], dim: usize, blocks: &[f32], rows: &mut [f32]) {
+    let stride = rows.len() / QUERY_GROUP;
+    for (b, block) in blocks.chunks_exact(dim * LANES).enumerate() {
+        let mut acc = [[0f32; LANES]; QUERY_GROUP];
+        for (k, channel) in block.chunks_exact(LANES).enumerate() {
+            for (g, sums) in acc.iter_mut().enumerate() {
+                let qk = q[g * dim + k];
+                for (d, v) in sums.iter_mut().zip(channel) {
+                    *d += (qk - v) * (qk - v);
+                }
+            }
+        }
+        for (g, sums) in acc.iter().enumerate() {
+            rows[g * stride + b * LANES..][..LANES].copy_from_slice(sums);
+        }
+    }
+}
+
+/// [`group_distances`] compiled for AVX2 (no FMA: Rust never fuses a product into a sum, so
+/// the bits are those of the portable build).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn group_distances_avx2(q: &[f32], dim: usize, blocks: &[f32], rows: &mut [f32]) {
+    group_distances(q, dim, blocks, rows)
+}
+
+fn distances_of_group(q: &[f32], dim: usize, blocks: &[f32], rows: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2, checked just above.
+        return unsafe { group_distances_avx2(q, dim, blocks, rows) };
+    }
+    group_distances(q, dim, blocks, rows)
+}
+
 /// [`top_two`] on the CPU in one pass over the pixels per query: the same distances, in the
 /// same order, as two passes of [`nearest_cpu`] (so the same peaks), at half the cost.
 pub fn top_two_cpu(queries: &[f32], map: &DescriptorMap, suppression: f32) -> Vec<Vec<(u32, f32)>> {
@@ -91,75 +138,82 @@ pub fn top_two_cpu(queries: &[f32], map: &DescriptorMap, suppression: f32) -> Ve
     let dim = map.dim;
     let w = map.width as i64;
     let pixels = map.weights.len();
-    // Descriptors channel-major, so that one query's distances to all pixels accumulate
-    // channel by channel across contiguous pixels (vectorised), each pixel's sum still in
-    // channel order: the same values as pixel by pixel.
-    let mut by_channel = vec![0f32; dim * pixels];
+    if dim == 0 {
+        return Vec::new();
+    }
+    // Descriptors in blocks of LANES pixels, channel-major inside a block: a block's sums stay
+    // in one register through all channels (padding pixels have weight 0 and are never read).
+    let padded = pixels.div_ceil(LANES) * LANES;
+    let mut blocks = vec![0f32; dim * padded];
     for (p, d) in map.descriptors.chunks_exact(dim).enumerate() {
+        let (b, lane) = (p / LANES, p % LANES);
         for (k, v) in d.iter().enumerate() {
-            by_channel[k * pixels + p] = *v;
+            blocks[(b * dim + k) * LANES + lane] = *v;
         }
     }
-    queries
-        .par_chunks_exact(dim)
-        .map(|q| {
-            let mut row = vec![0f32; pixels];
-            // A block of pixels at a time through every channel, so that the running sums
-            // stay in the nearest cache; each pixel's sum is still in channel order.
-            const BLOCK: usize = 512;
-            for (block, sums) in row.chunks_mut(BLOCK).enumerate() {
-                let p0 = block * BLOCK;
-                for (k, &qk) in q.iter().enumerate() {
-                    let channel = &by_channel[k * pixels + p0..][..sums.len()];
-                    for (d, b) in sums.iter_mut().zip(channel) {
-                        *d += (qk - b) * (qk - b);
-                    }
-                }
+    let n = queries.len() / dim;
+    queries[..n * dim]
+        .par_chunks(dim * QUERY_GROUP)
+        .flat_map_iter(|group| {
+            // A short last group repeats its first query (its rows are dropped).
+            let mut q = group.to_vec();
+            while q.len() < dim * QUERY_GROUP {
+                q.extend_from_slice(&group[..dim]);
             }
-            let (mut bd, mut bi) = (f32::MAX, u32::MAX);
-            for (p, &d) in row.iter().enumerate() {
-                if map.weights[p] <= 0.0 {
-                    continue;
-                }
-                if d < bd {
-                    bd = d;
-                    bi = p as u32;
-                }
-            }
-            if bi == u32::MAX {
-                return Vec::new();
-            }
-            let (c0, r0) = (bi as i64 % w, bi as i64 / w);
-            let (mut sd, mut si) = (f32::MAX, u32::MAX);
-            // Row by row, in pixel order as before, so that no pixel costs a division.
-            for (r, (dists, weights)) in row
-                .chunks(w as usize)
-                .zip(map.weights.chunks(w as usize))
-                .enumerate()
-            {
-                let dr = (r as i64 - r0).abs();
-                for (c, (&d, &weight)) in dists.iter().zip(weights).enumerate() {
-                    if weight <= 0.0 {
-                        continue;
-                    }
-                    let dc0 = (c as i64 - c0).abs();
-                    let dc = dc0.min(w - dc0);
-                    if dc.max(dr) as f32 <= suppression {
-                        continue;
-                    }
-                    if d < sd {
-                        sd = d;
-                        si = (r * w as usize + c) as u32;
-                    }
-                }
-            }
-            let mut peaks = vec![(bi, bd)];
-            if si != u32::MAX {
-                peaks.push((si, sd));
-            }
-            peaks
+            let mut rows = vec![0f32; QUERY_GROUP * padded];
+            distances_of_group(&q, dim, &blocks, &mut rows);
+            let count = group.len() / dim;
+            (0..count)
+                .map(|g| top_two_of_row(&rows[g * padded..][..pixels], map, w, suppression))
+                .collect::<Vec<_>>()
         })
         .collect()
+}
+
+/// The two peaks of one query's distances to every pixel (`row`).
+fn top_two_of_row(row: &[f32], map: &DescriptorMap, w: i64, suppression: f32) -> Vec<(u32, f32)> {
+    let (mut bd, mut bi) = (f32::MAX, u32::MAX);
+    for (p, &d) in row.iter().enumerate() {
+        if map.weights[p] <= 0.0 {
+            continue;
+        }
+        if d < bd {
+            bd = d;
+            bi = p as u32;
+        }
+    }
+    if bi == u32::MAX {
+        return Vec::new();
+    }
+    let (c0, r0) = (bi as i64 % w, bi as i64 / w);
+    let (mut sd, mut si) = (f32::MAX, u32::MAX);
+    // Row by row, in pixel order as before, so that no pixel costs a division.
+    for (r, (dists, weights)) in row
+        .chunks(w as usize)
+        .zip(map.weights.chunks(w as usize))
+        .enumerate()
+    {
+        let dr = (r as i64 - r0).abs();
+        for (c, (&d, &weight)) in dists.iter().zip(weights).enumerate() {
+            if weight <= 0.0 {
+                continue;
+            }
+            let dc0 = (c as i64 - c0).abs();
+            let dc = dc0.min(w - dc0);
+            if dc.max(dr) as f32 <= suppression {
+                continue;
+            }
+            if d < sd {
+                sd = d;
+                si = (r * w as usize + c) as u32;
+            }
+        }
+    }
+    let mut peaks = vec![(bi, bd)];
+    if si != u32::MAX {
+        peaks.push((si, sd));
+    }
+    peaks
 }
 
 /// The kernel on the GPU; outputs into given buffers (tests poison them).

@@ -114,44 +114,85 @@ pub struct Eigen {
 }
 
 /// Power iteration on the CPU; starts from the uniform positive vector (A is non-negative, so
-/// the Perron vector is reached and stays non-negative).
+/// the Perron vector is reached and stays non-negative). `w` is row-major, as the kernel
+/// reads it; the CPU pipeline builds it column-major and calls [`power_iteration_columns`].
 pub fn power_iteration_cpu(w: &[f32], r: &[f32], delta: f32, opts: &PowerIteration) -> Eigen {
+    power_iteration_columns(&transposed(w, r.len()), r, delta, opts)
+}
+
+/// The `n x n` matrix `w` transposed.
+pub fn transposed(w: &[f32], n: usize) -> Vec<f32> {
     use rayon::prelude::*;
-    let n = r.len();
-    // The clipped matrix once (r is fixed during the iteration), transposed: y = sum_j x_j
-    // column_j then runs over contiguous entries (vectorised), each y_i still summed in j
-    // order with the entries matvec_cpu computes, so the iterates are the same.
-    let mut columns = vec![0f32; n * n];
-    // Built a band of 64 columns at a time in parallel: each task reads a short run of every
-    // row of W instead of walking the whole matrix with a stride of n (the same value per
-    // entry).
+    let mut t = vec![0f32; n * n];
+    // A band of 64 columns at a time: each task reads a short run of every row.
     const BAND: usize = 64;
-    columns
-        .par_chunks_mut((BAND * n).max(1))
+    t.par_chunks_mut((BAND * n).max(1))
         .enumerate()
         .for_each(|(band, out)| {
             let j0 = band * BAND;
             for (i, row) in w.chunks_exact(n).enumerate() {
                 for (dj, col) in out.chunks_exact_mut(n).enumerate() {
-                    let j = j0 + dj;
-                    col[i] = (row[j] * (delta - r[i] - r[j])).max(0.0);
+                    col[i] = row[j0 + dj];
                 }
             }
         });
-    const BLOCK: usize = 64;
-    let matvec = |x: &[f32]| -> Vec<f32> {
-        let mut y = vec![0f32; n];
-        y.par_chunks_mut(BLOCK).enumerate().for_each(|(b, out)| {
-            let i0 = b * BLOCK;
+    t
+}
+
+/// Rows of y per task of the CPU matvecs.
+const ROW_BLOCK: usize = 64;
+
+/// y_i = sum_j A_ij x_j over a column-major matrix, in j order for every i (so the same sums as
+/// one row at a time), vectorised across a block of rows; `y0` is where each sum starts. With
+/// `clip = Some((d, r))`, A_ij = max(W_ij (d_i - r_j), 0), else W_ij.
+fn column_matvec(columns: &[f32], x: &[f32], y0: f32, clip: Option<(&[f32], &[f32])>) -> Vec<f32> {
+    use rayon::prelude::*;
+    let n = x.len();
+    let mut y = vec![y0; n];
+    y.par_chunks_mut(ROW_BLOCK)
+        .enumerate()
+        .for_each(|(b, out)| {
+            let i0 = b * ROW_BLOCK;
+            let m = out.len();
             for (j, xj) in x.iter().enumerate() {
-                let col = &columns[j * n + i0..j * n + i0 + out.len()];
-                for (yi, a) in out.iter_mut().zip(col) {
-                    *yi += a * xj;
+                let col = &columns[j * n + i0..][..m];
+                match clip {
+                    Some((d, r)) => {
+                        let rj = r[j];
+                        for ((yi, a), di) in out.iter_mut().zip(col).zip(&d[i0..i0 + m]) {
+                            *yi += (a * (di - rj)).max(0.0) * xj;
+                        }
+                    }
+                    None => {
+                        for (yi, a) in out.iter_mut().zip(col) {
+                            *yi += a * xj;
+                        }
+                    }
                 }
             }
         });
-        y
-    };
+    y
+}
+
+/// [`matvec_cpu`]'s plain `W x` from the column-major matrix: the same values to the bit (its
+/// sums start at -0.0, as `Iterator::sum` of f32 does).
+pub fn matvec_columns(columns: &[f32], x: &[f32]) -> Vec<f32> {
+    column_matvec(columns, x, -0.0, None)
+}
+
+/// [`power_iteration_cpu`] on the column-major matrix: each iteration clips its entries as it
+/// reads them, `max(W_ij (delta - r_i - r_j), 0)`, so r can change between calls without a
+/// clipped copy of W; the iterates are those of [`matvec_cpu`] with `Some(delta)`.
+pub fn power_iteration_columns(
+    columns: &[f32],
+    r: &[f32],
+    delta: f32,
+    opts: &PowerIteration,
+) -> Eigen {
+    let n = r.len();
+    // delta - r_i - r_j evaluates as (delta - r_i) - r_j.
+    let delta_i: Vec<f32> = r.iter().map(|ri| delta - ri).collect();
+    let matvec = |x: &[f32]| column_matvec(columns, x, 0.0, Some((&delta_i, r)));
     let mut x = vec![1.0 / (n as f32).sqrt(); n];
     let mut value = 0.0;
     for it in 1..=opts.max_iterations {
@@ -368,9 +409,8 @@ impl SpectralStep {
 
 /// The consistency matrix of one problem, on the GPU or the CPU, ready for spectral steps.
 pub(super) enum SpectralWeights<'a> {
-    Cpu {
-        w: Vec<f32>,
-    },
+    /// W column-major (see [`consistency_cpu_columns`](super::consistency::consistency_cpu_columns)).
+    Cpu { columns: Vec<f32> },
     Gpu {
         gpu: &'a Gpu,
         w: GpuBuffer<f32>,
@@ -385,10 +425,10 @@ impl<'a> SpectralWeights<'a> {
         g: &super::Sigmas,
         min_sep: f32,
     ) -> Result<Self> {
-        use super::consistency::{consistency_cpu, consistency_gpu_into};
+        use super::consistency::{consistency_cpu_columns, consistency_gpu_into};
         Ok(match compute {
             crate::scan::Compute::Cpu => SpectralWeights::Cpu {
-                w: consistency_cpu(cands, g, min_sep),
+                columns: consistency_cpu_columns(cands, g, min_sep),
             },
             crate::scan::Compute::Gpu(gpu) => {
                 let c = GpuBuffer::from_slice(gpu, cands)?;
@@ -413,9 +453,9 @@ impl<'a> SpectralWeights<'a> {
     ) -> Result<(Vec<f64>, f64)> {
         let r32: Vec<f32> = r.iter().map(|v| *v as f32).collect();
         let (eigen, wx) = match self {
-            SpectralWeights::Cpu { w } => {
-                let e = power_iteration_cpu(w, &r32, p.delta, &p.power);
-                let wx = matvec_cpu(w, &r32, &e.vector, None);
+            SpectralWeights::Cpu { columns } => {
+                let e = power_iteration_columns(columns, &r32, p.delta, &p.power);
+                let wx = matvec_columns(columns, &e.vector);
                 (e, wx)
             }
             SpectralWeights::Gpu { gpu, w, n } => {
