@@ -114,22 +114,10 @@ fn group_distances(q: &[f32], dim: usize, blocks: &[f32], rows: &mut [f32]) {
     }
 }
 
-/// [`group_distances`] compiled for AVX2 (no FMA: Rust never fuses a product into a sum, so
-/// the bits are those of the portable build).
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn group_distances_avx2(q: &[f32], dim: usize, blocks: &[f32], rows: &mut [f32]) {
-    group_distances(q, dim, blocks, rows)
-}
-
-fn distances_of_group(q: &[f32], dim: usize, blocks: &[f32], rows: &mut [f32]) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU has AVX2, checked just above.
-        return unsafe { group_distances_avx2(q, dim, blocks, rows) };
-    }
-    group_distances(q, dim, blocks, rows)
-}
+crate::simd::avx2_dispatch!(
+    /// [`group_distances`], compiled for AVX2 where the CPU has it.
+    fn distances_of_group(q: &[f32], dim: usize, blocks: &[f32], rows: &mut [f32]) => group_distances
+);
 
 /// [`top_two`] on the CPU in one pass over the pixels per query: the same distances, in the
 /// same order, as two passes of [`nearest_cpu`] (so the same peaks), at half the cost.

@@ -139,39 +139,63 @@ pub fn transposed(w: &[f32], n: usize) -> Vec<f32> {
     t
 }
 
-/// Rows of y per task of the CPU matvecs.
-const ROW_BLOCK: usize = 64;
+/// Rows of y per task of the CPU matvecs: two tasks per thread, so that each reads long runs
+/// of every column (short runs with a long stride cost half the bandwidth at n = 2000), a
+/// multiple of 8 (one AVX register), at least 64.
+fn row_block(n: usize) -> usize {
+    n.div_ceil(2 * rayon::current_num_threads()).next_multiple_of(8).max(64)
+}
 
 /// y_i = sum_j A_ij x_j over a column-major matrix, in j order for every i (so the same sums as
 /// one row at a time), vectorised across a block of rows; `y0` is where each sum starts. With
 /// `clip = Some((d, r))`, A_ij = max(W_ij (d_i - r_j), 0), else W_ij.
 fn column_matvec(columns: &[f32], x: &[f32], y0: f32, clip: Option<(&[f32], &[f32])>) -> Vec<f32> {
     use rayon::prelude::*;
-    let n = x.len();
-    let mut y = vec![y0; n];
-    y.par_chunks_mut(ROW_BLOCK)
+    let mut y = vec![y0; x.len()];
+    let block = row_block(x.len());
+    y.par_chunks_mut(block)
         .enumerate()
-        .for_each(|(b, out)| {
-            let i0 = b * ROW_BLOCK;
-            let m = out.len();
-            for (j, xj) in x.iter().enumerate() {
-                let col = &columns[j * n + i0..][..m];
-                match clip {
-                    Some((d, r)) => {
-                        let rj = r[j];
-                        for ((yi, a), di) in out.iter_mut().zip(col).zip(&d[i0..i0 + m]) {
-                            *yi += (a * (di - rj)).max(0.0) * xj;
-                        }
-                    }
-                    None => {
-                        for (yi, a) in out.iter_mut().zip(col) {
-                            *yi += a * xj;
-                        }
-                    }
+        .for_each(|(b, out)| rows_of(columns, x, clip, b * block, out));
+    y
+}
+
+crate::simd::avx2_dispatch!(
+    /// [`rows_of_body`], compiled for AVX2 where the CPU has it.
+    fn rows_of(
+        columns: &[f32],
+        x: &[f32],
+        clip: Option<(&[f32], &[f32])>,
+        i0: usize,
+        out: &mut [f32],
+    ) => rows_of_body
+);
+
+/// Rows `i0..i0 + out.len()` of [`column_matvec`], added into `out`.
+#[inline(always)]
+fn rows_of_body(
+    columns: &[f32],
+    x: &[f32],
+    clip: Option<(&[f32], &[f32])>,
+    i0: usize,
+    out: &mut [f32],
+) {
+    let (n, m) = (x.len(), out.len());
+    for (j, xj) in x.iter().enumerate() {
+        let col = &columns[j * n + i0..][..m];
+        match clip {
+            Some((d, r)) => {
+                let rj = r[j];
+                for ((yi, a), di) in out.iter_mut().zip(col).zip(&d[i0..i0 + m]) {
+                    *yi += (a * (di - rj)).max(0.0) * xj;
                 }
             }
-        });
-    y
+            None => {
+                for (yi, a) in out.iter_mut().zip(col) {
+                    *yi += a * xj;
+                }
+            }
+        }
+    }
 }
 
 /// [`matvec_cpu`]'s plain `W x` from the column-major matrix: the same values to the bit (its

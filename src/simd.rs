@@ -1,0 +1,28 @@
+//! The CPU twins' hot loops compiled for AVX2 where the processor has it, chosen at run time:
+//! the release build targets baseline x86-64 (SSE2) so that it runs anywhere.
+//!
+//! The bits do not change: Rust never fuses a product into a sum (no FMA contraction), so a
+//! loop compiled for wider registers adds the same values in the same order per lane.
+
+/// `avx2_dispatch!(fn name(a: A, ...) -> R => body)` defines `name`, which calls `body` (an
+/// `#[inline(always)]` function with the same arguments) compiled with AVX2 enabled when the CPU
+/// has it, else compiled as it is.
+macro_rules! avx2_dispatch {
+    ($(#[$m:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? => $body:path) => {
+        $(#[$m])*
+        $vis fn $name($($arg: $ty),*) $(-> $ret)? {
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx2")]
+            fn avx2($($arg: $ty),*) $(-> $ret)? {
+                $body($($arg),*)
+            }
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU has AVX2, checked just above.
+                return unsafe { avx2($($arg),*) };
+            }
+            $body($($arg),*)
+        }
+    };
+}
+pub(crate) use avx2_dispatch;
