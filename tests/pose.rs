@@ -133,7 +133,15 @@ fn one_pass_top_two_equals_two_passes_of_the_kernel() {
     // Pixels not a whole number of the CPU path's 8-pixel blocks, queries not of its groups of 4.
     let (width, rows, dim, queries) = (46, 13, 7, 29);
     let pixels = width * rows;
-    let descriptors = rng.vec_f32(pixels * dim, -1.0, 1.0);
+    let mut descriptors = rng.vec_f32(pixels * dim, -1.0, 1.0);
+    // Copies of a few pixels' descriptors, so that distances tie and the earlier pixel must win.
+    for p in 0..pixels {
+        if rng.f64() < 0.3 {
+            let from = rng.below(20);
+            let copy = descriptors[from * dim..][..dim].to_vec();
+            descriptors[p * dim..][..dim].copy_from_slice(&copy);
+        }
+    }
     // Some queries see only a few allowed pixels, so that a second peak can be missing.
     let sparse = rng.f64() < 0.5;
     let weights: Vec<f32> = (0..pixels)
@@ -142,7 +150,12 @@ fn one_pass_top_two_equals_two_passes_of_the_kernel() {
             if rng.f64() < p { 0.0 } else { 1.0 }
         })
         .collect();
-    let q = rng.vec_f32(queries * dim, -1.0, 1.0);
+    // Half the queries are those pixels' descriptors: distances of exactly 0, tied.
+    let mut q = rng.vec_f32(queries * dim, -1.0, 1.0);
+    for k in 0..queries / 2 {
+        let from = rng.below(20);
+        q[k * dim..][..dim].copy_from_slice(&descriptors[from * dim..][..dim]);
+    }
     let map = DescriptorMap {
         descriptors: &descriptors,
         weights: &weights,

@@ -158,48 +158,106 @@ pub fn top_two_cpu(queries: &[f32], map: &DescriptorMap, suppression: f32) -> Ve
         .collect()
 }
 
-/// The two peaks of one query's distances to every pixel (`row`).
-fn top_two_of_row(row: &[f32], map: &DescriptorMap, w: i64, suppression: f32) -> Vec<(u32, f32)> {
-    let (mut bd, mut bi) = (f32::MAX, u32::MAX);
-    for (p, &d) in row.iter().enumerate() {
-        if map.weights[p] <= 0.0 {
-            continue;
-        }
-        if d < bd {
-            bd = d;
-            bi = p as u32;
+/// The nearest allowed pixel of one panorama row (distances `d`, weights `weights`): (distance,
+/// column) of the first of the smallest, as a scan in pixel order with `<` from f32::MAX finds
+/// it (a weight <= 0 is not allowed; NaN is never nearest); None when there is none.
+#[inline(always)]
+fn row_nearest(d: &[f32], weights: &[f32]) -> Option<(f32, usize)> {
+    let masked = |v: f32, w: f32| if w <= 0.0 { f32::INFINITY } else { v };
+    // The smallest value by lanes (the minimum of a set does not depend on the order), then the
+    // first column that holds it.
+    let mut lanes = [f32::INFINITY; LANES];
+    let (dc, wc) = (d.chunks_exact(LANES), weights.chunks_exact(LANES));
+    let tail = dc.remainder().iter().zip(wc.remainder());
+    for (dd, ww) in dc.zip(wc) {
+        for ((m, &v), &w) in lanes.iter_mut().zip(dd).zip(ww) {
+            let v = masked(v, w);
+            if v < *m {
+                *m = v;
+            }
         }
     }
-    if bi == u32::MAX {
+    let smallest = tail
+        .map(|(&v, &w)| masked(v, w))
+        .chain(lanes)
+        .fold(f32::INFINITY, |a, v| if v < a { v } else { a });
+    // Never NaN: `v < a` keeps NaN out of the fold.
+    if smallest >= f32::MAX {
+        return None;
+    }
+    let column = d
+        .iter()
+        .zip(weights)
+        .position(|(&v, &w)| masked(v, w) == smallest)?;
+    Some((smallest, column))
+}
+
+crate::simd::avx2_dispatch!(
+    /// [`top_two_of_row_body`], compiled for AVX2 where the CPU has it.
+    fn top_two_of_row(row: &[f32], map: &DescriptorMap, w: i64, suppression: f32) -> Vec<(u32, f32)> => top_two_of_row_body
+);
+
+/// The two peaks of one query's distances to every pixel (`row`): the answers of a scan in
+/// pixel order for the nearest, then for the nearest outside the box around it. Each panorama
+/// row's nearest is found once; only the rows the box reaches are scanned again.
+#[inline(always)]
+fn top_two_of_row_body(
+    row: &[f32],
+    map: &DescriptorMap,
+    w: i64,
+    suppression: f32,
+) -> Vec<(u32, f32)> {
+    let width = w as usize;
+    let nearest: Vec<Option<(f32, usize)>> = row
+        .chunks(width)
+        .zip(map.weights.chunks(width))
+        .map(|(d, weights)| row_nearest(d, weights))
+        .collect();
+    // Rows in order with `<`: ties go to the earlier pixel, as in one scan.
+    let first_of = |candidates: &mut dyn Iterator<Item = (f32, usize)>| {
+        candidates.fold(None, |best: Option<(f32, usize)>, (d, p)| match best {
+            // d is never NaN here (see row_nearest and the rescan below).
+            Some((bd, _)) if d >= bd => best,
+            _ => Some((d, p)),
+        })
+    };
+    let Some((bd, bi)) = first_of(
+        &mut nearest
+            .iter()
+            .enumerate()
+            .filter_map(|(r, m)| m.map(|(d, c)| (d, r * width + c))),
+    ) else {
         return Vec::new();
-    }
+    };
     let (c0, r0) = (bi as i64 % w, bi as i64 / w);
-    let (mut sd, mut si) = (f32::MAX, u32::MAX);
-    // Row by row, in pixel order as before, so that no pixel costs a division.
-    for (r, (dists, weights)) in row
-        .chunks(w as usize)
-        .zip(map.weights.chunks(w as usize))
-        .enumerate()
-    {
+    let second = first_of(&mut nearest.iter().enumerate().filter_map(|(r, m)| {
         let dr = (r as i64 - r0).abs();
+        if dr as f32 > suppression {
+            return m.map(|(d, c)| (d, r * width + c));
+        }
+        // A row the box reaches: the nearest of its pixels outside the box.
+        let (dists, weights) = (
+            &row[r * width..row.len().min((r + 1) * width)],
+            &map.weights[r * width..row.len().min((r + 1) * width)],
+        );
+        let mut best = None;
         for (c, (&d, &weight)) in dists.iter().zip(weights).enumerate() {
             if weight <= 0.0 {
                 continue;
             }
             let dc0 = (c as i64 - c0).abs();
-            let dc = dc0.min(w - dc0);
-            if dc.max(dr) as f32 <= suppression {
+            if dc0.min(w - dc0).max(dr) as f32 <= suppression {
                 continue;
             }
-            if d < sd {
-                sd = d;
-                si = (r * w as usize + c) as u32;
+            if d < best.map_or(f32::MAX, |(bd, _)| bd) {
+                best = Some((d, r * width + c));
             }
         }
-    }
-    let mut peaks = vec![(bi, bd)];
-    if si != u32::MAX {
-        peaks.push((si, sd));
+        best
+    }));
+    let mut peaks = vec![(bi as u32, bd)];
+    if let Some((sd, si)) = second {
+        peaks.push((si as u32, sd));
     }
     peaks
 }

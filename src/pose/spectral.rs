@@ -143,7 +143,9 @@ pub fn transposed(w: &[f32], n: usize) -> Vec<f32> {
 /// of every column (short runs with a long stride cost half the bandwidth at n = 2000), a
 /// multiple of 8 (one AVX register), at least 64.
 fn row_block(n: usize) -> usize {
-    n.div_ceil(2 * rayon::current_num_threads()).next_multiple_of(8).max(64)
+    n.div_ceil(2 * rayon::current_num_threads())
+        .next_multiple_of(8)
+        .max(64)
 }
 
 /// y_i = sum_j A_ij x_j over a column-major matrix, in j order for every i (so the same sums as
