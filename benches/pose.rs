@@ -1,5 +1,5 @@
 //! The pose module's heavy kernels at N = 500, 2000, 4000 candidates: the consistency matrix
-//! and 20 power iterations, on the adapter beside the CPU twin (one thread), in the same run;
+//! and 20 power iterations, on the adapter beside the CPU twin (all cores), in the same run;
 //! as a ratio, and the power iteration's GFLOP/s as a fraction of the matmul roofline measured
 //! here too; and the bytes of W it reads per second beside the adapter's buffer-copy bandwidth
 //! on the same matrix (a matvec reads each entry once, so that copy is what bounds it).

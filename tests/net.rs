@@ -82,6 +82,10 @@ fn conv_matches_candle_with_circular_width() {
         (20, 70, 6, 10, 3, 1, 1),
         (17, 100, 3, 11, 1, 1, 0),
         (35, 65, 4, 12, 3, 2, 1),
+        // The direct kernel's ragged last workgroup with a stride, and a thin layer with more
+        // taps than it keeps (the 8-channel GEMM tile).
+        (2, 8, 7, 18, 3, 2, 1),
+        (10, 5, 6, 20, 3, 1, 1),
     ] {
         let x = rng.vec_f32(c * h * w, -1.0, 1.0);
         let wt = rng.vec_f32(o * c * k * k, -0.5, 0.5);
@@ -97,7 +101,7 @@ fn conv_matches_candle_with_circular_width() {
         // The output starts poisoned: every element must be written.
         let input = upload(&x, c, h, w);
         let (ho, wo) = ops::conv_output(&input, k, s, p);
-        kernels_run.insert(relpose::net::wgsl::conv_kernel(o, ho * wo).0);
+        kernels_run.insert(relpose::net::wgsl::conv_kernel(o, c * k * k, ho * wo).0);
         let y = GpuTensor {
             data: GpuBuffer::filled(gpu(), o * ho * wo, POISON).unwrap(),
             channels: o,
@@ -114,9 +118,9 @@ fn conv_matches_candle_with_circular_width() {
             max_rel(&got, &want)
         );
     }
-    // Every tile shape's kernel was run.
+    // Every tile shape's kernel was run, and the direct one.
     let all: std::collections::BTreeSet<&str> = relpose::gpu::shaders::kernel_names()
-        .filter(|n| n.starts_with("conv_gemm_"))
+        .filter(|n| n.starts_with("conv_gemm_") || n.starts_with("conv_direct_"))
         .collect();
     assert_eq!(kernels_run, all);
 }

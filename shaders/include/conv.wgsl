@@ -1,6 +1,6 @@
-// What the convolution kernels (the conv_gemm_* tiles, col2im_transposed.wgsl) share: their
-// parameters, mirrored by src/net/wgsl.rs `ConvParams`, and the circular wrap of panorama
-// columns.
+// What the convolution kernels (the conv_gemm_* tiles, conv_direct_8x256.wgsl,
+// col2im_transposed.wgsl) share: their parameters, mirrored by src/net/wgsl.rs `ConvParams`, and
+// the circular wrap of panorama columns.
 
 struct Params {
     channels: u32, // of the input

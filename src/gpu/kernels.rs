@@ -100,6 +100,7 @@ pub fn kernels() -> Vec<Kernel> {
             ("tests/pose.rs", "consistency_matrix_matches_twin"),
             pose::consistency::layouts(),
         ),
+        gemm("conv_direct_8x256"),
         gemm("conv_gemm_16x256"),
         gemm("conv_gemm_32x128"),
         gemm("conv_gemm_64x16"),

@@ -1,6 +1,7 @@
 //! WGSL inference of the completion network, built from the same [`ModelSpec`] as the candle
 //! model and loaded from its parameters. Convolutions are implicit GEMMs (`shaders/conv_gemm_*`,
-//! with the circular width; no im2col buffer), in the tile shape that suits the layer;
+//! with the circular width; no im2col buffer), in the tile shape that suits the layer, or for
+//! the thin first layers a direct kernel (`shaders/conv_direct_8x256.wgsl`);
 //! transposed convolutions the same kernel as a matmul followed by a gather
 //! (`shaders/col2im_transposed.wgsl`); then fused GroupNorm + LeakyReLU
 //! (`shaders/groupnorm_leaky.wgsl`), or bias (+ tanh) for the heads (`shaders/bias_act.wgsl`).
@@ -30,8 +31,8 @@ struct ConvParams {
     _pad2: u32,
 }
 
-/// The layout `shaders/include/conv.wgsl` must mirror (the `conv_gemm_*` kernels and
-/// `col2im_transposed.wgsl`).
+/// The layout `shaders/include/conv.wgsl` must mirror (the `conv_gemm_*` kernels,
+/// `conv_direct_8x256.wgsl` and `col2im_transposed.wgsl`).
 pub(crate) fn conv_layout() -> crate::gpu::kernels::HostLayout {
     crate::gpu::kernels::host_layout!(
         "Params",
@@ -77,11 +78,23 @@ impl ConvParams {
     }
 }
 
-/// The implicit-GEMM kernel for a product of `out_channels` x `pixels` outputs, and its tile
-/// (channels, pixels): 8-, 16- and 32-channel tiles for the thin layers and heads (a 64-channel
-/// tile would leave most of its threads idle), 16-pixel tiles for the bottleneck's few pixels.
-pub fn conv_kernel(out_channels: usize, pixels: usize) -> (&'static str, (usize, usize)) {
-    if out_channels <= 8 {
+/// Taps (input channels x k x k) up to which a layer of at most 8 output channels runs the direct
+/// kernel (`shaders/conv_direct_8x256.wgsl` keeps this many per channel in workgroup memory).
+pub const DIRECT_MAX_TAPS: usize = 64;
+
+/// The convolution kernel for `out_channels` x `pixels` outputs of `taps` (input channels x
+/// k x k) each, and its tile (channels, pixels): the direct kernel for the thin first layers,
+/// implicit GEMMs otherwise, with 8-, 16- and 32-channel tiles for the thin layers and heads (a
+/// 64-channel tile would leave most of its threads idle) and 16-pixel tiles for the
+/// bottleneck's few pixels.
+pub fn conv_kernel(
+    out_channels: usize,
+    taps: usize,
+    pixels: usize,
+) -> (&'static str, (usize, usize)) {
+    if out_channels <= 8 && taps <= DIRECT_MAX_TAPS {
+        ("conv_direct_8x256", (8, 256))
+    } else if out_channels <= 8 {
         ("conv_gemm_8x256", (8, 256))
     } else if out_channels <= 16 {
         ("conv_gemm_16x256", (16, 256))
@@ -114,7 +127,7 @@ fn record_conv_gemm(
         out_channels * channels * k * k,
     )?;
     ops::check_len("convolution output", y, out_channels * ho * wo)?;
-    let (kernel, (tm, tn)) = conv_kernel(out_channels, ho * wo);
+    let (kernel, (tm, tn)) = conv_kernel(out_channels, channels * k * k, ho * wo);
     let p = Uniform::new(
         gpu,
         &ConvParams::new(
