@@ -4,24 +4,27 @@
 //! The bits do not change: Rust never fuses a product into a sum (no FMA contraction), so a
 //! loop compiled for wider registers adds the same values in the same order per lane.
 
-/// `avx2_dispatch!(fn name(a: A, ...) -> R => body)` defines `name`, which calls `body` (an
-/// `#[inline(always)]` function with the same arguments) compiled with AVX2 enabled when the CPU
-/// has it, else compiled as it is.
+/// `avx2_dispatch! { fn name(a: A, ...) -> R { body } }` defines `name`, whose body is compiled
+/// twice, with AVX2 enabled and as it is, and runs the first where the CPU has AVX2. Functions
+/// the body calls should be `#[inline(always)]`, so that they are compiled inside it; a closure
+/// in the body is a function of its own, compiled without AVX2, so hot loops stay out of them.
 macro_rules! avx2_dispatch {
-    ($(#[$m:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? => $body:path) => {
+    ($(#[$m:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? $body:block) => {
         $(#[$m])*
         $vis fn $name($($arg: $ty),*) $(-> $ret)? {
+            #[inline(always)]
+            fn body($($arg: $ty),*) $(-> $ret)? $body
             #[cfg(target_arch = "x86_64")]
             #[target_feature(enable = "avx2")]
             fn avx2($($arg: $ty),*) $(-> $ret)? {
-                $body($($arg),*)
+                body($($arg),*)
             }
             #[cfg(target_arch = "x86_64")]
             if std::arch::is_x86_feature_detected!("avx2") {
                 // SAFETY: the CPU has AVX2, checked just above.
                 return unsafe { avx2($($arg),*) };
             }
-            $body($($arg),*)
+            body($($arg),*)
         }
     };
 }

@@ -90,34 +90,31 @@ const LANES: usize = 8;
 /// serves all of them.
 const QUERY_GROUP: usize = 4;
 
-/// Squared distances of `QUERY_GROUP` queries (`q`, `dim` each, the rest of the group padded
-/// with copies) to every pixel of `blocks` (`LANES` pixels x `dim` channels per block,
-/// channel-major inside), into `rows` (`QUERY_GROUP` rows of `blocks x LANES`). Each pixel's sum
-/// runs over the channels in order from 0, as [`nearest_cpu`]'s does, so the values are the
-/// same to the bit.
-#[inline(always)]
-fn group_distances(q: &[f32], dim: usize, blocks: &[f32], rows: &mut [f32]) {
-    let stride = rows.len() / QUERY_GROUP;
-    for (b, block) in blocks.chunks_exact(dim * LANES).enumerate() {
-        let mut acc = [[0f32; LANES]; QUERY_GROUP];
-        for (k, channel) in block.chunks_exact(LANES).enumerate() {
-            for (g, sums) in acc.iter_mut().enumerate() {
-                let qk = q[g * dim + k];
-                for (d, v) in sums.iter_mut().zip(channel) {
-                    *d += (qk - v) * (qk - v);
+crate::simd::avx2_dispatch! {
+    /// Squared distances of `QUERY_GROUP` queries (`q`, `dim` each, the rest of the group padded
+    /// with copies) to every pixel of `blocks` (`LANES` pixels x `dim` channels per block,
+    /// channel-major inside), into `rows` (`QUERY_GROUP` rows of `blocks x LANES`). Each pixel's sum
+    /// runs over the channels in order from 0, as [`nearest_cpu`]'s does, so the values are the
+    /// same to the bit.
+    /// (Compiled for AVX2 too, chosen at run time: `crate::simd`.)
+    fn distances_of_group(q: &[f32], dim: usize, blocks: &[f32], rows: &mut [f32]) {
+        let stride = rows.len() / QUERY_GROUP;
+        for (b, block) in blocks.chunks_exact(dim * LANES).enumerate() {
+            let mut acc = [[0f32; LANES]; QUERY_GROUP];
+            for (k, channel) in block.chunks_exact(LANES).enumerate() {
+                for (g, sums) in acc.iter_mut().enumerate() {
+                    let qk = q[g * dim + k];
+                    for (d, v) in sums.iter_mut().zip(channel) {
+                        *d += (qk - v) * (qk - v);
+                    }
                 }
             }
-        }
-        for (g, sums) in acc.iter().enumerate() {
-            rows[g * stride + b * LANES..][..LANES].copy_from_slice(sums);
+            for (g, sums) in acc.iter().enumerate() {
+                rows[g * stride + b * LANES..][..LANES].copy_from_slice(sums);
+            }
         }
     }
 }
-
-crate::simd::avx2_dispatch!(
-    /// [`group_distances`], compiled for AVX2 where the CPU has it.
-    fn distances_of_group(q: &[f32], dim: usize, blocks: &[f32], rows: &mut [f32]) => group_distances
-);
 
 /// [`top_two`] on the CPU in one pass over the pixels per query: the same distances, in the
 /// same order, as two passes of [`nearest_cpu`] (so the same peaks), at half the cost.
@@ -170,11 +167,9 @@ fn row_nearest(d: &[f32], weights: &[f32]) -> Option<(f32, usize)> {
     let (dc, wc) = (d.chunks_exact(LANES), weights.chunks_exact(LANES));
     let tail = dc.remainder().iter().zip(wc.remainder());
     for (dd, ww) in dc.zip(wc) {
-        for ((m, &v), &w) in lanes.iter_mut().zip(dd).zip(ww) {
-            let v = masked(v, w);
-            if v < *m {
-                *m = v;
-            }
+        for l in 0..LANES {
+            let v = masked(dd[l], ww[l]);
+            lanes[l] = if v < lanes[l] { v } else { lanes[l] };
         }
     }
     let smallest = tail
@@ -192,74 +187,71 @@ fn row_nearest(d: &[f32], weights: &[f32]) -> Option<(f32, usize)> {
     Some((smallest, column))
 }
 
-crate::simd::avx2_dispatch!(
-    /// [`top_two_of_row_body`], compiled for AVX2 where the CPU has it.
-    fn top_two_of_row(row: &[f32], map: &DescriptorMap, w: i64, suppression: f32) -> Vec<(u32, f32)> => top_two_of_row_body
-);
-
-/// The two peaks of one query's distances to every pixel (`row`): the answers of a scan in
-/// pixel order for the nearest, then for the nearest outside the box around it. Each panorama
-/// row's nearest is found once; only the rows the box reaches are scanned again.
-#[inline(always)]
-fn top_two_of_row_body(
-    row: &[f32],
-    map: &DescriptorMap,
-    w: i64,
-    suppression: f32,
-) -> Vec<(u32, f32)> {
-    let width = w as usize;
-    let nearest: Vec<Option<(f32, usize)>> = row
-        .chunks(width)
-        .zip(map.weights.chunks(width))
-        .map(|(d, weights)| row_nearest(d, weights))
-        .collect();
-    // Rows in order with `<`: ties go to the earlier pixel, as in one scan.
-    let first_of = |candidates: &mut dyn Iterator<Item = (f32, usize)>| {
-        candidates.fold(None, |best: Option<(f32, usize)>, (d, p)| match best {
-            // d is never NaN here (see row_nearest and the rescan below).
-            Some((bd, _)) if d >= bd => best,
-            _ => Some((d, p)),
-        })
-    };
-    let Some((bd, bi)) = first_of(
-        &mut nearest
-            .iter()
-            .enumerate()
-            .filter_map(|(r, m)| m.map(|(d, c)| (d, r * width + c))),
-    ) else {
-        return Vec::new();
-    };
-    let (c0, r0) = (bi as i64 % w, bi as i64 / w);
-    let second = first_of(&mut nearest.iter().enumerate().filter_map(|(r, m)| {
-        let dr = (r as i64 - r0).abs();
-        if dr as f32 > suppression {
-            return m.map(|(d, c)| (d, r * width + c));
+crate::simd::avx2_dispatch! {
+    /// The two peaks of one query's distances to every pixel (`row`): the answers of a scan in
+    /// pixel order for the nearest, then for the nearest outside the box around it. Each panorama
+    /// row's nearest is found once; only the rows the box reaches are scanned again.
+    /// (Compiled for AVX2 too, chosen at run time: `crate::simd`.)
+    fn top_two_of_row(
+        row: &[f32],
+        map: &DescriptorMap,
+        w: i64,
+        suppression: f32,
+    ) -> Vec<(u32, f32)> {
+        let width = w as usize;
+        // A loop, not a closure: a closure would be compiled outside the AVX2 copy.
+        let mut nearest: Vec<Option<(f32, usize)>> = Vec::with_capacity(row.len().div_ceil(width));
+        for (d, weights) in row.chunks(width).zip(map.weights.chunks(width)) {
+            nearest.push(row_nearest(d, weights));
         }
-        // A row the box reaches: the nearest of its pixels outside the box.
-        let (dists, weights) = (
-            &row[r * width..row.len().min((r + 1) * width)],
-            &map.weights[r * width..row.len().min((r + 1) * width)],
-        );
-        let mut best = None;
-        for (c, (&d, &weight)) in dists.iter().zip(weights).enumerate() {
-            if weight <= 0.0 {
-                continue;
+        // Rows in order with `<`: ties go to the earlier pixel, as in one scan.
+        let first_of = |candidates: &mut dyn Iterator<Item = (f32, usize)>| {
+            candidates.fold(None, |best: Option<(f32, usize)>, (d, p)| match best {
+                // d is never NaN here (see row_nearest and the rescan below).
+                Some((bd, _)) if d >= bd => best,
+                _ => Some((d, p)),
+            })
+        };
+        let Some((bd, bi)) = first_of(
+            &mut nearest
+                .iter()
+                .enumerate()
+                .filter_map(|(r, m)| m.map(|(d, c)| (d, r * width + c))),
+        ) else {
+            return Vec::new();
+        };
+        let (c0, r0) = (bi as i64 % w, bi as i64 / w);
+        let second = first_of(&mut nearest.iter().enumerate().filter_map(|(r, m)| {
+            let dr = (r as i64 - r0).abs();
+            if dr as f32 > suppression {
+                return m.map(|(d, c)| (d, r * width + c));
             }
-            let dc0 = (c as i64 - c0).abs();
-            if dc0.min(w - dc0).max(dr) as f32 <= suppression {
-                continue;
+            // A row the box reaches: the nearest of its pixels outside the box.
+            let (dists, weights) = (
+                &row[r * width..row.len().min((r + 1) * width)],
+                &map.weights[r * width..row.len().min((r + 1) * width)],
+            );
+            let mut best = None;
+            for (c, (&d, &weight)) in dists.iter().zip(weights).enumerate() {
+                if weight <= 0.0 {
+                    continue;
+                }
+                let dc0 = (c as i64 - c0).abs();
+                if dc0.min(w - dc0).max(dr) as f32 <= suppression {
+                    continue;
+                }
+                if d < best.map_or(f32::MAX, |(bd, _)| bd) {
+                    best = Some((d, r * width + c));
+                }
             }
-            if d < best.map_or(f32::MAX, |(bd, _)| bd) {
-                best = Some((d, r * width + c));
-            }
+            best
+        }));
+        let mut peaks = vec![(bi as u32, bd)];
+        if let Some((sd, si)) = second {
+            peaks.push((si as u32, sd));
         }
-        best
-    }));
-    let mut peaks = vec![(bi as u32, bd)];
-    if let Some((sd, si)) = second {
-        peaks.push((si as u32, sd));
+        peaks
     }
-    peaks
 }
 
 /// The kernel on the GPU; outputs into given buffers (tests poison them).

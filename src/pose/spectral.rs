@@ -161,39 +161,30 @@ fn column_matvec(columns: &[f32], x: &[f32], y0: f32, clip: Option<(&[f32], &[f3
     y
 }
 
-crate::simd::avx2_dispatch!(
-    /// [`rows_of_body`], compiled for AVX2 where the CPU has it.
+crate::simd::avx2_dispatch! {
+    /// Rows `i0..i0 + out.len()` of [`column_matvec`], added into `out`.
+    /// (Compiled for AVX2 too, chosen at run time: `crate::simd`.)
     fn rows_of(
         columns: &[f32],
         x: &[f32],
         clip: Option<(&[f32], &[f32])>,
         i0: usize,
         out: &mut [f32],
-    ) => rows_of_body
-);
-
-/// Rows `i0..i0 + out.len()` of [`column_matvec`], added into `out`.
-#[inline(always)]
-fn rows_of_body(
-    columns: &[f32],
-    x: &[f32],
-    clip: Option<(&[f32], &[f32])>,
-    i0: usize,
-    out: &mut [f32],
-) {
-    let (n, m) = (x.len(), out.len());
-    for (j, xj) in x.iter().enumerate() {
-        let col = &columns[j * n + i0..][..m];
-        match clip {
-            Some((d, r)) => {
-                let rj = r[j];
-                for ((yi, a), di) in out.iter_mut().zip(col).zip(&d[i0..i0 + m]) {
-                    *yi += (a * (di - rj)).max(0.0) * xj;
+    ) {
+        let (n, m) = (x.len(), out.len());
+        for (j, xj) in x.iter().enumerate() {
+            let col = &columns[j * n + i0..][..m];
+            match clip {
+                Some((d, r)) => {
+                    let rj = r[j];
+                    for ((yi, a), di) in out.iter_mut().zip(col).zip(&d[i0..i0 + m]) {
+                        *yi += (a * (di - rj)).max(0.0) * xj;
+                    }
                 }
-            }
-            None => {
-                for (yi, a) in out.iter_mut().zip(col) {
-                    *yi += a * xj;
+                None => {
+                    for (yi, a) in out.iter_mut().zip(col) {
+                        *yi += a * xj;
+                    }
                 }
             }
         }
