@@ -5,7 +5,7 @@
 mod common;
 
 use candle_core::Device;
-use common::{gpu, relpose, rng, scratch, tiny_net_config};
+use common::{gpu, relpose, relpose_ok, rng, scratch, tiny_net_config};
 use nalgebra::Vector3;
 use relpose::geom::cube::CubeMap;
 use relpose::net::ModelSpec;
@@ -1077,17 +1077,12 @@ fn calibrate_fits_results_into_parameters() {
     std::fs::write(&results, &lines).unwrap();
     assert_eq!(read_samples(&results).unwrap().len(), 60);
     let out = dir.join("params.json");
-    let run = relpose(&[
+    relpose_ok(&[
         "calibrate",
         results.to_str().unwrap(),
         "--out",
         out.to_str().unwrap(),
     ]);
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
-    );
     let p = PipelineParams::read(&out).unwrap();
     let c = p.calibration.expect("a calibration");
     assert_eq!(c.pairs, 60);
