@@ -1400,9 +1400,8 @@ impl PipelineParts {
             DeviceChoice::Auto => Compute::preferred(self.gpu.as_ref()),
             _ => Compute::of(self.gpu.as_ref()),
         };
-        let mut a = relpose::Aligner::new(main, self.params.matcher.clone(), compute);
+        let mut a = relpose::Aligner::from_params(main, &self.params, compute);
         a.options = args.options(&self.params);
-        a.calibration = self.params.calibration;
         if let Some(net) = &self.sensor {
             let mut window = relpose::pipeline::shipped::window_model(completer(
                 net,

@@ -246,6 +246,19 @@ impl<'a> Aligner<'a> {
         }
     }
 
+    /// With a parameter file's matcher, descriptors and calibration, and the default options
+    /// otherwise.
+    pub fn from_params(
+        completer: Completer<'a>,
+        params: &PipelineParams,
+        compute: Compute<'a>,
+    ) -> Aligner<'a> {
+        let mut a = Aligner::new(completer, params.matcher.clone(), compute);
+        a.options.descriptors = params.descriptors;
+        a.calibration = params.calibration;
+        a
+    }
+
     /// Whether `a` and `b` go to the window model: there is one, and either scan observes
     /// less than its share of the front face.
     pub fn uses_window(&self, a: &Scan, b: &Scan) -> bool {
@@ -824,13 +837,11 @@ pub mod shipped {
         /// kernels on `gpu` unless it is a CPU adapter ([`crate::Compute::preferred`]).
         pub fn aligner<'a>(&'a self, gpu: Option<&'a crate::Gpu>) -> Result<super::Aligner<'a>> {
             use crate::net::complete::Completer;
-            let mut aligner = super::Aligner::new(
+            let mut aligner = super::Aligner::from_params(
                 Completer::auto(&self.net, gpu)?,
-                self.params.matcher.clone(),
+                &self.params,
                 crate::Compute::preferred(gpu),
             );
-            aligner.options.descriptors = self.params.descriptors;
-            aligner.calibration = self.params.calibration;
             aligner.window = Some(window_model(Completer::auto(&self.sensor_net, gpu)?)?);
             Ok(aligner)
         }
