@@ -37,6 +37,7 @@ pub fn probability_split(results: &[PairResult], threshold: f64) -> Option<Strin
     if with.is_empty() {
         return None;
     }
+    use crate::pipeline::calibrate::SUCCESS_DEG;
     let part = |above: bool| {
         let errs: Vec<f64> = with
             .iter()
@@ -47,18 +48,15 @@ pub fn probability_split(results: &[PairResult], threshold: f64) -> Option<Strin
         if n == 0 {
             return "0 pairs".to_string();
         }
-        let right = errs
-            .iter()
-            .filter(|&&e| e < crate::pipeline::calibrate::SUCCESS_DEG)
-            .count();
+        let right = errs.iter().filter(|&&e| e < SUCCESS_DEG).count();
         format!(
-            "{n} pairs, mean rotation error {:.2}°, {:.0}% under 10°",
+            "{n} pairs, mean rotation error {:.2}°, {:.0}% under {SUCCESS_DEG}°",
             errs.iter().sum::<f64>() / n as f64,
             100.0 * right as f64 / n as f64
         )
     };
     Some(format!(
-        "probability of an error under 10° at or above {threshold}: {}; below: {}",
+        "probability of an error under {SUCCESS_DEG}° at or above {threshold}: {}; below: {}",
         part(true),
         part(false)
     ))
