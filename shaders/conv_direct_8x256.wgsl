@@ -1,5 +1,5 @@
 // Direct convolution with circular width padding, no bias, for layers of at most 8 output
-// channels and at most MAX_ROWS taps (c k k): the first full-resolution layers (2 or 4 channels
+// channels and at most MAX_TAPS taps (c k k): the first full-resolution layers (2 or 4 channels
 // in, 8 out, 18 or 36 taps). With so few output channels an implicit GEMM reuses each input
 // value only 8 times after staging it in workgroup memory; here each thread reads its 4 pixels'
 // taps straight from the input and applies all 8 channels' weights (kept in workgroup memory)
@@ -17,25 +17,25 @@
 @group(0) @binding(3) var<uniform> params: Params;
 
 const OC: u32 = 8u;
-const MAX_ROWS: u32 = 64u; // src/net/wgsl.rs DIRECT_MAX_TAPS
+const MAX_TAPS: u32 = 64u; // src/net/wgsl.rs DIRECT_MAX_TAPS
 const THREADS: u32 = 64u;
 const PX: u32 = 4u;
 
-var<workgroup> taps: array<f32, OC * MAX_ROWS>; // taps[r * OC + o]
+var<workgroup> tile_w: array<f32, OC * MAX_TAPS>; // tile_w[r * OC + o]: tap r of channel o
 
 @compute @workgroup_size(THREADS)
 fn main(@builtin(local_invocation_index) idx: u32, @builtin(workgroup_id) wid: vec3<u32>) {
     let k = params.kernel;
-    let rows = params.channels * k * k;
+    let taps = params.channels * k * k;
     let pixels = params.out_height * params.out_width;
-    for (var e = idx; e < OC * MAX_ROWS; e += THREADS) {
+    for (var e = idx; e < OC * MAX_TAPS; e += THREADS) {
         let o = e % OC;
         let r = e / OC;
         var v = 0.0;
-        if o < params.out_channels && r < rows {
-            v = weight[o * rows + r];
+        if o < params.out_channels && r < taps {
+            v = weight[o * taps + r];
         }
-        taps[e] = v;
+        tile_w[e] = v;
     }
     workgroupBarrier();
     let w = i32(params.width);
@@ -64,18 +64,13 @@ fn main(@builtin(local_invocation_index) idx: u32, @builtin(workgroup_id) wid: v
                 var v = vec4<f32>(0.0);
                 for (var j = 0u; j < PX; j++) {
                     let iy = y0[j] + i32(ky);
-                    var ix = x0[j] + i32(kx);
-                    if ix < 0 {
-                        ix += w;
-                    } else if ix >= w {
-                        ix -= w;
-                    }
+                    let ix = wrap_near(x0[j] + i32(kx), w);
                     if ok[j] && iy >= 0 && iy < h {
                         v[j] = x[(c * params.height + u32(iy)) * params.width + u32(ix)];
                     }
                 }
                 for (var o = 0u; o < OC; o++) {
-                    acc[o] = fma(vec4<f32>(taps[r * OC + o]), v, acc[o]);
+                    acc[o] = fma(vec4<f32>(tile_w[r * OC + o]), v, acc[o]);
                 }
                 r += 1u;
             }

@@ -21,3 +21,15 @@ struct Params {
 fn wrap(i: i32, n: i32) -> i32 {
     return (i % n + n) % n;
 }
+
+// The same for i within one width of [0, n) (a tap of a convolution whose padding is under the
+// width): a compare instead of two remainders, for the convolutions' inner loops.
+fn wrap_near(i: i32, n: i32) -> i32 {
+    if i < 0 {
+        return i + n;
+    }
+    if i >= n {
+        return i - n;
+    }
+    return i;
+}

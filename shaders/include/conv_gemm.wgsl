@@ -70,12 +70,7 @@ fn main(@builtin(local_invocation_index) idx: u32, @builtin(workgroup_id) wid: v
         }
         for (var s = 0u; s < LOADS_B; s++) {
             let iy = y0 + i32(ky);
-            var ix = x0 + i32(kx);
-            if ix < 0 {
-                ix += w;
-            } else if ix >= w {
-                ix -= w;
-            }
+            let ix = wrap_near(x0 + i32(kx), w);
             var vb = 0.0;
             if pixel_ok && r < rows && iy >= 0 && iy < h {
                 vb = x[(c * params.height + u32(iy)) * params.width + u32(ix)];

@@ -107,10 +107,10 @@ pub fn conv_kernel(
     }
 }
 
-/// Records `y = conv(x, weight)` (no bias) through the implicit-GEMM kernel that suits its
-/// shape: `x` is `channels x h x w`, `weight` `out_channels x (channels k k)`, `y`
+/// Records `y = conv(x, weight)` (no bias) through the kernel that suits its shape
+/// ([`conv_kernel`]): `x` is `channels x h x w`, `weight` `out_channels x (channels k k)`, `y`
 /// `out_channels x ho x wo`.
-fn record_conv_gemm(
+fn record_conv(
     gpu: &Gpu,
     rec: &mut Recording,
     (x, channels, (h, w)): (&GpuBuffer<f32>, usize, (usize, usize)),
@@ -274,7 +274,7 @@ pub mod ops {
     ) -> Result<()> {
         let (ho, wo) = conv_output(x, k, stride, padding);
         check_shape("conv output", y, (ho, wo))?;
-        record_conv_gemm(
+        record_conv(
             gpu,
             rec,
             (&x.data, x.channels, (x.height, x.width)),
@@ -330,7 +330,7 @@ pub mod ops {
         let rows = y.channels * k * k;
         check_shape("transposed conv output", y, (ho, wo))?;
         // The (out k k) x in weight matrix times the input: a 1 x 1 convolution.
-        record_conv_gemm(
+        record_conv(
             gpu,
             rec,
             (&x.data, x.channels, (h, w)),
@@ -421,7 +421,7 @@ pub mod ops {
         let pixels = x.height * x.width;
         let out_channels = y.channels;
         check_shape("head output", y, (x.height, x.width))?;
-        record_conv_gemm(
+        record_conv(
             gpu,
             rec,
             (&x.data, x.channels, (x.height, x.width)),
