@@ -156,35 +156,30 @@ fn entry(c: &[Candidate], i: usize, j: usize, g: &Sigmas, min_sep: f32) -> f32 {
     }
 }
 
+/// An `n x n` matrix with `value(outer, inner)` at `outer * n + inner`, its lines in parallel
+/// (each entry the value one thread would give).
+fn filled(n: usize, value: impl Fn(usize, usize) -> f32 + Sync) -> Vec<f32> {
+    use rayon::prelude::*;
+    let mut m = vec![0f32; n * n];
+    m.par_chunks_mut(n.max(1))
+        .enumerate()
+        .for_each(|(outer, line)| {
+            for (inner, v) in line.iter_mut().enumerate() {
+                *v = value(outer, inner);
+            }
+        });
+    m
+}
+
 /// CPU twin: the row-major `n x n` matrix.
 pub fn consistency_cpu(c: &[Candidate], g: &Sigmas, min_sep: f32) -> Vec<f32> {
-    use rayon::prelude::*;
-    let n = c.len();
-    let mut w = vec![0f32; n * n];
-    // Rows are independent: in parallel, with the same values as one thread.
-    w.par_chunks_mut(n.max(1)).enumerate().for_each(|(i, row)| {
-        for (j, v) in row.iter_mut().enumerate() {
-            *v = entry(c, i, j, g, min_sep);
-        }
-    });
-    w
+    filled(c.len(), |i, j| entry(c, i, j, g, min_sep))
 }
 
 /// The same matrix column-major (entry (i, j) at `j * n + i`), as the CPU power iteration reads
 /// it: the same values as [`consistency_cpu`], without a transposed copy.
 pub fn consistency_cpu_columns(c: &[Candidate], g: &Sigmas, min_sep: f32) -> Vec<f32> {
-    use rayon::prelude::*;
-    let n = c.len();
-    let mut columns = vec![0f32; n * n];
-    columns
-        .par_chunks_mut(n.max(1))
-        .enumerate()
-        .for_each(|(j, column)| {
-            for (i, v) in column.iter_mut().enumerate() {
-                *v = entry(c, i, j, g, min_sep);
-            }
-        });
-    columns
+    filled(c.len(), |j, i| entry(c, i, j, g, min_sep))
 }
 
 /// The matrix on the GPU, left there for the power iteration.
