@@ -34,6 +34,11 @@ impl Window {
         self.big.0 * self.big.1
     }
 
+    /// A 1 x 1 window without stride or padding: im2col would copy the input as it is.
+    fn is_identity(&self) -> bool {
+        self.k == 1 && self.stride == 1 && self.padding == 0
+    }
+
     /// The big row of tap row `ky` for small row `y`, if inside the grid.
     fn big_row(&self, y: usize, ky: usize) -> Option<usize> {
         let r = (y * self.stride + ky).checked_sub(self.padding)?;
@@ -101,11 +106,35 @@ impl Window {
     }
 }
 
+/// The largest im2col matrix kept between calls (values): 64 MiB.
+const MAX_SCRATCH: usize = 16 << 20;
+
+thread_local! {
+    /// The im2col matrix of the convolutions, kept between calls so that it is neither
+    /// allocated nor cleared each time.
+    static SCRATCH: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// Runs `f` on `len` values of scratch memory whose contents are left over from earlier calls:
+/// `f` must write every value before it reads it (a gather, or a product that does not
+/// accumulate). Matrices above [`MAX_SCRATCH`] are allocated for the call alone.
+fn with_scratch<R>(len: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
+    SCRATCH.with(|cell| match cell.try_borrow_mut() {
+        Ok(mut kept) if len <= MAX_SCRATCH => {
+            if kept.len() < len {
+                kept.resize(len, 0.0);
+            }
+            f(&mut kept[..len])
+        }
+        _ => f(&mut vec![0.0; len]),
+    })
+}
+
 /// `c = a · b` (or `c += a · b`), with a m x k and b k x n, each stored row-major or, when its
 /// flag says so, transposed.
 #[allow(clippy::too_many_arguments)]
 fn gemm(
-    (m, k, n): (usize, usize, usize),
+    dims: (usize, usize, usize),
     a: &[f32],
     a_transposed: bool,
     b: &[f32],
@@ -113,7 +142,55 @@ fn gemm(
     c: &mut [f32],
     accumulate: bool,
 ) {
-    assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n);
+    // SAFETY: c is initialised, so it may be read when accumulating.
+    unsafe {
+        gemm_raw(
+            dims,
+            a,
+            a_transposed,
+            b,
+            b_transposed,
+            (c.as_mut_ptr(), c.len()),
+            accumulate,
+        )
+    }
+}
+
+/// [`gemm`] writing `c = a · b` into memory not yet initialised (an op's fresh output): sgemm
+/// reads no value of c when beta is 0, and writes every one.
+fn gemm_uninit(
+    dims: (usize, usize, usize),
+    a: &[f32],
+    b: &[f32],
+    c: &mut [std::mem::MaybeUninit<f32>],
+) {
+    // SAFETY: not accumulating, sgemm only writes c.
+    unsafe {
+        gemm_raw(
+            dims,
+            a,
+            false,
+            b,
+            false,
+            (c.as_mut_ptr().cast(), c.len()),
+            false,
+        )
+    }
+}
+
+/// # Safety
+/// `c` points to `c.1` writable values, initialised when `accumulate` is set.
+#[allow(clippy::too_many_arguments)]
+unsafe fn gemm_raw(
+    (m, k, n): (usize, usize, usize),
+    a: &[f32],
+    a_transposed: bool,
+    b: &[f32],
+    b_transposed: bool,
+    c: (*mut f32, usize),
+    accumulate: bool,
+) {
+    assert!(a.len() >= m * k && b.len() >= k * n && c.1 >= m * n);
     let (rsa, csa) = if a_transposed { (1, m) } else { (k, 1) };
     let (rsb, csb) = if b_transposed { (1, k) } else { (n, 1) };
     let beta = if accumulate { 1.0 } else { 0.0 };
@@ -126,7 +203,8 @@ fn gemm(
     } else {
         (m, n, (a, rsa, csa), (b, rsb, csb), (n, 1))
     };
-    // SAFETY: the strides address only elements inside the slices, checked above.
+    // SAFETY: the strides address only elements inside the slices, checked above; sgemm
+    // reads c only when beta is 1.
     unsafe {
         matrixmultiply::sgemm(
             rows,
@@ -140,7 +218,7 @@ fn gemm(
             rsr as isize,
             csr as isize,
             beta,
-            c.as_mut_ptr(),
+            c.0,
             rsc as isize,
             csc as isize,
         );
@@ -275,12 +353,23 @@ impl CustomOp2 for Conv {
         }
         let win = self.window((h, w), k)?;
         let (n, rows) = (win.small_len(), c_in * k * k);
-        let mut cols = vec![0.0; rows * n];
-        let mut y = vec![0.0; b * c_out * n];
-        for (x, y) in x.chunks(c_in * h * w).zip(y.chunks_mut(c_out * n)) {
-            win.gather(x, &mut cols);
-            gemm((c_out, rows, n), wt, false, &cols, false, y, false);
+        let mut y = Vec::with_capacity(b * c_out * n);
+        let out = &mut y.spare_capacity_mut()[..b * c_out * n];
+        if win.is_identity() {
+            // A 1 x 1 convolution (the heads): the input is its own im2col matrix.
+            for (x, y) in x.chunks(c_in * h * w).zip(out.chunks_mut(c_out * n)) {
+                gemm_uninit((c_out, rows, n), wt, x, y);
+            }
+        } else {
+            with_scratch(rows * n, |cols| {
+                for (x, y) in x.chunks(c_in * h * w).zip(out.chunks_mut(c_out * n)) {
+                    win.gather(x, cols);
+                    gemm_uninit((c_out, rows, n), wt, cols, y);
+                }
+            });
         }
+        // SAFETY: every value was written by a product above.
+        unsafe { y.set_len(b * c_out * n) };
         let shape = Shape::from((b, c_out, win.small.0, win.small.1));
         Ok((CpuStorage::F32(y), shape))
     }
@@ -297,19 +386,20 @@ impl CustomOp2 for Conv {
         let win = self.window((h, w), k)?;
         let (n, rows) = (win.small_len(), c_in * k * k);
         let (x, wt, gy) = (to_vec(x_t)?, to_vec(w_t)?, to_vec(grad)?);
-        let mut cols = vec![0.0; rows * n];
         let mut gw = vec![0.0; c_out * rows];
         let want_gx = x_t.track_op();
         let mut gx = vec![0.0; if want_gx { x.len() } else { 0 }];
-        for i in 0..b {
-            let gy = &gy[i * c_out * n..][..c_out * n];
-            win.gather(&x[i * c_in * h * w..][..c_in * h * w], &mut cols);
-            gemm_weight_grad((c_out, n, rows), gy, &cols, &mut gw, i > 0);
-            if want_gx {
-                gemm((rows, c_out, n), &wt, true, gy, false, &mut cols, false);
-                win.scatter_add(&cols, &mut gx[i * c_in * h * w..][..c_in * h * w]);
+        with_scratch(rows * n, |cols| {
+            for i in 0..b {
+                let gy = &gy[i * c_out * n..][..c_out * n];
+                win.gather(&x[i * c_in * h * w..][..c_in * h * w], cols);
+                gemm_weight_grad((c_out, n, rows), gy, cols, &mut gw, i > 0);
+                if want_gx {
+                    gemm((rows, c_out, n), &wt, true, gy, false, cols, false);
+                    win.scatter_add(cols, &mut gx[i * c_in * h * w..][..c_in * h * w]);
+                }
             }
-        }
+        });
         Ok((
             input_grad(want_gx, gx, x_t)?,
             Some(Tensor::from_vec(gw, w_t.shape(), w_t.device())?),
@@ -362,12 +452,13 @@ impl CustomOp2 for ConvTranspose {
         }
         let win = self.window((h, w), k)?;
         let (n, rows, big) = (h * w, c_out * k * k, win.big_len());
-        let mut cols = vec![0.0; rows * n];
         let mut y = vec![0.0; b * c_out * big];
-        for (x, y) in x.chunks(c_in * n).zip(y.chunks_mut(c_out * big)) {
-            gemm((rows, c_in, n), wt, true, x, false, &mut cols, false);
-            win.scatter_add(&cols, y);
-        }
+        with_scratch(rows * n, |cols| {
+            for (x, y) in x.chunks(c_in * n).zip(y.chunks_mut(c_out * big)) {
+                gemm((rows, c_in, n), wt, true, x, false, cols, false);
+                win.scatter_add(cols, y);
+            }
+        });
         let shape = Shape::from((b, c_out, win.big.0, win.big.1));
         Ok((CpuStorage::F32(y), shape))
     }
@@ -384,19 +475,20 @@ impl CustomOp2 for ConvTranspose {
         let win = self.window((h, w), k)?;
         let (n, rows, big) = (h * w, c_out * k * k, win.big_len());
         let (x, wt, gy) = (to_vec(x_t)?, to_vec(w_t)?, to_vec(grad)?);
-        let mut cols = vec![0.0; rows * n];
         let mut gw = vec![0.0; c_in * rows];
         let want_gx = x_t.track_op();
         let mut gx = vec![0.0; if want_gx { x.len() } else { 0 }];
-        for i in 0..b {
-            win.gather(&gy[i * c_out * big..][..c_out * big], &mut cols);
-            let x = &x[i * c_in * n..][..c_in * n];
-            gemm_weight_grad((c_in, n, rows), x, &cols, &mut gw, i > 0);
-            if want_gx {
-                let gx = &mut gx[i * c_in * n..][..c_in * n];
-                gemm((c_in, rows, n), &wt, false, &cols, false, gx, false);
+        with_scratch(rows * n, |cols| {
+            for i in 0..b {
+                win.gather(&gy[i * c_out * big..][..c_out * big], cols);
+                let x = &x[i * c_in * n..][..c_in * n];
+                gemm_weight_grad((c_in, n, rows), x, cols, &mut gw, i > 0);
+                if want_gx {
+                    let gx = &mut gx[i * c_in * n..][..c_in * n];
+                    gemm((c_in, rows, n), &wt, false, cols, false, gx, false);
+                }
             }
-        }
+        });
         Ok((
             input_grad(want_gx, gx, x_t)?,
             Some(Tensor::from_vec(gw, w_t.shape(), w_t.device())?),
@@ -415,25 +507,119 @@ struct GroupNormLeaky {
 /// one accumulator per value.
 const LANES: usize = 8;
 
-/// Σ f(x) over `v` in f64, in [`LANES`] partial sums.
-fn lane_sum(v: &[f32], f: impl Fn(f32) -> f64) -> f64 {
+/// Σ (x - centre)^p over `v` in f64 (p = 1 or 2), in [`LANES`] partial sums.
+#[inline(always)]
+fn lane_sum(v: &[f32], centre: f64, square: bool) -> f64 {
+    #[inline(always)]
+    fn term(x: f32, centre: f64, square: bool) -> f64 {
+        let d = x as f64 - centre;
+        if square { d * d } else { d }
+    }
     let mut lanes = [0.0f64; LANES];
     let chunks = v.chunks_exact(LANES);
-    let tail: f64 = chunks.remainder().iter().map(|&x| f(x)).sum();
+    let mut tail = 0.0;
+    for &x in chunks.remainder() {
+        tail += term(x, centre, square);
+    }
     for chunk in chunks {
-        for (l, &x) in lanes.iter_mut().zip(chunk) {
-            *l += f(x);
+        for l in 0..LANES {
+            lanes[l] += term(chunk[l], centre, square);
         }
     }
     lanes.iter().sum::<f64>() + tail
 }
 
-/// Mean and 1 / standard deviation of one group, in f64.
-fn moments(v: &[f32], eps: f64) -> (f32, f32) {
-    let n = v.len() as f64;
-    let mean = lane_sum(v, |x| x as f64) / n;
-    let var = lane_sum(v, |x| (x as f64 - mean).powi(2)) / n;
-    (mean as f32, (1.0 / (var + eps).sqrt()) as f32)
+crate::simd::avx2_dispatch! {
+    /// Mean and 1 / standard deviation of one group, in f64. (Compiled for AVX2 too, chosen
+    /// at run time: `crate::simd`.)
+    fn moments(v: &[f32], eps: f64) -> (f32, f32) {
+        let n = v.len() as f64;
+        let mean = lane_sum(v, 0.0, false) / n;
+        let var = lane_sum(v, mean, true) / n;
+        (mean as f32, (1.0 / (var + eps).sqrt()) as f32)
+    }
+}
+
+/// LeakyReLU's factor for a value: 1 above zero, the slope otherwise. A product with a
+/// selected factor (v · 1 is v, to the bit) instead of a branch on the sign, so that the
+/// loops over values vectorise.
+#[inline(always)]
+fn leaky_factor(v: f32, slope: f32) -> f32 {
+    if v > 0.0 { 1.0 } else { slope }
+}
+
+crate::simd::avx2_dispatch! {
+    /// One channel of GroupNorm + LeakyReLU: `y = leaky(g (x - mean) rstd + b)`. (Compiled
+    /// for AVX2 too, chosen at run time: `crate::simd`.)
+    fn normalize_leaky(y: &mut [f32], x: &[f32], affine: (f32, f32), moments: (f32, f32), slope: f32) {
+        let ((g, b), (mean, rstd)) = (affine, moments);
+        for (y, &x) in y.iter_mut().zip(x) {
+            let v = g * (x - mean) * rstd + b;
+            *y = v * leaky_factor(v, slope);
+        }
+    }
+}
+
+/// Per value of a channel of GroupNorm + LeakyReLU's backward pass: its gradient before the
+/// affine map (written to `gx`), and the four addends (gamma's and beta's gradients,
+/// Σ g_xhat, Σ g_xhat · xhat).
+#[inline(always)]
+fn value_grad(
+    x: f32,
+    gy: f32,
+    affine: (f32, f32),
+    moments: (f32, f32),
+    slope: f32,
+) -> (f32, [f64; 4]) {
+    let ((gam, bet), (mean, rstd)) = (affine, moments);
+    let xhat = (x - mean) * rstd;
+    let v = gam * xhat + bet;
+    let g = gy * leaky_factor(v, slope);
+    let g_xhat = g * gam;
+    let terms = [
+        (g * xhat) as f64,
+        g as f64,
+        g_xhat as f64,
+        (g_xhat * xhat) as f64,
+    ];
+    (g_xhat, terms)
+}
+
+crate::simd::avx2_dispatch! {
+    /// [`value_grad`] over one channel, its four sums in [`LANES`] partial sums each (the
+    /// tail in lane 0). (Compiled for AVX2 too, chosen at run time: `crate::simd`.)
+    fn channel_grad(
+        gx: &mut [f32],
+        x: &[f32],
+        gy: &[f32],
+        affine: (f32, f32),
+        moments: (f32, f32),
+        slope: f32,
+    ) -> [[f64; LANES]; 4] {
+        let mut lanes = [[0.0f64; LANES]; 4];
+        let chunks = gx
+            .chunks_exact_mut(LANES)
+            .zip(x.chunks_exact(LANES))
+            .zip(gy.chunks_exact(LANES));
+        for ((gx, x), gy) in chunks {
+            for l in 0..LANES {
+                let (g, t) = value_grad(x[l], gy[l], affine, moments, slope);
+                gx[l] = g;
+                for k in 0..4 {
+                    lanes[k][l] += t[k];
+                }
+            }
+        }
+        let done = x.len() - x.len() % LANES;
+        for i in done..x.len() {
+            let (g, t) = value_grad(x[i], gy[i], affine, moments, slope);
+            gx[i] = g;
+            for k in 0..4 {
+                lanes[k][0] += t[k];
+            }
+        }
+        lanes
+    }
 }
 
 impl GroupNormLeaky {
@@ -476,15 +662,11 @@ impl CustomOp3 for GroupNormLeaky {
             .zip(x.par_chunks(len))
             .enumerate()
             .for_each(|(i, (y, x))| {
-                let (mean, rstd) = moments(x, self.eps);
+                let m = moments(x, self.eps);
                 let c0 = (i % self.groups) * per_group;
                 // A channel at a time, so the inner loop has no division and vectorises.
                 for (ch, (y, x)) in (c0..).zip(y.chunks_mut(hw).zip(x.chunks(hw))) {
-                    let (g, b) = (gamma[ch], beta[ch]);
-                    for (y, x) in y.iter_mut().zip(x) {
-                        let v = g * (x - mean) * rstd + b;
-                        *y = if v > 0.0 { v } else { self.slope * v };
-                    }
+                    normalize_leaky(y, x, (gamma[ch], beta[ch]), m, self.slope);
                 }
             });
         Ok((CpuStorage::F32(y), l1.shape().clone()))
@@ -526,41 +708,8 @@ impl CustomOp3 for GroupNormLeaky {
                     .zip(gy.chunks(hw))
                     .enumerate()
                 {
-                    let (gam, bet) = (gamma[c0 + ch], beta[c0 + ch]);
-                    // Per value: its gradient before the affine map, and the four addends
-                    // (gamma's and beta's gradients, Σ g_xhat, Σ g_xhat · xhat).
-                    let term = |gx: &mut f32, x: f32, gy: f32| -> [f64; 4] {
-                        let xhat = (x - mean) * rstd;
-                        let v = gam * xhat + bet;
-                        let g = if v > 0.0 { gy } else { self.slope * gy };
-                        let g_xhat = g * gam;
-                        *gx = g_xhat;
-                        [
-                            (g * xhat) as f64,
-                            g as f64,
-                            g_xhat as f64,
-                            (g_xhat * xhat) as f64,
-                        ]
-                    };
-                    let mut lanes = [[0.0f64; LANES]; 4];
-                    let chunks = gx
-                        .chunks_exact_mut(LANES)
-                        .zip(x.chunks_exact(LANES))
-                        .zip(gy.chunks_exact(LANES));
-                    for ((gx, x), gy) in chunks {
-                        for l in 0..LANES {
-                            let t = term(&mut gx[l], x[l], gy[l]);
-                            for (lane, t) in lanes.iter_mut().zip(t) {
-                                lane[l] += t;
-                            }
-                        }
-                    }
-                    let done = hw - hw % LANES;
-                    for ((gx, &x), &gy) in gx[done..].iter_mut().zip(&x[done..]).zip(&gy[done..]) {
-                        for (lane, t) in lanes.iter_mut().zip(term(gx, x, gy)) {
-                            lane[0] += t;
-                        }
-                    }
+                    let affine = (gamma[c0 + ch], beta[c0 + ch]);
+                    let lanes = channel_grad(gx, x, gy, affine, (mean, rstd), self.slope);
                     let [g_gam, g_bet, s, s_xhat] = lanes.map(|l| l.iter().sum::<f64>());
                     g_gamma[ch] = g_gam;
                     g_beta[ch] = g_bet;
