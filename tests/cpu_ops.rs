@@ -67,6 +67,8 @@ fn gemm_convolutions_match_candle_values_and_gradients() {
         (3, 8, 16, 16, 64, 4, 2, 1),
         (1, 5, 3, 6, 10, 3, 1, 1),
         (2, 3, 7, 8, 24, 1, 1, 0),
+        // A stride the network does not use (the general strided gather and scatter).
+        (2, 3, 5, 9, 30, 3, 3, 1),
         // Long enough (4096 output pixels) for the dot-product weight gradient.
         (2, 3, 4, 33, 130, 3, 1, 1),
     ] {

@@ -45,13 +45,26 @@ impl Window {
         (r < self.big.0).then_some(r)
     }
 
-    /// The big column of every (tap column kx, small column x), row-major by kx: a table, so
-    /// that the inner loops do no division.
-    fn big_cols(&self) -> Vec<usize> {
+    /// Per tap column kx, the small columns as runs whose big columns step by the stride
+    /// (`(x*s + kx - p) mod W`, cut where it wraps around), in the order of x: so that the
+    /// inner loops copy or add whole runs and do no division.
+    fn column_runs(&self) -> Vec<Vec<Run>> {
         let w = self.big.1;
         (0..self.k)
-            .flat_map(|kx| {
-                (0..self.small.1).map(move |x| (x * self.stride + kx + w - self.padding) % w)
+            .map(|kx| {
+                let mut runs: Vec<Run> = Vec::new();
+                for x in 0..self.small.1 {
+                    let c = (x * self.stride + kx + w - self.padding) % w;
+                    match runs.last_mut() {
+                        Some(r) if r.c0 + r.len * self.stride == c => r.len += 1,
+                        _ => runs.push(Run {
+                            x0: x,
+                            c0: c,
+                            len: 1,
+                        }),
+                    }
+                }
+                runs
             })
             .collect()
     }
@@ -60,7 +73,7 @@ impl Window {
     /// (zero in the padding), for each of `channels` planes of `big`.
     fn gather(&self, big: &[f32], cols: &mut [f32]) {
         let (n, kk, w) = (self.small_len(), self.k * self.k, self.small.1);
-        let table = self.big_cols();
+        let runs = self.column_runs();
         cols.par_chunks_mut(kk * n)
             .zip(big.par_chunks(self.big_len()))
             .for_each(|(cols, plane)| {
@@ -72,9 +85,8 @@ impl Window {
                             None => dst.fill(0.0),
                             Some(r) => {
                                 let src = &plane[r * self.big.1..][..self.big.1];
-                                let at = &table[kx * w..][..w];
-                                for (d, &c) in dst.iter_mut().zip(at) {
-                                    *d = src[c];
+                                for run in &runs[kx] {
+                                    run.copy(self.stride, src, dst);
                                 }
                             }
                         }
@@ -83,10 +95,11 @@ impl Window {
             });
     }
 
-    /// col2im, the adjoint of [`Window::gather`]: adds every column entry onto its big pixel.
+    /// col2im, the adjoint of [`Window::gather`]: adds every column entry onto its big pixel
+    /// (each pixel's addends in the order of the taps, rows and columns, as one loop would).
     fn scatter_add(&self, cols: &[f32], big: &mut [f32]) {
         let (n, kk, w) = (self.small_len(), self.k * self.k, self.small.1);
-        let table = self.big_cols();
+        let runs = self.column_runs();
         big.par_chunks_mut(self.big_len())
             .zip(cols.par_chunks(kk * n))
             .for_each(|(plane, cols)| {
@@ -95,14 +108,65 @@ impl Window {
                     for y in 0..self.small.0 {
                         if let Some(r) = self.big_row(y, ky) {
                             let dst = &mut plane[r * self.big.1..][..self.big.1];
-                            let at = &table[kx * w..][..w];
-                            for (v, &c) in row[y * w..][..w].iter().zip(at) {
-                                dst[c] += v;
+                            for run in &runs[kx] {
+                                run.add(self.stride, &row[y * w..][..w], dst);
                             }
                         }
                     }
                 }
             });
+    }
+}
+
+/// Small columns `x0..x0 + len` under big columns `c0, c0 + s, ...` (one tap column).
+#[derive(Clone, Copy, Debug)]
+struct Run {
+    x0: usize,
+    c0: usize,
+    len: usize,
+}
+
+impl Run {
+    /// `small[x] = big[c]` over the run, for a big row and a small row.
+    fn copy(&self, stride: usize, big: &[f32], small: &mut [f32]) {
+        let dst = &mut small[self.x0..][..self.len];
+        let src = &big[self.c0..];
+        match stride {
+            1 => dst.copy_from_slice(&src[..self.len]),
+            2 => {
+                for (d, pair) in dst.iter_mut().zip(src.chunks(2)) {
+                    *d = pair[0];
+                }
+            }
+            s => {
+                for (d, v) in dst.iter_mut().zip(src.iter().step_by(s)) {
+                    *d = *v;
+                }
+            }
+        }
+    }
+
+    /// `big[c] += small[x]` over the run, in the order of x.
+    fn add(&self, stride: usize, small: &[f32], big: &mut [f32]) {
+        let src = &small[self.x0..][..self.len];
+        let dst = &mut big[self.c0..];
+        match stride {
+            1 => {
+                for (d, v) in dst[..self.len].iter_mut().zip(src) {
+                    *d += v;
+                }
+            }
+            2 => {
+                for (pair, v) in dst.chunks_mut(2).zip(src) {
+                    pair[0] += v;
+                }
+            }
+            s => {
+                for (d, v) in dst.iter_mut().step_by(s).zip(src) {
+                    *d += v;
+                }
+            }
+        }
     }
 }
 
