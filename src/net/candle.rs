@@ -230,7 +230,11 @@ impl CandleNet {
                 };
                 let y = y.and_then(|y| y.broadcast_add(&b.reshape((1, l.out_channels, 1, 1))?));
                 return y
-                    .and_then(|y| if l.tanh { y.tanh() } else { Ok(y) })
+                    .and_then(|y| match (l.tanh, cpu) {
+                        (true, true) => cpu_ops::tanh(&y),
+                        (true, false) => y.tanh(),
+                        (false, _) => Ok(y),
+                    })
                     .map_err(net_err);
             }
         }

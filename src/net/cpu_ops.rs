@@ -934,3 +934,145 @@ impl CustomOp1 for L1 {
         input_grad(true, gx, x_t)
     }
 }
+
+/// tanh of one value, computed in f64 and rounded once to f32: within 1e-14 of the exact value
+/// before that rounding, so correctly rounded but for values within that of a midpoint
+/// between two floats. Branch-free (the cases are selected), so that loops over it vectorise;
+/// glibc's tanhf takes about 20 ns a value here, a tenth of the small net's forward pass.
+#[inline(always)]
+pub(crate) fn tanh_f32(x: f32) -> f32 {
+    let a = (x as f64).abs();
+    let a2 = a * a;
+    // Below 1/16: the odd Taylor series; its first omitted term is under 1e-17 of the value.
+    let series = a
+        * (1.0
+            + a2 * (-1.0 / 3.0
+                + a2 * (2.0 / 15.0
+                    + a2 * (-17.0 / 315.0 + a2 * (62.0 / 2835.0 + a2 * (-1382.0 / 155925.0))))));
+    // Above: 1 - 2 / (e^2a + 1), with 2a clamped where the result is 1 in f32 anyway.
+    let e = exp_f64((2.0 * a).min(40.0));
+    let t = if a < 0.0625 {
+        series
+    } else {
+        1.0 - 2.0 / (e + 1.0)
+    };
+    let t = t.copysign(x as f64) as f32;
+    if x.is_nan() { x } else { t }
+}
+
+/// e^y for 0 <= y <= 40, within 4e-16 relative: y = k ln 2 + r with |r| <= ln 2 / 2, e^r by its
+/// Taylor series to degree 12, 2^k from the bits. No branch and no float-to-int conversion.
+#[inline(always)]
+fn exp_f64(y: f64) -> f64 {
+    // 1.5 * 2^52: adding it rounds to an integer, whose value is in the low bits.
+    const ROUND: f64 = 6755399441055744.0;
+    // ln 2 in two parts, the first with trailing zeros so that k * LN2_HI is exact.
+    const LN2_HI: f64 = 0.693_147_180_369_123_8;
+    const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+    let shifted = y * std::f64::consts::LOG2_E + ROUND;
+    let k = shifted - ROUND;
+    let r = (y - k * LN2_HI) - k * LN2_LO;
+    let mut p = 1.0 / 479_001_600.0;
+    for d in [
+        39_916_800.0,
+        3_628_800.0,
+        362_880.0,
+        40_320.0,
+        5_040.0,
+        720.0,
+        120.0,
+        24.0,
+        6.0,
+        2.0,
+        1.0,
+        1.0,
+    ] {
+        p = p * r + 1.0 / d;
+    }
+    let k_bits = shifted.to_bits().wrapping_sub(ROUND.to_bits());
+    p * f64::from_bits(k_bits.wrapping_add(1023) << 52)
+}
+
+crate::simd::avx2_dispatch! {
+    /// [`tanh_f32`] of every value. (Compiled for AVX2 too, chosen at run time: `crate::simd`.)
+    fn tanh_all(y: &mut [f32], x: &[f32]) {
+        for (y, &x) in y.iter_mut().zip(x) {
+            *y = tanh_f32(x);
+        }
+    }
+}
+
+/// tanh (CPU tensors, f32) as [`tanh_f32`] computes it, its gradient `grad · (1 - y²)` as
+/// candle's tanh has it.
+pub fn tanh(x: &Tensor) -> Result<Tensor> {
+    x.contiguous()?.apply_op1(Tanh)
+}
+
+struct Tanh;
+
+impl CustomOp1 for Tanh {
+    fn name(&self) -> &'static str {
+        "tanh"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let x = f32_slice(s, l, "tanh")?;
+        let mut y = vec![0.0; x.len()];
+        const CHUNK: usize = 1 << 14;
+        y.par_chunks_mut(CHUNK)
+            .zip(x.par_chunks(CHUNK))
+            .for_each(|(y, x)| tanh_all(y, x));
+        Ok((CpuStorage::F32(y), l.shape().clone()))
+    }
+
+    fn bwd(&self, _x: &Tensor, res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
+        Ok(Some((grad * (1.0 - res.sqr()?)?)?))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The f64 tanh (glibc's, within an ulp of f64) rounded to f32: the reference.
+    fn reference(x: f32) -> f32 {
+        (x as f64).tanh() as f32
+    }
+
+    fn ulps(a: f32, b: f32) -> u32 {
+        let key = |v: f32| {
+            let b = v.to_bits() as i32;
+            if b < 0 { i32::MIN - b } else { b }
+        };
+        key(a).abs_diff(key(b))
+    }
+
+    /// Every f32 from 2^-30 to 12 in steps of a few hundred floats (and their negatives), and
+    /// the cases at the ends: all within an ulp of the rounded f64 tanh, nearly all equal.
+    #[test]
+    fn tanh_is_within_an_ulp_of_the_f64_one_nearly_always_equal() {
+        let (lo, hi) = (2f32.powi(-30).to_bits(), 12f32.to_bits());
+        let (mut n, mut off) = (0usize, 0usize);
+        for bits in (lo..hi).step_by(301) {
+            for x in [f32::from_bits(bits), -f32::from_bits(bits)] {
+                let (got, want) = (tanh_f32(x), reference(x));
+                assert!(ulps(got, want) <= 1, "tanh({x:e}) = {got:e}, want {want:e}");
+                n += 1;
+                off += (got != want) as usize;
+            }
+        }
+        assert!(off * 100_000 < n, "{off} of {n} values differ by an ulp");
+        for (x, want) in [
+            (0.0f32, 0.0f32),
+            (1e-40, 1e-40),
+            (30.0, 1.0),
+            (-1e30, -1.0),
+            (f32::INFINITY, 1.0),
+            (f32::NEG_INFINITY, -1.0),
+        ] {
+            assert_eq!(tanh_f32(x).to_bits(), want.to_bits(), "tanh({x:e})");
+        }
+        assert_eq!(tanh_f32(-0.0).to_bits(), (-0.0f32).to_bits());
+        assert!(tanh_f32(f32::NAN).is_nan());
+    }
+}
