@@ -30,7 +30,7 @@ pub fn print_roofline(gpu: &Gpu) -> Roofline {
 }
 
 /// Throughput of the same `n x n x n` product on the GPU kernel and on a native CPU GEMM
-/// (`matrixmultiply`, all cores), median of `reps` timed runs after one warm-up each.
+/// (`relpose::net::cpu_ops::gemm`: matrixmultiply's kernels on all cores), median of `reps` timed runs after one warm-up each.
 #[derive(Clone, Copy, Debug, serde::Serialize)]
 pub struct Roofline {
     pub n: usize,
@@ -65,25 +65,7 @@ pub fn roofline(gpu: &Gpu, n: usize, reps: usize) -> Result<Roofline> {
     let mut cpu_times = Vec::new();
     for rep in 0..=reps {
         let start = Instant::now();
-        // SAFETY: a, b, c are n x n row-major slices of the stated length and strides.
-        unsafe {
-            matrixmultiply::sgemm(
-                n,
-                n,
-                n,
-                1.0,
-                a.as_ptr(),
-                n as isize,
-                1,
-                b.as_ptr(),
-                n as isize,
-                1,
-                0.0,
-                c.as_mut_ptr(),
-                n as isize,
-                1,
-            );
-        }
+        relpose::net::cpu_ops::gemm((n, n, n), &a, false, &b, false, &mut c, false);
         if rep > 0 {
             cpu_times.push(start.elapsed().as_secs_f64());
         }

@@ -195,9 +195,10 @@ fn with_scratch<R>(len: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
 }
 
 /// `c = a · b` (or `c += a · b`), with a m x k and b k x n, each stored row-major or, when its
-/// flag says so, transposed.
+/// flag says so, transposed: sgemm's kernels over all of rayon's threads (the CPU path's
+/// products, also the roofline bench's CPU reference).
 #[allow(clippy::too_many_arguments)]
-fn gemm(
+pub fn gemm(
     dims: (usize, usize, usize),
     a: &[f32],
     a_transposed: bool,
@@ -216,6 +217,7 @@ fn gemm(
             b_transposed,
             (c.as_mut_ptr(), c.len()),
             accumulate,
+            rayon::current_num_threads(),
         )
     }
 }
@@ -238,10 +240,13 @@ fn gemm_uninit(
             false,
             (c.as_mut_ptr().cast(), c.len()),
             false,
+            rayon::current_num_threads(),
         )
     }
 }
 
+/// [`gemm`] in at most `threads` blocks.
+///
 /// # Safety
 /// `c` points to `c.1` writable values, initialised when `accumulate` is set.
 #[allow(clippy::too_many_arguments)]
@@ -253,6 +258,7 @@ unsafe fn gemm_raw(
     b_transposed: bool,
     c: (*mut f32, usize),
     accumulate: bool,
+    threads: usize,
 ) {
     assert!(a.len() >= m * k && b.len() >= k * n && c.1 >= m * n);
     let (rsa, csa) = if a_transposed { (1, m) } else { (k, 1) };
@@ -267,27 +273,61 @@ unsafe fn gemm_raw(
     } else {
         (m, n, (a, rsa, csa), (b, rsb, csb), (n, 1))
     };
-    // SAFETY: the strides address only elements inside the slices, checked above; sgemm
-    // reads c only when beta is 1.
-    unsafe {
-        matrixmultiply::sgemm(
-            rows,
-            k,
-            cols,
-            1.0,
-            l.as_ptr(),
-            rsl as isize,
-            csl as isize,
-            r.as_ptr(),
-            rsr as isize,
-            csr as isize,
-            beta,
-            c.0,
-            rsc as isize,
-            csc as isize,
-        );
+    // sgemm runs on one thread; rayon splits the longer side of c into a block per thread.
+    // Each value of c is still one sgemm kernel's sum over k in the same blocks of k, so the
+    // split does not change the bits. (sgemm's own threads spun on sched_yield between the
+    // calls, competing with rayon's for the two cores.)
+    let split_rows = rows >= cols;
+    let long = if split_rows { rows } else { cols };
+    let blocks = if 2 * rows * k * cols < MIN_SPLIT_FLOPS {
+        1
+    } else {
+        threads.min(long.div_ceil(16))
+    };
+    let step = long.div_ceil(blocks).next_multiple_of(16).min(long);
+    let (l, r, c) = (l.as_ptr() as usize, r.as_ptr() as usize, c.0 as usize);
+    let block = |start: usize| {
+        let len = step.min(long - start);
+        let (rows, cols) = if split_rows { (len, cols) } else { (rows, len) };
+        let (l, r, c) = if split_rows {
+            (l + 4 * start * rsl, r, c + 4 * start * rsc)
+        } else {
+            (l, r + 4 * start * csr, c + 4 * start * csc)
+        };
+        // SAFETY: the strides address only elements inside the slices, checked above; a
+        // block writes its own rows (or columns) of c; sgemm reads c only when beta is 1.
+        unsafe {
+            matrixmultiply::sgemm(
+                rows,
+                k,
+                cols,
+                1.0,
+                l as *const f32,
+                rsl as isize,
+                csl as isize,
+                r as *const f32,
+                rsr as isize,
+                csr as isize,
+                beta,
+                c as *mut f32,
+                rsc as isize,
+                csc as isize,
+            );
+        }
+    };
+    if blocks == 1 {
+        block(0);
+    } else {
+        (0..long)
+            .step_by(step)
+            .collect::<Vec<_>>()
+            .into_par_iter()
+            .for_each(block);
     }
 }
+
+/// Products below this many flops run as one sgemm call, on the caller's thread.
+const MIN_SPLIT_FLOPS: usize = 1 << 20;
 
 /// `c (+)= a · bᵀ` for a m x k and b n x k, both row-major: the weight gradients, whose rows
 /// run over every pixel. When the product is small and k long (the thin full-resolution
@@ -1033,6 +1073,66 @@ impl CustomOp1 for Tanh {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The product in one sgemm call and in blocks gives the same bits, and the value of a
+    /// plain triple loop: both sides split (rows and columns), both operand layouts, the thin
+    /// swapped case, accumulating.
+    #[test]
+    fn gemm_in_blocks_gives_one_call_s_bits() {
+        let mut rng = crate::rng::Rng::new(11);
+        for (m, k, n, at, bt, acc) in [
+            (300, 70, 90, false, false, false),
+            (40, 50, 700, true, false, true),
+            (8, 36, 5000, false, true, false),
+            (90, 64, 400, true, true, true),
+        ] {
+            let a = rng.vec_f32(m * k, -1.0, 1.0);
+            let b = rng.vec_f32(k * n, -1.0, 1.0);
+            let c0 = rng.vec_f32(m * n, -1.0, 1.0);
+            let run = |threads: usize| {
+                let mut c = c0.clone();
+                // SAFETY: c is initialised and holds m x n values.
+                unsafe {
+                    gemm_raw(
+                        (m, k, n),
+                        &a,
+                        at,
+                        &b,
+                        bt,
+                        (c.as_mut_ptr(), c.len()),
+                        acc,
+                        threads,
+                    )
+                };
+                c
+            };
+            let one = run(1);
+            for threads in [2, 3] {
+                let split = run(threads);
+                assert!(
+                    one.iter()
+                        .zip(&split)
+                        .all(|(x, y)| x.to_bits() == y.to_bits()),
+                    "{m}x{k}x{n}: {threads} blocks differ from one call"
+                );
+            }
+            let at_ = |i: usize, l: usize| if at { a[l * m + i] } else { a[i * k + l] };
+            let bt_ = |l: usize, j: usize| if bt { b[j * k + l] } else { b[l * n + j] };
+            for i in (0..m).step_by(7) {
+                for j in (0..n).step_by(13) {
+                    let want: f64 = (0..k)
+                        .map(|l| at_(i, l) as f64 * bt_(l, j) as f64)
+                        .sum::<f64>()
+                        + if acc { c0[i * n + j] as f64 } else { 0.0 };
+                    let got = one[i * n + j] as f64;
+                    assert!(
+                        (got - want).abs() < 1e-4,
+                        "{m}x{k}x{n} ({i}, {j}): {got} against {want}"
+                    );
+                }
+            }
+        }
+    }
 
     /// The f64 tanh (glibc's, within an ulp of f64) rounded to f32: the reference.
     fn reference(x: f32) -> f32 {
