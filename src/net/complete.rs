@@ -60,9 +60,7 @@ pub(crate) fn split_output(out: &[f32], c: &NetConfig) -> Completion {
                     .unwrap_or(0) as u8
             })
             .collect(),
-        descriptor: (0..n)
-            .flat_map(|i| (0..descriptor_dim).map(move |k| ch(c.descriptor_channel() + k, i)))
-            .collect(),
+        descriptor: pixels_first(&out[c.descriptor_channel() * n..][..descriptor_dim * n], n),
         descriptor_dim,
         depth_error: c
             .confidence_channel()
@@ -154,7 +152,28 @@ impl<'a> NetInput<'a> {
 
 /// Channels-first planes of per-pixel arrays.
 pub(crate) fn planes<const N: usize>(v: &[[f32; N]]) -> Vec<f32> {
-    (0..N).flat_map(|c| v.iter().map(move |p| p[c])).collect()
+    // Plane by plane into a vector of the final size: a flat_map's collect cannot know its
+    // length and grew the vector step by step.
+    let mut out = Vec::with_capacity(N * v.len());
+    for c in 0..N {
+        out.extend(v.iter().map(|p| p[c]));
+    }
+    out
+}
+
+/// Channels-first planes of `n` pixels each as per-pixel runs of channels (a transpose).
+fn pixels_first(planes: &[f32], n: usize) -> Vec<f32> {
+    if n == 0 {
+        return Vec::new();
+    }
+    let channels = planes.len() / n;
+    let mut out = vec![0.0; planes.len()];
+    for (k, plane) in planes.chunks_exact(n).enumerate() {
+        for (pixel, &v) in out.chunks_exact_mut(channels).zip(plane) {
+            pixel[k] = v;
+        }
+    }
+    out
 }
 
 /// The three input tensors (rgb + mask, normal + mask, depth in [`DEPTH_UNIT_M`] + mask) of a
