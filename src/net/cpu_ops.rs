@@ -980,7 +980,7 @@ impl CustomOp1 for L1 {
 /// between two floats. Branch-free (the cases are selected), so that loops over it vectorise;
 /// glibc's tanhf takes about 20 ns a value here, a tenth of the small net's forward pass.
 #[inline(always)]
-pub(crate) fn tanh_f32(x: f32) -> f32 {
+pub fn tanh_f32(x: f32) -> f32 {
     let a = (x as f64).abs();
     let a2 = a * a;
     // Below 1/16: the odd Taylor series; its first omitted term is under 1e-17 of the value.
