@@ -318,11 +318,9 @@ unsafe fn gemm_raw(
     if blocks == 1 {
         block(0);
     } else {
-        (0..long)
-            .step_by(step)
-            .collect::<Vec<_>>()
+        (0..long.div_ceil(step))
             .into_par_iter()
-            .for_each(block);
+            .for_each(|i| block(i * step));
     }
 }
 
@@ -978,7 +976,7 @@ impl CustomOp1 for L1 {
 /// tanh of one value, computed in f64 and rounded once to f32: within 1e-14 of the exact value
 /// before that rounding, so correctly rounded but for values within that of a midpoint
 /// between two floats. Branch-free (the cases are selected), so that loops over it vectorise;
-/// glibc's tanhf takes about 20 ns a value here, a tenth of the small net's forward pass.
+/// glibc's tanhf takes about 20 ns a value here, a sixth of the small net's forward pass.
 #[inline(always)]
 pub fn tanh_f32(x: f32) -> f32 {
     let a = (x as f64).abs();

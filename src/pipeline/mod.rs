@@ -573,14 +573,19 @@ pub(crate) fn join_descriptors(
         Descriptors::ColorSemantic => (plain, PLAIN_DIM),
         Descriptors::Learned => (learned.to_vec(), learned_dim),
         Descriptors::Both if learned_dim == 0 => (plain, PLAIN_DIM),
-        Descriptors::Both => (
-            plain
+        Descriptors::Both => {
+            // Pixel by pixel into a vector of the final size (a flat_map's collect cannot
+            // know its length and grows the vector step by step).
+            let mut both = Vec::with_capacity(plain.len() + learned.len());
+            for (p, l) in plain
                 .chunks_exact(PLAIN_DIM)
                 .zip(learned.chunks_exact(learned_dim))
-                .flat_map(|(p, l)| p.iter().chain(l).copied())
-                .collect(),
-            PLAIN_DIM + learned_dim,
-        ),
+            {
+                both.extend_from_slice(p);
+                both.extend_from_slice(l);
+            }
+            (both, PLAIN_DIM + learned_dim)
+        }
     }
 }
 
