@@ -43,11 +43,15 @@ fn angle(a: vec3<f32>, b: vec3<f32>) -> f32 {
 
 @compute @workgroup_size(16, 16)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let i = gid.y;
-    let j = gid.x;
-    if i >= params.n || j >= params.n {
+    let row = gid.y;
+    let col = gid.x;
+    if row >= params.n || col >= params.n {
         return;
     }
+    // Both halves take the pair in index order, so that W is symmetric to the bit (acos(-x)
+    // is not exactly pi - acos(x) in f32).
+    let i = min(row, col);
+    let j = max(row, col);
     let a = cands[i];
     let b = cands[j];
     var value = 0.0;
@@ -69,5 +73,5 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             value = exp(-0.5 * (d1 + d2 * d2 + d3 * d3 + d4 * d4 + d5 * d5));
         }
     }
-    w[i * params.n + j] = value;
+    w[row * params.n + col] = value;
 }

@@ -15,7 +15,7 @@ use relpose::pose::keypoints::{
 use relpose::pose::matching::{DescriptorMap, Exclusion, NONE, nearest_cpu, nearest_gpu_into};
 use relpose::pose::spectral::{
     PowerIteration, SpectralGpu, matvec_columns, matvec_cpu, normalize_cpu,
-    power_iteration_columns, power_iteration_cpu, transposed,
+    power_iteration_columns, power_iteration_cpu, sub_matrix, transposed,
 };
 use relpose::pose::{Candidate, MatchMode, Matcher, Sigmas, solve};
 use relpose::rng::Rng;
@@ -226,14 +226,17 @@ fn consistency_matrix_matches_twin() {
         let got = w.read(gpu()).unwrap();
         let want = consistency_cpu(&c, &G, 0.12);
         assert_close("consistency", &got, &want, 2e-5, 1e-3);
-        for i in 0..n {
-            for j in 0..n {
-                // Swapping c and c' turns D4 into -D5 through pi - angle: equal up to rounding.
-                let (a, b) = (want[i * n + j], want[j * n + i]);
-                assert!(
-                    (a - b).abs() <= 1e-4 * a.max(b) + 1e-30,
-                    "symmetric: {a} vs {b}"
-                );
+        // Both take each pair in index order, so both halves are the same bits (the CPU
+        // computes one half and mirrors it; the kernel computes both).
+        for m in [&got, &want] {
+            for i in 0..n {
+                for j in 0..n {
+                    assert_eq!(
+                        m[i * n + j].to_bits(),
+                        m[j * n + i].to_bits(),
+                        "({i}, {j}) of {n}"
+                    );
+                }
             }
         }
         assert!(
@@ -350,6 +353,27 @@ fn column_major_consistency_is_the_twin_transposed() {
             );
         }
     }
+}
+
+/// A later mode's problem is a subset of the first one's candidates: its matrix, cut out of
+/// the first one's, is the one built for the subset, to the bit.
+#[test]
+fn a_subset_s_consistency_is_cut_from_the_whole_one() {
+    let mut rng = rng("consistency_subset");
+    let n = 20 + rng.below(60);
+    let c = random_candidates(&mut rng, n);
+    let whole = consistency_cpu_columns(&c, &G, 0.12);
+    let keep: Vec<usize> = (0..n).filter(|_| rng.f64() < 0.6).collect();
+    let sub: Vec<Candidate> = keep.iter().map(|&k| c[k]).collect();
+    let want = consistency_cpu_columns(&sub, &G, 0.12);
+    let got = sub_matrix(&whole, n, &keep);
+    assert!(want.iter().filter(|v| **v > 0.0).count() > keep.len());
+    assert_eq!(
+        got.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+        want.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+        "{} of {n} kept",
+        keep.len()
+    );
 }
 
 #[test]

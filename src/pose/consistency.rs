@@ -135,8 +135,12 @@ fn pair_term(
     (-0.5 * (sum + d5 * d5)).exp()
 }
 
-/// Entry (i, j) of the matrix: the CPU twin of one invocation of the kernel.
+/// Entry (i, j) of the matrix: the CPU twin of one invocation of the kernel. W is symmetric
+/// in exact arithmetic but not in f32 (acos(-x) is not exactly pi - acos(x), and the two
+/// direction terms swap places), so both take the pair in the order i <= j: the matrix is then
+/// symmetric to the bit, and the CPU computes only one half of it.
 fn entry(c: &[Candidate], i: usize, j: usize, g: &Sigmas, min_sep: f32) -> f32 {
+    let (i, j) = (i.min(j), i.max(j));
     let (a, b) = (&c[i], &c[j]);
     if i == j {
         (-a.feat / (g.feat * g.feat)).exp()
@@ -156,30 +160,45 @@ fn entry(c: &[Candidate], i: usize, j: usize, g: &Sigmas, min_sep: f32) -> f32 {
     }
 }
 
-/// An `n x n` matrix with `value(outer, inner)` at `outer * n + inner`, its lines in parallel
-/// (each entry the value one thread would give).
-fn filled(n: usize, value: impl Fn(usize, usize) -> f32 + Sync) -> Vec<f32> {
+/// A symmetric `n x n` matrix from `value(i, j)` for `i <= j`: each column's upper part in
+/// parallel (column j has j + 1 of them), then the whole matrix from those, a band of columns
+/// at a time so that the mirrored half is read in runs.
+fn filled_symmetric(n: usize, value: impl Fn(usize, usize) -> f32 + Sync) -> Vec<f32> {
     use rayon::prelude::*;
+    let upper: Vec<Vec<f32>> = (0..n)
+        .into_par_iter()
+        .map(|j| (0..=j).map(|i| value(i, j)).collect())
+        .collect();
+    const BAND: usize = 32;
     let mut m = vec![0f32; n * n];
-    m.par_chunks_mut(n.max(1))
+    m.par_chunks_mut((BAND * n).max(1))
         .enumerate()
-        .for_each(|(outer, line)| {
-            for (inner, v) in line.iter_mut().enumerate() {
-                *v = value(outer, inner);
+        .for_each(|(band, out)| {
+            let j0 = band * BAND;
+            let width = out.len() / n;
+            for (dj, col) in out.chunks_exact_mut(n).enumerate() {
+                col[..=j0 + dj].copy_from_slice(&upper[j0 + dj]);
+            }
+            // Row i below the diagonal of column j is entry (j, i), in column i's upper part.
+            for (i, source) in upper.iter().enumerate().skip(j0 + 1) {
+                for dj in 0..width.min(i - j0) {
+                    out[dj * n + i] = source[j0 + dj];
+                }
             }
         });
     m
 }
 
-/// CPU twin: the row-major `n x n` matrix.
+/// CPU twin: the `n x n` matrix, symmetric, so row-major and column-major alike (the CPU power
+/// iteration reads it column-major).
 pub fn consistency_cpu(c: &[Candidate], g: &Sigmas, min_sep: f32) -> Vec<f32> {
-    filled(c.len(), |i, j| entry(c, i, j, g, min_sep))
+    filled_symmetric(c.len(), |i, j| entry(c, i, j, g, min_sep))
 }
 
-/// The same matrix column-major (entry (i, j) at `j * n + i`), as the CPU power iteration reads
-/// it: the same values as [`consistency_cpu`], without a transposed copy.
+/// The matrix as the CPU power iteration reads it (entry (i, j) at `j * n + i`): the same as
+/// [`consistency_cpu`], since W is symmetric.
 pub fn consistency_cpu_columns(c: &[Candidate], g: &Sigmas, min_sep: f32) -> Vec<f32> {
-    filled(c.len(), |j, i| entry(c, i, j, g, min_sep))
+    consistency_cpu(c, g, min_sep)
 }
 
 /// The matrix on the GPU, left there for the power iteration.
@@ -361,7 +380,8 @@ mod tests {
                     assert_eq!(got, 0.0);
                     continue;
                 }
-                let want = direct(&c[i], &c[j], &g);
+                // Both halves take the pair in index order.
+                let want = direct(&c[i.min(j)], &c[i.max(j)], &g);
                 assert_eq!(got.to_bits(), want.to_bits(), "({i}, {j}), seed {seed}");
                 if want == 0.0 {
                     zero += 1;

@@ -109,6 +109,30 @@ pub fn solve(
     m: &Matcher,
     g: &Sigmas,
 ) -> Result<Solved> {
+    check_sizes(cands, prior)?;
+    let spectral = consistency_for(compute, cands, m, g)?;
+    solve_with(cands, prior, m, spectral.as_ref())
+}
+
+/// The consistency matrix of `cands` where the matcher's mode has spectral steps.
+pub(super) fn consistency_for<'a>(
+    compute: Compute<'a>,
+    cands: &[Candidate],
+    m: &Matcher,
+    g: &Sigmas,
+) -> Result<Option<SpectralWeights<'a>>> {
+    Ok(match m.fit.mode {
+        MatchMode::SpectralOnly | MatchMode::Both => Some(SpectralWeights::new(
+            compute,
+            cands,
+            g,
+            m.consistency.min_separation,
+        )?),
+        MatchMode::ClosedForm | MatchMode::IrlsOnly => None,
+    })
+}
+
+fn check_sizes(cands: &[Candidate], prior: &[f64]) -> Result<()> {
     if cands.len() != prior.len() {
         return Err(Error::BadInput(format!(
             "{} candidates, {} prior weights",
@@ -122,6 +146,18 @@ pub fn solve(
             cands.len()
         )));
     }
+    Ok(())
+}
+
+/// [`solve`] with the consistency matrix of `cands` given (`None` in the modes without a
+/// spectral step).
+pub(super) fn solve_with(
+    cands: &[Candidate],
+    prior: &[f64],
+    m: &Matcher,
+    spectral: Option<&SpectralWeights>,
+) -> Result<Solved> {
+    check_sizes(cands, prior)?;
     let f = &m.fit;
     let p1: Vec<Vector3<f64>> = cands.iter().map(|c| to_f64(c.p1)).collect();
     let p2: Vec<Vector3<f64>> = cands.iter().map(|c| to_f64(c.p2)).collect();
@@ -160,20 +196,12 @@ pub fn solve(
         Ok((pose, r))
     };
     let n = cands.len();
-    let spectral = match f.mode {
-        MatchMode::SpectralOnly | MatchMode::Both => Some(SpectralWeights::new(
-            compute,
-            cands,
-            g,
-            m.consistency.min_separation,
-        )?),
-        MatchMode::ClosedForm | MatchMode::IrlsOnly => None,
-    };
-    let spectral = |r: &[f64]| {
-        spectral
-            .as_ref()
-            .expect("built for spectral modes")
-            .weights(r, &m.spectral, prior)
+    let spectral = |r: &[f64]| match spectral {
+        Some(s) => s.weights(r, &m.spectral, prior),
+        None => Err(Error::BadInput(format!(
+            "mode {:?} needs the consistency matrix",
+            f.mode
+        ))),
     };
     let (pose, residuals, weights, spectral_score) = match f.mode {
         MatchMode::ClosedForm => {

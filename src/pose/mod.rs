@@ -296,10 +296,19 @@ pub(crate) fn estimate_modes(
     let mut out = Vec::new();
     // Indices into `found` still unexplained by the answers so far.
     let mut left: Vec<usize> = (0..found.len()).collect();
+    // On the CPU every mode's consistency matrix is part of the first one's.
+    let whole = match compute {
+        Compute::Cpu => fit::consistency_for(compute, &found.candidates, m, &g)?,
+        Compute::Gpu(_) => None,
+    };
     while out.len() < modes.max(1) {
         let cands_left: Vec<Candidate> = left.iter().map(|&k| found.candidates[k]).collect();
         let prior_left: Vec<f64> = left.iter().map(|&k| found.prior[k]).collect();
-        let solved = match solve(compute, &cands_left, &prior_left, m, &g) {
+        let solved = match whole.as_ref().and_then(|w| w.restricted(&left)) {
+            Some(w) => fit::solve_with(&cands_left, &prior_left, m, Some(&w)),
+            None => solve(compute, &cands_left, &prior_left, m, &g),
+        };
+        let solved = match solved {
             Ok(v) => v,
             Err(Error::Degenerate(why)) if out.is_empty() => {
                 return Ok(vec![PoseEstimate::failed(MatchFailure::DegenerateFit(why))]);

@@ -426,8 +426,12 @@ impl SpectralStep {
 
 /// The consistency matrix of one problem, on the GPU or the CPU, ready for spectral steps.
 pub(super) enum SpectralWeights<'a> {
-    /// W column-major (see [`consistency_cpu_columns`](super::consistency::consistency_cpu_columns)).
-    Cpu { columns: Vec<f32> },
+    /// W column-major (see [`consistency_cpu_columns`](super::consistency::consistency_cpu_columns)),
+    /// or borrowed where it is a whole matrix another problem built.
+    Cpu {
+        columns: std::borrow::Cow<'a, [f32]>,
+        n: usize,
+    },
     Gpu {
         gpu: &'a Gpu,
         w: GpuBuffer<f32>,
@@ -445,7 +449,8 @@ impl<'a> SpectralWeights<'a> {
         use super::consistency::{consistency_cpu_columns, consistency_gpu_into};
         Ok(match compute {
             crate::scan::Compute::Cpu => SpectralWeights::Cpu {
-                columns: consistency_cpu_columns(cands, g, min_sep),
+                columns: consistency_cpu_columns(cands, g, min_sep).into(),
+                n: cands.len(),
             },
             crate::scan::Compute::Gpu(gpu) => {
                 let c = GpuBuffer::from_slice(gpu, cands)?;
@@ -460,6 +465,23 @@ impl<'a> SpectralWeights<'a> {
         })
     }
 
+    /// The problem of the candidates `keep` (indices, ascending) of a CPU problem: W's entries
+    /// depend on their two candidates alone, so its rows and columns `keep` are the matrix that
+    /// [`SpectralWeights::new`] would build for them, to the bit. All of them borrow it.
+    pub(super) fn restricted(&self, keep: &[usize]) -> Option<SpectralWeights<'_>> {
+        let &SpectralWeights::Cpu { ref columns, n } = self else {
+            return None;
+        };
+        Some(SpectralWeights::Cpu {
+            columns: if keep.len() == n {
+                std::borrow::Cow::Borrowed(&columns[..])
+            } else {
+                sub_matrix(columns, n, keep).into()
+            },
+            n: keep.len(),
+        })
+    }
+
     /// The spectral weights a_c = prior_c x_c (W x)_c of DESIGN.md §4.4 under residuals `r`,
     /// and the leading eigenvalue per candidate.
     pub(super) fn weights(
@@ -470,7 +492,7 @@ impl<'a> SpectralWeights<'a> {
     ) -> Result<(Vec<f64>, f64)> {
         let r32: Vec<f32> = r.iter().map(|v| *v as f32).collect();
         let (eigen, wx) = match self {
-            SpectralWeights::Cpu { columns } => {
+            SpectralWeights::Cpu { columns, .. } => {
                 let e = power_iteration_columns(columns, &r32, p.delta, &p.power);
                 let wx = matvec_columns(columns, &e.vector);
                 (e, wx)
@@ -491,4 +513,20 @@ impl<'a> SpectralWeights<'a> {
             .collect();
         Ok((a, eigen.value as f64 / r.len() as f64))
     }
+}
+
+/// Rows and columns `keep` of the `n x n` matrix `w` (either order: the same indices for both).
+pub fn sub_matrix(w: &[f32], n: usize, keep: &[usize]) -> Vec<f32> {
+    use rayon::prelude::*;
+    let m = keep.len();
+    let mut out = vec![0f32; m * m];
+    out.par_chunks_mut(m.max(1))
+        .zip(keep.par_iter())
+        .for_each(|(line, &k)| {
+            let src = &w[k * n..][..n];
+            for (v, &i) in line.iter_mut().zip(keep) {
+                *v = src[i];
+            }
+        });
+    out
 }
