@@ -166,18 +166,39 @@ impl<'a> Target<'a> {
         (nn.item as usize, nn.distance)
     }
 
+    /// The nearest point of B to each of `queries`, in parallel (the queries are independent,
+    /// so a caller that sums over them in order gets the bits of one thread).
+    fn nearest_all(&self, queries: &[Vector3<f64>]) -> Vec<(usize, f64)> {
+        use rayon::prelude::*;
+        queries
+            .par_iter()
+            .with_min_len(64)
+            .map(|q| self.nearest(q))
+            .collect()
+    }
+
     /// Share of (an even subset of at most [`SHARE_POINTS`] of) `src`'s points with a point
     /// of B within `distance` under `pose`.
     fn inlier_share(&self, src: &Cloud, pose: &Pose, distance: f64) -> f64 {
         let d2 = distance * distance;
         let stride = src.len().div_ceil(SHARE_POINTS).max(1);
-        let (mut hits, mut count) = (0usize, 0usize);
-        for p in src.points.iter().step_by(stride) {
-            count += 1;
-            hits += (self.nearest(&pose.apply_point(p)).1 <= d2) as usize;
-        }
-        hits as f64 / count.max(1) as f64
+        let queries = moved(src, stride, pose);
+        let hits = self
+            .nearest_all(&queries)
+            .iter()
+            .filter(|(_, d)| *d <= d2)
+            .count();
+        hits as f64 / queries.len().max(1) as f64
     }
+}
+
+/// Every `stride`-th point of `src` moved by `pose`.
+fn moved(src: &Cloud, stride: usize, pose: &Pose) -> Vec<Vector3<f64>> {
+    src.points
+        .iter()
+        .step_by(stride)
+        .map(|p| pose.apply_point(p))
+        .collect()
 }
 
 /// Source points used per ICP iteration.
@@ -227,9 +248,9 @@ pub fn refine(src: &Cloud, target: &Target, start: &Pose, opts: &Refinement) -> 
         let max_d = opts.max_distance + f * (opts.min_distance - opts.max_distance);
         let (mut jtj, mut jtr) = (Matrix6::<f64>::zeros(), Vector6::<f64>::zeros());
         let mut pairs = 0;
-        for p in src.points.iter().step_by(stride) {
-            let q = pose.apply_point(p);
-            let (k, d2) = target.nearest(&q);
+        let queries = moved(src, stride, &pose);
+        let nearest = target.nearest_all(&queries);
+        for (&q, &(k, d2)) in queries.iter().zip(&nearest) {
             if d2 > max_d * max_d {
                 continue;
             }
