@@ -296,10 +296,15 @@ fn matvec_and_normalize_match_twins() {
 #[test]
 fn cpu_power_iteration_repeats_the_twin_matvec_exactly() {
     let mut rng = rng("power_exact");
-    // Sizes that are and are not multiples of the CPU path's row block; W not symmetric, so a
-    // transposition in the column-major path shows, and residuals large enough that the clip
-    // max(W_ij (delta - r_i - r_j), 0) zeroes entries.
-    let n = [1, 63, 64, 65, 130][rng.below(5)];
+    // Sizes that are and are not multiples of the CPU path's row block and of its four columns
+    // per pass; W not symmetric, so a transposition in the column-major path shows, and
+    // residuals large enough that the clip max(W_ij (delta - r_i - r_j), 0) zeroes entries.
+    for n in [1, 3, 63, 64, 65, 130] {
+        power_iteration_of_size(&mut rng, n);
+    }
+}
+
+fn power_iteration_of_size(rng: &mut Rng, n: usize) {
     let w: Vec<f32> = (0..n * n)
         .map(|_| if rng.f64() < 0.3 { 0.0 } else { rng.f32() })
         .collect();

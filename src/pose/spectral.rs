@@ -162,8 +162,9 @@ fn column_matvec(columns: &[f32], x: &[f32], y0: f32, clip: Option<(&[f32], &[f3
 }
 
 crate::simd::avx2_dispatch! {
-    /// Rows `i0..i0 + out.len()` of [`column_matvec`], added into `out`.
-    /// (Compiled for AVX2 too, chosen at run time: `crate::simd`.)
+    /// Rows `i0..i0 + out.len()` of [`column_matvec`], added into `out`: four columns per pass
+    /// over the block, so that y is loaded and stored a quarter as often, each y_i still adding
+    /// its terms in j order. (Compiled for AVX2 too, chosen at run time: `crate::simd`.)
     fn rows_of(
         columns: &[f32],
         x: &[f32],
@@ -172,17 +173,49 @@ crate::simd::avx2_dispatch! {
         out: &mut [f32],
     ) {
         let (n, m) = (x.len(), out.len());
-        for (j, xj) in x.iter().enumerate() {
-            let col = &columns[j * n + i0..][..m];
-            match clip {
-                Some((d, r)) => {
-                    let rj = r[j];
-                    for ((yi, a), di) in out.iter_mut().zip(col).zip(&d[i0..i0 + m]) {
+        let col = |j: usize| &columns[j * n + i0..][..m];
+        let quads = n / 4;
+        match clip {
+            Some((d, r)) => {
+                let d = &d[i0..i0 + m];
+                for j in (0..quads).map(|q| 4 * q) {
+                    let (c0, c1, c2, c3) = (col(j), col(j + 1), col(j + 2), col(j + 3));
+                    let (r0, r1, r2, r3) = (r[j], r[j + 1], r[j + 2], r[j + 3]);
+                    let (x0, x1, x2, x3) = (x[j], x[j + 1], x[j + 2], x[j + 3]);
+                    for (((((yi, di), a0), a1), a2), a3) in
+                        out.iter_mut().zip(d).zip(c0).zip(c1).zip(c2).zip(c3)
+                    {
+                        let mut y = *yi;
+                        y += (a0 * (di - r0)).max(0.0) * x0;
+                        y += (a1 * (di - r1)).max(0.0) * x1;
+                        y += (a2 * (di - r2)).max(0.0) * x2;
+                        y += (a3 * (di - r3)).max(0.0) * x3;
+                        *yi = y;
+                    }
+                }
+                for (j, (&rj, &xj)) in r.iter().zip(x).enumerate().skip(4 * quads) {
+                    for ((yi, a), di) in out.iter_mut().zip(col(j)).zip(d) {
                         *yi += (a * (di - rj)).max(0.0) * xj;
                     }
                 }
-                None => {
-                    for (yi, a) in out.iter_mut().zip(col) {
+            }
+            None => {
+                for j in (0..quads).map(|q| 4 * q) {
+                    let (c0, c1, c2, c3) = (col(j), col(j + 1), col(j + 2), col(j + 3));
+                    let (x0, x1, x2, x3) = (x[j], x[j + 1], x[j + 2], x[j + 3]);
+                    for ((((yi, a0), a1), a2), a3) in
+                        out.iter_mut().zip(c0).zip(c1).zip(c2).zip(c3)
+                    {
+                        let mut y = *yi;
+                        y += a0 * x0;
+                        y += a1 * x1;
+                        y += a2 * x2;
+                        y += a3 * x3;
+                        *yi = y;
+                    }
+                }
+                for (j, &xj) in x.iter().enumerate().skip(4 * quads) {
+                    for (yi, a) in out.iter_mut().zip(col(j)) {
                         *yi += a * xj;
                     }
                 }
