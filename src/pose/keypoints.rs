@@ -136,53 +136,73 @@ pub fn dog_extrema_cpu(
     let dog = |k: usize, x: usize, y: usize| {
         blurred[(k + 1) * plane + y * width + x] - blurred[k * plane + y * width + x]
     };
+    use rayon::prelude::*;
     let mut out = vec![0f32; (levels - 1) * plane];
-    for k in 1..levels.saturating_sub(2) {
-        for y in 1..height - 1 {
-            for x in 1..width - 1 {
-                let v = dog(k, x, y);
-                if v.abs() <= contrast {
-                    continue;
-                }
-                let (mut is_max, mut is_min) = (true, true);
-                for dk in 0..3 {
-                    for dy in 0..3 {
-                        for dx in 0..3 {
-                            if dk == 1 && dy == 1 && dx == 1 {
-                                continue;
-                            }
-                            let n = dog(k + dk - 1, x + dx - 1, y + dy - 1);
-                            is_max = is_max && v > n;
-                            is_min = is_min && v < n;
-                        }
+    if width == 0 {
+        return out;
+    }
+    // Rows in parallel: each pixel's test reads `blurred` alone.
+    out.par_chunks_mut(width)
+        .enumerate()
+        .for_each(|(row, line)| {
+            let (k, y) = (row / height, row % height);
+            if k >= 1 && k + 2 < levels && y >= 1 && y + 1 < height {
+                extrema_of_row(&dog, k, y, contrast, edge, line);
+            }
+        });
+    out
+}
+
+/// Row `y` of DoG level `k` of [`dog_extrema_cpu`] into `line` (the row's width).
+fn extrema_of_row(
+    dog: &impl Fn(usize, usize, usize) -> f32,
+    k: usize,
+    y: usize,
+    contrast: f32,
+    edge: f32,
+    line: &mut [f32],
+) {
+    for x in 1..line.len() - 1 {
+        let v = dog(k, x, y);
+        if v.abs() <= contrast {
+            continue;
+        }
+        let (mut is_max, mut is_min) = (true, true);
+        for dk in 0..3 {
+            for dy in 0..3 {
+                for dx in 0..3 {
+                    if dk == 1 && dy == 1 && dx == 1 {
+                        continue;
                     }
-                }
-                if !(is_max || is_min) {
-                    continue;
-                }
-                let dxx = dog(k, x + 1, y) + dog(k, x - 1, y) - 2.0 * v;
-                let dyy = dog(k, x, y + 1) + dog(k, x, y - 1) - 2.0 * v;
-                let dxy = (dog(k, x + 1, y + 1) - dog(k, x - 1, y + 1) - dog(k, x + 1, y - 1)
-                    + dog(k, x - 1, y - 1))
-                    * 0.25;
-                let (tr, det) = (dxx + dyy, dxx * dyy - dxy * dxy);
-                if det > 0.0 && tr * tr * edge < (edge + 1.0) * (edge + 1.0) * det {
-                    out[k * plane + y * width + x] = v.abs();
+                    let n = dog(k + dk - 1, x + dx - 1, y + dy - 1);
+                    is_max = is_max && v > n;
+                    is_min = is_min && v < n;
                 }
             }
         }
+        if !(is_max || is_min) {
+            continue;
+        }
+        let dxx = dog(k, x + 1, y) + dog(k, x - 1, y) - 2.0 * v;
+        let dyy = dog(k, x, y + 1) + dog(k, x, y - 1) - 2.0 * v;
+        let dxy = (dog(k, x + 1, y + 1) - dog(k, x - 1, y + 1) - dog(k, x + 1, y - 1)
+            + dog(k, x - 1, y - 1))
+            * 0.25;
+        let (tr, det) = (dxx + dyy, dxx * dyy - dxy * dxy);
+        if det > 0.0 && tr * tr * edge < (edge + 1.0) * (edge + 1.0) * det {
+            line[x] = v.abs();
+        }
     }
-    out
 }
 
 /// The scale space of a grey image: LEVELS planes blurred to `level_sigma(k)`.
 pub fn scale_space_cpu(grey: &[f32], width: usize, height: usize) -> Vec<f32> {
-    (0..LEVELS)
-        .flat_map(|k| {
-            let h = blur_cpu(grey, width, height, level_sigma(k), 0);
-            blur_cpu(&h, width, height, level_sigma(k), 1)
-        })
-        .collect()
+    let mut planes = Vec::with_capacity(LEVELS * grey.len());
+    for k in 0..LEVELS {
+        let h = blur_cpu(grey, width, height, level_sigma(k), 0);
+        planes.extend_from_slice(&blur_cpu(&h, width, height, level_sigma(k), 1));
+    }
+    planes
 }
 
 fn scale_space_gpu(gpu: &Gpu, grey: &[f32], width: usize, height: usize) -> Result<GpuBuffer<f32>> {
@@ -322,8 +342,10 @@ pub fn dog_keypoints(
     let plane = width * height;
     // Strongest response per pixel over the levels.
     let mut best = vec![0f32; plane];
-    for (i, v) in response.iter().enumerate() {
-        best[i % plane] = best[i % plane].max(*v);
+    for level in response.chunks_exact(plane.max(1)) {
+        for (b, v) in best.iter_mut().zip(level) {
+            *b = b.max(*v);
+        }
     }
     let mut points: Vec<(f32, usize)> = best
         .iter()
