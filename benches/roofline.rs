@@ -1,6 +1,7 @@
 //! The roofline every kernel bench states its fraction of: the tiled WGSL matmul's GFLOP/s on
 //! this machine's adapter beside a native CPU GEMM of the same size (matrixmultiply's kernels
-//! on all cores through rayon, as the CPU path runs them), measured in the same run. `cargo bench --bench roofline`.
+//! on all cores through rayon, as the CPU path runs them), measured in the same run.
+//! `cargo bench --bench roofline`.
 
 mod common;
 

@@ -229,15 +229,7 @@ fn consistency_matrix_matches_twin() {
         // Both take each pair in index order, so both halves are the same bits (the CPU
         // computes one half and mirrors it; the kernel computes both).
         for m in [&got, &want] {
-            for i in 0..n {
-                for j in 0..n {
-                    assert_eq!(
-                        m[i * n + j].to_bits(),
-                        m[j * n + i].to_bits(),
-                        "({i}, {j}) of {n}"
-                    );
-                }
-            }
+            assert_transposed_bits(m, m, n, "symmetric");
         }
         assert!(
             n < 15
@@ -246,6 +238,19 @@ fn consistency_matrix_matches_twin() {
                     .enumerate()
                     .any(|(k, v)| k % (n + 1) != 0 && *v > 0.0)
         );
+    }
+}
+
+/// Entry (i, j) of the `n x n` matrix `a` is entry (j, i) of `b`, to the bit.
+fn assert_transposed_bits(a: &[f32], b: &[f32], n: usize, what: &str) {
+    for i in 0..n {
+        for j in 0..n {
+            assert_eq!(
+                a[i * n + j].to_bits(),
+                b[j * n + i].to_bits(),
+                "{what}: entry ({i}, {j}) of {n}"
+            );
+        }
     }
 }
 
@@ -349,15 +354,7 @@ fn column_major_consistency_is_the_twin_transposed() {
     let rows = consistency_cpu(&c, &G, 0.12);
     let columns = consistency_cpu_columns(&c, &G, 0.12);
     assert!(rows.iter().any(|v| *v > 0.0 && *v < 1.0) || n < 10);
-    for i in 0..n {
-        for j in 0..n {
-            assert_eq!(
-                rows[i * n + j].to_bits(),
-                columns[j * n + i].to_bits(),
-                "entry ({i}, {j})"
-            );
-        }
-    }
+    assert_transposed_bits(&rows, &columns, n, "column-major");
 }
 
 /// A later mode's problem is a subset of the first one's candidates: its matrix, cut out of

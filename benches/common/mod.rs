@@ -30,7 +30,8 @@ pub fn print_roofline(gpu: &Gpu) -> Roofline {
 }
 
 /// Throughput of the same `n x n x n` product on the GPU kernel and on a native CPU GEMM
-/// (`relpose::net::cpu_ops::gemm`: matrixmultiply's kernels on all cores), median of `reps` timed runs after one warm-up each.
+/// (`relpose::net::cpu_ops::gemm`: matrixmultiply's kernels on all cores), median of `reps`
+/// timed runs after one warm-up each.
 #[derive(Clone, Copy, Debug, serde::Serialize)]
 pub struct Roofline {
     pub n: usize,
