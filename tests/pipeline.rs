@@ -113,6 +113,54 @@ fn feature_maps_keep_observed_pixels_and_fill_the_rest_from_the_completion() {
     );
 }
 
+/// A describer sees the panorama the matcher sees: observed pixels as observed, the rest as
+/// completed; the completion keeps everything but its descriptors.
+#[test]
+fn a_describer_describes_the_scan_with_its_completion() {
+    use relpose::net::complete::{NetInput, Planes};
+    use relpose::pipeline::describe_completion;
+    let mut rng = rng("describe_completion");
+    let net = tiny_completer_net(&mut rng);
+    let describer = Completer::Candle(&net);
+    let s = tiny_net_config().face;
+    let (va, _, _) = two_views(&mut rng, s);
+    let scan = Scan::from_view(&va, None, "a".into());
+    let mut c = perfect_completion(&va);
+    // Wrong on the observed pixels, so that a describer given the completion alone differs.
+    for (i, col) in c.color.iter_mut().enumerate() {
+        if scan.mask[i] == 1 {
+            *col = [1.0 - col[0], 0.5, rng.range(0.0, 1.0) as f32];
+        }
+    }
+    let described = describe_completion(&describer, &scan, c.clone()).unwrap();
+    assert_eq!(described.color, c.color);
+    assert_eq!(described.depth, c.depth);
+    assert_eq!(described.semantic, c.semantic);
+    assert_eq!(described.descriptor_dim, tiny_net_config().descriptor_dim);
+    let seen = |i: usize| scan.mask[i] == 1;
+    let color: Vec<[f32; 3]> = (0..c.color.len())
+        .map(|i| if seen(i) { scan.color[i] } else { c.color[i] })
+        .collect();
+    let normal: Vec<[f32; 3]> = (0..c.color.len())
+        .map(|i| if seen(i) { scan.normal[i] } else { c.normal[i] })
+        .collect();
+    let depth: Vec<f32> = (0..c.color.len())
+        .map(|i| if seen(i) { scan.depth[i] } else { c.depth[i] })
+        .collect();
+    let want = |color: &[[f32; 3]]| {
+        describer
+            .complete(&NetInput::alone(Planes {
+                color,
+                normal: &normal,
+                depth: &depth,
+            }))
+            .unwrap()
+            .descriptor
+    };
+    assert_eq!(described.descriptor, want(&color));
+    assert_ne!(described.descriptor, want(&c.color));
+}
+
 #[test]
 fn the_true_pose_agrees_better_than_wrong_ones() {
     let mut rng = rng("pipeline_agreement");

@@ -88,6 +88,9 @@ enum Command {
         /// Descriptors for --pipeline (default: --start's, or the shipped parameters')
         #[arg(long, value_enum)]
         descriptors: Option<relpose::pipeline::Descriptors>,
+        /// For --pipeline: a descriptor-stage network that describes each completed panorama
+        #[arg(long, requires = "pipeline")]
+        describer: Option<PathBuf>,
     },
     /// Complete one frame into the 360° cube map with a trained network and write the
     /// panoramas: input colour, then completed colour, depth, normal and semantics
@@ -244,6 +247,10 @@ struct PipelineArgs {
     /// Descriptors to match (default: the parameter file's)
     #[arg(long, value_enum)]
     descriptors: Option<relpose::pipeline::Descriptors>,
+    /// A descriptor-stage network (`train --stage descriptor`, same config) that describes
+    /// each completed panorama in place of the completion's own descriptor channels
+    #[arg(long)]
+    describer: Option<PathBuf>,
     /// Recurrent steps (1 = no recurrence)
     #[arg(long, default_value_t = 3)]
     steps: usize,
@@ -378,6 +385,10 @@ enum EvalCommand {
         /// truth's colour + semantics
         #[arg(long)]
         ground_truth: bool,
+        /// A descriptor-stage network (`train --stage descriptor`) that describes each
+        /// completed panorama: the learned rows are then its descriptors of the completion
+        #[arg(long, conflicts_with = "ground_truth")]
+        describer: Option<PathBuf>,
         /// Write the rows as JSON
         #[arg(long)]
         json: Option<PathBuf>,
@@ -837,7 +848,7 @@ fn completer<'a>(
 fn eval_descriptors(
     pairs: &std::path::Path,
     data: &std::path::Path,
-    (weights, config, ground_truth): (&Option<PathBuf>, &str, bool),
+    (weights, config, ground_truth, describer): (&Option<PathBuf>, &str, bool, &Option<PathBuf>),
     (per_bucket, per_class, seed): (usize, usize, u64),
     json: &Option<PathBuf>,
     device: DeviceChoice,
@@ -854,6 +865,14 @@ fn eval_descriptors(
     check_face_sizes(&net, &weights_name, loaded.first().map(|p| p.1.size), data)?;
     let gpu = open_gpu(device)?;
     let completer = completer(&net, gpu.as_ref(), device)?;
+    let describer_net = match describer {
+        Some(w) => Some(load_net(config, w)?),
+        None => None,
+    };
+    let describer = match &describer_net {
+        Some(n) => Some(self::completer(n, gpu.as_ref(), device)?),
+        None => None,
+    };
     eprintln!(
         "completing with {}; scans observed as {:?} (from the pair list)",
         completer.describe(),
@@ -881,7 +900,13 @@ fn eval_descriptors(
                 })
                 .collect()
         } else {
-            let complete = |s: &Scan| completer.complete(&NetInput::alone(Planes::of_scan(s)));
+            let complete = |s: &Scan| {
+                let c = completer.complete(&NetInput::alone(Planes::of_scan(s)))?;
+                match &describer {
+                    Some(d) => relpose::pipeline::describe_completion(d, s, c),
+                    None => Ok(c),
+                }
+            };
             let (ca, cb) = (complete(sa)?, complete(sb)?);
             kinds
                 .iter()
@@ -1051,13 +1076,14 @@ fn eval(command: &EvalCommand) -> Result<()> {
             per_class,
             seed,
             ground_truth,
+            describer,
             json,
             device,
         } => {
             return eval_descriptors(
                 pairs,
                 data,
-                (weights, config, *ground_truth),
+                (weights, config, *ground_truth, describer),
                 (*per_bucket, *per_class, *seed),
                 json,
                 *device,
@@ -1351,6 +1377,8 @@ struct PipelineParts {
     /// The shipped sensor model, for pairs with a sensor window; `None` when --weights,
     /// --params or --one-model chose one model for every pair.
     sensor: Option<relpose::net::candle::CandleNet>,
+    /// The --describer network.
+    describer: Option<relpose::net::candle::CandleNet>,
 }
 
 impl PipelineArgs {
@@ -1370,12 +1398,17 @@ impl PipelineArgs {
         if let Some(d) = self.descriptors {
             params.descriptors = d;
         }
+        let describer = match &self.describer {
+            Some(w) => Some(load_net(&self.config, w)?),
+            None => None,
+        };
         Ok(PipelineParts {
             net,
             gpu: open_gpu(self.device)?,
             params,
             weights_name,
             sensor,
+            describer,
         })
     }
 
@@ -1402,6 +1435,9 @@ impl PipelineParts {
         };
         let mut a = relpose::Aligner::from_params(main, &self.params, compute);
         a.options = args.options(&self.params);
+        if let Some(net) = &self.describer {
+            a.describer = Some(completer(net, self.gpu.as_ref(), args.device)?);
+        }
         if let Some(net) = &self.sensor {
             let mut window = relpose::pipeline::shipped::window_model(completer(
                 net,
@@ -2252,6 +2288,7 @@ fn main() -> ExitCode {
             pipeline: true,
             weights,
             descriptors,
+            describer,
             ..
         } => tune_pipeline(
             pairs,
@@ -2261,6 +2298,7 @@ fn main() -> ExitCode {
                 config: "small".into(),
                 params: start.clone(),
                 descriptors: *descriptors,
+                describer: describer.clone(),
                 steps: 3,
                 no_refine: true,
                 no_identity: false,

@@ -205,6 +205,9 @@ pub struct Aligner<'a> {
     pub window: Option<WindowModel<'a>>,
     /// Turns the confidence into [`Alignment::probability`] for pairs the first model aligns.
     pub calibration: Option<calibrate::Calibration>,
+    /// A descriptor-stage network that describes each completed panorama in place of the
+    /// completion's own descriptor channels ([`describe_completion`]); `None` keeps them.
+    pub describer: Option<Completer<'a>>,
 }
 
 /// The network and matcher for sensor windows: a model trained on whole faces completes a
@@ -243,6 +246,7 @@ impl<'a> Aligner<'a> {
             options: AlignOptions::default(),
             window: None,
             calibration: None,
+            describer: None,
         }
     }
 
@@ -378,8 +382,12 @@ impl<'a> Aligner<'a> {
                         warped: w.map(Planes::of_warped),
                     })
                 };
-                let ca = complete(a, warped.as_ref().map(|w| &w.0))?;
-                let cb = complete(b, warped.as_ref().map(|w| &w.1))?;
+                let mut ca = complete(a, warped.as_ref().map(|w| &w.0))?;
+                let mut cb = complete(b, warped.as_ref().map(|w| &w.1))?;
+                if let Some(d) = &self.describer {
+                    ca = describe_completion(d, a, ca)?;
+                    cb = describe_completion(d, b, cb)?;
+                }
                 timings.completion += t.elapsed().as_secs_f64();
                 (Some(ca), Some(cb))
             } else {
@@ -589,10 +597,14 @@ pub(crate) fn join_descriptors(
     }
 }
 
-/// The matcher's input for a scan and (optionally) its completion: observed pixels as
-/// observed, the rest from the completion; descriptors as chosen. Without a completion only
-/// the observed pixels have depth and semantics are unknown.
-pub fn feature_map(scan: &Scan, completion: Option<&Completion>, kind: Descriptors) -> FeatureMap {
+/// A scan's panorama with its unobserved pixels from a completion (zero without one).
+struct Merged {
+    color: Vec<[f32; 3]>,
+    normal: Vec<[f32; 3]>,
+    depth: Vec<f32>,
+}
+
+fn merged(scan: &Scan, completion: Option<&Completion>) -> Merged {
     let n = scan.depth.len();
     let seen = |i: usize| scan.mask[i] == 1;
     let pick = |i: usize, own: [f32; 3], done: Option<[f32; 3]>| match (seen(i), done) {
@@ -600,19 +612,52 @@ pub fn feature_map(scan: &Scan, completion: Option<&Completion>, kind: Descripto
         (true, _) => own,
         (false, None) => [0.0; 3],
     };
-    let color: Vec<[f32; 3]> = (0..n)
-        .map(|i| pick(i, scan.color[i], completion.map(|c| c.color[i])))
-        .collect();
-    let normal: Vec<[f32; 3]> = (0..n)
-        .map(|i| pick(i, scan.normal[i], completion.map(|c| c.normal[i])))
-        .collect();
-    let depth: Vec<f32> = (0..n)
-        .map(|i| match (seen(i), completion) {
-            (true, _) => scan.depth[i],
-            (false, Some(c)) => c.depth[i],
-            (false, None) => 0.0,
-        })
-        .collect();
+    Merged {
+        color: (0..n)
+            .map(|i| pick(i, scan.color[i], completion.map(|c| c.color[i])))
+            .collect(),
+        normal: (0..n)
+            .map(|i| pick(i, scan.normal[i], completion.map(|c| c.normal[i])))
+            .collect(),
+        depth: (0..n)
+            .map(|i| match (seen(i), completion) {
+                (true, _) => scan.depth[i],
+                (false, Some(c)) => c.depth[i],
+                (false, None) => 0.0,
+            })
+            .collect(),
+    }
+}
+
+/// The completion with its learned descriptors replaced by those a descriptor-stage network
+/// (`train --stage descriptor`, trained on whole ground-truth panoramas) gives the completed
+/// panorama: the scan's observed pixels and the completion elsewhere, every pixel as if seen.
+pub fn describe_completion(
+    describer: &Completer,
+    scan: &Scan,
+    mut completion: Completion,
+) -> Result<Completion> {
+    let m = merged(scan, Some(&completion));
+    let described = describer.complete(&NetInput::alone(Planes {
+        color: &m.color,
+        normal: &m.normal,
+        depth: &m.depth,
+    }))?;
+    completion.descriptor = described.descriptor;
+    completion.descriptor_dim = described.descriptor_dim;
+    Ok(completion)
+}
+
+/// The matcher's input for a scan and (optionally) its completion: observed pixels as
+/// observed, the rest from the completion; descriptors as chosen. Without a completion only
+/// the observed pixels have depth and semantics are unknown.
+pub fn feature_map(scan: &Scan, completion: Option<&Completion>, kind: Descriptors) -> FeatureMap {
+    let n = scan.depth.len();
+    let Merged {
+        color,
+        normal,
+        depth,
+    } = merged(scan, completion);
     let semantic = |i: usize| completion.map_or(scan.semantic[i], |c| c.semantic[i]);
     let mut plain = Vec::with_capacity(n * PLAIN_DIM);
     for (i, c) in color.iter().enumerate() {
