@@ -1379,6 +1379,7 @@ struct PipelineParts {
     sensor: Option<relpose::net::candle::CandleNet>,
     /// The --describer network.
     describer: Option<relpose::net::candle::CandleNet>,
+    describer_name: Option<PathBuf>,
 }
 
 impl PipelineArgs {
@@ -1409,6 +1410,7 @@ impl PipelineArgs {
             weights_name,
             sensor,
             describer,
+            describer_name: self.describer.clone(),
         })
     }
 
@@ -1462,8 +1464,12 @@ impl PipelineParts {
             ),
             None => String::new(),
         };
+        let described = match &self.describer_name {
+            Some(w) => format!("; descriptors by the describer {}", w.display()),
+            None => String::new(),
+        };
         format!(
-            "completing with {} ({}{window}), matching on {}",
+            "completing with {} ({}{window}{described}), matching on {}",
             aligner.completer.describe(),
             self.weights_name.display(),
             match aligner.compute {
