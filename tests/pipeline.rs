@@ -356,6 +356,7 @@ fn fake_outcome(seed: u64) -> Outcome {
         centroid_a: Vector3::new(0.0, 0.0, 2.0),
         inliers: Some(0.25),
         probability: Some(0.75),
+        candidates: Vec::new(),
     }
 }
 
@@ -1029,6 +1030,7 @@ fn sensor_windows_are_aligned_with_the_window_model() {
             slope: 0.1,
             pairs: 1,
         }),
+        selection: None,
     });
     al.calibration = Some(Calibration {
         offset: 3.0,
@@ -1041,7 +1043,13 @@ fn sensor_windows_are_aligned_with_the_window_model() {
         (&window, &whole, true),
         (&whole, &window, true),
     ] {
-        let (c, m, d, cal) = al.model_for(a, b);
+        let chosen = al.model_for(a, b);
+        let (c, m, d, cal) = (
+            chosen.completer,
+            chosen.matcher,
+            chosen.descriptors,
+            chosen.calibration,
+        );
         assert_eq!(
             cal,
             if windowed {
@@ -1192,4 +1200,183 @@ fn probability_split_counts_each_side() {
         line.contains("below: 1 pairs, mean rotation error 90.00°, 0% under 10°"),
         "{line}"
     );
+}
+
+/// After the refinement every candidate carries its evidence; a fitted selection, not the
+/// agreement score, then decides which one is the answer, and its share is the confidence.
+#[test]
+fn a_fitted_selection_chooses_among_the_refined_hypotheses() {
+    use relpose::pipeline::select::{EVIDENCE, Selection};
+    let mut rng = rng("pipeline_selection");
+    let net = tiny_completer_net(&mut rng);
+    let (va, vb, _) = two_views(&mut rng, 32);
+    let (a, b) = (
+        Scan::from_view(&va, None, "a".into()),
+        Scan::from_view(&vb, None, "b".into()),
+    );
+    let mut al = Aligner::new(Completer::Candle(&net), Matcher::default(), Compute::Cpu);
+    let r = al.align(&a, &b).unwrap();
+    assert!(r.candidates.len() >= r.hypotheses.len() && r.candidates.len() >= 2);
+    assert!(
+        r.candidates
+            .iter()
+            .all(|h| h.evidence.len() == EVIDENCE.len())
+    );
+    assert!(r.candidates.windows(2).all(|w| w[0].score >= w[1].score));
+    assert_eq!(r.candidates[0].pose, r.pose);
+    assert!(!r.selected);
+    // A selection that weighs one piece of evidence alone picks the candidate with the most of
+    // it (the fewest, with a negative weight), however it scores, and its confidence is its
+    // share of the softmax with "none is right".
+    let j = EVIDENCE.iter().position(|n| *n == "outside_mean").unwrap();
+    let xs: Vec<f64> = r.candidates.iter().map(|h| h.evidence[j]).collect();
+    let weighing = |w: f64| {
+        let mut weights = vec![0.0; EVIDENCE.len()];
+        weights[j] = w;
+        Selection {
+            features: EVIDENCE.iter().map(|s| s.to_string()).collect(),
+            mean: vec![0.0; EVIDENCE.len()],
+            scale: vec![1.0; EVIDENCE.len()],
+            weights,
+            bias: 0.0,
+            pairs: 1,
+        }
+    };
+    for w in [30.0, -30.0] {
+        al.selection = Some(weighing(w));
+        let chosen = al.align(&a, &b).unwrap();
+        assert!(chosen.selected);
+        assert_eq!(chosen.candidates[0].source, chosen.hypotheses[0].source);
+        // The first candidate with the largest w x (ties keep the score's order).
+        let best = (0..xs.len())
+            .rev()
+            .max_by(|&p, &q| (w * xs[p]).total_cmp(&(w * xs[q])))
+            .unwrap();
+        assert_eq!(chosen.pose, r.candidates[best].pose, "weight {w}");
+        let logits: Vec<f64> = xs.iter().map(|x| w * x).collect();
+        let top = logits.iter().copied().fold(0.0f64, f64::max);
+        let total: f64 = logits.iter().map(|l| (l - top).exp()).sum::<f64>() + (-top).exp();
+        let share = (logits[best] - top).exp() / total;
+        assert!(
+            (chosen.confidence - share).abs() < 1e-9,
+            "{} {share}",
+            chosen.confidence
+        );
+    }
+}
+
+#[test]
+fn select_fits_results_into_parameters() {
+    use relpose::pipeline::PipelineParams;
+    use relpose::pipeline::select::EVIDENCE;
+    let dir = scratch("select");
+    let results = dir.join("results.jsonl");
+    let mut rng = rng("select");
+    let marked = EVIDENCE.iter().position(|n| *n == "inliers").unwrap();
+    let mut lines = String::new();
+    for _ in 0..80 {
+        let right = (rng.range(0.0, 3.0) as usize).min(2);
+        let candidates: Vec<serde_json::Value> = (0..3)
+            .map(|k| {
+                let mut x: Vec<f64> = (0..EVIDENCE.len()).map(|_| rng.range(0.0, 1.0)).collect();
+                if k == right {
+                    x[marked] += 1.0;
+                }
+                let e = if k == right { 2.0 } else { 120.0 };
+                serde_json::json!({"source": "step 0 mode 0", "error_deg": e, "evidence": x})
+            })
+            .collect();
+        lines += &serde_json::json!({"method": "ours", "rot_err": 50.0, "candidates": candidates})
+            .to_string();
+        lines.push('\n');
+    }
+    lines += "{\"method\": \"identity\", \"rot_err\": 3.0}\n";
+    std::fs::write(&results, &lines).unwrap();
+    let out = dir.join("params.json");
+    relpose_ok(&[
+        "select",
+        results.to_str().unwrap(),
+        "--sensor",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let p = PipelineParams::read(&out).unwrap();
+    let s = p.selection.expect("a selection");
+    assert_eq!(s.pairs, 80);
+    assert!(s.bias.is_finite());
+    let top = (0..EVIDENCE.len())
+        .max_by(|&i, &j| s.weights[i].total_cmp(&s.weights[j]))
+        .unwrap();
+    assert_eq!(top, marked, "{:?}", s.weights);
+    // The confidence changes meaning, so the calibration goes; the rest is the sensor model's.
+    assert!(p.calibration.is_none());
+    assert_eq!(
+        p.matcher,
+        relpose::pipeline::shipped::sensor_params().unwrap().matcher
+    );
+    // Results without candidates are an error that names the file.
+    std::fs::write(&results, "{\"method\": \"ours\", \"rot_err\": 5.0}\n").unwrap();
+    let e = relpose::pipeline::select::read_candidates(&results)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("results.jsonl") && e.contains("candidates"),
+        "{e}"
+    );
+    // A selection over other evidence than this build's is refused when read.
+    let bad = std::fs::read_to_string(&out)
+        .unwrap()
+        .replace("\"refined\"", "\"refined_twice\"");
+    std::fs::write(&out, bad).unwrap();
+    let e = PipelineParams::read(&out).unwrap_err().to_string();
+    assert!(e.contains("params.json") && e.contains("features"), "{e}");
+}
+
+/// `batch --candidates` records every refined candidate, with its rotation error where the
+/// pair has ground truth: what `relpose select` reads (and refuses without ground truth).
+#[test]
+fn batch_candidates_are_what_select_reads() {
+    use relpose::pipeline::Hypothesis;
+    use relpose::pipeline::select::{EVIDENCE, read_candidates};
+    let dir = scratch("batch_candidates");
+    let list = dir.join("pairs.jsonl");
+    let out = dir.join("results.jsonl");
+    std::fs::write(
+        &list,
+        "{\"a\": \"x1\", \"b\": \"y1\", \"pose\": [[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}\n\
+         {\"a\": \"x2\", \"b\": \"y2\"}\n",
+    )
+    .unwrap();
+    let turned = Pose::from_axis_angle(Vector3::y(), 0.5, Vector3::zeros());
+    let align = |p: &relpose::pipeline::batch::PairLine, _: &std::path::Path| {
+        let mut o = fake_outcome(p.line as u64);
+        o.candidates = [Pose::identity(), turned]
+            .into_iter()
+            .enumerate()
+            .map(|(k, pose)| Hypothesis {
+                pose,
+                score: 0.1 * k as f64,
+                source: format!("step 0 mode {k}"),
+                refinement: None,
+                evidence: vec![k as f64; EVIDENCE.len()],
+            })
+            .collect();
+        Ok(o)
+    };
+    run(&list, &out, align, |_, _| {}).unwrap();
+    let got = lines(&out);
+    let c = got[0]["candidates"].as_array().unwrap();
+    assert_eq!(c.len(), 2);
+    assert_eq!(c[1]["source"], "step 0 mode 1");
+    assert!(c[0]["error_deg"].as_f64().unwrap() < 1e-6);
+    assert!((c[1]["error_deg"].as_f64().unwrap() - 0.5f64.to_degrees()).abs() < 1e-6);
+    assert_eq!(c[1]["evidence"].as_array().unwrap().len(), EVIDENCE.len());
+    assert!(got[1]["candidates"][0].get("error_deg").is_none());
+    let e = read_candidates(&out).unwrap_err().to_string();
+    assert!(e.contains("line 2") && e.contains("ground truth"), "{e}");
+    let first = dir.join("first.jsonl");
+    std::fs::write(&first, format!("{}\n", got[0])).unwrap();
+    let pairs = read_candidates(&first).unwrap();
+    assert_eq!(pairs.len(), 1);
+    assert_eq!(pairs[0][1].0, vec![1.0; EVIDENCE.len()]);
 }

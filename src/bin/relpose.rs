@@ -40,16 +40,18 @@ enum Command {
         /// Results with ground truth of the pipeline these parameters run: `eval align
         /// --results` on val pairs (lines of method `ours`) or `relpose batch` output
         results: PathBuf,
-        /// The pipeline parameters that gave them (default: the shipped ones)
-        #[arg(long)]
-        params: Option<PathBuf>,
-        /// The sensor model's parameters instead (`assets/model/pipeline-sensor64.json`), for
-        /// results of pairs it aligned
-        #[arg(long, conflicts_with = "params")]
-        sensor: bool,
-        /// Where to write the parameters with the calibration (JSON)
-        #[arg(long)]
-        out: PathBuf,
+        #[command(flatten)]
+        refit: RefitArgs,
+    },
+    /// Fit the choice among refined hypotheses (a softmax over their evidence) to validation
+    /// results and write it into the parameters that gave them; calibrate again afterwards
+    Select {
+        /// Results with ground truth of validation pairs run with these parameters' matcher:
+        /// `eval align --results` or `relpose batch --candidates` output
+        #[arg(required = true)]
+        results: Vec<PathBuf>,
+        #[command(flatten)]
+        refit: RefitArgs,
     },
     /// Fit the pose module's g's on validation pairs (finite differences, backtracking line
     /// search, in log space) and write the matcher's parameters as JSON
@@ -187,6 +189,10 @@ enum Command {
         /// Results (appended per pair; finished pairs are skipped on a rerun)
         #[arg(long)]
         out: PathBuf,
+        /// Also write each pair's refined candidates with their evidence (and rotation errors,
+        /// with ground truth), for `relpose select`
+        #[arg(long)]
+        candidates: bool,
         #[command(flatten)]
         pipeline: PipelineArgs,
     },
@@ -214,6 +220,33 @@ enum Command {
         #[command(flatten)]
         generate: SynthGenerate,
     },
+}
+
+/// The parameters that `calibrate` and `select` fit into, and where the result goes.
+#[derive(Args)]
+struct RefitArgs {
+    /// The pipeline parameters that gave the results (default: the shipped ones)
+    #[arg(long)]
+    params: Option<PathBuf>,
+    /// The sensor model's parameters instead (`assets/model/pipeline-sensor64.json`), for
+    /// results of pairs it aligned
+    #[arg(long, conflicts_with = "params")]
+    sensor: bool,
+    /// Where to write the parameters with what was fitted (JSON)
+    #[arg(long)]
+    out: PathBuf,
+}
+
+impl RefitArgs {
+    /// The file given, or the shipped sensor or whole-face parameters.
+    fn params(&self) -> Result<relpose::pipeline::PipelineParams> {
+        use relpose::pipeline::{PipelineParams, shipped};
+        match (&self.params, self.sensor) {
+            (Some(path), _) => PipelineParams::read(path),
+            (None, true) => shipped::sensor_params(),
+            (None, false) => shipped::params(),
+        }
+    }
 }
 
 #[derive(Args)]
@@ -1566,10 +1599,17 @@ fn align(
         p.t.norm(),
         angle_deg(&p)
     );
-    println!(
-        "confidence: {:.3} (0-1: how much better each scan's observed points agree with the other's completion under this pose than under the best distinct alternative)",
-        r.confidence
-    );
+    if r.selected {
+        println!(
+            "confidence: {:.3} (0-1: the chance that this is the right one of the refined hypotheses, by the selection fitted on validation pairs)",
+            r.confidence
+        );
+    } else {
+        println!(
+            "confidence: {:.3} (0-1: how much better each scan's observed points agree with the other's completion under this pose than under the best distinct alternative)",
+            r.confidence
+        );
+    }
     if let Some(p) = r.probability {
         println!(
             "probability of a rotation error under 10°: {p:.2} (the confidence through a calibration fitted on validation pairs)"
@@ -1589,7 +1629,14 @@ fn align(
                 .map_or(String::new(), |f| format!(" ({f})"))
         );
     }
-    println!("hypotheses (best first):");
+    println!(
+        "hypotheses (best first{}):",
+        if r.selected {
+            ", by the fitted selection"
+        } else {
+            ""
+        }
+    );
     for (k, h) in r.hypotheses.iter().enumerate() {
         println!(
             "  {}. agreement {:.3}, rotation {:>7.2}°, |t| {:.3} m ({})",
@@ -1658,7 +1705,12 @@ fn align(
 /// Exit code of a batch in which some pair failed.
 const SOME_PAIRS_FAILED: u8 = 2;
 
-fn batch(pairs: &std::path::Path, out: &std::path::Path, args: &PipelineArgs) -> Result<ExitCode> {
+fn batch(
+    pairs: &std::path::Path,
+    out: &std::path::Path,
+    candidates: bool,
+    args: &PipelineArgs,
+) -> Result<ExitCode> {
     use relpose::pipeline::batch::Outcome;
     use relpose::pipeline::spec::ScanSpec;
     // Read the list first: a bad list fails before the network loads.
@@ -1685,6 +1737,7 @@ fn batch(pairs: &std::path::Path, out: &std::path::Path, args: &PipelineArgs) ->
                 centroid_a: observed_centroid(&la.scan),
                 inliers: r.refinement.as_ref().map(|f| f.inliers_after),
                 probability: r.probability,
+                candidates: if candidates { r.candidates } else { Vec::new() },
             })
         },
         |done, total| {
@@ -2056,13 +2109,18 @@ fn eval_align(
                 .iter()
                 .map(|h| rotation_error_deg(&h.pose, truth))
                 .collect();
+            // Every refined candidate with its evidence, for `relpose select`.
+            let candidates = relpose::pipeline::select::candidates_json(
+                r.as_ref().map_or(&[][..], |r| &r.candidates[..]),
+                Some(truth),
+            );
             let p = &set.pairs[chosen[i]];
             lines += &serde_json::json!({"method": name, "room": p.room, "a": p.a, "b": p.b,
                 "bucket": bucket.name(), "overlap": p.overlap,
                 "rot_err": result.rot_err_deg, "trans_err": result.trans_err_m,
                 "confidence": result.confidence, "probability": result.probability,
                 "scores": scores, "inliers": inliers, "errors_deg": errors,
-                "seconds": result.seconds})
+                "candidates": candidates, "seconds": result.seconds})
             .to_string();
             lines.push('\n');
             out.push(result);
@@ -2156,6 +2214,7 @@ fn tune_pipeline(
         descriptors: aligner.options.descriptors,
         matcher: aligner.matcher.clone(),
         calibration: None,
+        selection: None,
     };
     relpose::files::write_json(out, &params, "pipeline parameters")?;
     println!("wrote {}", out.display());
@@ -2164,19 +2223,10 @@ fn tune_pipeline(
 
 /// `relpose calibrate`: the calibration fitted to the results' (confidence, right answer)
 /// pairs, written into the parameters that gave them.
-fn calibrate(
-    results: &std::path::Path,
-    params: Option<&std::path::Path>,
-    sensor: bool,
-    out: &std::path::Path,
-) -> Result<()> {
+fn calibrate(results: &std::path::Path, refit: &RefitArgs) -> Result<()> {
     use relpose::pipeline::calibrate::{Calibration, SUCCESS_DEG};
-    use relpose::pipeline::{PipelineParams, shipped};
-    let mut p = match (params, sensor) {
-        (Some(path), _) => PipelineParams::read(path)?,
-        (None, true) => shipped::sensor_params()?,
-        (None, false) => shipped::params()?,
-    };
+    let mut p = refit.params()?;
+    let out = &refit.out;
     let samples = relpose::pipeline::calibrate::read_samples(results)?;
     let c =
         Calibration::fit(&samples).map_err(|e| relpose::Error::bad_file(results, e.to_string()))?;
@@ -2196,6 +2246,49 @@ fn calibrate(
     p.calibration = Some(c);
     relpose::files::write_json(out, &p, "pipeline parameters")?;
     println!("wrote {}", out.display());
+    Ok(())
+}
+
+/// `relpose select`: the choice among refined hypotheses fitted to the results' candidates,
+/// written into the parameters that gave them, without their calibration (the confidence
+/// becomes the selection's share).
+fn select(results: &[PathBuf], refit: &RefitArgs) -> Result<()> {
+    use relpose::pipeline::calibrate::SUCCESS_DEG;
+    use relpose::pipeline::select::{Candidate, EVIDENCE, Selection, read_candidates};
+    let mut p = refit.params()?;
+    let out = &refit.out;
+    let mut pairs = Vec::new();
+    for r in results {
+        pairs.extend(read_candidates(r)?);
+    }
+    let s = Selection::fit(&pairs)?;
+    let right = |h: &[Candidate], k: usize| h.get(k).is_some_and(|c| c.1 < SUCCESS_DEG);
+    let preferred = |h: &[Candidate]| {
+        (0..h.len()).max_by(|&i, &j| s.logit(&h[i].0).total_cmp(&s.logit(&h[j].0)))
+    };
+    let before = pairs.iter().filter(|h| right(h, 0)).count();
+    let after = pairs
+        .iter()
+        .filter(|h| preferred(h).is_some_and(|k| right(h, k)))
+        .count();
+    let reachable = pairs
+        .iter()
+        .filter(|h| h.iter().any(|c| c.1 < SUCCESS_DEG))
+        .count();
+    println!(
+        "{} pairs, {reachable} with a candidate under {SUCCESS_DEG}°: right first choices {before} before, {after} with the selection (on the pairs it was fitted on)",
+        pairs.len()
+    );
+    for (name, w) in EVIDENCE.iter().zip(&s.weights) {
+        println!("  {name:<28} {w:+.3}");
+    }
+    p.selection = Some(s);
+    p.calibration = None;
+    relpose::files::write_json(out, &p, "pipeline parameters")?;
+    println!(
+        "wrote {} (without a calibration: run `eval align --results` with it, then `relpose calibrate`)",
+        out.display()
+    );
     Ok(())
 }
 
@@ -2233,8 +2326,9 @@ fn main() -> ExitCode {
         Command::Batch {
             pairs,
             out,
+            candidates,
             pipeline,
-        } => match batch(pairs, out, pipeline) {
+        } => match batch(pairs, out, *candidates, pipeline) {
             Ok(code) => return code,
             Err(e) => Err(e),
         },
@@ -2315,12 +2409,8 @@ fn main() -> ExitCode {
             (*iterations, *layers),
             out,
         ),
-        Command::Calibrate {
-            results,
-            params,
-            sensor,
-            out,
-        } => calibrate(results, params.as_deref(), *sensor, out),
+        Command::Select { results, refit } => select(results, refit),
+        Command::Calibrate { results, refit } => calibrate(results, refit),
         Command::Tune {
             pairs,
             data,

@@ -7,7 +7,9 @@
 //! `"estimate"`, `"confidence"`, `"probability"` (the calibrated chance of a rotation error
 //! under 10°, when the model has a calibration), `"seconds"`, `"inliers"` (the refined answer's
 //! inlier share, when refined), and with ground truth `"rot_err"` (degrees) and
-//! `"trans_err"` (metres); or `"error"` with the message. Each line is appended and flushed as
+//! `"trans_err"` (metres); with `--candidates`, `"candidates"`: every refined hypothesis's
+//! source, evidence and (with ground truth) rotation error, what `relpose select` fits on; or
+//! `"error"` with the message. Each line is appended and flushed as
 //! its pair finishes. Rerun with the same output, finished pairs are skipped: the file is first
 //! rewritten (atomically) with its complete, successful lines that still match the list, so a
 //! torn last line (a kill in the middle of a write) and failed pairs are done again.
@@ -140,6 +142,8 @@ pub struct Outcome {
     pub inliers: Option<f64>,
     /// The calibrated chance that the rotation error is under 10° (`Alignment::probability`).
     pub probability: Option<f64>,
+    /// The refined candidates to record (`Alignment::candidates`); empty records none.
+    pub candidates: Vec<crate::pipeline::Hypothesis>,
 }
 
 /// The result line of a pair.
@@ -164,6 +168,12 @@ fn result_line(
                 o.insert("probability".into(), p.into());
             }
             o.insert("seconds".into(), r.seconds.into());
+            if !r.candidates.is_empty() {
+                o.insert(
+                    "candidates".into(),
+                    crate::pipeline::select::candidates_json(&r.candidates, truth),
+                );
+            }
             if let Some(t) = truth {
                 o.insert("rot_err".into(), rotation_error_deg(&r.pose, t).into());
                 o.insert(

@@ -97,14 +97,12 @@ impl Calibration {
     }
 }
 
-/// (confidence, right answer) of every scored pair in a results file: `eval align --results`
-/// lines (of method `ours`; other methods are skipped) or `relpose batch` output (failed pairs
-/// are skipped). Not through `batch::read_results`, which takes a missing confidence as 0 (the
-/// peers' lines may have none): a curve fitted to such zeros would be wrong, so a line without
-/// one is an error here.
-pub fn read_samples(path: &std::path::Path) -> Result<Vec<(f64, bool)>> {
+/// The lines of a results file that the pipeline answered, each with its 0-based index: `eval
+/// align --results` lines of method `ours` (other methods are skipped) or `relpose batch`
+/// lines (failed pairs are skipped).
+pub(crate) fn pipeline_lines(path: &std::path::Path) -> Result<Vec<(usize, serde_json::Value)>> {
     let text = crate::files::read_text_limited(path, crate::limits::MAX_LIST_BYTES)?;
-    let mut samples = Vec::new();
+    let mut out = Vec::new();
     for (i, line) in text.lines().enumerate() {
         if line.trim().is_empty() {
             continue;
@@ -118,6 +116,19 @@ pub fn read_samples(path: &std::path::Path) -> Result<Vec<(f64, bool)>> {
         {
             continue;
         }
+        out.push((i, v));
+    }
+    Ok(out)
+}
+
+/// (confidence, right answer) of every scored pair in a results file: `eval align --results`
+/// lines (of method `ours`; other methods are skipped) or `relpose batch` output (failed pairs
+/// are skipped). Not through `batch::read_results`, which takes a missing confidence as 0 (the
+/// peers' lines may have none): a curve fitted to such zeros would be wrong, so a line without
+/// one is an error here.
+pub fn read_samples(path: &std::path::Path) -> Result<Vec<(f64, bool)>> {
+    let mut samples = Vec::new();
+    for (i, v) in pipeline_lines(path)? {
         let num = |k: &str| v.get(k).and_then(|x| x.as_f64());
         match (num("confidence"), num("rot_err")) {
             (Some(c), Some(e)) => samples.push((c, e < SUCCESS_DEG)),

@@ -13,6 +13,7 @@ pub mod batch;
 pub mod calibrate;
 pub mod pairs;
 pub mod refine;
+pub mod select;
 pub mod show;
 pub mod spec;
 pub mod tune;
@@ -104,6 +105,10 @@ pub struct Hypothesis {
     /// What the refinement did to it, when it ran.
     #[serde(skip)]
     pub refinement: Option<Refined>,
+    /// What the final scoring and the refinement measured of it ([`select::EVIDENCE`]), once
+    /// refined; empty before.
+    #[serde(skip)]
+    pub evidence: Vec<f64>,
 }
 
 /// One recurrent step's answer.
@@ -168,7 +173,8 @@ pub struct Alignment {
     /// Maps points of A's camera frame into B's: `p_B = R p_A + t`.
     pub pose: Pose,
     /// In [0, 1]: the best hypothesis's score minus the best distinct alternative's (its score
-    /// when there is none).
+    /// when there is none); with a fitted [`select::Selection`], the chosen hypothesis's share
+    /// of the preference among the refined ones.
     pub confidence: f64,
     /// The chance that the rotation error is under [`calibrate::SUCCESS_DEG`], from the
     /// confidence through the calibration fitted on validation pairs for the model that
@@ -176,6 +182,12 @@ pub struct Alignment {
     pub probability: Option<f64>,
     /// Distinct hypotheses, best first (the first is `pose`).
     pub hypotheses: Vec<Hypothesis>,
+    /// Whether a fitted [`select::Selection`] ordered them (else the agreement score did).
+    pub selected: bool,
+    /// Every refined hypothesis with its evidence, in the order of preference, before the
+    /// near-repeats are dropped (what `relpose select` fits on); empty without refinement.
+    #[serde(skip)]
+    pub candidates: Vec<Hypothesis>,
     /// Every recurrent step's answer.
     pub steps: Vec<StepResult>,
     /// The refinement of the chosen pose, when it ran.
@@ -208,6 +220,9 @@ pub struct Aligner<'a> {
     /// A descriptor-stage network that describes each completed panorama in place of the
     /// completion's own descriptor channels ([`describe_completion`]); `None` keeps them.
     pub describer: Option<Completer<'a>>,
+    /// Chooses among the refined hypotheses for pairs the first model aligns; `None` takes
+    /// the best agreement score.
+    pub selection: Option<select::Selection>,
 }
 
 /// The network and matcher for sensor windows: a model trained on whole faces completes a
@@ -224,6 +239,22 @@ pub struct WindowModel<'a> {
     pub below_share: f64,
     /// Turns the confidence into [`Alignment::probability`] for the pairs this model aligns.
     pub calibration: Option<calibrate::Calibration>,
+    /// Chooses among the refined hypotheses for the pairs this model aligns.
+    pub selection: Option<select::Selection>,
+}
+
+/// What [`Aligner::model_for`] picked for a pair.
+pub struct ModelFor<'s, 'a> {
+    /// Runs the network.
+    pub completer: &'s Completer<'a>,
+    /// The matcher's parameters.
+    pub matcher: &'s Matcher,
+    /// The descriptors it compares.
+    pub descriptors: Descriptors,
+    /// Turns the confidence into a probability.
+    pub calibration: Option<calibrate::Calibration>,
+    /// Chooses among the refined hypotheses.
+    pub selection: Option<&'s select::Selection>,
 }
 
 /// The share of a scan's front-face pixels that it observed.
@@ -247,6 +278,7 @@ impl<'a> Aligner<'a> {
             window: None,
             calibration: None,
             describer: None,
+            selection: None,
         }
     }
 
@@ -260,6 +292,7 @@ impl<'a> Aligner<'a> {
         let mut a = Aligner::new(completer, params.matcher.clone(), compute);
         a.options.descriptors = params.descriptors;
         a.calibration = params.calibration;
+        a.selection = params.selection.clone();
         a
     }
 
@@ -271,28 +304,24 @@ impl<'a> Aligner<'a> {
             .is_some_and(|w| observed_share(a).min(observed_share(b)) < w.below_share)
     }
 
-    /// The network, matcher, descriptors and calibration that align `a` with `b`: the window
-    /// model's when [`Aligner::uses_window`], else the aligner's own.
-    pub fn model_for(
-        &self,
-        a: &Scan,
-        b: &Scan,
-    ) -> (
-        &Completer<'a>,
-        &Matcher,
-        Descriptors,
-        Option<calibrate::Calibration>,
-    ) {
+    /// The network, matcher, descriptors, calibration and selection that align `a` with `b`:
+    /// the window model's when [`Aligner::uses_window`], else the aligner's own.
+    pub fn model_for(&self, a: &Scan, b: &Scan) -> ModelFor<'_, 'a> {
         match &self.window {
-            Some(w) if self.uses_window(a, b) => {
-                (&w.completer, &w.matcher, w.descriptors, w.calibration)
-            }
-            _ => (
-                &self.completer,
-                &self.matcher,
-                self.options.descriptors,
-                self.calibration,
-            ),
+            Some(w) if self.uses_window(a, b) => ModelFor {
+                completer: &w.completer,
+                matcher: &w.matcher,
+                descriptors: w.descriptors,
+                calibration: w.calibration,
+                selection: w.selection.as_ref(),
+            },
+            _ => ModelFor {
+                completer: &self.completer,
+                matcher: &self.matcher,
+                descriptors: self.options.descriptors,
+                calibration: self.calibration,
+                selection: self.selection.as_ref(),
+            },
         }
     }
 
@@ -329,7 +358,13 @@ impl<'a> Aligner<'a> {
     ) -> Result<Alignment> {
         let start = Instant::now();
         let o = &self.options;
-        let (completer, matcher, descriptors, calibration) = self.model_for(a, b);
+        let ModelFor {
+            completer,
+            matcher,
+            descriptors,
+            calibration,
+            selection,
+        } = self.model_for(a, b);
         matcher.validate()?;
         if o.steps == 0 || o.steps > crate::limits::MAX_STEPS {
             return Err(Error::BadInput(format!(
@@ -426,6 +461,7 @@ impl<'a> Aligner<'a> {
                     score,
                     source: format!("step {step} mode {k}"),
                     refinement: None,
+                    evidence: Vec::new(),
                 });
             }
             for (k, e) in extra.iter().enumerate() {
@@ -435,6 +471,7 @@ impl<'a> Aligner<'a> {
                         score: agreement(a, b, ja, jb, &e.pose),
                         source: format!("observed mode {k}"),
                         refinement: None,
+                        evidence: Vec::new(),
                     });
                 }
             }
@@ -466,12 +503,15 @@ impl<'a> Aligner<'a> {
                 score: agreement(a, b, &ja, &jb, &Pose::identity()),
                 source: "identity".into(),
                 refinement: None,
+                evidence: Vec::new(),
             });
             timings.scoring += t.elapsed().as_secs_f64();
         }
         // Refine every answer that is not a near-repeat of a better-scored one: before
         // refinement the scores of nearly right poses are low (observed surfaces agree only
         // within centimetres).
+        let mut candidates = Vec::new();
+        let mut chosen_share = None;
         let mut kept = if o.refine.is_some() {
             distinct(hypotheses, REPEAT_DEG, MAX_REFINED)
         } else {
@@ -502,17 +542,39 @@ impl<'a> Aligner<'a> {
             timings.refinement += t.elapsed().as_secs_f64();
             let t = Instant::now();
             for h in &mut kept {
-                h.score = agreement(a, b, &ja, &jb, &h.pose);
+                let (ab, ba) = agreement_both_ways(a, b, &ja, &jb, &h.pose);
+                h.score = 0.5 * (ab.score() + ba.score());
+                let inliers = h.refinement.as_ref().map_or(0.0, |r| r.inliers_after);
+                let refined = h.refinement.as_ref().is_some_and(|r| r.kept);
+                h.evidence = select::evidence(&ab, &ba, inliers, h.score, refined);
             }
             timings.scoring += t.elapsed().as_secs_f64();
-            kept = distinct(kept, o.distinct_deg, o.hypotheses.max(1));
+            kept.sort_by(|x, y| y.score.total_cmp(&x.score));
+            if let Some(s) = selection {
+                // Most preferred first (equals in the score's order); `distinct_in_order`
+                // keeps that order.
+                let logits: Vec<f64> = kept.iter().map(|h| s.logit(&h.evidence)).collect();
+                let mut ranked: Vec<(f64, Hypothesis)> = select::Selection::shares(&logits)
+                    .into_iter()
+                    .zip(kept)
+                    .collect();
+                ranked.sort_by(|x, y| y.0.total_cmp(&x.0));
+                chosen_share = ranked.first().map(|r| r.0);
+                candidates = ranked.into_iter().map(|r| r.1).collect();
+                kept = distinct_in_order(candidates.clone(), o.distinct_deg, o.hypotheses.max(1));
+            } else {
+                candidates = kept.clone();
+                kept = distinct_in_order(kept, o.distinct_deg, o.hypotheses.max(1));
+            }
         }
         // Confidence: how much better the answer agrees than the best distinct alternative.
         // A room that reads as well under another pose (a symmetric one) is not a sure answer.
-        let (pose, confidence) = match kept.as_slice() {
-            [] => (Pose::identity(), 0.0),
-            [only] => (only.pose, only.score),
-            [first, second, ..] => (first.pose, (first.score - second.score).max(0.0)),
+        // A fitted selection says how sure it is itself.
+        let (pose, confidence) = match (kept.as_slice(), chosen_share) {
+            ([], _) => (Pose::identity(), 0.0),
+            ([first, ..], Some(share)) => (first.pose, share),
+            ([only], None) => (only.pose, only.score),
+            ([first, second, ..], None) => (first.pose, (first.score - second.score).max(0.0)),
         };
         Ok(Alignment {
             pose,
@@ -520,6 +582,8 @@ impl<'a> Aligner<'a> {
             probability: calibration.map(|c| c.probability(confidence)),
             refinement: kept.first().and_then(|h| h.refinement.clone()),
             hypotheses: kept,
+            selected: chosen_share.is_some(),
+            candidates,
             steps,
             seconds: start.elapsed().as_secs_f64(),
             timings,
@@ -544,6 +608,12 @@ fn best(h: &[Hypothesis]) -> Option<&Hypothesis> {
 /// The best-scored hypotheses, greedily, each more than `min_deg` of rotation from those kept.
 fn distinct(mut h: Vec<Hypothesis>, min_deg: f64, count: usize) -> Vec<Hypothesis> {
     h.sort_by(|x, y| y.score.total_cmp(&x.score));
+    distinct_in_order(h, min_deg, count)
+}
+
+/// The first hypotheses of `h` in its order, greedily, each more than `min_deg` of rotation
+/// from those kept.
+fn distinct_in_order(h: Vec<Hypothesis>, min_deg: f64, count: usize) -> Vec<Hypothesis> {
     let mut out: Vec<Hypothesis> = Vec::new();
     for x in h {
         if out.len() == count {
@@ -703,37 +773,44 @@ const SCORE_POINTS: usize = 1500;
 /// How well `from`'s observed points, moved by `pose`, agree with `into`'s surface: per point
 /// the product of depth agreement (within [`tolerance`]), colour agreement and normal agreement,
 /// and -1 for a point floating in front of a surface `into` observed (which it would have
-/// seen); the mean over the points, clamped to [0, 1]. Colour and normals are what tell a room
-/// from its mirror image under a half turn, which depth alone does not.
-fn one_way(from: &Scan, into: &FeatureMap, pose: &Pose) -> f64 {
+/// seen); as shares of the points sampled ([`select::OneWay::score`] is the direction's score).
+/// Colour and normals are what tell a room from its mirror image under a half turn, which depth
+/// alone does not.
+fn one_way(from: &Scan, into: &FeatureMap, pose: &Pose) -> select::OneWay {
+    let mut w = select::OneWay::default();
     let idx: Vec<usize> = (0..from.depth.len())
         .filter(|&i| from.mask[i] == 1)
         .collect();
     if idx.is_empty() {
-        return 0.0;
+        return w;
     }
     let stride = idx.len().div_ceil(SCORE_POINTS);
-    let (mut sum, mut count) = (0.0f64, 0usize);
+    let mut count = 0usize;
     for &i in idx.iter().step_by(stride) {
         count += 1;
         let p = from.point(i);
         let q = pose.apply_point(&Vector3::new(p.x as f64, p.y as f64, p.z as f64));
         let q = glam::Vec3::new(q.x as f32, q.y as f32, q.z as f32);
         let Some(hit) = project(q, into.size) else {
+            w.outside += 1.0;
             continue;
         };
         let (col, row) = hit.pixel(into.size);
         let k = (row * 4 * into.size + col) as usize;
         let surface = into.depth[k];
         if surface <= 0.0 {
+            w.outside += 1.0;
             continue;
         }
         let observed = into.observed[k] == 1;
         let tol = tolerance(surface, observed);
         let d = hit.depth - surface;
-        if observed && d < -3.0 * tol {
-            sum -= 1.0;
-            continue;
+        if d < -3.0 * tol {
+            if observed {
+                w.violations += 1.0;
+                continue;
+            }
+            w.completed_violations += 1.0;
         }
         let geometry = (-0.5 * (d / tol).powi(2)).exp();
         let dc = glam::Vec3::from(from.color[i]) - glam::Vec3::from(into.color[k]);
@@ -743,15 +820,56 @@ fn one_way(from: &Scan, into: &FeatureMap, pose: &Pose) -> f64 {
         let m = into.normal[k];
         let facing =
             (turned.x * m[0] as f64 + turned.y * m[1] as f64 + turned.z * m[2] as f64).max(0.0);
-        sum += (geometry * color) as f64 * facing;
+        let (hits, agree, geo) = if observed {
+            (
+                &mut w.observed_hits,
+                &mut w.observed_agreement,
+                &mut w.observed_geometry,
+            )
+        } else {
+            (
+                &mut w.completed_hits,
+                &mut w.completed_agreement,
+                &mut w.completed_geometry,
+            )
+        };
+        *hits += 1.0;
+        *agree += (geometry * color) as f64 * facing;
+        *geo += geometry as f64 * facing;
     }
-    (sum / count.max(1) as f64).clamp(0.0, 1.0)
+    let n = count as f64;
+    for x in [
+        &mut w.observed_hits,
+        &mut w.observed_agreement,
+        &mut w.observed_geometry,
+        &mut w.completed_hits,
+        &mut w.completed_agreement,
+        &mut w.completed_geometry,
+        &mut w.violations,
+        &mut w.completed_violations,
+        &mut w.outside,
+    ] {
+        *x /= n;
+    }
+    w
+}
+
+/// Both directions of [`one_way`]: A's points against `map_b`, B's against `map_a`.
+fn agreement_both_ways(
+    a: &Scan,
+    b: &Scan,
+    map_a: &FeatureMap,
+    map_b: &FeatureMap,
+    pose: &Pose,
+) -> (select::OneWay, select::OneWay) {
+    (one_way(a, map_b, pose), one_way(b, map_a, &pose.inverse()))
 }
 
 /// The agreement score of a pose: the mean of both directions of `one_way`, against the
 /// other scan's map `map_b` (for A's points) and `map_a` (for B's).
 pub fn agreement(a: &Scan, b: &Scan, map_a: &FeatureMap, map_b: &FeatureMap, pose: &Pose) -> f64 {
-    0.5 * (one_way(a, map_b, pose) + one_way(b, map_a, &pose.inverse()))
+    let (ab, ba) = agreement_both_ways(a, b, map_a, map_b, pose);
+    0.5 * (ab.score() + ba.score())
 }
 
 /// The pipeline's fitted parameters as one file: the descriptor choice and the matcher's
@@ -765,6 +883,9 @@ pub struct PipelineParams {
     /// The confidence's calibration (`relpose calibrate`), when fitted.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub calibration: Option<calibrate::Calibration>,
+    /// The choice among refined hypotheses (`relpose select`), when fitted.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub selection: Option<select::Selection>,
 }
 
 impl PipelineParams {
@@ -784,6 +905,7 @@ impl PipelineParams {
                     descriptors: Descriptors::default(),
                     matcher,
                     calibration: None,
+                    selection: None,
                 },
                 Err(_) => {
                     return Err(Error::bad_file(
@@ -798,6 +920,9 @@ impl PipelineParams {
             .map_err(|e| Error::bad_file(path, e.to_string()))?;
         if let Some(c) = &p.calibration {
             c.check().map_err(|e| Error::bad_file(path, e))?;
+        }
+        if let Some(s) = &p.selection {
+            s.check().map_err(|e| Error::bad_file(path, e))?;
         }
         Ok(p)
     }
@@ -908,6 +1033,7 @@ pub mod shipped {
             descriptors: params.descriptors,
             below_share: SENSOR_BELOW_SHARE,
             calibration: params.calibration,
+            selection: params.selection,
         })
     }
 }
