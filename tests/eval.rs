@@ -464,4 +464,51 @@ fn ground_truth_descriptor_commands_run() {
     for m in ["plain-complete", "learned-complete", "both-complete"] {
         assert!(methods.contains(m), "{methods:?}");
     }
+    // `tune --descriptor-net` fits on those maps: its starting loss is not plain-complete's
+    // from the same start.
+    let start_loss = |extra: &[&str]| {
+        let tuned = root.join("tuned.json");
+        let mut args = vec![
+            "tune",
+            p,
+            "--data",
+            d,
+            "--per-bucket",
+            "1",
+            "--iterations",
+            "0",
+            "--layers",
+            "1",
+            "--device",
+            "cpu",
+            "--out",
+            tuned.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        let out = common::relpose_ok(&args);
+        let stdout = String::from_utf8_lossy(&out.stdout).to_string();
+        let m: relpose::pose::Matcher =
+            serde_json::from_slice(&std::fs::read(&tuned).unwrap()).unwrap();
+        assert_eq!(m.consistency.steps.len(), 3);
+        stdout
+            .lines()
+            .find_map(|l| l.strip_prefix("step 0: loss "))
+            .unwrap_or_else(|| panic!("{stdout}"))
+            .to_string()
+    };
+    let plain = start_loss(&["--input", "plain-complete"]);
+    let learned = start_loss(&["--descriptor-net", weights]);
+    assert_ne!(plain, learned);
+    let refused = common::relpose(&[
+        "tune",
+        p,
+        "--data",
+        d,
+        "--out",
+        "x.json",
+        "--pipeline",
+        "--descriptor-net",
+        weights,
+    ]);
+    assert_eq!(refused.status.code(), Some(2));
 }

@@ -87,12 +87,18 @@ enum Command {
         /// Network weights for --pipeline; default: the shipped small model
         #[arg(long)]
         weights: Option<PathBuf>,
-        /// Descriptors for --pipeline (default: --start's, or the shipped parameters')
+        /// Descriptors for --pipeline (default: --start's, or the shipped parameters') or for
+        /// --descriptor-net (default: learned)
         #[arg(long, value_enum)]
         descriptors: Option<relpose::pipeline::Descriptors>,
         /// For --pipeline: a descriptor-stage network that describes each completed panorama
         #[arg(long, requires = "pipeline")]
         describer: Option<PathBuf>,
+        /// Tune on ground-truth cube maps with the descriptors this network gives each whole
+        /// ground-truth panorama (a descriptor-stage network), as `eval oracle --descriptor-net`
+        /// matches them, instead of --input's; without --start, from the shipped matcher
+        #[arg(long, conflicts_with_all = ["pipeline", "input"])]
+        descriptor_net: Option<PathBuf>,
     },
     /// Complete one frame into the 360° cube map with a trained network and write the
     /// panoramas: input colour, then completed colour, depth, normal and semantics
@@ -1251,7 +1257,10 @@ fn eval(command: &EvalCommand) -> Result<()> {
 fn tune(
     pairs: &std::path::Path,
     data: &std::path::Path,
-    input: relpose::eval::oracle::OracleInput,
+    (input, described): (
+        relpose::eval::oracle::OracleInput,
+        Option<(&PathBuf, relpose::pipeline::Descriptors)>,
+    ),
     start: &Option<PathBuf>,
     per_bucket: usize,
     (iterations, layers): (usize, usize),
@@ -1262,17 +1271,41 @@ fn tune(
     let loaded = relpose::eval::oracle::load_pairs(data, &set, Some(per_bucket))?;
     let gpu = open_gpu(device)?;
     let compute = gpu.as_ref().map_or(Compute::Cpu, Compute::Gpu);
-    let mut matcher = matcher_for(input, start)?;
-    let maps: Vec<_> = loaded
-        .iter()
-        .map(|(_, a, b, t)| {
-            (
-                relpose::eval::oracle::feature_map(a, input),
-                relpose::eval::oracle::feature_map(b, input),
-                *t,
-            )
-        })
-        .collect();
+    // Learned descriptors have no oracle g1 of their own: start where `eval oracle
+    // --descriptor-net` matches them, from the shipped pipeline's matcher.
+    let mut matcher = match (described, start) {
+        (Some(_), None) => relpose::pipeline::shipped::params()?.matcher,
+        _ => matcher_for(input, start)?,
+    };
+    let maps: Vec<_> = match described {
+        None => loaded
+            .iter()
+            .map(|(_, a, b, t)| {
+                (
+                    relpose::eval::oracle::feature_map(a, input),
+                    relpose::eval::oracle::feature_map(b, input),
+                    *t,
+                )
+            })
+            .collect(),
+        Some((weights, kind)) => {
+            use relpose::eval::oracle::learned_feature_map;
+            use relpose::net::complete::Completer;
+            use relpose::net::train::ground_truth_input;
+            let net = load_net("small", weights)?;
+            let describe = |v| Completer::Candle(&net).complete_named(&ground_truth_input(v)?);
+            loaded
+                .iter()
+                .map(|(_, a, b, t)| {
+                    Ok((
+                        learned_feature_map(a, &describe(a)?, kind),
+                        learned_feature_map(b, &describe(b)?, kind),
+                        *t,
+                    ))
+                })
+                .collect::<Result<_>>()?
+        }
+    };
     // Without a completion network every recurrent step sees the same inputs, so the layers are
     // fitted one after the other on the same maps, each starting from the one before.
     relpose::pose::tune::fit_layers(
@@ -2421,11 +2454,21 @@ fn main() -> ExitCode {
             layers,
             out,
             device,
+            descriptors,
+            descriptor_net,
             ..
         } => tune(
             pairs,
             data,
-            *input,
+            (
+                *input,
+                descriptor_net.as_ref().map(|w| {
+                    (
+                        w,
+                        descriptors.unwrap_or(relpose::pipeline::Descriptors::Learned),
+                    )
+                }),
+            ),
             start,
             *per_bucket,
             (*iterations, *layers),
