@@ -464,6 +464,42 @@ fn ground_truth_descriptor_commands_run() {
     for m in ["plain-complete", "learned-complete", "both-complete"] {
         assert!(methods.contains(m), "{methods:?}");
     }
+    // `--methods` keeps those rows alone, and names the rows when one does not exist.
+    let oracle_rows = |rows: &str| {
+        common::relpose(&[
+            "eval",
+            "oracle",
+            p,
+            "--data",
+            d,
+            "--per-bucket",
+            "1",
+            "--descriptor-net",
+            weights,
+            "--methods",
+            rows,
+            "--device",
+            "cpu",
+            "--json",
+            json.to_str().unwrap(),
+        ])
+    };
+    assert!(oracle_rows("learned-complete").status.success());
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    assert!(
+        v["rows"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|r| r["method"] == "learned-complete")
+    );
+    let bad = oracle_rows("learned");
+    assert_eq!(bad.status.code(), Some(1));
+    let e = String::from_utf8_lossy(&bad.stderr);
+    assert!(
+        e.contains("`learned`") && e.contains("both-complete"),
+        "{e}"
+    );
     // `tune --descriptor-net` fits on those maps: its starting loss is not plain-complete's
     // from the same start.
     let start_loss = |extra: &[&str]| {

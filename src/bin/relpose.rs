@@ -490,6 +490,10 @@ enum EvalCommand {
         /// both-complete, with --params or else the shipped pipeline's step-0 matcher
         #[arg(long)]
         descriptor_net: Option<PathBuf>,
+        /// Only these rows, comma-separated (oracle-complete, oracle-observed, plain-complete,
+        /// and with --descriptor-net learned-complete, both-complete)
+        #[arg(long, value_delimiter = ',')]
+        methods: Option<Vec<String>>,
         #[arg(long, value_enum, default_value_t = DeviceChoice::Auto)]
         device: DeviceChoice,
     },
@@ -1091,113 +1095,130 @@ fn complete(
 
 fn eval(command: &EvalCommand) -> Result<()> {
     use relpose::eval::oracle::{OracleInput, learned_feature_map, load_pairs, run, run_maps};
-    let (pairs, data, json, per_bucket, mode, params, (descriptor_net, device)) = match command {
-        EvalCommand::Completion {
-            weights,
-            data,
-            config,
-            split,
-            views,
-            observe,
-            json,
-            device,
-        } => {
-            return eval_completion(
-                weights, data, config, *split, *views, *observe, json, *device,
-            );
-        }
-        EvalCommand::Descriptors {
-            pairs,
-            data,
-            weights,
-            config,
-            per_bucket,
-            per_class,
-            seed,
-            ground_truth,
-            describer,
-            json,
-            device,
-        } => {
-            return eval_descriptors(
-                pairs,
+    let (pairs, data, json, per_bucket, mode, params, (descriptor_net, methods, device)) =
+        match command {
+            EvalCommand::Completion {
+                weights,
                 data,
-                (weights, config, *ground_truth, describer),
-                (*per_bucket, *per_class, *seed),
+                config,
+                split,
+                views,
+                observe,
                 json,
-                *device,
-            );
-        }
-        EvalCommand::Oracle {
-            pairs,
-            data,
-            json,
-            per_bucket,
-            mode,
-            params,
-            descriptor_net,
-            device,
-        } => (
-            pairs,
-            data,
-            json,
-            per_bucket,
-            mode,
-            params,
-            (descriptor_net, device),
-        ),
-        EvalCommand::Table {
-            results,
-            method,
-            json,
-        } => return eval_table(results, method, json),
-        EvalCommand::Merge {
-            files,
-            markdown,
-            summary,
-            json,
-        } => return eval_merge(files, *markdown, *summary, json),
-        EvalCommand::Plot { files, out } => {
-            for f in relpose::eval::plot::plot(files, out)? {
-                println!("wrote {}", f.display());
+                device,
+            } => {
+                return eval_completion(
+                    weights, data, config, *split, *views, *observe, json, *device,
+                );
             }
-            return Ok(());
-        }
-        EvalCommand::Export {
-            list,
-            data,
-            per_bucket,
-            size,
-            out,
-        } => return eval_export(list, data.as_deref(), *per_bucket, *size, out),
-        EvalCommand::Align {
-            pairs,
-            data,
-            per_bucket,
-            json,
-            results,
-            ablations,
-            methods,
-            pipeline,
-        } => {
-            return eval_align(
+            EvalCommand::Descriptors {
                 pairs,
                 data,
-                *per_bucket,
+                weights,
+                config,
+                per_bucket,
+                per_class,
+                seed,
+                ground_truth,
+                describer,
+                json,
+                device,
+            } => {
+                return eval_descriptors(
+                    pairs,
+                    data,
+                    (weights, config, *ground_truth, describer),
+                    (*per_bucket, *per_class, *seed),
+                    json,
+                    *device,
+                );
+            }
+            EvalCommand::Oracle {
+                pairs,
+                data,
+                json,
+                per_bucket,
+                mode,
+                params,
+                descriptor_net,
+                methods,
+                device,
+            } => (
+                pairs,
+                data,
+                json,
+                per_bucket,
+                mode,
+                params,
+                (descriptor_net, methods, device),
+            ),
+            EvalCommand::Table {
+                results,
+                method,
+                json,
+            } => return eval_table(results, method, json),
+            EvalCommand::Merge {
+                files,
+                markdown,
+                summary,
+                json,
+            } => return eval_merge(files, *markdown, *summary, json),
+            EvalCommand::Plot { files, out } => {
+                for f in relpose::eval::plot::plot(files, out)? {
+                    println!("wrote {}", f.display());
+                }
+                return Ok(());
+            }
+            EvalCommand::Export {
+                list,
+                data,
+                per_bucket,
+                size,
+                out,
+            } => return eval_export(list, data.as_deref(), *per_bucket, *size, out),
+            EvalCommand::Align {
+                pairs,
+                data,
+                per_bucket,
                 json,
                 results,
-                *ablations,
+                ablations,
                 methods,
                 pipeline,
-            );
-        }
-    };
+            } => {
+                return eval_align(
+                    pairs,
+                    data,
+                    *per_bucket,
+                    json,
+                    results,
+                    *ablations,
+                    methods,
+                    pipeline,
+                );
+            }
+        };
+    let mut known: Vec<&str> = OracleInput::ALL.iter().map(|i| i.name()).collect();
+    if descriptor_net.is_some() {
+        known.extend(["learned-complete", "both-complete"]);
+    }
+    if let Some(bad) = methods
+        .iter()
+        .flatten()
+        .find(|m| !known.contains(&m.as_str()))
+    {
+        return Err(Error::BadInput(format!(
+            "--methods: no row `{bad}` (rows: {})",
+            known.join(", ")
+        )));
+    }
+    let wanted = |name: &str| methods.as_ref().is_none_or(|m| m.iter().any(|x| x == name));
     let set = relpose::synth::pairs::PairSet::read(pairs)?;
     let loaded = load_pairs(data, &set, *per_bucket)?;
     let gpu = open_gpu(*device)?;
     let compute = gpu.as_ref().map_or(Compute::Cpu, Compute::Gpu);
     let mut all_rows = Vec::new();
-    for input in OracleInput::ALL {
+    for input in OracleInput::ALL.into_iter().filter(|i| wanted(i.name())) {
         let mut matcher = matcher_for(input, params)?;
         matcher.fit.mode = *mode;
         let bar = progress_bar(loaded.len(), &format!("pairs ({})", input.name()));
@@ -1228,7 +1249,10 @@ fn eval(command: &EvalCommand) -> Result<()> {
         for (name, kind) in [
             ("learned-complete", Descriptors::Learned),
             ("both-complete", Descriptors::Both),
-        ] {
+        ]
+        .into_iter()
+        .filter(|(name, _)| wanted(name))
+        {
             let bar = progress_bar(loaded.len(), &format!("pairs ({name})"));
             let map = |i: usize| {
                 let ((_, a, b, _), (la, lb)) = (&loaded[i], &learned[i]);
