@@ -819,6 +819,42 @@ fn read_matcher(path: &std::path::Path) -> Result<relpose::pose::Matcher> {
     Ok(relpose::pipeline::PipelineParams::read(path)?.matcher)
 }
 
+/// The matcher that learned descriptors on ground truth are matched with (`eval oracle
+/// --descriptor-net`, and where `tune --descriptor-net` starts): the given parameters', or
+/// the shipped pipeline's (learned descriptors have no oracle g1 of their own).
+fn learned_matcher(params: &Option<PathBuf>) -> Result<relpose::pose::Matcher> {
+    match params {
+        Some(p) => read_matcher(p),
+        None => Ok(relpose::pipeline::shipped::params()?.matcher),
+    }
+}
+
+/// Each pair's two views as a descriptor-stage network describes their whole ground-truth
+/// panoramas.
+fn describe_ground_truth(
+    weights: &std::path::Path,
+    loaded: &[(
+        relpose::geom::Bucket,
+        relpose::synth::View,
+        relpose::synth::View,
+        relpose::Pose,
+    )],
+) -> Result<
+    Vec<(
+        relpose::net::complete::Completion,
+        relpose::net::complete::Completion,
+    )>,
+> {
+    use relpose::net::complete::Completer;
+    use relpose::net::train::ground_truth_input;
+    let net = load_net("small", weights)?;
+    let describe = |v| Completer::Candle(&net).complete_named(&ground_truth_input(v)?);
+    loaded
+        .iter()
+        .map(|(_, a, b, _)| Ok((describe(a)?, describe(b)?)))
+        .collect()
+}
+
 /// The matcher for an oracle input: given parameters, or the reference's with g1 for the input.
 fn matcher_for(
     input: relpose::eval::oracle::OracleInput,
@@ -1094,117 +1130,124 @@ fn complete(
 }
 
 fn eval(command: &EvalCommand) -> Result<()> {
+    match command {
+        EvalCommand::Completion {
+            weights,
+            data,
+            config,
+            split,
+            views,
+            observe,
+            json,
+            device,
+        } => eval_completion(
+            weights, data, config, *split, *views, *observe, json, *device,
+        ),
+        EvalCommand::Descriptors {
+            pairs,
+            data,
+            weights,
+            config,
+            per_bucket,
+            per_class,
+            seed,
+            ground_truth,
+            describer,
+            json,
+            device,
+        } => eval_descriptors(
+            pairs,
+            data,
+            (weights, config, *ground_truth, describer),
+            (*per_bucket, *per_class, *seed),
+            json,
+            *device,
+        ),
+        EvalCommand::Oracle {
+            pairs,
+            data,
+            json,
+            per_bucket,
+            mode,
+            params,
+            descriptor_net,
+            methods,
+            device,
+        } => eval_oracle(
+            (pairs, data, *per_bucket),
+            (*mode, params, descriptor_net.as_deref()),
+            methods.as_deref(),
+            json,
+            *device,
+        ),
+        EvalCommand::Table {
+            results,
+            method,
+            json,
+        } => eval_table(results, method, json),
+        EvalCommand::Merge {
+            files,
+            markdown,
+            summary,
+            json,
+        } => eval_merge(files, *markdown, *summary, json),
+        EvalCommand::Plot { files, out } => {
+            for f in relpose::eval::plot::plot(files, out)? {
+                println!("wrote {}", f.display());
+            }
+            Ok(())
+        }
+        EvalCommand::Export {
+            list,
+            data,
+            per_bucket,
+            size,
+            out,
+        } => eval_export(list, data.as_deref(), *per_bucket, *size, out),
+        EvalCommand::Align {
+            pairs,
+            data,
+            per_bucket,
+            json,
+            results,
+            ablations,
+            methods,
+            pipeline,
+        } => eval_align(
+            pairs,
+            data,
+            *per_bucket,
+            json,
+            results,
+            *ablations,
+            methods,
+            pipeline,
+        ),
+    }
+}
+
+/// `eval oracle`: the pose module on oracle inputs (and, with a descriptor-stage network, on
+/// ground-truth cube maps with its descriptors), the rows in `methods` or all of them.
+fn eval_oracle(
+    (pairs, data, per_bucket): (&std::path::Path, &std::path::Path, Option<usize>),
+    (mode, params, descriptor_net): (
+        relpose::pose::MatchMode,
+        &Option<PathBuf>,
+        Option<&std::path::Path>,
+    ),
+    methods: Option<&[String]>,
+    json: &Option<PathBuf>,
+    device: DeviceChoice,
+) -> Result<()> {
     use relpose::eval::oracle::{OracleInput, learned_feature_map, load_pairs, run, run_maps};
-    let (pairs, data, json, per_bucket, mode, params, (descriptor_net, methods, device)) =
-        match command {
-            EvalCommand::Completion {
-                weights,
-                data,
-                config,
-                split,
-                views,
-                observe,
-                json,
-                device,
-            } => {
-                return eval_completion(
-                    weights, data, config, *split, *views, *observe, json, *device,
-                );
-            }
-            EvalCommand::Descriptors {
-                pairs,
-                data,
-                weights,
-                config,
-                per_bucket,
-                per_class,
-                seed,
-                ground_truth,
-                describer,
-                json,
-                device,
-            } => {
-                return eval_descriptors(
-                    pairs,
-                    data,
-                    (weights, config, *ground_truth, describer),
-                    (*per_bucket, *per_class, *seed),
-                    json,
-                    *device,
-                );
-            }
-            EvalCommand::Oracle {
-                pairs,
-                data,
-                json,
-                per_bucket,
-                mode,
-                params,
-                descriptor_net,
-                methods,
-                device,
-            } => (
-                pairs,
-                data,
-                json,
-                per_bucket,
-                mode,
-                params,
-                (descriptor_net, methods, device),
-            ),
-            EvalCommand::Table {
-                results,
-                method,
-                json,
-            } => return eval_table(results, method, json),
-            EvalCommand::Merge {
-                files,
-                markdown,
-                summary,
-                json,
-            } => return eval_merge(files, *markdown, *summary, json),
-            EvalCommand::Plot { files, out } => {
-                for f in relpose::eval::plot::plot(files, out)? {
-                    println!("wrote {}", f.display());
-                }
-                return Ok(());
-            }
-            EvalCommand::Export {
-                list,
-                data,
-                per_bucket,
-                size,
-                out,
-            } => return eval_export(list, data.as_deref(), *per_bucket, *size, out),
-            EvalCommand::Align {
-                pairs,
-                data,
-                per_bucket,
-                json,
-                results,
-                ablations,
-                methods,
-                pipeline,
-            } => {
-                return eval_align(
-                    pairs,
-                    data,
-                    *per_bucket,
-                    json,
-                    results,
-                    *ablations,
-                    methods,
-                    pipeline,
-                );
-            }
-        };
+    use relpose::pipeline::Descriptors;
     let mut known: Vec<&str> = OracleInput::ALL.iter().map(|i| i.name()).collect();
     if descriptor_net.is_some() {
         known.extend(["learned-complete", "both-complete"]);
     }
     if let Some(bad) = methods
+        .unwrap_or_default()
         .iter()
-        .flatten()
         .find(|m| !known.contains(&m.as_str()))
     {
         return Err(Error::BadInput(format!(
@@ -1212,15 +1255,15 @@ fn eval(command: &EvalCommand) -> Result<()> {
             known.join(", ")
         )));
     }
-    let wanted = |name: &str| methods.as_ref().is_none_or(|m| m.iter().any(|x| x == name));
+    let wanted = |name: &str| methods.is_none_or(|m| m.iter().any(|x| x == name));
     let set = relpose::synth::pairs::PairSet::read(pairs)?;
-    let loaded = load_pairs(data, &set, *per_bucket)?;
-    let gpu = open_gpu(*device)?;
+    let loaded = load_pairs(data, &set, per_bucket)?;
+    let gpu = open_gpu(device)?;
     let compute = gpu.as_ref().map_or(Compute::Cpu, Compute::Gpu);
     let mut all_rows = Vec::new();
     for input in OracleInput::ALL.into_iter().filter(|i| wanted(i.name())) {
         let mut matcher = matcher_for(input, params)?;
-        matcher.fit.mode = *mode;
+        matcher.fit.mode = mode;
         let bar = progress_bar(loaded.len(), &format!("pairs ({})", input.name()));
         let results = run(compute, &loaded, input, &matcher, |i| {
             bar.set_position(i as u64)
@@ -1230,29 +1273,19 @@ fn eval(command: &EvalCommand) -> Result<()> {
         print!("{}", relpose::eval::print_table(&rows));
         all_rows.extend(rows);
     }
-    if let Some(weights) = descriptor_net {
-        use relpose::net::complete::Completer;
-        use relpose::net::train::ground_truth_input;
-        use relpose::pipeline::Descriptors;
-        let net = load_net("small", weights)?;
-        let mut matcher = match params {
-            Some(p) => read_matcher(p)?,
-            None => relpose::pipeline::shipped::params()?.matcher,
-        };
-        matcher.fit.mode = *mode;
+    let learned_rows: Vec<(&str, Descriptors)> = [
+        ("learned-complete", Descriptors::Learned),
+        ("both-complete", Descriptors::Both),
+    ]
+    .into_iter()
+    .filter(|(name, _)| wanted(name))
+    .collect();
+    if let (Some(weights), false) = (descriptor_net, learned_rows.is_empty()) {
+        let mut matcher = learned_matcher(params)?;
+        matcher.fit.mode = mode;
         // Each view's descriptors once, for both rows.
-        let describe = |v| Completer::Candle(&net).complete_named(&ground_truth_input(v)?);
-        let learned: Vec<_> = loaded
-            .iter()
-            .map(|(_, a, b, _)| Ok((describe(a)?, describe(b)?)))
-            .collect::<Result<_>>()?;
-        for (name, kind) in [
-            ("learned-complete", Descriptors::Learned),
-            ("both-complete", Descriptors::Both),
-        ]
-        .into_iter()
-        .filter(|(name, _)| wanted(name))
-        {
+        let learned = describe_ground_truth(weights, &loaded)?;
+        for (name, kind) in learned_rows {
             let bar = progress_bar(loaded.len(), &format!("pairs ({name})"));
             let map = |i: usize| {
                 let ((_, a, b, _), (la, lb)) = (&loaded[i], &learned[i]);
@@ -1295,11 +1328,9 @@ fn tune(
     let loaded = relpose::eval::oracle::load_pairs(data, &set, Some(per_bucket))?;
     let gpu = open_gpu(device)?;
     let compute = gpu.as_ref().map_or(Compute::Cpu, Compute::Gpu);
-    // Learned descriptors have no oracle g1 of their own: start where `eval oracle
-    // --descriptor-net` matches them, from the shipped pipeline's matcher.
-    let mut matcher = match (described, start) {
-        (Some(_), None) => relpose::pipeline::shipped::params()?.matcher,
-        _ => matcher_for(input, start)?,
+    let mut matcher = match described {
+        Some(_) => learned_matcher(start)?,
+        None => matcher_for(input, start)?,
     };
     let maps: Vec<_> = match described {
         None => loaded
@@ -1314,20 +1345,17 @@ fn tune(
             .collect(),
         Some((weights, kind)) => {
             use relpose::eval::oracle::learned_feature_map;
-            use relpose::net::complete::Completer;
-            use relpose::net::train::ground_truth_input;
-            let net = load_net("small", weights)?;
-            let describe = |v| Completer::Candle(&net).complete_named(&ground_truth_input(v)?);
-            loaded
+            describe_ground_truth(weights, &loaded)?
                 .iter()
-                .map(|(_, a, b, t)| {
-                    Ok((
-                        learned_feature_map(a, &describe(a)?, kind),
-                        learned_feature_map(b, &describe(b)?, kind),
+                .zip(&loaded)
+                .map(|((la, lb), (_, a, b, t))| {
+                    (
+                        learned_feature_map(a, la, kind),
+                        learned_feature_map(b, lb, kind),
                         *t,
-                    ))
+                    )
                 })
-                .collect::<Result<_>>()?
+                .collect()
         }
     };
     // Without a completion network every recurrent step sees the same inputs, so the layers are
