@@ -439,21 +439,31 @@ fn ground_truth_descriptor_commands_run() {
         env!("CARGO_MANIFEST_DIR"),
         "/assets/model/small64-f16.safetensors"
     );
-    common::relpose_ok(&[
-        "eval",
-        "oracle",
-        p,
-        "--data",
-        d,
-        "--per-bucket",
-        "1",
-        "--descriptor-net",
-        weights,
-        "--device",
-        "cpu",
-        "--json",
-        json.to_str().unwrap(),
-    ]);
+    let oracle = |extra: &[&str]| {
+        let mut args = vec![
+            "eval",
+            "oracle",
+            p,
+            "--data",
+            d,
+            "--per-bucket",
+            "1",
+            "--descriptor-net",
+            weights,
+            "--device",
+            "cpu",
+            "--json",
+            json.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        common::relpose(&args)
+    };
+    let out = oracle(&[]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
     let methods: std::collections::BTreeSet<String> = v["rows"]
         .as_array()
@@ -465,26 +475,7 @@ fn ground_truth_descriptor_commands_run() {
         assert!(methods.contains(m), "{methods:?}");
     }
     // `--methods` keeps those rows alone, and names the rows when one does not exist.
-    let oracle_rows = |rows: &str| {
-        common::relpose(&[
-            "eval",
-            "oracle",
-            p,
-            "--data",
-            d,
-            "--per-bucket",
-            "1",
-            "--descriptor-net",
-            weights,
-            "--methods",
-            rows,
-            "--device",
-            "cpu",
-            "--json",
-            json.to_str().unwrap(),
-        ])
-    };
-    assert!(oracle_rows("learned-complete").status.success());
+    assert!(oracle(&["--methods", "learned-complete"]).status.success());
     let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
     assert!(
         v["rows"]
@@ -493,7 +484,7 @@ fn ground_truth_descriptor_commands_run() {
             .iter()
             .all(|r| r["method"] == "learned-complete")
     );
-    let bad = oracle_rows("learned");
+    let bad = oracle(&["--methods", "learned"]);
     assert_eq!(bad.status.code(), Some(1));
     let e = String::from_utf8_lossy(&bad.stderr);
     assert!(
