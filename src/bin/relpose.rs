@@ -2348,9 +2348,7 @@ fn select(results: &[PathBuf], refit: &RefitArgs) -> Result<()> {
     }
     let s = Selection::fit(&pairs)?;
     let right = |h: &[Candidate], k: usize| h.get(k).is_some_and(|c| c.1 < SUCCESS_DEG);
-    let preferred = |h: &[Candidate]| {
-        (0..h.len()).max_by(|&i, &j| s.logit(&h[i].0).total_cmp(&s.logit(&h[j].0)))
-    };
+    let preferred = |h: &[Candidate]| s.preferred(h.iter().map(|c| &c.0[..]));
     let before = pairs.iter().filter(|h| right(h, 0)).count();
     let after = pairs
         .iter()

@@ -510,7 +510,7 @@ impl<'a> Aligner<'a> {
         // Refine every answer that is not a near-repeat of a better-scored one: before
         // refinement the scores of nearly right poses are low (observed surfaces agree only
         // within centimetres).
-        let mut candidates = Vec::new();
+        let mut candidates: Vec<Hypothesis> = Vec::new();
         let mut chosen_share = None;
         let mut kept = if o.refine.is_some() {
             distinct(hypotheses, REPEAT_DEG, MAX_REFINED)
@@ -543,29 +543,28 @@ impl<'a> Aligner<'a> {
             let t = Instant::now();
             for h in &mut kept {
                 let (ab, ba) = agreement_both_ways(a, b, &ja, &jb, &h.pose);
-                h.score = 0.5 * (ab.score() + ba.score());
+                h.score = select::score(&ab, &ba);
                 let inliers = h.refinement.as_ref().map_or(0.0, |r| r.inliers_after);
                 let refined = h.refinement.as_ref().is_some_and(|r| r.kept);
-                h.evidence = select::evidence(&ab, &ba, inliers, h.score, refined);
+                h.evidence = select::evidence(&ab, &ba, inliers, refined);
             }
             timings.scoring += t.elapsed().as_secs_f64();
             kept.sort_by(|x, y| y.score.total_cmp(&x.score));
-            if let Some(s) = selection {
-                // Most preferred first (equals in the score's order); `distinct_in_order`
-                // keeps that order.
-                let logits: Vec<f64> = kept.iter().map(|h| s.logit(&h.evidence)).collect();
-                let mut ranked: Vec<(f64, Hypothesis)> = select::Selection::shares(&logits)
-                    .into_iter()
-                    .zip(kept)
-                    .collect();
-                ranked.sort_by(|x, y| y.0.total_cmp(&x.0));
-                chosen_share = ranked.first().map(|r| r.0);
-                candidates = ranked.into_iter().map(|r| r.1).collect();
-                kept = distinct_in_order(candidates.clone(), o.distinct_deg, o.hypotheses.max(1));
-            } else {
-                candidates = kept.clone();
-                kept = distinct_in_order(kept, o.distinct_deg, o.hypotheses.max(1));
-            }
+            candidates = match selection {
+                Some(s) => {
+                    // Most preferred first (equals in the score's order).
+                    let logits: Vec<f64> = kept.iter().map(|h| s.logit(&h.evidence)).collect();
+                    let mut ranked: Vec<(f64, Hypothesis)> = select::Selection::shares(&logits)
+                        .into_iter()
+                        .zip(kept)
+                        .collect();
+                    ranked.sort_by(|x, y| y.0.total_cmp(&x.0));
+                    chosen_share = ranked.first().map(|r| r.0);
+                    ranked.into_iter().map(|r| r.1).collect()
+                }
+                None => kept,
+            };
+            kept = distinct_in_order(&candidates, o.distinct_deg, o.hypotheses.max(1));
         }
         // Confidence: how much better the answer agrees than the best distinct alternative.
         // A room that reads as well under another pose (a symmetric one) is not a sure answer.
@@ -608,12 +607,12 @@ fn best(h: &[Hypothesis]) -> Option<&Hypothesis> {
 /// The best-scored hypotheses, greedily, each more than `min_deg` of rotation from those kept.
 fn distinct(mut h: Vec<Hypothesis>, min_deg: f64, count: usize) -> Vec<Hypothesis> {
     h.sort_by(|x, y| y.score.total_cmp(&x.score));
-    distinct_in_order(h, min_deg, count)
+    distinct_in_order(&h, min_deg, count)
 }
 
 /// The first hypotheses of `h` in its order, greedily, each more than `min_deg` of rotation
 /// from those kept.
-fn distinct_in_order(h: Vec<Hypothesis>, min_deg: f64, count: usize) -> Vec<Hypothesis> {
+fn distinct_in_order(h: &[Hypothesis], min_deg: f64, count: usize) -> Vec<Hypothesis> {
     let mut out: Vec<Hypothesis> = Vec::new();
     for x in h {
         if out.len() == count {
@@ -623,7 +622,7 @@ fn distinct_in_order(h: Vec<Hypothesis>, min_deg: f64, count: usize) -> Vec<Hypo
             .iter()
             .all(|k| rotation_error_deg(&x.pose, &k.pose) > min_deg)
         {
-            out.push(x);
+            out.push(x.clone());
         }
     }
     out
@@ -869,7 +868,7 @@ fn agreement_both_ways(
 /// other scan's map `map_b` (for A's points) and `map_a` (for B's).
 pub fn agreement(a: &Scan, b: &Scan, map_a: &FeatureMap, map_b: &FeatureMap, pose: &Pose) -> f64 {
     let (ab, ba) = agreement_both_ways(a, b, map_a, map_b, pose);
-    0.5 * (ab.score() + ba.score())
+    select::score(&ab, &ba)
 }
 
 /// The pipeline's fitted parameters as one file: the descriptor choice and the matcher's

@@ -73,9 +73,14 @@ pub const EVIDENCE: [&str; 19] = [
     "refined",
 ];
 
-/// A hypothesis's evidence ([`EVIDENCE`]) from both directions of its scoring, its
-/// refinement's inlier share, its agreement score and whether the ICP kept its answer.
-pub fn evidence(ab: &OneWay, ba: &OneWay, inliers: f64, score: f64, refined: bool) -> Vec<f64> {
+/// The agreement score of a pose from both directions of its scoring: their mean.
+pub fn score(ab: &OneWay, ba: &OneWay) -> f64 {
+    0.5 * (ab.score() + ba.score())
+}
+
+/// A hypothesis's evidence ([`EVIDENCE`]) from both directions of its scoring (its agreement
+/// score among them), its refinement's inlier share and whether the ICP kept its answer.
+pub fn evidence(ab: &OneWay, ba: &OneWay, inliers: f64, refined: bool) -> Vec<f64> {
     let mut v = Vec::with_capacity(EVIDENCE.len());
     let shares = |o: &OneWay| {
         [
@@ -94,7 +99,7 @@ pub fn evidence(ab: &OneWay, ba: &OneWay, inliers: f64, score: f64, refined: boo
         v.push(x.min(y));
     }
     v.push(inliers);
-    v.push(score);
+    v.push(score(ab, ba));
     v.push(if refined { 1.0 } else { 0.0 });
     debug_assert_eq!(v.len(), EVIDENCE.len());
     v
@@ -168,6 +173,19 @@ impl Selection {
                 .zip(&self.weights)
                 .map(|(((x, m), s), w)| w * (x - m) / s)
                 .sum::<f64>()
+    }
+
+    /// Which of these candidates' evidence it prefers: the first of the largest logits, as
+    /// the pipeline's ranking takes it; `None` for no candidate.
+    pub fn preferred<'e>(&self, evidence: impl IntoIterator<Item = &'e [f64]>) -> Option<usize> {
+        let mut best: Option<(usize, f64)> = None;
+        for (k, x) in evidence.into_iter().enumerate() {
+            let l = self.logit(x);
+            if best.is_none_or(|(_, b)| l > b) {
+                best = Some((k, l));
+            }
+        }
+        best.map(|(k, _)| k)
     }
 
     /// Each hypothesis's share of the softmax over the logits and "none is right" (logit 0):
@@ -359,9 +377,7 @@ mod tests {
             let hits = test
                 .iter()
                 .filter(|h| {
-                    let best = (0..h.len())
-                        .max_by(|&i, &j| s.logit(&h[i].0).total_cmp(&s.logit(&h[j].0)))
-                        .unwrap();
+                    let best = s.preferred(h.iter().map(|c| &c.0[..])).unwrap();
                     h[best].1 < SUCCESS_DEG
                 })
                 .count();
@@ -414,6 +430,21 @@ mod tests {
         let mut flat = s.clone();
         flat.scale[3] = 0.0;
         assert!(flat.check().is_err());
+        // The first of equal logits is preferred, as the pipeline's stable ranking takes it.
+        let mut one = s.clone();
+        one.weights = vec![0.0; EVIDENCE.len()];
+        one.weights[0] = 1.0;
+        one.mean = vec![0.0; EVIDENCE.len()];
+        one.scale = vec![1.0; EVIDENCE.len()];
+        let ev = |x: f64| {
+            let mut v = vec![0.0; EVIDENCE.len()];
+            v[0] = x;
+            v
+        };
+        let (low, high) = (ev(0.1), ev(0.7));
+        let list = [&low[..], &high[..], &high[..], &low[..]];
+        assert_eq!(one.preferred(list), Some(1));
+        assert_eq!(one.preferred(std::iter::empty::<&[f64]>()), None);
         // "None is right" takes the rest of the softmax.
         let shares = Selection::shares(&[1.0, 2.0, 3.0]);
         let e = [1f64.exp(), 2f64.exp(), 3f64.exp(), 1.0];
@@ -436,16 +467,17 @@ mod tests {
             observed_agreement: 0.2,
             ..Default::default()
         };
-        let v = evidence(&ab, &ba, 0.3, 0.25, true);
+        let v = evidence(&ab, &ba, 0.3, true);
         let at = |name: &str| v[EVIDENCE.iter().position(|n| *n == name).unwrap()];
         assert!((at("observed_agreement_mean") - 0.3).abs() < 1e-12);
         assert_eq!(at("observed_agreement_min"), 0.2);
         assert!((at("violations_mean") - 0.05).abs() < 1e-12);
         assert_eq!(at("violations_min"), 0.0);
         assert_eq!(at("inliers"), 0.3);
-        assert_eq!(at("score"), 0.25);
+        // (0.4 - 0.1 + 0.2) / 2: agreement less violations, per direction, then the mean.
+        assert!((at("score") - 0.25).abs() < 1e-12);
         assert_eq!(at("refined"), 1.0);
-        assert_eq!(evidence(&ab, &ba, 0.0, 0.0, false)[18], 0.0);
+        assert_eq!(evidence(&ab, &ba, 0.0, false)[18], 0.0);
         assert_eq!(v.len(), EVIDENCE.len());
         assert!((ab.score() - 0.3).abs() < 1e-12);
     }
