@@ -160,20 +160,26 @@ impl<'a> Target<'a> {
         }
     }
 
-    /// Nearest point of B: (index, squared distance).
-    fn nearest(&self, q: &Vector3<f64>) -> (usize, f64) {
-        let nn = self.tree.nearest_one::<SquaredEuclidean>(&[q.x, q.y, q.z]);
-        (nn.item as usize, nn.distance)
+    /// Nearest point of B within `max_d2` (squared metres, inclusive): (index, squared
+    /// distance). A bounded search stops where nothing can be that close: most queries of a
+    /// pose with little overlap have no partner, and an unbounded search would roam the whole
+    /// tree for the nearest of far points that are dropped anyway.
+    fn nearest_within(&self, q: &Vector3<f64>, max_d2: f64) -> Option<(usize, f64)> {
+        let one = std::num::NonZero::new(1).expect("1 is not zero");
+        self.tree
+            .nearest_n_within::<SquaredEuclidean>(&[q.x, q.y, q.z], max_d2, one, false)
+            .first()
+            .map(|nn| (nn.item as usize, nn.distance))
     }
 
-    /// The nearest point of B to each of `queries`, in parallel (the queries are independent,
-    /// so a caller that sums over them in order gets the bits of one thread).
-    fn nearest_all(&self, queries: &[Vector3<f64>]) -> Vec<(usize, f64)> {
+    /// The nearest point of B within `max_d2` to each of `queries`, in parallel (the queries
+    /// are independent, so a caller that sums over them in order gets the bits of one thread).
+    fn nearest_all(&self, queries: &[Vector3<f64>], max_d2: f64) -> Vec<Option<(usize, f64)>> {
         use rayon::prelude::*;
         queries
             .par_iter()
             .with_min_len(64)
-            .map(|q| self.nearest(q))
+            .map(|q| self.nearest_within(q, max_d2))
             .collect()
     }
 
@@ -184,9 +190,9 @@ impl<'a> Target<'a> {
         let stride = src.len().div_ceil(SHARE_POINTS).max(1);
         let queries = moved(src, stride, pose);
         let hits = self
-            .nearest_all(&queries)
+            .nearest_all(&queries, d2)
             .iter()
-            .filter(|(_, d)| *d <= d2)
+            .filter(|n| n.is_some())
             .count();
         hits as f64 / queries.len().max(1) as f64
     }
@@ -249,11 +255,12 @@ pub fn refine(src: &Cloud, target: &Target, start: &Pose, opts: &Refinement) -> 
         let (mut jtj, mut jtr) = (Matrix6::<f64>::zeros(), Vector6::<f64>::zeros());
         let mut pairs = 0;
         let queries = moved(src, stride, &pose);
-        let nearest = target.nearest_all(&queries);
-        for (&q, &(k, d2)) in queries.iter().zip(&nearest) {
-            if d2 > max_d * max_d {
-                continue;
-            }
+        let nearest = target.nearest_all(&queries, max_d * max_d);
+        for (&q, &(k, _)) in queries
+            .iter()
+            .zip(&nearest)
+            .filter_map(|(q, n)| n.as_ref().map(|n| (q, n)))
+        {
             let (b, n) = (target.cloud.points[k], target.cloud.normals[k]);
             let r = n.dot(&(q - b));
             let w = 1.0 / (1.0 + (r / opts.kernel).powi(2));
@@ -296,5 +303,76 @@ pub fn refine(src: &Cloud, target: &Target, start: &Pose, opts: &Refinement) -> 
             iterations: done,
             ..unchanged
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The bounded search finds what a scan of every point finds: the nearest within the bound
+    /// (inclusive), and nothing where no point is that close.
+    #[test]
+    fn bounded_nearest_equals_brute_force() {
+        let (mut rng, seed) = crate::rng::Rng::fresh();
+        let mut cloud = Cloud::default();
+        // Clustered points, so that many queries lie far from all of them.
+        for _ in 0..2000 {
+            let c = rng.below(4) as f64;
+            cloud.points.push(Vector3::new(
+                c + rng.range(-0.2, 0.2),
+                rng.range(-0.2, 0.2),
+                rng.range(0.0, 0.05),
+            ));
+            cloud.normals.push(Vector3::z());
+            cloud.colors.push([0; 3]);
+        }
+        let target = Target::new(&cloud);
+        let queries: Vec<Vector3<f64>> = (0..3000)
+            .map(|_| {
+                Vector3::new(
+                    rng.range(-1.0, 4.0),
+                    rng.range(-0.5, 0.5),
+                    rng.range(-0.3, 0.3),
+                )
+            })
+            .collect();
+        // The exact squared distance of one point is a bound too (inclusive).
+        let on_bound = cloud.points[7] + Vector3::new(0.0, 0.0, 0.1);
+        for max_d in [0.01, 0.05, 0.2] {
+            let max_d2 = max_d * max_d;
+            let found = target.nearest_all(&queries, max_d2);
+            let mut hits = 0;
+            for (q, got) in queries.iter().zip(&found) {
+                let best = cloud
+                    .points
+                    .iter()
+                    .map(|p| (p - q).norm_squared())
+                    .enumerate()
+                    .min_by(|a, b| a.1.total_cmp(&b.1))
+                    .expect("points");
+                match got {
+                    Some((k, d2)) => {
+                        hits += 1;
+                        assert!(best.1 <= max_d2, "seed {seed}: found beyond the bound");
+                        assert_eq!(*d2, (cloud.points[*k] - q).norm_squared(), "seed {seed}");
+                        assert_eq!(*d2, best.1, "seed {seed}: not the nearest");
+                    }
+                    None => assert!(
+                        best.1 > max_d2,
+                        "seed {seed}: missed a point within the bound"
+                    ),
+                }
+            }
+            assert!(
+                hits > 0 && hits < queries.len(),
+                "seed {seed}: {hits} hits at {max_d} m"
+            );
+            let d2 = (on_bound - cloud.points[7]).norm_squared();
+            let got = target
+                .nearest_within(&on_bound, d2)
+                .expect("a point on the bound");
+            assert!(got.1 <= d2, "seed {seed}");
+        }
     }
 }
