@@ -371,6 +371,11 @@ pub struct KeypointParams {
     pub max_keypoints: usize,
     /// Random pixels with depth outside the observed face added as keypoints.
     pub random_keypoints: usize,
+    /// Observed pixels (with depth) drawn at random to bring the keypoints found on the
+    /// observed pixels up to this many; 0 = none. At s = 64 the DoG finds about ten on a
+    /// rendered face, too few for the matcher where little of the rest is right.
+    #[serde(default)]
+    pub observed_keypoints: usize,
 }
 
 /// Upper bound on both keypoint counts: a parameter file cannot make the candidate set grow
@@ -383,6 +388,7 @@ impl Default for KeypointParams {
             contrast_threshold: 0.02,
             max_keypoints: 200,
             random_keypoints: 100,
+            observed_keypoints: 0,
         }
     }
 }
@@ -401,6 +407,12 @@ impl KeypointParams {
             0,
             MAX_KEYPOINTS,
         )?;
+        super::check_count(
+            "keypoints.observed_keypoints",
+            self.observed_keypoints,
+            0,
+            MAX_KEYPOINTS,
+        )?;
         super::check_scale(
             "keypoints.contrast_threshold",
             self.contrast_threshold as f64,
@@ -408,8 +420,9 @@ impl KeypointParams {
     }
 
     /// The keypoints of a map as pixel indices, sorted: the sensor image's keypoints when the
-    /// map has them, else DoG extrema on the observed face, those with depth; then random
-    /// pixels with depth outside the observed face.
+    /// map has them, else DoG extrema on the observed face, those with depth; observed pixels
+    /// at random up to `observed_keypoints`; then random pixels with depth outside the observed
+    /// face.
     pub fn detect(
         &self,
         compute: Compute,
@@ -445,6 +458,19 @@ impl KeypointParams {
                 .take(self.max_keypoints)
                 .collect()
         };
+        if out.len() < self.observed_keypoints {
+            let have: std::collections::HashSet<usize> = out.iter().copied().collect();
+            let mut seen: Vec<usize> = (0..map.pixels())
+                .filter(|&i| map.observed[i] == 1 && map.depth[i] > 0.0 && !have.contains(&i))
+                .collect();
+            // A partial shuffle: distinct pixels, exactly as many as asked or as there are.
+            let need = (self.observed_keypoints - out.len()).min(seen.len());
+            for j in 0..need {
+                let k = j + rng.below(seen.len() - j);
+                seen.swap(j, k);
+                out.push(seen[j]);
+            }
+        }
         let outside: Vec<usize> = (0..map.pixels())
             .filter(|&i| map.depth[i] > 0.0 && pixel_face(i, map.size) != FRONT)
             .collect();
@@ -462,6 +488,75 @@ impl KeypointParams {
 #[cfg(test)]
 mod tests {
     use super::blur_cpu;
+
+    /// A flat grey map (the DoG finds nothing on it) of face size 16: observed where `seen`,
+    /// depth everywhere but in column 0 of every face.
+    fn flat_map(seen: impl Fn(usize) -> bool) -> crate::pose::FeatureMap {
+        let s = 16u32;
+        let n = (4 * s * s) as usize;
+        let depth: Vec<f32> = (0..n)
+            .map(|i| if i % s as usize == 0 { 0.0 } else { 2.0 })
+            .collect();
+        crate::pose::FeatureMap {
+            size: s,
+            color: vec![[0.5; 3]; n],
+            depth,
+            normal: vec![[0.0, 0.0, -1.0]; n],
+            descriptor: vec![0.0; n],
+            dim: 1,
+            observed: (0..n).map(|i| seen(i) as u8).collect(),
+            depth_error: None,
+            sensor_keypoints: Vec::new(),
+        }
+    }
+
+    /// The top-up draws distinct observed pixels with depth, as many as asked or as there are,
+    /// and leaves the keypoints alone when it is 0.
+    #[test]
+    fn observed_keypoints_top_up_with_distinct_observed_pixels() {
+        use crate::geom::cube::{FRONT, pixel_face};
+        let (_, seed) = crate::rng::Rng::fresh();
+        let face = |i: usize| pixel_face(i, 16) == FRONT;
+        let map = flat_map(face);
+        let usable = (0..map.depth.len())
+            .filter(|&i| map.observed[i] == 1 && map.depth[i] > 0.0)
+            .count();
+        let detect = |observed: usize, random: usize| {
+            let p = super::KeypointParams {
+                observed_keypoints: observed,
+                random_keypoints: random,
+                ..Default::default()
+            };
+            let mut rng = crate::rng::Rng::new(seed);
+            p.detect(crate::Compute::Cpu, &map, &mut rng).unwrap()
+        };
+        assert!(detect(0, 0).is_empty(), "seed {seed}: the DoG found a flat map's keypoints");
+        for want in [1, 40, usable, usable + 50] {
+            let k = detect(want, 0);
+            assert_eq!(k.len(), want.min(usable), "seed {seed}, {want} asked");
+            assert!(k.windows(2).all(|w| w[0] < w[1]), "seed {seed}: sorted and distinct");
+            assert!(
+                k.iter().all(|&i| map.observed[i] == 1 && map.depth[i] > 0.0),
+                "seed {seed}: a keypoint off the observed pixels with depth"
+            );
+        }
+        // Beside the random pixels outside the observed face, which stay outside it.
+        let k = detect(40, 30);
+        let inside = k.iter().filter(|&&i| face(i)).count();
+        assert_eq!(inside, 40, "seed {seed}");
+        assert!(k.len() > 40 && k.len() <= 70, "seed {seed}: {} keypoints", k.len());
+        // Nothing observed: nothing to draw.
+        let none = flat_map(|_| false);
+        let p = super::KeypointParams {
+            observed_keypoints: 50,
+            random_keypoints: 0,
+            ..Default::default()
+        };
+        let k = p
+            .detect(crate::Compute::Cpu, &none, &mut crate::rng::Rng::new(seed))
+            .unwrap();
+        assert!(k.is_empty(), "seed {seed}");
+    }
 
     /// One pixel at a time, as `blur.wgsl` computes it.
     fn blur_per_pixel(src: &[f32], w: usize, h: usize, sigma: f32, direction: u32) -> Vec<f32> {
