@@ -191,11 +191,16 @@ fn eval_and_tune_commands_run_and_write_json() {
         String::from_utf8_lossy(&out.stderr)
     );
     let stdout = String::from_utf8_lossy(&out.stdout);
-    for name in ["oracle-complete", "oracle-observed", "plain-complete"] {
+    for name in [
+        "oracle-complete",
+        "oracle-observed",
+        "plain-complete",
+        "plain-observed",
+    ] {
         assert!(stdout.contains(name), "{stdout}");
     }
     let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
-    assert_eq!(v["rows"].as_array().unwrap().len(), 12);
+    assert_eq!(v["rows"].as_array().unwrap().len(), 16);
     let tuned = root.join("tuned.json");
     let out = run(&[
         "tune",

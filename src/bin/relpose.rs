@@ -465,7 +465,8 @@ enum EvalCommand {
     },
     /// The pose module on ground-truth cube maps: with perfect descriptors (oracle-complete,
     /// the method's upper bound), on the observed face only (oracle-observed), and with plain
-    /// colour + semantic descriptors (plain-complete)
+    /// colour + semantic descriptors on the whole cube map (plain-complete) and on the observed
+    /// face only (plain-observed)
     Oracle {
         /// Pairs from `relpose synth pairs`
         pairs: PathBuf,
@@ -491,7 +492,7 @@ enum EvalCommand {
         #[arg(long)]
         descriptor_net: Option<PathBuf>,
         /// Only these rows, comma-separated (oracle-complete, oracle-observed, plain-complete,
-        /// and with --descriptor-net learned-complete, both-complete)
+        /// plain-observed, and with --descriptor-net learned-complete, both-complete)
         #[arg(long, value_delimiter = ',')]
         methods: Option<Vec<String>>,
         #[arg(long, value_enum, default_value_t = DeviceChoice::Auto)]

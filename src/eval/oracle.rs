@@ -32,14 +32,18 @@ pub enum OracleInput {
     OracleObserved,
     /// Ground-truth completions, descriptors = colour and semantic one-hot.
     PlainComplete,
+    /// Only the observed face, descriptors = its true colour and semantic one-hot: what the
+    /// matcher makes of the observed faces alone, with perfect plain descriptors.
+    PlainObserved,
 }
 
 impl OracleInput {
     /// Every input, in the order the benchmark runs them.
-    pub const ALL: [OracleInput; 3] = [
+    pub const ALL: [OracleInput; 4] = [
         OracleInput::OracleComplete,
         OracleInput::OracleObserved,
         OracleInput::PlainComplete,
+        OracleInput::PlainObserved,
     ];
 
     /// The method name in results tables.
@@ -48,6 +52,7 @@ impl OracleInput {
             OracleInput::OracleComplete => "oracle-complete",
             OracleInput::OracleObserved => "oracle-observed",
             OracleInput::PlainComplete => "plain-complete",
+            OracleInput::PlainObserved => "plain-observed",
         }
     }
 
@@ -56,7 +61,7 @@ impl OracleInput {
     pub fn default_feat_sigma(self) -> f32 {
         match self {
             OracleInput::OracleComplete | OracleInput::OracleObserved => 0.05,
-            OracleInput::PlainComplete => 0.25,
+            OracleInput::PlainComplete | OracleInput::PlainObserved => 0.25,
         }
     }
 }
@@ -66,7 +71,7 @@ pub fn feature_map(view: &View, input: OracleInput) -> FeatureMap {
     let n = view.depth.len();
     let in_front = |i: usize| pixel_face(i, view.size) == FRONT;
     let depth: Vec<f32> = match input {
-        OracleInput::OracleObserved => (0..n)
+        OracleInput::OracleObserved | OracleInput::PlainObserved => (0..n)
             .map(|i| if in_front(i) { view.depth[i] } else { 0.0 })
             .collect(),
         _ => view.depth.clone(),
@@ -75,7 +80,7 @@ pub fn feature_map(view: &View, input: OracleInput) -> FeatureMap {
         OracleInput::OracleComplete | OracleInput::OracleObserved => {
             (view.surface.iter().flatten().copied().collect(), 3)
         }
-        OracleInput::PlainComplete => {
+        OracleInput::PlainComplete | OracleInput::PlainObserved => {
             let mut d = Vec::with_capacity(n * PLAIN_DIM);
             for i in 0..n {
                 push_plain(
