@@ -584,6 +584,11 @@ fn matcher_parameters_out_of_range_are_refused() {
             "\"max_keypoints\": 0",
             "max_keypoints",
         ),
+        (
+            "\"observed_keypoints\": 200",
+            "\"observed_keypoints\": 100000000",
+            "observed_keypoints",
+        ),
         // Each bounded, but together a matching of many minutes.
         (
             "\"alternations\": 5",
