@@ -530,13 +530,20 @@ mod tests {
             let mut rng = crate::rng::Rng::new(seed);
             p.detect(crate::Compute::Cpu, &map, &mut rng).unwrap()
         };
-        assert!(detect(0, 0).is_empty(), "seed {seed}: the DoG found a flat map's keypoints");
+        assert!(
+            detect(0, 0).is_empty(),
+            "seed {seed}: the DoG found a flat map's keypoints"
+        );
         for want in [1, 40, usable, usable + 50] {
             let k = detect(want, 0);
             assert_eq!(k.len(), want.min(usable), "seed {seed}, {want} asked");
-            assert!(k.windows(2).all(|w| w[0] < w[1]), "seed {seed}: sorted and distinct");
             assert!(
-                k.iter().all(|&i| map.observed[i] == 1 && map.depth[i] > 0.0),
+                k.windows(2).all(|w| w[0] < w[1]),
+                "seed {seed}: sorted and distinct"
+            );
+            assert!(
+                k.iter()
+                    .all(|&i| map.observed[i] == 1 && map.depth[i] > 0.0),
                 "seed {seed}: a keypoint off the observed pixels with depth"
             );
         }
@@ -544,7 +551,11 @@ mod tests {
         let k = detect(40, 30);
         let inside = k.iter().filter(|&&i| face(i)).count();
         assert_eq!(inside, 40, "seed {seed}");
-        assert!(k.len() > 40 && k.len() <= 70, "seed {seed}: {} keypoints", k.len());
+        assert!(
+            k.len() > 40 && k.len() <= 70,
+            "seed {seed}: {} keypoints",
+            k.len()
+        );
         // Nothing observed: nothing to draw.
         let none = flat_map(|_| false);
         let p = super::KeypointParams {
