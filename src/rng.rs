@@ -73,6 +73,17 @@ impl Rng {
         }
     }
 
+    /// Moves `k` distinct elements of `v`, drawn uniformly, to its front (a Fisher-Yates shuffle
+    /// stopped after `k` steps, from the front); `k` is capped at `v.len()`. Returns that front.
+    pub fn pick_distinct<'v, T>(&mut self, v: &'v mut [T], k: usize) -> &'v [T] {
+        let k = k.min(v.len());
+        for j in 0..k {
+            let pick = j + self.below(v.len() - j);
+            v.swap(j, pick);
+        }
+        &v[..k]
+    }
+
     /// Standard normal (Box-Muller).
     pub fn normal(&mut self) -> f64 {
         let u1 = self.f64().max(1e-300);
@@ -93,5 +104,41 @@ impl Rng {
     /// `n` values uniform in [lo, hi).
     pub fn vec_f32(&mut self, n: usize, lo: f32, hi: f32) -> Vec<f32> {
         (0..n).map(|_| lo + (hi - lo) * self.f32()).collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    /// The front holds distinct elements, each element as often first as any other.
+    #[test]
+    fn pick_distinct_draws_distinct_elements_uniformly() {
+        let (mut rng, seed) = super::Rng::fresh();
+        let mut first = [0usize; 5];
+        for _ in 0..20_000 {
+            let mut v: Vec<usize> = (0..5).collect();
+            let front = rng.pick_distinct(&mut v, 3).to_vec();
+            assert_eq!(front.len(), 3, "seed {seed}");
+            assert!(
+                front
+                    .iter()
+                    .all(|&a| front.iter().filter(|&&b| b == a).count() == 1)
+            );
+            first[front[0]] += 1;
+            let mut all = v.clone();
+            all.sort_unstable();
+            assert_eq!(
+                all,
+                (0..5).collect::<Vec<_>>(),
+                "seed {seed}: not a permutation"
+            );
+        }
+        for &c in &first {
+            assert!(
+                (3_500..4_500).contains(&c),
+                "seed {seed}: first counts {first:?}"
+            );
+        }
+        let mut short = vec![7, 8];
+        assert_eq!(rng.pick_distinct(&mut short, 5).len(), 2, "seed {seed}");
     }
 }

@@ -463,13 +463,9 @@ impl KeypointParams {
             let mut seen: Vec<usize> = (0..map.pixels())
                 .filter(|&i| map.observed[i] == 1 && map.depth[i] > 0.0 && !have.contains(&i))
                 .collect();
-            // A partial shuffle: distinct pixels, exactly as many as asked or as there are.
-            let need = (self.observed_keypoints - out.len()).min(seen.len());
-            for j in 0..need {
-                let k = j + rng.below(seen.len() - j);
-                seen.swap(j, k);
-                out.push(seen[j]);
-            }
+            // Distinct pixels, exactly as many as asked or as there are.
+            let need = self.observed_keypoints - out.len();
+            out.extend_from_slice(rng.pick_distinct(&mut seen, need));
         }
         let outside: Vec<usize> = (0..map.pixels())
             .filter(|&i| map.depth[i] > 0.0 && pixel_face(i, map.size) != FRONT)
