@@ -86,89 +86,67 @@ pub(crate) fn layouts() -> Vec<crate::gpu::kernels::HostLayout> {
     ]
 }
 
+#[inline(always)]
 fn angle(a: Vec3, b: Vec3) -> f32 {
-    a.dot(b).clamp(-1.0, 1.0).acos()
+    acos_rounded(a.dot(b).clamp(-1.0, 1.0))
+}
+
+/// asin(z) / z = sum_k ASIN_SERIES[k] z^(2k), k = 0..ASIN_TERMS: the Taylor series, whose
+/// coefficients are (2k)! / (4^k (k!)^2 (2k + 1)). For z^2 <= 1/4 (all [`acos_rounded`] asks)
+/// the terms left out add less than 1e-16 of the sum.
+const ASIN_TERMS: usize = 23;
+const ASIN_SERIES: [f64; ASIN_TERMS] = {
+    let mut c = [0f64; ASIN_TERMS];
+    // b_k = (2k)! / (4^k (k!)^2) = b_(k-1) (2k - 1) / (2k).
+    let mut b = 1.0;
+    let mut k = 0;
+    while k < ASIN_TERMS {
+        if k > 0 {
+            b = b * (2 * k - 1) as f64 / (2 * k) as f64;
+        }
+        c[k] = b / (2 * k + 1) as f64;
+        k += 1;
+    }
+    c
+};
+
+/// acos(x) for x in [-1, 1], computed in f64 and rounded once to f32, so the correctly rounded
+/// value but for inputs within 1e-16 of a rounding boundary. Branch-free (the two ranges are
+/// selected, not branched to), so that a loop of it vectorises: acos(a) = pi/2 - asin(a) for
+/// |a| <= 1/2 and 2 asin(sqrt((1 - a) / 2)) above (where 1 - a is exact), acos(-a) = pi -
+/// acos(a). glibc's acosf is vectorised by nothing and is not correctly rounded.
+#[inline(always)]
+pub fn acos_rounded(x: f32) -> f32 {
+    let x = x as f64;
+    let a = x.abs();
+    let big = a > 0.5;
+    let z2 = if big { 0.5 * (1.0 - a) } else { a * a };
+    let z = if big { z2.sqrt() } else { a };
+    let mut p = ASIN_SERIES[ASIN_TERMS - 1];
+    for &c in ASIN_SERIES[..ASIN_TERMS - 1].iter().rev() {
+        p = p * z2 + c;
+    }
+    let asin = z * p;
+    let r = if big {
+        2.0 * asin
+    } else {
+        std::f64::consts::FRAC_PI_2 - asin
+    };
+    (if x < 0.0 { std::f64::consts::PI - r } else { r }) as f32
 }
 
 /// exp(-x / 2) is exactly 0 in f32 once x / 2 passes 103.97 (where expf underflows); with a
-/// margin, a sum of squares past this gives an entry of exactly 0.
+/// margin, a sum of squares past this gives an entry of exactly 0. The terms are non-negative,
+/// so once a partial sum passes it the whole sum gives that 0 too (and a NaN in a later term
+/// gives no NaN entry, as when the later terms were skipped).
 const UNDERFLOW_SUM: f32 = 220.0;
 
-/// The entry of two candidates that constrain each other (`e1`, `e2`: the edge from a to b in
-/// A and in B, of lengths `l1`, `l2`). The terms are non-negative and summed in the kernel's
-/// order, so once the running sum passes [`UNDERFLOW_SUM`] the entry is exactly the 0 that the
-/// whole sum gives, and the remaining angles (two acos each) are skipped: on the sample pair
-/// 41% of the entries end after the lengths, before any acos.
-fn pair_term(
-    a: &Candidate,
-    b: &Candidate,
-    e1: Vec3,
-    e2: Vec3,
-    l1: f32,
-    l2: f32,
-    g: &Sigmas,
-) -> f32 {
-    let d1 = (a.feat + b.feat) / (g.feat * g.feat);
-    let d2 = (l1 - l2) / g.dist;
-    let mut sum = d1 + d2 * d2;
-    if sum >= UNDERFLOW_SUM {
-        return 0.0;
-    }
-    let (an1, an2, bn1, bn2) = (
-        Vec3::from(a.n1),
-        Vec3::from(a.n2),
-        Vec3::from(b.n1),
-        Vec3::from(b.n2),
-    );
-    let d3 = (angle(an1, bn1) - angle(an2, bn2)) / g.normal;
-    sum += d3 * d3;
-    if sum >= UNDERFLOW_SUM {
-        return 0.0;
-    }
-    let (u1, u2) = (e1 / l1, e2 / l2);
-    let d4 = (angle(an1, u1) - angle(an2, u2)) / g.direction;
-    sum += d4 * d4;
-    if sum >= UNDERFLOW_SUM {
-        return 0.0;
-    }
-    let d5 = (angle(bn1, u1) - angle(bn2, u2)) / g.direction;
-    (-0.5 * (sum + d5 * d5)).exp()
-}
-
-/// Entry (i, j) of the matrix: the CPU twin of one invocation of the kernel. W is symmetric
-/// in exact arithmetic but not in f32 (acos(-x) is not exactly pi - acos(x), and the two
-/// direction terms swap places), so both take the pair in the order i <= j: the matrix is then
-/// symmetric to the bit, and the CPU computes only one half of it.
-fn entry(c: &[Candidate], i: usize, j: usize, g: &Sigmas, min_sep: f32) -> f32 {
-    let (i, j) = (i.min(j), i.max(j));
-    let (a, b) = (&c[i], &c[j]);
-    if i == j {
-        (-a.feat / (g.feat * g.feat)).exp()
-    } else if a.source != b.source && a.target_pixel != b.target_pixel {
-        let (e1, e2) = (
-            Vec3::from(b.p1) - Vec3::from(a.p1),
-            Vec3::from(b.p2) - Vec3::from(a.p2),
-        );
-        let (l1, l2) = (e1.length(), e2.length());
-        if l1.min(l2) >= min_sep {
-            pair_term(a, b, e1, e2, l1, l2, g)
-        } else {
-            0.0
-        }
-    } else {
-        0.0
-    }
-}
-
-/// A symmetric `n x n` matrix from `value(i, j)` for `i <= j`: each column's upper part in
-/// parallel (column j has j + 1 of them), then the whole matrix from those, a band of columns
-/// at a time so that the mirrored half is read in runs.
-fn filled_symmetric(n: usize, value: impl Fn(usize, usize) -> f32 + Sync) -> Vec<f32> {
+/// A symmetric `n x n` matrix from its columns' upper parts (`column(j)` is entries 0..=j of
+/// column j): those in parallel, then the whole matrix from them, a band of columns at a time
+/// so that the mirrored half is read in runs.
+fn filled_symmetric(n: usize, column: impl Fn(usize) -> Vec<f32> + Sync) -> Vec<f32> {
     use rayon::prelude::*;
-    let upper: Vec<Vec<f32>> = (0..n)
-        .into_par_iter()
-        .map(|j| (0..=j).map(|i| value(i, j)).collect())
-        .collect();
+    let upper: Vec<Vec<f32>> = (0..n).into_par_iter().map(&column).collect();
     const BAND: usize = 32;
     let mut m = vec![0f32; n * n];
     m.par_chunks_mut((BAND * n).max(1))
@@ -189,10 +167,116 @@ fn filled_symmetric(n: usize, value: impl Fn(usize, usize) -> f32 + Sync) -> Vec
     m
 }
 
+/// The candidates one field per array, so that a column's entries are computed 8 rows at a
+/// time.
+struct Columns {
+    p1: [Vec<f32>; 3],
+    n1: [Vec<f32>; 3],
+    p2: [Vec<f32>; 3],
+    n2: [Vec<f32>; 3],
+    feat: Vec<f32>,
+    source: Vec<u32>,
+    target: Vec<u32>,
+}
+
+impl Columns {
+    fn of(c: &[Candidate]) -> Columns {
+        let axes = |f: &dyn Fn(&Candidate) -> [f32; 3]| {
+            [0, 1, 2].map(|k| c.iter().map(|x| f(x)[k]).collect::<Vec<f32>>())
+        };
+        Columns {
+            p1: axes(&|x| x.p1),
+            n1: axes(&|x| x.n1),
+            p2: axes(&|x| x.p2),
+            n2: axes(&|x| x.n2),
+            feat: c.iter().map(|x| x.feat).collect(),
+            source: c.iter().map(|x| x.source).collect(),
+            target: c.iter().map(|x| x.target_pixel).collect(),
+        }
+    }
+}
+
+/// The first `j` values of each axis.
+#[inline(always)]
+fn rows(v: &[Vec<f32>; 3], j: usize) -> [&[f32]; 3] {
+    [&v[0][..j], &v[1][..j], &v[2][..j]]
+}
+
+crate::simd::avx2_dispatch! {
+    /// -2 ln of the entries (i, j), i < j, of column j, into `out[..j]`: the kernel's sum of
+    /// squares, with +inf where the entry is 0 (a gate, or a partial sum past
+    /// [`UNDERFLOW_SUM`]). Every term of every row is computed and the zeros selected, so the
+    /// loop vectorises. W is symmetric in exact arithmetic but not in f32 (acos(-x) is not
+    /// exactly pi - acos(x), and the two direction terms swap places), so the CPU and the
+    /// kernel both take each pair in the order i < j: the matrix is then symmetric to the bit,
+    /// and the CPU computes one half of it.
+    /// (Compiled for AVX2 too, chosen at run time: `crate::simd`.)
+    fn column_sums(c: &Columns, j: usize, g: &Sigmas, min_sep: f32, out: &mut [f32]) {
+        let at = |v: &[Vec<f32>; 3], i: usize| Vec3::new(v[0][i], v[1][i], v[2][i]);
+        let (bp1, bn1, bp2, bn2) = (at(&c.p1, j), at(&c.n1, j), at(&c.p2, j), at(&c.n2, j));
+        let (bf, bs, bt) = (c.feat[j], c.source[j], c.target[j]);
+        let gf2 = g.feat * g.feat;
+        // Every array cut to the rows 0..j, so that the loop indexes them without checks.
+        let (p1, n1, p2, n2) = (
+            rows(&c.p1, j),
+            rows(&c.n1, j),
+            rows(&c.p2, j),
+            rows(&c.n2, j),
+        );
+        let (feat, source, target) = (&c.feat[..j], &c.source[..j], &c.target[..j]);
+        let out = &mut out[..j];
+        for i in 0..j {
+            let (ap1, an1) = (
+                Vec3::new(p1[0][i], p1[1][i], p1[2][i]),
+                Vec3::new(n1[0][i], n1[1][i], n1[2][i]),
+            );
+            let (ap2, an2) = (
+                Vec3::new(p2[0][i], p2[1][i], p2[2][i]),
+                Vec3::new(n2[0][i], n2[1][i], n2[2][i]),
+            );
+            let (e1, e2) = (bp1 - ap1, bp2 - ap2);
+            let (l1, l2) = (e1.length(), e2.length());
+            let open = source[i] != bs && target[i] != bt && l1.min(l2) >= min_sep;
+            let d1 = (feat[i] + bf) / gf2;
+            let d2 = (l1 - l2) / g.dist;
+            let s2 = d1 + d2 * d2;
+            let d3 = (angle(an1, bn1) - angle(an2, bn2)) / g.normal;
+            let s3 = s2 + d3 * d3;
+            let (u1, u2) = (e1 / l1, e2 / l2);
+            let d4 = (angle(an1, u1) - angle(an2, u2)) / g.direction;
+            let s4 = s3 + d4 * d4;
+            let d5 = (angle(bn1, u1) - angle(bn2, u2)) / g.direction;
+            let stopped = s2 >= UNDERFLOW_SUM || s3 >= UNDERFLOW_SUM || s4 >= UNDERFLOW_SUM;
+            out[i] = if open && !stopped {
+                s4 + d5 * d5
+            } else {
+                f32::INFINITY
+            };
+        }
+    }
+}
+
+/// Entries 0..=j of column j: the sums of [`column_sums`], then exp per entry (exp(-inf) = 0
+/// is skipped), and the diagonal's unary term.
+fn column(c: &Columns, j: usize, g: &Sigmas, min_sep: f32) -> Vec<f32> {
+    let mut out = vec![0f32; j + 1];
+    column_sums(c, j, g, min_sep, &mut out);
+    for v in &mut out[..j] {
+        *v = if *v == f32::INFINITY {
+            0.0
+        } else {
+            (-0.5 * *v).exp()
+        };
+    }
+    out[j] = (-c.feat[j] / (g.feat * g.feat)).exp();
+    out
+}
+
 /// CPU twin: the `n x n` matrix, symmetric, so row-major and column-major alike (the CPU power
 /// iteration reads it column-major).
 pub fn consistency_cpu(c: &[Candidate], g: &Sigmas, min_sep: f32) -> Vec<f32> {
-    filled_symmetric(c.len(), |i, j| entry(c, i, j, g, min_sep))
+    let columns = Columns::of(c);
+    filled_symmetric(c.len(), |j| column(&columns, j, g, min_sep))
 }
 
 /// The matrix as the CPU power iteration reads it (entry (i, j) at `j * n + i`): the same as
@@ -324,6 +408,34 @@ mod tests {
         let d4 = (angle(an1, u1) - angle(an2, u2)) / g.direction;
         let d5 = (angle(bn1, u1) - angle(bn2, u2)) / g.direction;
         (-0.5 * (d1 + d2 * d2 + d3 * d3 + d4 * d4 + d5 * d5)).exp()
+    }
+
+    /// Every f32 in [-1, 1] in steps of a few hundred floats, and the ends: equal to the f64
+    /// acos rounded once, but for a handful that sit next to a rounding boundary (an ulp off).
+    #[test]
+    fn acos_is_the_rounded_f64_one() {
+        let (mut n, mut off) = (0usize, 0usize);
+        for bits in (0..1f32.to_bits()).step_by(257) {
+            for x in [f32::from_bits(bits), -f32::from_bits(bits)] {
+                let (got, want) = (acos_rounded(x), (x as f64).acos() as f32);
+                assert!(
+                    got.to_bits().abs_diff(want.to_bits()) <= 1,
+                    "acos({x:e}) = {got:e}, want {want:e}"
+                );
+                n += 1;
+                off += (got != want) as usize;
+            }
+        }
+        assert!(off * 1_000_000 < n, "{off} of {n} values differ by an ulp");
+        for (x, want) in [
+            (1.0f32, 0.0f32),
+            (-1.0, std::f32::consts::PI),
+            (0.0, std::f32::consts::FRAC_PI_2),
+            (0.5, std::f32::consts::FRAC_PI_3),
+        ] {
+            assert_eq!(acos_rounded(x).to_bits(), want.to_bits(), "acos({x})");
+        }
+        assert!(acos_rounded(f32::NAN).is_nan());
     }
 
     #[test]
