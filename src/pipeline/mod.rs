@@ -417,8 +417,11 @@ impl<'a> Aligner<'a> {
                         warped: w.map(Planes::of_warped),
                     })
                 };
-                let mut ca = complete(a, warped.as_ref().map(|w| &w.0))?;
-                let mut cb = complete(b, warped.as_ref().map(|w| &w.1))?;
+                let (ca, cb) = rayon::join(
+                    || complete(a, warped.as_ref().map(|w| &w.0)),
+                    || complete(b, warped.as_ref().map(|w| &w.1)),
+                );
+                let (mut ca, mut cb) = (ca?, cb?);
                 if let Some(d) = &self.describer {
                     ca = describe_completion(d, a, ca)?;
                     cb = describe_completion(d, b, cb)?;
