@@ -8,6 +8,7 @@ pub mod bucket;
 pub mod cube;
 pub(crate) mod horn;
 pub mod metrics;
+pub mod nearest;
 mod pose;
 
 pub use bucket::Bucket;

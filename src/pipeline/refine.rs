@@ -3,12 +3,12 @@
 //! within [`Refinement::inlier_distance`]. This is what makes high-overlap pairs exact; without
 //! overlap it finds no partners and leaves the pose alone.
 
-use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use nalgebra::{Matrix6, Vector3, Vector6};
 use serde::Serialize;
 
 use crate::error::{Error, Result};
 use crate::geom::Pose;
+use crate::geom::nearest::NearestTree;
 use crate::scan::{Frame, Scan};
 
 /// Points with unit normals in one camera frame, and a colour each (for the PLY overlay).
@@ -147,16 +147,15 @@ pub struct Refined {
 /// B's cloud with its k-d tree, built once for several starting poses.
 pub struct Target<'a> {
     cloud: &'a Cloud,
-    tree: ImmutableKdTree<f64, 3>,
+    tree: NearestTree,
 }
 
 impl<'a> Target<'a> {
     /// A target for ICP: `cloud` with a search tree over its points.
     pub fn new(cloud: &'a Cloud) -> Target<'a> {
-        let pts: Vec<[f64; 3]> = cloud.points.iter().map(|p| [p.x, p.y, p.z]).collect();
         Target {
             cloud,
-            tree: ImmutableKdTree::new_from_slice(&pts),
+            tree: NearestTree::new(&cloud.points),
         }
     }
 
@@ -165,11 +164,7 @@ impl<'a> Target<'a> {
     /// pose with little overlap have no partner, and an unbounded search would roam the whole
     /// tree for the nearest of far points that are dropped anyway.
     fn nearest_within(&self, q: &Vector3<f64>, max_d2: f64) -> Option<(usize, f64)> {
-        let one = std::num::NonZero::new(1).expect("1 is not zero");
-        self.tree
-            .nearest_n_within::<SquaredEuclidean>(&[q.x, q.y, q.z], max_d2, one, false)
-            .first()
-            .map(|nn| (nn.item as usize, nn.distance))
+        self.tree.nearest_within(q, max_d2)
     }
 
     /// The nearest point of B within `max_d2` to each of `queries`, in parallel (the queries
