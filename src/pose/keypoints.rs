@@ -367,7 +367,9 @@ pub fn dog_keypoints(
 pub struct KeypointParams {
     /// SIFT's contrast threshold on the observed face's grey values.
     pub contrast_threshold: f32,
-    /// At most this many DoG keypoints, the strongest.
+    /// At most this many DoG keypoints, the strongest. A sensor frame's scan holds at most
+    /// 200 (its keypoints are found when it is loaded, before any matcher), so above 200 only
+    /// the face's own DoG and the observed top-up give more.
     pub max_keypoints: usize,
     /// Random pixels with depth outside the observed face added as keypoints.
     pub random_keypoints: usize,

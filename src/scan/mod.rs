@@ -168,8 +168,11 @@ pub struct Scan {
     pub source: PathBuf,
 }
 
-/// Most sensor keypoints a scan keeps.
-pub(crate) const SENSOR_KEYPOINTS: usize = 400;
+/// Most sensor keypoints a scan keeps: what the shipped matchers take (their `max_keypoints`;
+/// 300 and 400 were no better on val pairs, assets/model/README.md). The depth image and its
+/// DoG are only made while the grey image's keypoints leave room, which on the sample frames
+/// they do not (267 and 274 found): a larger budget made both for keypoints no matcher read.
+pub(crate) const SENSOR_KEYPOINTS: usize = 200;
 /// SIFT's contrast threshold for the sensor image's DoG.
 pub(crate) const SENSOR_CONTRAST: f32 = 0.02;
 
