@@ -116,7 +116,7 @@ const ASIN_SERIES: [f64; ASIN_TERMS] = {
 /// |a| <= 1/2 and 2 asin(sqrt((1 - a) / 2)) above (where 1 - a is exact), acos(-a) = pi -
 /// acos(a). glibc's acosf is vectorised by nothing and is not correctly rounded.
 #[inline(always)]
-pub fn acos_rounded(x: f32) -> f32 {
+fn acos_rounded(x: f32) -> f32 {
     let x = x as f64;
     let a = x.abs();
     let big = a > 0.5;
