@@ -94,6 +94,7 @@ fn angle(a: Vec3, b: Vec3) -> f32 {
 /// asin(z) / z = sum_k ASIN_SERIES[k] z^(2k), k = 0..ASIN_TERMS: the Taylor series, whose
 /// coefficients are (2k)! / (4^k (k!)^2 (2k + 1)). For z^2 <= 1/4 (all [`acos_rounded`] asks)
 /// the terms left out add less than 1e-16 of the sum.
+/// (Written out for 23 terms in [`asin_series`].)
 const ASIN_TERMS: usize = 23;
 const ASIN_SERIES: [f64; ASIN_TERMS] = {
     let mut c = [0f64; ASIN_TERMS];
@@ -110,6 +111,24 @@ const ASIN_SERIES: [f64; ASIN_TERMS] = {
     c
 };
 
+/// The series of [`ASIN_SERIES`] at `x` = z^2 by Estrin's scheme: pairs of terms, then pairs
+/// of pairs with x^2, x^4, x^8, x^16, so that its chain of dependent steps is 5 deep instead of
+/// Horner's 22 (a matrix column's six acos per entry were waiting on that chain).
+#[inline(always)]
+fn asin_series(x: f64) -> f64 {
+    const _: () = assert!(ASIN_TERMS == 23, "asin_series is written out for 23 terms");
+    let c = &ASIN_SERIES;
+    let x2 = x * x;
+    let x4 = x2 * x2;
+    let x8 = x4 * x4;
+    let x16 = x8 * x8;
+    let q = |k: usize| c[k] + c[k + 1] * x;
+    let (r0, r1, r2) = (q(0) + q(2) * x2, q(4) + q(6) * x2, q(8) + q(10) * x2);
+    let (r3, r4, r5) = (q(12) + q(14) * x2, q(16) + q(18) * x2, q(20) + c[22] * x2);
+    let (s0, s1, s2) = (r0 + r1 * x4, r2 + r3 * x4, r4 + r5 * x4);
+    (s0 + s1 * x8) + s2 * x16
+}
+
 /// acos(x) for x in [-1, 1], computed in f64 and rounded once to f32, so the correctly rounded
 /// value but for inputs within 1e-16 of a rounding boundary. Branch-free (the two ranges are
 /// selected, not branched to), so that a loop of it vectorises: acos(a) = pi/2 - asin(a) for
@@ -122,11 +141,7 @@ fn acos_rounded(x: f32) -> f32 {
     let big = a > 0.5;
     let z2 = if big { 0.5 * (1.0 - a) } else { a * a };
     let z = if big { z2.sqrt() } else { a };
-    let mut p = ASIN_SERIES[ASIN_TERMS - 1];
-    for &c in ASIN_SERIES[..ASIN_TERMS - 1].iter().rev() {
-        p = p * z2 + c;
-    }
-    let asin = z * p;
+    let asin = z * asin_series(z2);
     let r = if big {
         2.0 * asin
     } else {
