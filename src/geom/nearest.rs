@@ -18,7 +18,8 @@ pub struct NearestTree {
     splits: Vec<(u8, f64)>,
 }
 
-/// The range of points of the node whose range is `lo..hi`: its left child takes `lo..mid`.
+/// Where the node whose range is `lo..hi` splits: its left child takes `lo..mid`, its right
+/// `mid..hi`.
 fn middle(lo: usize, hi: usize) -> usize {
     lo + (hi - lo) / 2
 }
@@ -39,18 +40,17 @@ impl NearestTree {
                 continue;
             }
             let range = &mut order[lo..hi];
+            // Each axis's extent once (a comparison of two axes would measure both again).
+            let (mut mn, mut mx) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+            for (p, _) in range.iter() {
+                for k in 0..3 {
+                    mn[k] = mn[k].min(p[k]);
+                    mx[k] = mx[k].max(p[k]);
+                }
+            }
+            let extent = [0, 1, 2].map(|k| mx[k] - mn[k]);
             let axis = (0..3)
-                .max_by(|&a, &b| {
-                    let extent = |k: usize| {
-                        let (mut mn, mut mx) = (f64::INFINITY, f64::NEG_INFINITY);
-                        for (p, _) in range.iter() {
-                            mn = mn.min(p[k]);
-                            mx = mx.max(p[k]);
-                        }
-                        mx - mn
-                    };
-                    extent(a).total_cmp(&extent(b))
-                })
+                .max_by(|&a, &b| extent[a].total_cmp(&extent[b]))
                 .expect("three axes");
             let mid = middle(lo, hi);
             range.select_nth_unstable_by(mid - lo, |a, b| a.0[axis].total_cmp(&b.0[axis]));

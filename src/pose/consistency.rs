@@ -453,8 +453,10 @@ mod tests {
         assert!(acos_rounded(f32::NAN).is_nan());
     }
 
+    /// Every entry, to the bit, as the formula written out gives it: the early stops (a partial
+    /// sum past the underflow) and the gates select the 0 the whole sum gives.
     #[test]
-    fn skipped_angles_change_no_entry() {
+    fn stopped_sums_change_no_entry() {
         let (mut rng, seed) = crate::rng::Rng::fresh();
         // Tight g's like the shipped ones: most entries underflow, at every stage.
         let g = Sigmas {
