@@ -1332,8 +1332,8 @@ fn select_fits_results_into_parameters() {
     assert!(e.contains("params.json") && e.contains("features"), "{e}");
 }
 
-/// `batch --candidates` records every refined candidate, with its rotation error where the
-/// pair has ground truth: what `relpose select` reads (and refuses without ground truth).
+/// `batch --candidates` records every refined candidate, with its pose and its rotation error
+/// where the pair has ground truth: what `relpose select` reads (and refuses without ground truth).
 #[test]
 fn batch_candidates_are_what_select_reads() {
     use relpose::pipeline::Hypothesis;
@@ -1371,6 +1371,9 @@ fn batch_candidates_are_what_select_reads() {
     assert!(c[0]["error_deg"].as_f64().unwrap() < 1e-6);
     assert!((c[1]["error_deg"].as_f64().unwrap() - 0.5f64.to_degrees()).abs() < 1e-6);
     assert_eq!(c[1]["evidence"].as_array().unwrap().len(), EVIDENCE.len());
+    // Each candidate's own pose, as the answer's is written.
+    let pose: Pose = serde_json::from_value(c[1]["pose"].clone()).unwrap();
+    assert!(relpose::geom::rotation_error_deg(&pose, &turned) < 1e-9);
     assert!(got[1]["candidates"][0].get("error_deg").is_none());
     let e = read_candidates(&out).unwrap_err().to_string();
     assert!(e.contains("line 2") && e.contains("ground truth"), "{e}");

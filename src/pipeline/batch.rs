@@ -8,7 +8,7 @@
 //! under 10°, when the model has a calibration), `"seconds"`, `"inliers"` (the refined answer's
 //! inlier share, when refined), and with ground truth `"rot_err"` (degrees) and
 //! `"trans_err"` (metres); with `--candidates`, `"candidates"`: every refined hypothesis's
-//! source, evidence and (with ground truth) rotation error, what `relpose select` fits on; or
+//! source, pose, evidence and (with ground truth) rotation error, what `relpose select` fits on; or
 //! `"error"` with the message. Each line is appended and flushed as
 //! its pair finishes. Rerun with the same output, finished pairs are skipped: the file is first
 //! rewritten (atomically) with its complete, successful lines that still match the list, so a

@@ -294,7 +294,7 @@ pub fn candidates_json(
         .iter()
         .map(|h| {
             let mut c = serde_json::json!({"source": h.source, "score": h.score,
-                "evidence": h.evidence});
+                "evidence": h.evidence, "pose": h.pose});
             if let Some(t) = truth {
                 c["error_deg"] = crate::geom::rotation_error_deg(&h.pose, t).into();
             }
