@@ -53,6 +53,7 @@ pub mod files;
 pub mod limits;
 pub mod pipeline;
 pub mod scan;
+mod scratch;
 mod simd;
 pub mod synth;
 pub mod warp;

@@ -170,30 +170,6 @@ impl Run {
     }
 }
 
-/// The largest im2col matrix kept between calls (values): 64 MiB.
-const MAX_SCRATCH: usize = 16 << 20;
-
-thread_local! {
-    /// The im2col matrix of the convolutions, kept between calls so that it is neither
-    /// allocated nor cleared each time.
-    static SCRATCH: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
-}
-
-/// Runs `f` on `len` values of scratch memory whose contents are left over from earlier calls:
-/// `f` must write every value before it reads it (a gather, or a product that does not
-/// accumulate). Matrices above [`MAX_SCRATCH`] are allocated for the call alone.
-fn with_scratch<R>(len: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
-    SCRATCH.with(|cell| match cell.try_borrow_mut() {
-        Ok(mut kept) if len <= MAX_SCRATCH => {
-            if kept.len() < len {
-                kept.resize(len, 0.0);
-            }
-            f(&mut kept[..len])
-        }
-        _ => f(&mut vec![0.0; len]),
-    })
-}
-
 /// `c = a · b` (or `c += a · b`), with a m x k and b k x n, each stored row-major or, when its
 /// flag says so, transposed: sgemm's kernels over all of rayon's threads (the CPU path's
 /// products, also the roofline bench's CPU reference).
@@ -463,7 +439,7 @@ impl CustomOp2 for Conv {
                 gemm_uninit((c_out, rows, n), wt, x, y);
             }
         } else {
-            with_scratch(rows * n, |cols| {
+            crate::scratch::with_scratch(rows * n, |cols| {
                 for (x, y) in x.chunks(c_in * h * w).zip(out.chunks_mut(c_out * n)) {
                     win.gather(x, cols);
                     gemm_uninit((c_out, rows, n), wt, cols, y);
@@ -491,7 +467,7 @@ impl CustomOp2 for Conv {
         let mut gw = vec![0.0; c_out * rows];
         let want_gx = x_t.track_op();
         let mut gx = vec![0.0; if want_gx { x.len() } else { 0 }];
-        with_scratch(rows * n, |cols| {
+        crate::scratch::with_scratch(rows * n, |cols| {
             for i in 0..b {
                 let gy = &gy[i * c_out * n..][..c_out * n];
                 win.gather(&x[i * c_in * h * w..][..c_in * h * w], cols);
@@ -555,7 +531,7 @@ impl CustomOp2 for ConvTranspose {
         let win = self.window((h, w), k)?;
         let (n, rows, big) = (h * w, c_out * k * k, win.big_len());
         let mut y = vec![0.0; b * c_out * big];
-        with_scratch(rows * n, |cols| {
+        crate::scratch::with_scratch(rows * n, |cols| {
             for (x, y) in x.chunks(c_in * n).zip(y.chunks_mut(c_out * big)) {
                 gemm((rows, c_in, n), wt, true, x, false, cols, false);
                 win.scatter_add(cols, y);
@@ -580,7 +556,7 @@ impl CustomOp2 for ConvTranspose {
         let mut gw = vec![0.0; c_in * rows];
         let want_gx = x_t.track_op();
         let mut gx = vec![0.0; if want_gx { x.len() } else { 0 }];
-        with_scratch(rows * n, |cols| {
+        crate::scratch::with_scratch(rows * n, |cols| {
             for i in 0..b {
                 win.gather(&gy[i * c_out * big..][..c_out * big], cols);
                 let x = &x[i * c_in * n..][..c_in * n];

@@ -149,15 +149,14 @@ fn row_block(n: usize) -> usize {
 }
 
 /// y_i = sum_j A_ij x_j over a column-major matrix, in j order for every i (so the same sums as
-/// one row at a time), vectorised across a block of rows; `y0` is where each sum starts. With
-/// `clip = Some((d, r))`, A_ij = max(W_ij (d_i - r_j), 0), else W_ij.
-fn column_matvec(columns: &[f32], x: &[f32], y0: f32, clip: Option<(&[f32], &[f32])>) -> Vec<f32> {
+/// one row at a time), vectorised across a block of rows; `y0` is where each sum starts.
+fn column_matvec(columns: &[f32], x: &[f32], y0: f32) -> Vec<f32> {
     use rayon::prelude::*;
     let mut y = vec![y0; x.len()];
     let block = row_block(x.len());
     y.par_chunks_mut(block)
         .enumerate()
-        .for_each(|(b, out)| rows_of(columns, x, clip, b * block, out));
+        .for_each(|(b, out)| rows_of(columns, x, b * block, out));
     y
 }
 
@@ -165,60 +164,25 @@ crate::simd::avx2_dispatch! {
     /// Rows `i0..i0 + out.len()` of [`column_matvec`], added into `out`: four columns per pass
     /// over the block, so that y is loaded and stored a quarter as often, each y_i still adding
     /// its terms in j order. (Compiled for AVX2 too, chosen at run time: `crate::simd`.)
-    fn rows_of(
-        columns: &[f32],
-        x: &[f32],
-        clip: Option<(&[f32], &[f32])>,
-        i0: usize,
-        out: &mut [f32],
-    ) {
+    fn rows_of(columns: &[f32], x: &[f32], i0: usize, out: &mut [f32]) {
         let (n, m) = (x.len(), out.len());
         let col = |j: usize| &columns[j * n + i0..][..m];
         let quads = n / 4;
-        match clip {
-            Some((d, r)) => {
-                let d = &d[i0..i0 + m];
-                for j in (0..quads).map(|q| 4 * q) {
-                    let (c0, c1, c2, c3) = (col(j), col(j + 1), col(j + 2), col(j + 3));
-                    let (r0, r1, r2, r3) = (r[j], r[j + 1], r[j + 2], r[j + 3]);
-                    let (x0, x1, x2, x3) = (x[j], x[j + 1], x[j + 2], x[j + 3]);
-                    for (((((yi, di), a0), a1), a2), a3) in
-                        out.iter_mut().zip(d).zip(c0).zip(c1).zip(c2).zip(c3)
-                    {
-                        let mut y = *yi;
-                        y += (a0 * (di - r0)).max(0.0) * x0;
-                        y += (a1 * (di - r1)).max(0.0) * x1;
-                        y += (a2 * (di - r2)).max(0.0) * x2;
-                        y += (a3 * (di - r3)).max(0.0) * x3;
-                        *yi = y;
-                    }
-                }
-                for (j, (&rj, &xj)) in r.iter().zip(x).enumerate().skip(4 * quads) {
-                    for ((yi, a), di) in out.iter_mut().zip(col(j)).zip(d) {
-                        *yi += (a * (di - rj)).max(0.0) * xj;
-                    }
-                }
+        for j in (0..quads).map(|q| 4 * q) {
+            let (c0, c1, c2, c3) = (col(j), col(j + 1), col(j + 2), col(j + 3));
+            let (x0, x1, x2, x3) = (x[j], x[j + 1], x[j + 2], x[j + 3]);
+            for ((((yi, a0), a1), a2), a3) in out.iter_mut().zip(c0).zip(c1).zip(c2).zip(c3) {
+                let mut y = *yi;
+                y += a0 * x0;
+                y += a1 * x1;
+                y += a2 * x2;
+                y += a3 * x3;
+                *yi = y;
             }
-            None => {
-                for j in (0..quads).map(|q| 4 * q) {
-                    let (c0, c1, c2, c3) = (col(j), col(j + 1), col(j + 2), col(j + 3));
-                    let (x0, x1, x2, x3) = (x[j], x[j + 1], x[j + 2], x[j + 3]);
-                    for ((((yi, a0), a1), a2), a3) in
-                        out.iter_mut().zip(c0).zip(c1).zip(c2).zip(c3)
-                    {
-                        let mut y = *yi;
-                        y += a0 * x0;
-                        y += a1 * x1;
-                        y += a2 * x2;
-                        y += a3 * x3;
-                        *yi = y;
-                    }
-                }
-                for (j, &xj) in x.iter().enumerate().skip(4 * quads) {
-                    for (yi, a) in out.iter_mut().zip(col(j)) {
-                        *yi += a * xj;
-                    }
-                }
+        }
+        for (j, &xj) in x.iter().enumerate().skip(4 * quads) {
+            for (yi, a) in out.iter_mut().zip(col(j)) {
+                *yi += a * xj;
             }
         }
     }
@@ -227,12 +191,13 @@ crate::simd::avx2_dispatch! {
 /// [`matvec_cpu`]'s plain `W x` from the column-major matrix: the same values to the bit (its
 /// sums start at -0.0, as `Iterator::sum` of f32 does).
 pub fn matvec_columns(columns: &[f32], x: &[f32]) -> Vec<f32> {
-    column_matvec(columns, x, -0.0, None)
+    column_matvec(columns, x, -0.0)
 }
 
-/// [`power_iteration_cpu`] on the column-major matrix: each iteration clips its entries as it
-/// reads them, `max(W_ij (delta - r_i - r_j), 0)`, so r can change between calls without a
-/// clipped copy of W; the iterates are those of [`matvec_cpu`] with `Some(delta)`.
+/// [`power_iteration_cpu`] on the column-major matrix: each call clips W under its own r,
+/// `max(W_ij (delta - r_i - r_j), 0)`, into scratch memory and iterates on that copy, so W
+/// itself is left as the consistency pass wrote it; the iterates are those of [`matvec_cpu`]
+/// with `Some(delta)`.
 pub fn power_iteration_columns(
     columns: &[f32],
     r: &[f32],
@@ -242,7 +207,39 @@ pub fn power_iteration_columns(
     let n = r.len();
     // delta - r_i - r_j evaluates as (delta - r_i) - r_j.
     let delta_i: Vec<f32> = r.iter().map(|ri| delta - ri).collect();
-    let matvec = |x: &[f32]| column_matvec(columns, x, 0.0, Some((&delta_i, r)));
+    // The clipped matrix is the same for every iteration of a call. Clipping each entry as it
+    // was read cost three operations more per entry than the product and sum, and that bound
+    // the matvec; clipped once, the iterations read a plain matrix (the same products, summed
+    // in the same order, so the same bits).
+    crate::scratch::with_scratch(n * n, |clipped| {
+        clip_columns(columns, &delta_i, r, clipped);
+        iterate(clipped, n, opts)
+    })
+}
+
+/// `out = max(W_ij (d_i - r_j), 0)` column by column, in parallel.
+fn clip_columns(columns: &[f32], d: &[f32], r: &[f32], out: &mut [f32]) {
+    use rayon::prelude::*;
+    let n = r.len();
+    out.par_chunks_mut(n.max(1))
+        .zip(columns.par_chunks(n.max(1)))
+        .zip(r.par_iter())
+        .with_min_len(16)
+        .for_each(|((out, column), &rj)| clip_column(column, d, rj, out));
+}
+
+crate::simd::avx2_dispatch! {
+    /// One column of [`clip_columns`]. (Compiled for AVX2 too: `crate::simd`.)
+    fn clip_column(column: &[f32], d: &[f32], rj: f32, out: &mut [f32]) {
+        for ((o, w), di) in out.iter_mut().zip(column).zip(d) {
+            *o = (w * (di - rj)).max(0.0);
+        }
+    }
+}
+
+/// The power iteration on an already clipped column-major matrix.
+fn iterate(clipped: &[f32], n: usize, opts: &PowerIteration) -> Eigen {
+    let matvec = |x: &[f32]| column_matvec(clipped, x, 0.0);
     let mut x = vec![1.0 / (n as f32).sqrt(); n];
     let mut value = 0.0;
     for it in 1..=opts.max_iterations {
