@@ -3,6 +3,8 @@
 //!
 //! The bits do not change: Rust never fuses a product into a sum (no FMA contraction), so a
 //! loop compiled for wider registers adds the same values in the same order per lane.
+//! (One loop fuses on purpose: the descriptor search's approximate distances in
+//! `pose/matching.rs`, which only rank pixels; the distances it returns are summed exactly.)
 
 /// `avx2_dispatch! { fn name(a: A, ...) -> R { body } }` defines `name`, whose body is compiled
 /// twice, with AVX2 enabled and as it is, and runs the first where the CPU has AVX2. Functions

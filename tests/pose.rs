@@ -185,6 +185,107 @@ fn one_pass_top_two_equals_two_passes_of_the_kernel() {
     }
 }
 
+/// The peaks of two passes of [`nearest_cpu`]: the nearest allowed pixel, then the nearest
+/// outside the suppression box around it (missing peaks left out).
+fn two_passes(q: &[f32], map: &DescriptorMap, suppression: f32) -> Vec<Vec<(u32, f32)>> {
+    let dim = map.dim;
+    let first = nearest_cpu(q, map, &vec![NONE; q.len() / dim]);
+    q.chunks_exact(dim)
+        .zip(first)
+        .map(|(q, f)| {
+            if f.0 == u32::MAX {
+                return Vec::new();
+            }
+            let (c0, r0) = (f.0 as usize % map.width, f.0 as usize / map.width);
+            let second = nearest_cpu(q, map, &[[c0 as f32, r0 as f32, suppression, 0.0]])[0];
+            if second.0 == u32::MAX {
+                vec![f]
+            } else {
+                vec![f, second]
+            }
+        })
+        .collect()
+}
+
+/// The CPU top two ranks pixels by approximate distances and computes the exact ones only near
+/// the smallest: its peaks must still be the exact scan's to the bit, where distances differ by
+/// an ulp or tie, at every scale, and where descriptors are huge, infinite or NaN.
+#[test]
+fn cpu_top_two_is_the_exact_scan_on_near_ties_and_odd_values() {
+    let mut rng = rng("top_two_exact");
+    for case in 0..8 {
+        let (width, rows, dim, queries) = (
+            8 * (1 + rng.below(12)),
+            1 + rng.below(20),
+            1 + rng.below(40),
+            1 + rng.below(40),
+        );
+        let pixels = width * rows;
+        let scale = [1e-3f32, 1.0, 300.0, 1e17][case % 4];
+        let mut descriptors = rng.vec_f32(pixels * dim, -scale, scale);
+        // Near copies of a few pixels: the same descriptor with channels moved by an ulp or
+        // two, so that exact distances differ in their last bits or tie.
+        for p in 0..pixels {
+            if rng.f64() < 0.5 {
+                let from = rng.below(6);
+                for k in 0..dim {
+                    let mut v = descriptors[from * dim + k];
+                    for _ in 0..rng.below(3) {
+                        // One ulp away from or towards zero.
+                        let b = v.to_bits();
+                        if v != 0.0 {
+                            v = f32::from_bits(if rng.f64() < 0.5 { b + 1 } else { b - 1 });
+                        }
+                    }
+                    descriptors[p * dim + k] = v;
+                }
+            }
+        }
+        let mut weights: Vec<f32> = (0..pixels)
+            .map(|_| if rng.f64() < 0.3 { 0.0 } else { 1.0 })
+            .collect();
+        let mut q = rng.vec_f32(queries * dim, -scale, scale);
+        for k in 0..queries {
+            if rng.f64() < 0.7 {
+                let from = rng.below(6);
+                for c in 0..dim {
+                    q[k * dim + c] =
+                        descriptors[from * dim + c] + rng.range(-1e-6, 1e-6) as f32 * scale;
+                }
+            }
+        }
+        if case >= 4 {
+            // Non-finite values, where pixels may and may not match.
+            for _ in 0..3 {
+                let p = rng.below(pixels);
+                descriptors[p * dim + rng.below(dim)] =
+                    [f32::NAN, f32::INFINITY, -f32::INFINITY][rng.below(3)];
+                weights[p] = (rng.f64() < 0.5) as u8 as f32;
+            }
+            q[rng.below(queries * dim)] = f32::NAN;
+        }
+        let map = DescriptorMap {
+            descriptors: &descriptors,
+            weights: &weights,
+            dim,
+            width,
+        };
+        let suppression = rng.below(4) as f32 + 1.0;
+        let got = relpose::pose::matching::top_two_cpu(&q, &map, suppression);
+        let want = two_passes(&q, &map, suppression);
+        assert_eq!(got.len(), want.len());
+        for (k, (g, w)) in got.iter().zip(&want).enumerate() {
+            let bits =
+                |v: &Vec<(u32, f32)>| v.iter().map(|p| (p.0, p.1.to_bits())).collect::<Vec<_>>();
+            assert_eq!(
+                bits(g),
+                bits(w),
+                "case {case} (scale {scale}, dim {dim}), query {k}"
+            );
+        }
+    }
+}
+
 fn random_candidates(rng: &mut Rng, n: usize) -> Vec<Candidate> {
     let v = |rng: &mut Rng| {
         [

@@ -86,48 +86,209 @@ pub fn nearest_cpu(queries: &[f32], map: &DescriptorMap, exclude: &[Exclusion]) 
 
 /// Pixels per block of [`top_two_cpu`]'s layout: one AVX register of f32.
 const LANES: usize = 8;
-/// Queries whose distances are summed together, so that each load of a pixel block's channel
+/// Queries whose products are summed together, so that each load of a pixel block's channel
 /// serves all of them.
 const QUERY_GROUP: usize = 4;
 
-crate::simd::avx2_dispatch! {
-    /// Squared distances of `QUERY_GROUP` queries (`q`, `dim` each, the rest of the group padded
-    /// with copies) to every pixel of `blocks` (`LANES` pixels x `dim` channels per block,
-    /// channel-major inside), into `rows` (`QUERY_GROUP` rows of `blocks x LANES`). Each pixel's sum
-    /// runs over the channels in order from 0, as [`nearest_cpu`]'s does, so the values are the
-    /// same to the bit.
-    /// (Compiled for AVX2 too, chosen at run time: `crate::simd`.)
-    fn distances_of_group(q: &[f32], dim: usize, blocks: &[f32], rows: &mut [f32]) {
-        let stride = rows.len() / QUERY_GROUP;
-        for (b, block) in blocks.chunks_exact(dim * LANES).enumerate() {
-            let mut acc = [[0f32; LANES]; QUERY_GROUP];
-            for (k, channel) in block.chunks_exact(LANES).enumerate() {
-                for (g, sums) in acc.iter_mut().enumerate() {
-                    let qk = q[g * dim + k];
-                    for (d, v) in sums.iter_mut().zip(channel) {
-                        *d += (qk - v) * (qk - v);
-                    }
+/// A product added to a sum, as each build of [`products_of_group`] forms it: fused where the
+/// CPU has FMA, a product then a sum elsewhere. Either is within [`search_slack`]'s bound.
+trait MulAdd {
+    fn mul_add(a: f32, b: f32, c: f32) -> f32;
+}
+struct Fused;
+struct Separate;
+impl MulAdd for Fused {
+    #[inline(always)]
+    fn mul_add(a: f32, b: f32, c: f32) -> f32 {
+        a.mul_add(b, c)
+    }
+}
+impl MulAdd for Separate {
+    #[inline(always)]
+    fn mul_add(a: f32, b: f32, c: f32) -> f32 {
+        a * b + c
+    }
+}
+
+/// `QUERY_GROUP` queries' dot products with the `LANES x BLOCKS` pixels of `blocks` (channel-
+/// major inside each block of `LANES`), summed over the channels in order; `qt` holds the
+/// queries channel-major (channel k of query g at `k * QUERY_GROUP + g`).
+#[inline(always)]
+fn block_products<M: MulAdd, const BLOCKS: usize>(
+    qt: &[f32],
+    dim: usize,
+    blocks: &[f32],
+) -> [[[f32; LANES]; BLOCKS]; QUERY_GROUP] {
+    let mut acc = [[[0f32; LANES]; BLOCKS]; QUERY_GROUP];
+    let block: [&[f32]; BLOCKS] =
+        std::array::from_fn(|j| &blocks[j * dim * LANES..][..dim * LANES]);
+    for (k, qk) in qt.chunks_exact(QUERY_GROUP).enumerate() {
+        let channels: [&[f32; LANES]; BLOCKS] = std::array::from_fn(|j| {
+            block[j][k * LANES..][..LANES]
+                .try_into()
+                .expect("LANES values")
+        });
+        for (sums, &q) in acc.iter_mut().zip(qk) {
+            for (sums, channel) in sums.iter_mut().zip(&channels) {
+                for (d, v) in sums.iter_mut().zip(channel.iter()) {
+                    *d = M::mul_add(q, *v, *d);
                 }
             }
-            for (g, sums) in acc.iter().enumerate() {
-                rows[g * stride + b * LANES..][..LANES].copy_from_slice(sums);
-            }
+        }
+    }
+    acc
+}
+
+/// One block's approximate distances from its dot products `sums` with query `g` (squared
+/// norm `qn`), into that query's row of `rows` at pixel `at`.
+#[inline(always)]
+fn write(
+    rows: &mut [f32],
+    stride: usize,
+    pixel_norms: &[f32],
+    qn: f32,
+    at: usize,
+    g: usize,
+    sums: &[f32; LANES],
+) {
+    let out = &mut rows[g * stride + at..][..LANES];
+    for ((o, s), vn) in out.iter_mut().zip(sums).zip(&pixel_norms[at..at + LANES]) {
+        // An excluded pixel (norm +inf) is +inf whatever its product, even NaN.
+        let d = (qn + vn) - 2.0 * s;
+        *o = if *vn < f32::INFINITY {
+            d
+        } else {
+            f32::INFINITY
+        };
+    }
+}
+
+/// The body of [`products_of_group`]: two blocks at a time (eight independent sums in
+/// registers), then a last single block.
+#[inline(always)]
+fn products_body<M: MulAdd>(
+    q: &[f32],
+    norms: &[f32; QUERY_GROUP],
+    dim: usize,
+    blocks: &[f32],
+    pixel_norms: &[f32],
+    rows: &mut [f32],
+) {
+    let stride = rows.len() / QUERY_GROUP;
+    let mut qt = vec![0f32; QUERY_GROUP * dim];
+    for (g, query) in q.chunks_exact(dim).take(QUERY_GROUP).enumerate() {
+        for (k, v) in query.iter().enumerate() {
+            qt[k * QUERY_GROUP + g] = *v;
+        }
+    }
+    let pairs = blocks.chunks_exact(2 * dim * LANES);
+    let last = pairs.remainder();
+    for (b, pair) in pairs.enumerate() {
+        let acc = block_products::<M, 2>(&qt, dim, pair);
+        for (g, sums) in acc.iter().enumerate() {
+            write(
+                rows,
+                stride,
+                pixel_norms,
+                norms[g],
+                2 * b * LANES,
+                g,
+                &sums[0],
+            );
+            write(
+                rows,
+                stride,
+                pixel_norms,
+                norms[g],
+                (2 * b + 1) * LANES,
+                g,
+                &sums[1],
+            );
+        }
+    }
+    if !last.is_empty() {
+        let acc = block_products::<M, 1>(&qt, dim, last);
+        let at = stride - LANES;
+        for (g, sums) in acc.iter().enumerate() {
+            write(rows, stride, pixel_norms, norms[g], at, g, &sums[0]);
         }
     }
 }
 
-/// [`top_two`] on the CPU in one pass over the pixels per query: the same distances, in the
-/// same order, as two passes of [`nearest_cpu`] (so the same peaks), at half the cost.
+/// Approximate squared distances |q|^2 + |v|^2 - 2 q.v of `QUERY_GROUP` queries (`q`, `dim`
+/// each; `norms`, their |q|^2) to every pixel of `blocks` (`pixel_norms`: |v|^2, +inf where a
+/// pixel may not match), into `rows` (`QUERY_GROUP` rows of every pixel). A product and a sum
+/// per channel, where the exact distance takes a difference too: about three times faster
+/// here, and within [`search_slack`] of the exact distances, which [`peaks_of`] then computes
+/// for the few pixels that can be nearest.
+fn products_of_group(
+    q: &[f32],
+    norms: &[f32; QUERY_GROUP],
+    dim: usize,
+    blocks: &[f32],
+    pixel_norms: &[f32],
+    rows: &mut [f32],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        #[target_feature(enable = "avx2,fma")]
+        fn fused(
+            q: &[f32],
+            norms: &[f32; QUERY_GROUP],
+            dim: usize,
+            blocks: &[f32],
+            pixel_norms: &[f32],
+            rows: &mut [f32],
+        ) {
+            products_body::<Fused>(q, norms, dim, blocks, pixel_norms, rows)
+        }
+        // SAFETY: the CPU has AVX2 and FMA, checked just above.
+        return unsafe { fused(q, norms, dim, blocks, pixel_norms, rows) };
+    }
+    products_body::<Separate>(q, norms, dim, blocks, pixel_norms, rows)
+}
+
+/// The squared distance as [`nearest_cpu`] and the kernel sum it: each channel's squared
+/// difference, added in channel order from 0.
+#[inline(always)]
+fn exact_distance(q: &[f32], v: &[f32]) -> f32 {
+    let mut d = 0f32;
+    for (a, b) in q.iter().zip(v) {
+        d += (a - b) * (a - b);
+    }
+    d
+}
+
+/// |q|^2 summed in channel order.
+fn squared_norm(v: &[f32]) -> f32 {
+    v.iter().fold(0f32, |s, x| s + x * x)
+}
+
+/// Twice a bound on |approximate - exact| for a query of squared norm `qn` against pixels of
+/// squared norm at most `vmax`, `dim` channels each: both differ from the true value by at
+/// most about (2 dim + 5) u (|q|^2 + |v|^2) and (2 dim + 4) u (|q|^2 + |v|^2), u = 2^-24
+/// (a sum of n rounded terms is within (n - 1) u of its own terms' sum, and (q - v)^2 <=
+/// 2 (q^2 + v^2)); the bound is taken twice over. None where the norms are not finite or so
+/// large that a sum could overflow: the distances are then computed exactly.
+fn search_slack(qn: f32, vmax: f32, dim: usize) -> Option<f32> {
+    let total = qn as f64 + vmax as f64;
+    (total.is_finite() && total < 1e30)
+        .then(|| (2.0 * (8 * dim + 32) as f64 * f64::from(f32::EPSILON) * 0.5 * total) as f32)
+}
+
+/// [`top_two`] on the CPU: the same peaks, to the bit, as two passes of [`nearest_cpu`] (the
+/// nearest, then the nearest outside the box around it), in one pass over the pixels per
+/// query. That pass computes approximate distances from dot products; only the pixels whose
+/// approximate distance is within twice its error bound of the smallest get their exact one.
 pub fn top_two_cpu(queries: &[f32], map: &DescriptorMap, suppression: f32) -> Vec<Vec<(u32, f32)>> {
     use rayon::prelude::*;
     let dim = map.dim;
-    let w = map.width as i64;
     let pixels = map.weights.len();
     if dim == 0 {
         return Vec::new();
     }
     // Descriptors in blocks of LANES pixels, channel-major inside a block: a block's sums stay
-    // in one register through all channels (padding pixels have weight 0 and are never read).
+    // in one register through all channels (padding pixels may not match).
     let padded = pixels.div_ceil(LANES) * LANES;
     let mut blocks = vec![0f32; dim * padded];
     for (p, d) in map.descriptors.chunks_exact(dim).enumerate() {
@@ -136,118 +297,149 @@ pub fn top_two_cpu(queries: &[f32], map: &DescriptorMap, suppression: f32) -> Ve
             blocks[(b * dim + k) * LANES + lane] = *v;
         }
     }
+    let mut pixel_norms = vec![f32::INFINITY; padded];
+    let mut vmax = 0f32;
+    for ((n, d), &weight) in pixel_norms
+        .iter_mut()
+        .zip(map.descriptors.chunks_exact(dim))
+        .zip(map.weights)
+    {
+        if weight > 0.0 {
+            *n = squared_norm(d);
+            // NaN, too, makes the bound fail: `max` would skip it.
+            vmax = if n.is_nan() || *n > vmax { *n } else { vmax };
+        }
+    }
     let n = queries.len() / dim;
     queries[..n * dim]
         .par_chunks(dim * QUERY_GROUP)
         .flat_map_iter(|group| {
             // A short last group repeats its first query (its rows are dropped).
+            let count = group.len() / dim;
             let mut q = group.to_vec();
             while q.len() < dim * QUERY_GROUP {
                 q.extend_from_slice(&group[..dim]);
             }
-            let mut rows = vec![0f32; QUERY_GROUP * padded];
-            distances_of_group(&q, dim, &blocks, &mut rows);
-            let count = group.len() / dim;
-            (0..count)
-                .map(|g| top_two_of_row(&rows[g * padded..][..pixels], map, w, suppression))
-                .collect::<Vec<_>>()
+            let norms: [f32; QUERY_GROUP] =
+                std::array::from_fn(|g| squared_norm(&q[g * dim..][..dim]));
+            // Every value of the rows is written before it is read.
+            crate::scratch::with_scratch(QUERY_GROUP * padded, |rows| {
+                products_of_group(&q, &norms, dim, &blocks, &pixel_norms, rows);
+                (0..count)
+                    .map(|g| {
+                        let query = &q[g * dim..][..dim];
+                        let row = &mut rows[g * padded..][..pixels];
+                        let slack = search_slack(norms[g], vmax, dim).unwrap_or_else(|| {
+                            // Exact distances (the bound does not hold): slack 0.
+                            for (p, d) in row.iter_mut().enumerate() {
+                                *d = if map.weights[p] > 0.0 {
+                                    exact_distance(query, &map.descriptors[p * dim..][..dim])
+                                } else {
+                                    f32::INFINITY
+                                };
+                            }
+                            0.0
+                        });
+                        peaks_of(row, slack, query, map, suppression)
+                    })
+                    .collect::<Vec<_>>()
+            })
         })
         .collect()
 }
 
-/// The nearest allowed pixel of one panorama row (distances `d`, weights `weights`): (distance,
-/// column) of the first of the smallest, as a scan in pixel order with `<` from f32::MAX finds
-/// it (a weight <= 0 is not allowed; NaN is never nearest); None when there is none.
+/// The smallest value of `d` (NaN is never smallest; +inf when none is smaller).
 #[inline(always)]
-fn row_nearest(d: &[f32], weights: &[f32]) -> Option<(f32, usize)> {
-    let masked = |v: f32, w: f32| if w <= 0.0 { f32::INFINITY } else { v };
-    // The smallest value by lanes (the minimum of a set does not depend on the order), then the
-    // first column that holds it.
+fn smallest(d: &[f32]) -> f32 {
     let mut lanes = [f32::INFINITY; LANES];
-    let (dc, wc) = (d.chunks_exact(LANES), weights.chunks_exact(LANES));
-    let tail = dc.remainder().iter().zip(wc.remainder());
-    for (dd, ww) in dc.zip(wc) {
+    let chunks = d.chunks_exact(LANES);
+    let tail = chunks.remainder();
+    for c in chunks {
         for l in 0..LANES {
-            let v = masked(dd[l], ww[l]);
-            lanes[l] = if v < lanes[l] { v } else { lanes[l] };
+            lanes[l] = if c[l] < lanes[l] { c[l] } else { lanes[l] };
         }
     }
-    let smallest = tail
-        .map(|(&v, &w)| masked(v, w))
-        .chain(lanes)
-        .fold(f32::INFINITY, |a, v| if v < a { v } else { a });
-    // Never NaN: `v < a` keeps NaN out of the fold.
-    if smallest >= f32::MAX {
-        return None;
-    }
-    let column = d
-        .iter()
-        .zip(weights)
-        .position(|(&v, &w)| masked(v, w) == smallest)?;
-    Some((smallest, column))
+    tail.iter()
+        .chain(&lanes)
+        .fold(f32::INFINITY, |a, &v| if v < a { v } else { a })
 }
 
 crate::simd::avx2_dispatch! {
-    /// The two peaks of one query's distances to every pixel (`row`): the answers of a scan in
-    /// pixel order for the nearest, then for the nearest outside the box around it. Each panorama
-    /// row's nearest is found once; only the rows the box reaches are scanned again.
+    /// The two peaks of one query (`q`) from its approximate distances to every pixel
+    /// (`approx`, +inf where a pixel may not match), each within `slack / 2` of the exact one:
+    /// the nearest pixel, then the nearest outside the box of `suppression` pixels around it,
+    /// as scans of the exact distances in pixel order with `<` from f32::MAX find them. The
+    /// exact nearest is within `slack` of the smallest approximate distance, so only pixels
+    /// that close (in the panorama rows whose smallest is that close) get their exact distance.
     /// (Compiled for AVX2 too, chosen at run time: `crate::simd`.)
-    fn top_two_of_row(
-        row: &[f32],
+    fn peaks_of(
+        approx: &[f32],
+        slack: f32,
+        q: &[f32],
         map: &DescriptorMap,
-        w: i64,
         suppression: f32,
     ) -> Vec<(u32, f32)> {
-        let width = w as usize;
-        // A loop, not a closure: a closure would be compiled outside the AVX2 copy.
-        let mut nearest: Vec<Option<(f32, usize)>> = Vec::with_capacity(row.len().div_ceil(width));
-        for (d, weights) in row.chunks(width).zip(map.weights.chunks(width)) {
-            nearest.push(row_nearest(d, weights));
+        let (width, dim) = (map.width, map.dim);
+        let w = width as i64;
+        let mut row_smallest = Vec::with_capacity(approx.len().div_ceil(width));
+        for row in approx.chunks(width) {
+            row_smallest.push(smallest(row));
         }
-        // Rows in order with `<`: ties go to the earlier pixel, as in one scan.
-        let first_of = |candidates: &mut dyn Iterator<Item = (f32, usize)>| {
-            candidates.fold(None, |best: Option<(f32, usize)>, (d, p)| match best {
-                // d is never NaN here (see row_nearest and the rescan below).
-                Some((bd, _)) if d >= bd => best,
-                _ => Some((d, p)),
-            })
-        };
-        let Some((bd, bi)) = first_of(
-            &mut nearest
-                .iter()
-                .enumerate()
-                .filter_map(|(r, m)| m.map(|(d, c)| (d, r * width + c))),
-        ) else {
-            return Vec::new();
-        };
-        let (c0, r0) = (bi as i64 % w, bi as i64 / w);
-        let second = first_of(&mut nearest.iter().enumerate().filter_map(|(r, m)| {
-            let dr = (r as i64 - r0).abs();
-            if dr as f32 > suppression {
-                return m.map(|(d, c)| (d, r * width + c));
-            }
-            // A row the box reaches: the nearest of its pixels outside the box.
-            let (dists, weights) = (
-                &row[r * width..row.len().min((r + 1) * width)],
-                &map.weights[r * width..row.len().min((r + 1) * width)],
-            );
-            let mut best = None;
-            for (c, (&d, &weight)) in dists.iter().zip(weights).enumerate() {
-                if weight <= 0.0 {
-                    continue;
-                }
-                let dc0 = (c as i64 - c0).abs();
-                if dc0.min(w - dc0).max(dr) as f32 <= suppression {
-                    continue;
-                }
-                if d < best.map_or(f32::MAX, |(bd, _)| bd) {
-                    best = Some((d, r * width + c));
+        // The first pixel in order whose exact distance is the smallest, among the pixels of
+        // `rows` within `slack` of `floor` that `allowed` lets through.
+        let nearest = |floor: f32, allowed: &dyn Fn(usize, usize) -> bool| {
+            let limit = floor as f64 + slack as f64;
+            let mut best: Option<(f32, usize)> = None;
+            for (r, &m) in row_smallest.iter().enumerate() {
+                if (m as f64) <= limit {
+                    let start = r * width;
+                    let row = &approx[start..(start + width).min(approx.len())];
+                    for (c, &a) in row.iter().enumerate() {
+                        if (a as f64) <= limit && allowed(r, c) {
+                            let p = start + c;
+                            let e = exact_distance(q, &map.descriptors[p * dim..][..dim]);
+                            if e < best.map_or(f32::MAX, |b| b.0) {
+                                best = Some((e, p));
+                            }
+                        }
+                    }
                 }
             }
             best
-        }));
+        };
+        let first_floor = smallest(&row_smallest);
+        let Some((bd, bi)) = (first_floor < f32::INFINITY)
+            .then(|| nearest(first_floor, &|_, _| true))
+            .flatten()
+        else {
+            return Vec::new();
+        };
+        let (c0, r0) = (bi as i64 % w, bi as i64 / w);
+        let outside = |r: usize, c: usize| {
+            let dc0 = (c as i64 - c0).abs();
+            let dr = (r as i64 - r0).abs();
+            dc0.min(w - dc0).max(dr) as f32 > suppression
+        };
+        // The smallest approximate distance outside the box: whole rows beyond it, the
+        // columns outside it in the rows it reaches.
+        let mut second_floor = f32::INFINITY;
+        for (r, &m) in row_smallest.iter().enumerate() {
+            let m = if ((r as i64 - r0).abs() as f32) > suppression {
+                m
+            } else {
+                let start = r * width;
+                let row = &approx[start..(start + width).min(approx.len())];
+                row.iter()
+                    .enumerate()
+                    .filter(|&(c, _)| outside(r, c))
+                    .fold(f32::INFINITY, |a, (_, &v)| if v < a { v } else { a })
+            };
+            second_floor = if m < second_floor { m } else { second_floor };
+        }
         let mut peaks = vec![(bi as u32, bd)];
-        if let Some((sd, si)) = second {
+        if second_floor < f32::INFINITY
+            && let Some((sd, si)) = nearest(second_floor, &outside)
+        {
             peaks.push((si as u32, sd));
         }
         peaks
