@@ -218,7 +218,7 @@ fn products_body<M: MulAdd>(
 /// Approximate squared distances |q|^2 + |v|^2 - 2 q.v of `QUERY_GROUP` queries (`q`, `dim`
 /// each; `norms`, their |q|^2) to every pixel of `blocks` (`pixel_norms`: |v|^2, +inf where a
 /// pixel may not match), into `rows` (`QUERY_GROUP` rows of every pixel). A product and a sum
-/// per channel, where the exact distance takes a difference too: about three times faster
+/// per channel, where the exact distance takes a difference too: over twice as fast
 /// here, and within [`search_slack`] of the exact distances, which [`peaks_of`] then computes
 /// for the few pixels that can be nearest.
 fn products_of_group(
