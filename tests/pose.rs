@@ -165,23 +165,13 @@ fn one_pass_top_two_equals_two_passes_of_the_kernel() {
     let suppression = rng.below(8) as f32 + 1.0;
     let one = relpose::pose::matching::top_two_cpu(&q, &map, suppression);
     let two = relpose::pose::matching::top_two(Compute::Gpu(gpu()), &q, &map, suppression).unwrap();
-    let first = nearest_cpu(&q, &map, &vec![NONE; queries]);
+    // The nearest, then the nearest outside the box around it, to the bit.
+    let want = two_passes(&q, &map, suppression);
     for k in 0..queries {
         let g: Vec<u32> = two[k].iter().map(|p| p.0).collect();
         let c: Vec<u32> = one[k].iter().map(|p| p.0).collect();
         assert_eq!(c, g, "query {k}");
-        if first[k].0 != u32::MAX {
-            assert_eq!(one[k][0], first[k], "query {k}");
-            // The second peak too, to the bit: the nearest outside the box around the first.
-            let (c0, r0) = (first[k].0 as usize % width, first[k].0 as usize / width);
-            let box_ = [c0 as f32, r0 as f32, suppression, 0.0];
-            let second = nearest_cpu(&q[k * dim..][..dim], &map, &[box_])[0];
-            if second.0 == u32::MAX {
-                assert_eq!(one[k].len(), 1, "query {k}");
-            } else {
-                assert_eq!(one[k][1], second, "query {k}");
-            }
-        }
+        assert_eq!(one[k], want[k], "query {k}");
     }
 }
 

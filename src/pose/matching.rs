@@ -63,17 +63,12 @@ pub fn nearest_cpu(queries: &[f32], map: &DescriptorMap, exclude: &[Exclusion]) 
                     continue;
                 }
                 if ex[2] >= 0.0 {
-                    let dc0 = ((p as i64 % w) - ex[0] as i64).abs();
-                    let dc = dc0.min(w - dc0);
-                    let dr = ((p as i64 / w) - ex[1] as i64).abs();
-                    if dc.max(dr) as f32 <= ex[2] {
+                    let at = (p as i64 % w, p as i64 / w);
+                    if box_distance(at, (ex[0] as i64, ex[1] as i64), w) as f32 <= ex[2] {
                         continue;
                     }
                 }
-                let mut d = 0f32;
-                for (a, b) in q.iter().zip(&map.descriptors[p * dim..(p + 1) * dim]) {
-                    d += (a - b) * (a - b);
-                }
+                let d = exact_distance(q, &map.descriptors[p * dim..(p + 1) * dim]);
                 if d < bd {
                     bd = d;
                     bi = p as u32;
@@ -82,6 +77,14 @@ pub fn nearest_cpu(queries: &[f32], map: &DescriptorMap, exclude: &[Exclusion]) 
             (bi, bd)
         })
         .collect()
+}
+
+/// How far panorama pixel `at` is from `centre` (both (column, row)) for the suppression box:
+/// the larger of the row and the column distance, columns wrapping round the `width`.
+#[inline(always)]
+fn box_distance(at: (i64, i64), centre: (i64, i64), width: i64) -> i64 {
+    let dc = (at.0 - centre.0).abs();
+    dc.min(width - dc).max((at.1 - centre.1).abs())
 }
 
 /// Pixels per block of [`top_two_cpu`]'s layout: one AVX register of f32.
@@ -186,24 +189,17 @@ fn products_body<M: MulAdd>(
     for (b, pair) in pairs.enumerate() {
         let acc = block_products::<M, 2>(&qt, dim, pair);
         for (g, sums) in acc.iter().enumerate() {
-            write(
-                rows,
-                stride,
-                pixel_norms,
-                norms[g],
-                2 * b * LANES,
-                g,
-                &sums[0],
-            );
-            write(
-                rows,
-                stride,
-                pixel_norms,
-                norms[g],
-                (2 * b + 1) * LANES,
-                g,
-                &sums[1],
-            );
+            for (j, sums) in sums.iter().enumerate() {
+                write(
+                    rows,
+                    stride,
+                    pixel_norms,
+                    norms[g],
+                    (2 * b + j) * LANES,
+                    g,
+                    sums,
+                );
+            }
         }
     }
     if !last.is_empty() {
@@ -415,11 +411,8 @@ crate::simd::avx2_dispatch! {
             return Vec::new();
         };
         let (c0, r0) = (bi as i64 % w, bi as i64 / w);
-        let outside = |r: usize, c: usize| {
-            let dc0 = (c as i64 - c0).abs();
-            let dr = (r as i64 - r0).abs();
-            dc0.min(w - dc0).max(dr) as f32 > suppression
-        };
+        let outside =
+            |r: usize, c: usize| box_distance((c as i64, r as i64), (c0, r0), w) as f32 > suppression;
         // The smallest approximate distance outside the box: whole rows beyond it, the
         // columns outside it in the rows it reaches.
         let mut second_floor = f32::INFINITY;
