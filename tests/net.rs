@@ -294,6 +294,75 @@ fn whole_network_wgsl_matches_candle() {
 }
 
 #[test]
+fn a_pass_reusing_the_last_one_gives_the_same_bits_and_skips_only_unchanged_branches() {
+    let mut rng = rng("net_memo");
+    // Descriptor skips and the confidence head read the own encoder from the heads too.
+    let spec = ModelSpec::new(NetConfig {
+        descriptor_skips: true,
+        confidence: true,
+        ..common::tiny_net_config()
+    })
+    .unwrap();
+    let mut net = CandleNet::init(spec.clone(), &Device::Cpu, rng.next_u64()).unwrap();
+    for (name, t) in net.params.iter_mut() {
+        if name.ends_with(".gamma") || name.ends_with(".beta") || name.ends_with(".bias") {
+            let n = t.elem_count();
+            *t = Tensor::from_vec(rng.vec_f32(n, 0.5, 1.5), t.shape(), &Device::Cpu).unwrap();
+        }
+    }
+    let (h, w) = (spec.config.face as usize, 4 * spec.config.face as usize);
+    let as_tensors = |inputs: &HashMap<String, Vec<f32>>| -> HashMap<String, Tensor> {
+        inputs
+            .iter()
+            .map(|(n, v)| (n.clone(), tensor(v, &[1, v.len() / (h * w), h, w])))
+            .collect()
+    };
+    let bits = |t: &Tensor| -> Vec<u32> { values(t).into_iter().map(f32::to_bits).collect() };
+    let mut inputs = random_inputs(&spec, &mut rng);
+    for (name, v) in inputs.iter_mut() {
+        if name.starts_with("warp.") {
+            v.iter_mut().for_each(|x| *x = 0.0);
+        }
+    }
+    let mut memo = relpose::net::candle::LayerMemo::default();
+    let pass = |inputs: &HashMap<String, Vec<f32>>, memo: &mut relpose::net::candle::LayerMemo| {
+        let t = as_tensors(inputs);
+        let got = bits(&net.forward_reusing(&t, memo).unwrap());
+        assert_eq!(
+            got,
+            bits(&net.forward(&t).unwrap()),
+            "a reusing pass differs from a fresh one"
+        );
+        memo.reused()
+    };
+    // 1. Nothing to reuse yet.
+    assert_eq!(pass(&inputs, &mut memo), 0);
+    // 2, 3. A new warped stream: the own encoder's three branches are reused.
+    for _ in 0..2 {
+        for (name, v) in inputs.iter_mut() {
+            if name.starts_with("warp.") {
+                *v = rng.vec_f32(v.len(), -1.0, 1.0);
+            }
+        }
+        let reused_own = pass(&inputs, &mut memo);
+        assert!(
+            reused_own >= 3,
+            "the own branches were run again ({reused_own} reused)"
+        );
+    }
+    // 4. One own input changes in a single value: that branch runs again (a stale copy would
+    // differ from the fresh pass), the other own branches and the warped stream are reused.
+    inputs.get_mut("own.rgbm").unwrap()[7] += 1e-3;
+    let partly = pass(&inputs, &mut memo);
+    assert!(partly > 0, "nothing reused when one branch changed");
+    // 5. Everything new: nothing reused.
+    let fresh = random_inputs(&spec, &mut rng);
+    assert_eq!(pass(&fresh, &mut memo), 0);
+    // Back to the earlier inputs: the memo holds the fresh pass, so nothing matches.
+    assert_eq!(pass(&inputs, &mut memo), 0);
+}
+
+#[test]
 fn completer_runs_either_path_and_auto_picks_candle_on_a_cpu_adapter() {
     let mut rng = rng("net_completer");
     let spec = tiny();

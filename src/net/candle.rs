@@ -255,6 +255,25 @@ impl CandleNet {
     /// Runs the network on named inputs (B x C x s x 4s each); returns the output channels
     /// concatenated (B x out_channels x s x 4s).
     pub fn forward(&self, inputs: &HashMap<String, Tensor>) -> Result<Tensor> {
+        self.run(inputs, None)
+    }
+
+    /// [`CandleNet::forward`], reusing what `memo` kept of an earlier pass: a layer that reads
+    /// only inputs equal (to the bit) to that pass's is taken from it instead of run again.
+    /// `memo` then holds this pass. The result is the same to the bit as a fresh pass.
+    pub fn forward_reusing(
+        &self,
+        inputs: &HashMap<String, Tensor>,
+        memo: &mut LayerMemo,
+    ) -> Result<Tensor> {
+        self.run(inputs, Some(memo))
+    }
+
+    fn run(
+        &self,
+        inputs: &HashMap<String, Tensor>,
+        memo: Option<&mut LayerMemo>,
+    ) -> Result<Tensor> {
         let mut tensors: HashMap<String, Tensor> = HashMap::new();
         for (name, channels) in &self.spec.inputs {
             let t = inputs
@@ -267,15 +286,28 @@ impl CandleNet {
             }
             tensors.insert(name.clone(), t.clone());
         }
-        for l in &self.spec.layers {
-            let parts: Vec<&Tensor> = l.inputs.iter().map(|i| &tensors[i]).collect();
-            let x = if parts.len() == 1 {
-                parts[0].clone()
-            } else {
-                Tensor::cat(&parts, 1).map_err(net_err)?
+        let plan = match memo {
+            Some(memo) => Some((ReusePlan::new(&self.spec, &tensors, memo)?, memo)),
+            None => None,
+        };
+        for (j, l) in self.spec.layers.iter().enumerate() {
+            let y = match &plan {
+                Some((p, memo)) if p.reused[j] => memo.outputs[&l.name].clone(),
+                Some((p, _)) if !p.needed[j] => continue,
+                _ => {
+                    let parts: Vec<&Tensor> = l.inputs.iter().map(|i| &tensors[i]).collect();
+                    let x = if parts.len() == 1 {
+                        parts[0].clone()
+                    } else {
+                        Tensor::cat(&parts, 1).map_err(net_err)?
+                    };
+                    self.layer(l, &x)?
+                }
             };
-            let y = self.layer(l, &x)?;
             tensors.insert(l.name.clone(), y);
+        }
+        if let Some((p, memo)) = plan {
+            p.keep(&self.spec, &tensors, memo);
         }
         let outs: Vec<&Tensor> = self.spec.outputs.iter().map(|o| &tensors[o]).collect();
         Tensor::cat(&outs, 1).map_err(net_err)
@@ -370,5 +402,141 @@ mod tests {
         let e = net_err(a.matmul(&a).unwrap_err());
         assert!(matches!(e, Error::Network(_)), "{e:?}");
         assert!(e.to_string().starts_with("network: "), "{e}");
+    }
+}
+
+/// What one scan's last forward pass computed, kept for its next pass
+/// ([`CandleNet::forward_reusing`]). The recurrent steps change only the warped stream, so
+/// the own scan's encoder runs once per alignment instead of once per step. A layer's output
+/// depends on its inputs alone, so a kept output is what running the layer again would give.
+#[derive(Clone, Debug, Default)]
+pub struct LayerMemo {
+    /// The network inputs of the pass, as bits (so -0 and NaN compare as themselves).
+    inputs: HashMap<String, Vec<u32>>,
+    /// Outputs of the layers that read only some of the inputs and feed a layer that reads
+    /// others (the ends of each input's own branch): enough to skip the whole branch.
+    outputs: HashMap<String, Tensor>,
+    /// Layers the last pass took from the memo instead of running them.
+    reused: usize,
+}
+
+impl LayerMemo {
+    /// Layers the last pass took from the memo instead of running them.
+    pub fn reused(&self) -> usize {
+        self.reused
+    }
+}
+
+/// Which layers a pass takes from a [`LayerMemo`] and which it runs.
+struct ReusePlan {
+    /// Per layer: taken from the memo.
+    reused: Vec<bool>,
+    /// Per layer: run (something not reused reads it).
+    needed: Vec<bool>,
+    /// The inputs as bits, for the memo.
+    bits: HashMap<String, Vec<u32>>,
+    /// Inputs equal to the memo's, one bit each.
+    unchanged: u64,
+    /// Per layer: the inputs it reads.
+    deps: Vec<u64>,
+}
+
+impl ReusePlan {
+    fn new(spec: &ModelSpec, inputs: &HashMap<String, Tensor>, memo: &LayerMemo) -> Result<Self> {
+        let mut bits = HashMap::new();
+        let mut unchanged = 0u64;
+        for (i, (name, _)) in spec.inputs.iter().enumerate() {
+            let v: Vec<u32> = inputs[name]
+                .flatten_all()
+                .and_then(|t| t.to_vec1::<f32>())
+                .map_err(net_err)?
+                .into_iter()
+                .map(f32::to_bits)
+                .collect();
+            if memo.inputs.get(name) == Some(&v) {
+                unchanged |= 1 << i;
+            }
+            bits.insert(name.clone(), v);
+        }
+        let deps = spec.input_dependencies();
+        let reused: Vec<bool> = spec
+            .layers
+            .iter()
+            .zip(&deps)
+            .map(|(l, d)| d & !unchanged == 0 && memo.outputs.contains_key(&l.name))
+            .collect();
+        // Back from the outputs: a layer runs when a layer that runs (or an output) reads it.
+        let index: HashMap<&str, usize> = spec
+            .layers
+            .iter()
+            .enumerate()
+            .map(|(j, l)| (l.name.as_str(), j))
+            .collect();
+        let mut needed = vec![false; spec.layers.len()];
+        let mut stack: Vec<usize> = spec
+            .outputs
+            .iter()
+            .filter_map(|o| index.get(o.as_str()).copied())
+            .collect();
+        while let Some(j) = stack.pop() {
+            if reused[j] || needed[j] {
+                continue;
+            }
+            needed[j] = true;
+            stack.extend(
+                spec.layers[j]
+                    .inputs
+                    .iter()
+                    .filter_map(|i| index.get(i.as_str()).copied()),
+            );
+        }
+        Ok(ReusePlan {
+            reused,
+            needed,
+            bits,
+            unchanged,
+            deps,
+        })
+    }
+
+    /// Puts this pass into `memo`: its inputs and the ends of the input branches.
+    fn keep(self, spec: &ModelSpec, tensors: &HashMap<String, Tensor>, memo: &mut LayerMemo) {
+        let all = (0..spec.inputs.len()).fold(0u64, |m, i| m | 1 << i);
+        let deps_of: HashMap<&str, u64> = spec
+            .layers
+            .iter()
+            .zip(&self.deps)
+            .map(|(l, d)| (l.name.as_str(), *d))
+            .collect();
+        let mut ends = std::collections::HashSet::new();
+        for (l, d) in spec.layers.iter().zip(&self.deps) {
+            for i in &l.inputs {
+                if deps_of
+                    .get(i.as_str())
+                    .is_some_and(|di| di != d && *di != all)
+                {
+                    ends.insert(i.as_str());
+                }
+            }
+        }
+        // An end this pass did not need (what reads it was reused) stays as the memo had it
+        // where its inputs did not change.
+        let mut old = std::mem::take(&mut memo.outputs);
+        memo.outputs = spec
+            .layers
+            .iter()
+            .zip(&self.deps)
+            .filter(|(l, _)| ends.contains(l.name.as_str()))
+            .filter_map(|(l, d)| {
+                let t = match tensors.get(&l.name) {
+                    Some(t) => t.clone(),
+                    None if d & !self.unchanged == 0 => old.remove(&l.name)?,
+                    None => return None,
+                };
+                Some((l.name.clone(), t))
+            })
+            .collect();
+        memo.inputs = self.bits;
+        memo.reused = self.reused.iter().filter(|r| **r).count();
     }
 }

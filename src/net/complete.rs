@@ -6,7 +6,7 @@ use std::collections::HashMap;
 
 use candle_core::{Device, Tensor};
 
-use super::candle::{CandleNet, net_err};
+use super::candle::{CandleNet, LayerMemo, net_err};
 use super::spec::{DEPTH_UNIT_M, NetConfig};
 use super::wgsl::WgslNet;
 use crate::error::{Error, Result};
@@ -224,6 +224,17 @@ impl<'a> Completer<'a> {
 
     /// Completes one scan (alone, or with the other scan warped in).
     pub fn complete(&self, input: &NetInput) -> Result<Completion> {
+        self.complete_reusing(input, None)
+    }
+
+    /// [`Completer::complete`] that reuses what `memo` kept of the same scan's last pass (on
+    /// the CPU: [`CandleNet::forward_reusing`]; the WGSL path runs every layer), with the same
+    /// result to the bit.
+    pub fn complete_reusing(
+        &self,
+        input: &NetInput,
+        memo: Option<&mut LayerMemo>,
+    ) -> Result<Completion> {
         let (n, s) = (input.own.depth.len(), self.face_size() as usize);
         if n != 4 * s * s {
             return Err(Error::BadInput(format!(
@@ -232,13 +243,17 @@ impl<'a> Completer<'a> {
                 4 * s * s
             )));
         }
-        self.complete_named(&input.named()?)
+        let inputs = input.named()?;
+        match (self, memo) {
+            (Completer::Candle(net), Some(memo)) => complete_cpu(net, &inputs, Some(memo)),
+            _ => self.complete_named(&inputs),
+        }
     }
 
     /// Completes one sample given as raw input tensors by name (channels x s x 4s).
     pub fn complete_named(&self, inputs: &HashMap<String, Vec<f32>>) -> Result<Completion> {
         match self {
-            Completer::Candle(net) => complete_cpu(net, inputs),
+            Completer::Candle(net) => complete_cpu(net, inputs, None),
             Completer::Wgsl(net) => {
                 let out = net.forward(inputs)?;
                 Ok(split_output(&out, &net.spec.config))
@@ -259,6 +274,7 @@ impl<'a> Completer<'a> {
 pub(crate) fn complete_cpu(
     net: &CandleNet,
     inputs: &HashMap<String, Vec<f32>>,
+    memo: Option<&mut LayerMemo>,
 ) -> Result<Completion> {
     let s = net.spec.config.face as usize;
     let mut t = HashMap::new();
@@ -278,8 +294,11 @@ pub(crate) fn complete_cpu(
                 .map_err(net_err)?,
         );
     }
-    let out: Vec<f32> = net
-        .forward(&t)?
+    let out = match memo {
+        Some(memo) => net.forward_reusing(&t, memo)?,
+        None => net.forward(&t)?,
+    };
+    let out: Vec<f32> = out
         .flatten_all()
         .and_then(|x| x.to_vec1())
         .map_err(net_err)?;

@@ -461,6 +461,33 @@ impl ModelSpec {
         out
     }
 
+    /// Which network inputs each layer reads, directly or through earlier layers: one bit per
+    /// input (in [`ModelSpec::inputs`]' order), one mask per layer (in execution order).
+    pub fn input_dependencies(&self) -> Vec<u64> {
+        // The spec has six inputs; a mask holds 64.
+        assert!(
+            self.inputs.len() <= 64,
+            "more network inputs than a mask holds"
+        );
+        let mut of: std::collections::HashMap<&str, u64> = self
+            .inputs
+            .iter()
+            .enumerate()
+            .map(|(i, (name, _))| (name.as_str(), 1u64 << i))
+            .collect();
+        self.layers
+            .iter()
+            .map(|l| {
+                let deps = l
+                    .inputs
+                    .iter()
+                    .fold(0, |m, i| m | of.get(i.as_str()).copied().unwrap_or(0));
+                of.insert(&l.name, deps);
+                deps
+            })
+            .collect()
+    }
+
     /// Scalars over all parameters.
     pub fn parameter_count(&self) -> usize {
         self.parameters()

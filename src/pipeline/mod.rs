@@ -27,6 +27,7 @@ use crate::error::{Error, Result};
 use crate::geom::cube::{CubeMap, project};
 use crate::geom::{Pose, rotation_error_deg};
 use crate::gpu::Compute;
+use crate::net::candle::LayerMemo;
 use crate::net::complete::{Completer, Completion, NetInput, Planes};
 use crate::pose::{FeatureMap, Matcher, estimate_modes};
 use crate::scan::Scan;
@@ -398,6 +399,8 @@ impl<'a> Aligner<'a> {
         let mut current: Option<Pose> = None;
         let mut observed_done = !o.observed_hypothesis;
         let step_count = if o.completion { o.steps } else { 1 };
+        // Each scan's last forward pass: its own stream's encoder is the same in every step.
+        let mut memos = (LayerMemo::default(), LayerMemo::default());
         for step in 0..step_count {
             let t_step = Instant::now();
             let (ca, cb) = if o.completion {
@@ -411,15 +414,17 @@ impl<'a> Aligner<'a> {
                 };
                 timings.warp += t.elapsed().as_secs_f64();
                 let t = Instant::now();
-                let complete = |scan: &Scan, w: Option<&crate::warp::Warped>| {
-                    completer.complete(&NetInput {
+                let complete = |scan: &Scan, w: Option<&crate::warp::Warped>, memo| {
+                    let input = NetInput {
                         own: Planes::of_scan(scan),
                         warped: w.map(Planes::of_warped),
-                    })
+                    };
+                    completer.complete_reusing(&input, Some(memo))
                 };
+                let (memo_a, memo_b) = &mut memos;
                 let (ca, cb) = rayon::join(
-                    || complete(a, warped.as_ref().map(|w| &w.0)),
-                    || complete(b, warped.as_ref().map(|w| &w.1)),
+                    || complete(a, warped.as_ref().map(|w| &w.0), memo_a),
+                    || complete(b, warped.as_ref().map(|w| &w.1), memo_b),
                 );
                 let (mut ca, mut cb) = (ca?, cb?);
                 if let Some(d) = &self.describer {
