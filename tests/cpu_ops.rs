@@ -300,3 +300,44 @@ fn inputs_that_need_no_gradient_get_none() {
     assert!(g.get(w.as_tensor()).is_some());
     assert!(g.get(wt.as_tensor()).is_some());
 }
+
+#[test]
+fn inference_head_is_the_product_bias_and_tanh_to_the_bit() {
+    let mut rng = rng("cpu_ops_head_inference");
+    for (b, c_in, c_out, h, w, tanh) in [
+        (1, 16, 32, 8, 32, true),
+        (2, 5, 3, 3, 7, false),
+        (1, 1, 1, 1, 1, true),
+        (1, 9, 15, 4, 40, false),
+    ] {
+        let t = |rng: &mut Rng, shape: &[usize], scale: f32| {
+            let n = shape.iter().product();
+            Tensor::from_vec(rng.vec_f32(n, -scale, scale), shape, &Device::Cpu).unwrap()
+        };
+        let x = t(&mut rng, &[b, c_in, h, w], 2.0);
+        let wt = t(&mut rng, &[c_out, c_in, 1, 1], 1.0);
+        let bias = t(&mut rng, &[c_out], 1.0);
+        let got = values(&cpu_ops::head_inference(&x, &wt, &bias, tanh).unwrap());
+        let y = cpu_ops::conv2d(&x, &wt, 1, 0)
+            .unwrap()
+            .broadcast_add(&bias.reshape((1, c_out, 1, 1)).unwrap())
+            .unwrap();
+        let y = if tanh { cpu_ops::tanh(&y).unwrap() } else { y };
+        let want = values(&y);
+        assert_eq!(got.len(), b * c_out * h * w);
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(
+            bits(&got),
+            bits(&want),
+            "{b}x{c_in}->{c_out} {h}x{w} tanh {tanh}"
+        );
+    }
+    // A weight that is not 1 x 1, or biases of the wrong count: errors.
+    let x = Tensor::zeros((1, 4, 3, 3), candle_core::DType::F32, &Device::Cpu).unwrap();
+    let w3 = Tensor::zeros((2, 4, 3, 3), candle_core::DType::F32, &Device::Cpu).unwrap();
+    let w1 = Tensor::zeros((2, 4, 1, 1), candle_core::DType::F32, &Device::Cpu).unwrap();
+    let b2 = Tensor::zeros(2, candle_core::DType::F32, &Device::Cpu).unwrap();
+    let b3 = Tensor::zeros(3, candle_core::DType::F32, &Device::Cpu).unwrap();
+    assert!(cpu_ops::head_inference(&x, &w3, &b2, false).is_err());
+    assert!(cpu_ops::head_inference(&x, &w1, &b3, true).is_err());
+}

@@ -223,6 +223,11 @@ impl CandleNet {
             LayerKind::ConvTranspose => conv_transpose2d_circular(x, w, l.stride, l.padding),
             LayerKind::Head => {
                 let b = self.param(&format!("{}.bias", l.weights))?;
+                // Inference (nothing needs a gradient): one op for the product, bias and tanh,
+                // the same values as the three below.
+                if cpu && !(x.track_op() || w.track_op() || b.track_op()) {
+                    return cpu_ops::head_inference(x, w, b, l.tanh).map_err(net_err);
+                }
                 let y = if cpu {
                     cpu_ops::conv2d(x, w, 1, 0)
                 } else {

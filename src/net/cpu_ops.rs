@@ -98,6 +98,14 @@ impl Window {
     /// col2im, the adjoint of [`Window::gather`]: adds every column entry onto its big pixel
     /// (each pixel's addends in the order of the taps, rows and columns, as one loop would).
     fn scatter_add(&self, cols: &[f32], big: &mut [f32]) {
+        if self.stride == 2 && self.big.1 == 2 * self.small.1 {
+            return self.scatter_add_stride2(cols, big);
+        }
+        self.scatter_add_runs(cols, big);
+    }
+
+    /// [`Window::scatter_add`] by runs of columns: any window.
+    fn scatter_add_runs(&self, cols: &[f32], big: &mut [f32]) {
         let (n, kk, w) = (self.small_len(), self.k * self.k, self.small.1);
         let runs = self.column_runs();
         big.par_chunks_mut(self.big_len())
@@ -112,6 +120,57 @@ impl Window {
                                 run.add(self.stride, &row[y * w..][..w], dst);
                             }
                         }
+                    }
+                }
+            });
+    }
+
+    /// [`Window::scatter_add`] for stride 2 onto a big grid twice as wide as the small one (the
+    /// network's 4 x 4 layers): a big row at a time, its even and odd columns apart, so that
+    /// each tap adds a small row onto one of them as two contiguous runs (the wrap-around cuts
+    /// it) instead of onto every other value; then the two are interleaved into the row. Every
+    /// big pixel still adds its addends onto its value in the order of the taps, as the runs
+    /// do: the same bits.
+    fn scatter_add_stride2(&self, cols: &[f32], big: &mut [f32]) {
+        let (n, kk, w) = (self.small_len(), self.k * self.k, self.small.1);
+        big.par_chunks_mut(self.big_len())
+            .zip(cols.par_chunks(kk * n))
+            .for_each(|(plane, cols)| {
+                // Even and odd columns of one big row.
+                let mut halves = vec![0f32; 2 * w];
+                for (r, row) in plane.chunks_exact_mut(2 * w).enumerate() {
+                    // From the row's own values, so that each sum starts where the runs' does.
+                    let (even, odd) = halves.split_at_mut(w);
+                    for ((pair, e), o) in row.chunks_exact(2).zip(even).zip(odd) {
+                        (*e, *o) = (pair[0], pair[1]);
+                    }
+                    for (tap, tap_cols) in cols.chunks_exact(n).enumerate() {
+                        let (ky, kx) = (tap / self.k, tap % self.k);
+                        // The small row y with 2 y + ky - p = r.
+                        let Some(t) = (r + self.padding).checked_sub(ky) else {
+                            continue;
+                        };
+                        if t % 2 != 0 || t / 2 >= self.small.0 {
+                            continue;
+                        }
+                        let src = &tap_cols[t / 2 * w..][..w];
+                        // Small column x lands on big column (2 x + kx - p) mod 2w: half
+                        // (kx - p) mod 2, at (x + off) mod w.
+                        let d = kx as isize - self.padding as isize;
+                        let parity = d.rem_euclid(2) as usize;
+                        let off = ((d - parity as isize) / 2).rem_euclid(w as isize) as usize;
+                        let dst = &mut halves[parity * w..][..w];
+                        let (head, tail) = src.split_at(w - off);
+                        for (o, v) in dst[off..].iter_mut().zip(head) {
+                            *o += v;
+                        }
+                        for (o, v) in dst[..off].iter_mut().zip(tail) {
+                            *o += v;
+                        }
+                    }
+                    let (even, odd) = halves.split_at(w);
+                    for ((pair, e), o) in row.chunks_exact_mut(2).zip(even).zip(odd) {
+                        (pair[0], pair[1]) = (*e, *o);
                     }
                 }
             });
@@ -1016,6 +1075,82 @@ crate::simd::avx2_dispatch! {
     }
 }
 
+crate::simd::avx2_dispatch! {
+    /// `y + bias` of every value, through [`tanh_f32`] when `tanh` is set. (Compiled for AVX2
+    /// too, chosen at run time: `crate::simd`.)
+    fn add_bias_tanh(y: &mut [f32], bias: f32, tanh: bool) {
+        if tanh {
+            for y in y.iter_mut() {
+                *y = tanh_f32(*y + bias);
+            }
+        } else {
+            for y in y.iter_mut() {
+                *y += bias;
+            }
+        }
+    }
+}
+
+/// A head for inference: its 1 x 1 convolution (weight (out, in, 1, 1)), bias (out) and
+/// optional tanh in one op, each output plane finished while it is in cache. The same values
+/// to the bit as [`conv2d`], candle's `broadcast_add` and [`tanh`] one after another (which
+/// the training keeps, for their gradients: this op has none), without their two temporaries.
+pub fn head_inference(x: &Tensor, weight: &Tensor, bias: &Tensor, tanh: bool) -> Result<Tensor> {
+    x.contiguous()?.apply_op3(
+        &weight.contiguous()?,
+        &bias.contiguous()?,
+        HeadInference { tanh },
+    )
+}
+
+struct HeadInference {
+    tanh: bool,
+}
+
+impl CustomOp3 for HeadInference {
+    fn name(&self) -> &'static str {
+        "head-inference"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let what = "head";
+        let (x, wt, bias) = (
+            f32_slice(s1, l1, what)?,
+            f32_slice(s2, l2, what)?,
+            f32_slice(s3, l3, what)?,
+        );
+        let (b, c_in, h, w) = dims4(l1, what)?;
+        let (c_out, c_in_w, k, k2) = dims4(l2, what)?;
+        if c_in != c_in_w || k != 1 || k2 != 1 || bias.len() != c_out {
+            bail!(
+                "{what}: input of {c_in} channels, weight {:?}, {} biases",
+                l2.shape().dims(),
+                bias.len()
+            );
+        }
+        let n = h * w;
+        let mut y = Vec::with_capacity(b * c_out * n);
+        let out = &mut y.spare_capacity_mut()[..b * c_out * n];
+        for (x, y) in x.chunks(c_in * n).zip(out.chunks_mut(c_out * n)) {
+            gemm_uninit((c_out, c_in, n), wt, x, y);
+        }
+        // SAFETY: every value was written by the product above.
+        unsafe { y.set_len(b * c_out * n) };
+        y.par_chunks_mut(n.max(1))
+            .enumerate()
+            .for_each(|(i, plane)| add_bias_tanh(plane, bias[i % c_out], self.tanh));
+        Ok((CpuStorage::F32(y), Shape::from((b, c_out, h, w))))
+    }
+}
+
 /// tanh (CPU tensors, f32) as [`tanh_f32`] computes it, its gradient `grad · (1 - y²)` as
 /// candle's tanh has it.
 pub fn tanh(x: &Tensor) -> Result<Tensor> {
@@ -1047,6 +1182,47 @@ impl CustomOp1 for Tanh {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The stride-2 col2im gives the runs' bits, onto non-zero big values too: transposed
+    /// convolutions' windows (k 4 p 1, k 2 p 0, k 3 p 1, k 4 p 2) and a convolution's (k 4 s 2
+    /// p 1), narrow widths where the wrap-around cuts every run, several planes.
+    #[test]
+    fn stride_2_col2im_is_the_runs_to_the_bit() {
+        let mut rng = crate::rng::Rng::new(5);
+        let mut windows = Vec::new();
+        for (h, w) in [(1, 1), (2, 3), (5, 2), (4, 8), (7, 13)] {
+            for (k, p) in [(4, 1), (2, 0), (3, 1), (4, 2)] {
+                let t = ConvTranspose {
+                    stride: 2,
+                    padding: p,
+                };
+                windows.extend(t.window((h, w), k));
+            }
+        }
+        for (h, w) in [(4, 8), (6, 16), (8, 2)] {
+            let c = Conv {
+                stride: 2,
+                padding: 1,
+            };
+            windows.push(c.window((h, w), 4).unwrap());
+        }
+        let mut checked = 0;
+        for win in windows {
+            if win.big.1 != 2 * win.small.1 {
+                continue;
+            }
+            let planes = 3;
+            let cols = rng.vec_f32(planes * win.k * win.k * win.small_len(), -1.0, 1.0);
+            let start = rng.vec_f32(planes * win.big_len(), -1.0, 1.0);
+            let (mut fast, mut runs) = (start.clone(), start);
+            win.scatter_add_stride2(&cols, &mut fast);
+            win.scatter_add_runs(&cols, &mut runs);
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&fast), bits(&runs), "{win:?}");
+            checked += 1;
+        }
+        assert!(checked >= 15, "{checked} windows checked");
+    }
 
     /// The product in one sgemm call and in blocks gives the same bits, and the value of a
     /// plain triple loop: both sides split (rows and columns), both operand layouts, the thin
