@@ -286,26 +286,36 @@ pub fn top_two_cpu(queries: &[f32], map: &DescriptorMap, suppression: f32) -> Ve
     // Descriptors in blocks of LANES pixels, channel-major inside a block: a block's sums stay
     // in one register through all channels (padding pixels may not match).
     let padded = pixels.div_ceil(LANES) * LANES;
+    // Both in parallel, a block of pixels per task: on one thread they took about a sixth of
+    // a search.
     let mut blocks = vec![0f32; dim * padded];
-    for (p, d) in map.descriptors.chunks_exact(dim).enumerate() {
-        let (b, lane) = (p / LANES, p % LANES);
-        for (k, v) in d.iter().enumerate() {
-            blocks[(b * dim + k) * LANES + lane] = *v;
-        }
-    }
+    blocks
+        .par_chunks_mut(dim * LANES)
+        .zip(map.descriptors.par_chunks(dim * LANES))
+        .for_each(|(block, pixels)| {
+            for (lane, d) in pixels.chunks_exact(dim).enumerate() {
+                for (k, v) in d.iter().enumerate() {
+                    block[k * LANES + lane] = *v;
+                }
+            }
+        });
     let mut pixel_norms = vec![f32::INFINITY; padded];
-    let mut vmax = 0f32;
-    for ((n, d), &weight) in pixel_norms
-        .iter_mut()
-        .zip(map.descriptors.chunks_exact(dim))
+    pixel_norms
+        .par_iter_mut()
+        .zip(map.descriptors.par_chunks_exact(dim))
+        .zip(map.weights.par_iter())
+        .with_min_len(1024)
+        .for_each(|((n, d), &weight)| {
+            if weight > 0.0 {
+                *n = squared_norm(d);
+            }
+        });
+    // NaN, too, makes the bound fail: `max` would skip it.
+    let vmax = pixel_norms[..pixels]
+        .iter()
         .zip(map.weights)
-    {
-        if weight > 0.0 {
-            *n = squared_norm(d);
-            // NaN, too, makes the bound fail: `max` would skip it.
-            vmax = if n.is_nan() || *n > vmax { *n } else { vmax };
-        }
-    }
+        .filter(|(_, w)| **w > 0.0)
+        .fold(0f32, |m, (n, _)| if n.is_nan() || *n > m { *n } else { m });
     let n = queries.len() / dim;
     queries[..n * dim]
         .par_chunks(dim * QUERY_GROUP)
@@ -630,12 +640,19 @@ impl CandidateFilter {
         keys_b: &[usize],
         g_feat: f32,
     ) -> Result<Candidates> {
-        let mut raw = self.match_into(compute, a, keys_a, b)?;
-        raw.extend(
-            self.match_into(compute, b, keys_b, a)?
-                .into_iter()
-                .map(|(pb, pa, d)| (pa, pb, d)),
-        );
+        // The two directions side by side on the CPU (each search's setup runs on one thread).
+        let (into_b, into_a) = match compute {
+            Compute::Cpu => rayon::join(
+                || self.match_into(compute, a, keys_a, b),
+                || self.match_into(compute, b, keys_b, a),
+            ),
+            Compute::Gpu(_) => (
+                self.match_into(compute, a, keys_a, b),
+                self.match_into(compute, b, keys_b, a),
+            ),
+        };
+        let mut raw = into_b?;
+        raw.extend(into_a?.into_iter().map(|(pb, pa, d)| (pa, pb, d)));
         raw.sort_by_key(|x| (x.0, x.1));
         raw.dedup_by(|x, y| x.0 == y.0 && x.1 == y.1);
         raw.retain(|c| affinity(c.2, g_feat) > self.min_affinity);
