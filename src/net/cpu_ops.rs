@@ -1122,32 +1122,28 @@ impl CustomOp3 for HeadInference {
         l3: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         let what = "head";
-        let (x, wt, bias) = (
-            f32_slice(s1, l1, what)?,
-            f32_slice(s2, l2, what)?,
-            f32_slice(s3, l3, what)?,
-        );
-        let (b, c_in, h, w) = dims4(l1, what)?;
-        let (c_out, c_in_w, k, k2) = dims4(l2, what)?;
-        if c_in != c_in_w || k != 1 || k2 != 1 || bias.len() != c_out {
+        let bias = f32_slice(s3, l3, what)?;
+        let (_, _, k, k2) = dims4(l2, what)?;
+        if k != 1 || k2 != 1 || bias.len() != l2.dims()[0] {
             bail!(
-                "{what}: input of {c_in} channels, weight {:?}, {} biases",
-                l2.shape().dims(),
+                "{what}: weight {:?} with {} biases; expected (out, in, 1, 1) and out biases",
+                l2.dims(),
                 bias.len()
             );
         }
-        let n = h * w;
-        let mut y = Vec::with_capacity(b * c_out * n);
-        let out = &mut y.spare_capacity_mut()[..b * c_out * n];
-        for (x, y) in x.chunks(c_in * n).zip(out.chunks_mut(c_out * n)) {
-            gemm_uninit((c_out, c_in, n), wt, x, y);
-        }
-        // SAFETY: every value was written by the product above.
-        unsafe { y.set_len(b * c_out * n) };
-        y.par_chunks_mut(n.max(1))
+        // The product as the convolution op computes it (a 1 x 1 window: one sgemm).
+        let conv = Conv {
+            stride: 1,
+            padding: 0,
+        };
+        let (CpuStorage::F32(mut y), shape) = conv.cpu_fwd(s1, l1, s2, l2)? else {
+            bail!("{what}: the product is not f32");
+        };
+        let plane = shape.dims()[2] * shape.dims()[3];
+        y.par_chunks_mut(plane.max(1))
             .enumerate()
-            .for_each(|(i, plane)| add_bias_tanh(plane, bias[i % c_out], self.tanh));
-        Ok((CpuStorage::F32(y), Shape::from((b, c_out, h, w))))
+            .for_each(|(i, p)| add_bias_tanh(p, bias[i % bias.len()], self.tanh));
+        Ok((CpuStorage::F32(y), shape))
     }
 }
 
