@@ -360,6 +360,12 @@ fn a_pass_reusing_the_last_one_gives_the_same_bits_and_skips_only_unchanged_bran
     assert_eq!(pass(&fresh, &mut memo), 0);
     // Back to the earlier inputs: the memo holds the fresh pass, so nothing matches.
     assert_eq!(pass(&inputs, &mut memo), 0);
+    // Another network given this one's memo, on the same inputs: nothing is reused.
+    let other = CandleNet::init(spec.clone(), &Device::Cpu, rng.next_u64()).unwrap();
+    let t = as_tensors(&inputs);
+    let got = bits(&other.forward_reusing(&t, &mut memo).unwrap());
+    assert_eq!(memo.reused(), 0, "another network's layers were reused");
+    assert_eq!(got, bits(&other.forward(&t).unwrap()));
 }
 
 #[test]

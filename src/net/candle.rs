@@ -265,7 +265,9 @@ impl CandleNet {
 
     /// [`CandleNet::forward`], reusing what `memo` kept of an earlier pass: a layer that reads
     /// only inputs equal (to the bit) to that pass's is taken from it instead of run again.
-    /// `memo` then holds this pass. The result is the same to the bit as a fresh pass.
+    /// `memo` then holds this pass. The result is the same to the bit as a fresh pass, given
+    /// that the parameters did not change in place since (a memo of another network's pass is
+    /// recognised and not used).
     pub fn forward_reusing(
         &self,
         inputs: &HashMap<String, Tensor>,
@@ -292,7 +294,7 @@ impl CandleNet {
             tensors.insert(name.clone(), t.clone());
         }
         let plan = match memo {
-            Some(memo) => Some((ReusePlan::new(&self.spec, &tensors, memo)?, memo)),
+            Some(memo) => Some((ReusePlan::new(self, &tensors, memo)?, memo)),
             None => None,
         };
         for (j, l) in self.spec.layers.iter().enumerate() {
@@ -423,6 +425,9 @@ pub struct LayerMemo {
     outputs: HashMap<String, Tensor>,
     /// Layers the last pass took from the memo instead of running them.
     reused: usize,
+    /// The parameters of the network that made it, by tensor id (another network's memo is
+    /// not used).
+    network: Vec<candle_core::TensorId>,
 }
 
 impl LayerMemo {
@@ -444,10 +449,19 @@ struct ReusePlan {
     unchanged: u64,
     /// Per layer: the inputs it reads.
     deps: Vec<u64>,
+    /// The network's parameters by tensor id.
+    network: Vec<candle_core::TensorId>,
 }
 
 impl ReusePlan {
-    fn new(spec: &ModelSpec, inputs: &HashMap<String, Tensor>, memo: &LayerMemo) -> Result<Self> {
+    fn new(net: &CandleNet, inputs: &HashMap<String, Tensor>, memo: &LayerMemo) -> Result<Self> {
+        let spec = &net.spec;
+        let network: Vec<candle_core::TensorId> = spec
+            .parameters()
+            .iter()
+            .map(|(name, _)| net.param(name).map(Tensor::id))
+            .collect::<Result<_>>()?;
+        let same_network = memo.network == network;
         let mut bits = HashMap::new();
         let mut unchanged = 0u64;
         for (i, (name, _)) in spec.inputs.iter().enumerate() {
@@ -458,7 +472,7 @@ impl ReusePlan {
                 .into_iter()
                 .map(f32::to_bits)
                 .collect();
-            if memo.inputs.get(name) == Some(&v) {
+            if same_network && memo.inputs.get(name) == Some(&v) {
                 unchanged |= 1 << i;
             }
             bits.insert(name.clone(), v);
@@ -501,6 +515,7 @@ impl ReusePlan {
             bits,
             unchanged,
             deps,
+            network,
         })
     }
 
@@ -543,5 +558,6 @@ impl ReusePlan {
             .collect();
         memo.inputs = self.bits;
         memo.reused = self.reused.iter().filter(|r| **r).count();
+        memo.network = self.network;
     }
 }
