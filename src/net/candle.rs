@@ -521,24 +521,6 @@ impl ReusePlan {
 
     /// Puts this pass into `memo`: its inputs and the ends of the input branches.
     fn keep(self, spec: &ModelSpec, tensors: &HashMap<String, Tensor>, memo: &mut LayerMemo) {
-        let all = (0..spec.inputs.len()).fold(0u64, |m, i| m | 1 << i);
-        let deps_of: HashMap<&str, u64> = spec
-            .layers
-            .iter()
-            .zip(&self.deps)
-            .map(|(l, d)| (l.name.as_str(), *d))
-            .collect();
-        let mut ends = std::collections::HashSet::new();
-        for (l, d) in spec.layers.iter().zip(&self.deps) {
-            for i in &l.inputs {
-                if deps_of
-                    .get(i.as_str())
-                    .is_some_and(|di| di != d && *di != all)
-                {
-                    ends.insert(i.as_str());
-                }
-            }
-        }
         // An end this pass did not need (what reads it was reused) stays as the memo had it
         // where its inputs did not change.
         let mut old = std::mem::take(&mut memo.outputs);
@@ -546,8 +528,9 @@ impl ReusePlan {
             .layers
             .iter()
             .zip(&self.deps)
-            .filter(|(l, _)| ends.contains(l.name.as_str()))
-            .filter_map(|(l, d)| {
+            .zip(spec.branch_ends(&self.deps))
+            .filter(|(_, end)| *end)
+            .filter_map(|((l, d), _)| {
                 let t = match tensors.get(&l.name) {
                     Some(t) => t.clone(),
                     None if d & !self.unchanged == 0 => old.remove(&l.name)?,

@@ -244,9 +244,9 @@ impl<'a> Completer<'a> {
             )));
         }
         let inputs = input.named()?;
-        match (self, memo) {
-            (Completer::Candle(net), Some(memo)) => complete_cpu(net, &inputs, Some(memo)),
-            _ => self.complete_named(&inputs),
+        match self {
+            Completer::Candle(net) => complete_cpu(net, &inputs, memo),
+            Completer::Wgsl(_) => self.complete_named(&inputs),
         }
     }
 

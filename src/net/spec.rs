@@ -488,6 +488,35 @@ impl ModelSpec {
             .collect()
     }
 
+    /// Per layer (in execution order): whether it ends an input branch, that is, it reads
+    /// some of the inputs but not all (`deps`: [`ModelSpec::input_dependencies`]) and a layer
+    /// that reads other inputs takes its output. A pass that keeps these can skip a whole
+    /// branch later.
+    pub fn branch_ends(&self, deps: &[u64]) -> Vec<bool> {
+        let all = (0..self.inputs.len()).fold(0u64, |m, i| m | 1 << i);
+        let deps_of: std::collections::HashMap<&str, u64> = self
+            .layers
+            .iter()
+            .zip(deps)
+            .map(|(l, d)| (l.name.as_str(), *d))
+            .collect();
+        let mut ends = std::collections::HashSet::new();
+        for (l, d) in self.layers.iter().zip(deps) {
+            for i in &l.inputs {
+                if deps_of
+                    .get(i.as_str())
+                    .is_some_and(|di| di != d && *di != all)
+                {
+                    ends.insert(i.as_str());
+                }
+            }
+        }
+        self.layers
+            .iter()
+            .map(|l| ends.contains(l.name.as_str()))
+            .collect()
+    }
+
     /// Scalars over all parameters.
     pub fn parameter_count(&self) -> usize {
         self.parameters()
