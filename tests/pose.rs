@@ -392,8 +392,8 @@ fn matvec_and_normalize_match_twins() {
 #[test]
 fn cpu_power_iteration_repeats_the_twin_matvec_exactly() {
     let mut rng = rng("power_exact");
-    // Sizes that are and are not multiples of the CPU path's row block and of its four columns
-    // per pass; W not symmetric, so a transposition in the column-major path shows, and
+    // Sizes that are and are not multiples of the CPU path's chunk of 64 rows and of its four
+    // columns per pass; W not symmetric, so a transposition in the column-major path shows, and
     // residuals large enough that the clip max(W_ij (delta - r_i - r_j), 0) zeroes entries.
     // The last size reuses scratch memory that still holds the larger problem before it.
     for n in [1, 3, 63, 64, 65, 130, 64] {

@@ -139,7 +139,7 @@ pub fn transposed(w: &[f32], n: usize) -> Vec<f32> {
     t
 }
 
-/// Rows of y per task of the CPU matvecs: two tasks per thread, so that each reads long runs
+/// Rows of y per task of the plain CPU matvec: two tasks per thread, so that each reads long runs
 /// of every column (short runs with a long stride cost half the bandwidth at n = 2000), a
 /// multiple of 8 (one AVX register), at least 64.
 fn row_block(n: usize) -> usize {
@@ -211,25 +211,40 @@ pub fn power_iteration_columns(
     // was read cost three operations more per entry than the product and sum, and that bound
     // the matvec; clipped once, the iterations read a plain matrix (the same products, summed
     // in the same order, so the same bits).
-    crate::scratch::with_scratch(n * n, |clipped| {
-        clip_columns(columns, &delta_i, r, clipped);
+    crate::scratch::with_scratch(n.div_ceil(CHUNK) * CHUNK * n, |clipped| {
+        clip_chunks(columns, &delta_i, r, clipped);
         iterate(clipped, n, opts)
     })
 }
 
-/// `out = max(W_ij (d_i - r_j), 0)` column by column, in parallel.
-fn clip_columns(columns: &[f32], d: &[f32], r: &[f32], out: &mut [f32]) {
+/// Rows of the clipped matrix per chunk of [`clip_chunks`]: eight AVX registers of sums, which
+/// stay in registers through the whole row of the matrix.
+const CHUNK: usize = 64;
+
+/// `out = max(W_ij (d_i - r_j), 0)` from the column-major W, in chunks of [`CHUNK`] rows: chunk
+/// c holds rows `c * CHUNK..` of column 0, then of column 1, and so on (the last chunk padded
+/// with zeros), so that a chunk's matvec reads one contiguous run. The chunks in parallel.
+fn clip_chunks(columns: &[f32], d: &[f32], r: &[f32], out: &mut [f32]) {
     use rayon::prelude::*;
     let n = r.len();
-    out.par_chunks_mut(n.max(1))
-        .zip(columns.par_chunks(n.max(1)))
-        .zip(r.par_iter())
-        .with_min_len(16)
-        .for_each(|((out, column), &rj)| clip_column(column, d, rj, out));
+    out.par_chunks_mut((CHUNK * n).max(1))
+        .enumerate()
+        .for_each(|(c, out)| {
+            let i0 = c * CHUNK;
+            let m = CHUNK.min(n - i0);
+            for ((out, column), &rj) in out
+                .chunks_exact_mut(CHUNK)
+                .zip(columns.chunks_exact(n))
+                .zip(r)
+            {
+                clip_column(&column[i0..i0 + m], &d[i0..i0 + m], rj, &mut out[..m]);
+                out[m..].fill(0.0);
+            }
+        });
 }
 
 crate::simd::avx2_dispatch! {
-    /// One column of [`clip_columns`]. (Compiled for AVX2 too: `crate::simd`.)
+    /// One column's rows of [`clip_chunks`]. (Compiled for AVX2 too: `crate::simd`.)
     fn clip_column(column: &[f32], d: &[f32], rj: f32, out: &mut [f32]) {
         for ((o, w), di) in out.iter_mut().zip(column).zip(d) {
             *o = (w * (di - rj)).max(0.0);
@@ -237,9 +252,39 @@ crate::simd::avx2_dispatch! {
     }
 }
 
-/// The power iteration on an already clipped column-major matrix.
+/// y = A x over the chunked clipped matrix of [`clip_chunks`], each y_i summed from +0.0 in j
+/// order (the sums of [`column_matvec`] from 0.0, to the bit); the chunks in parallel.
+fn chunked_matvec(chunks: &[f32], x: &[f32]) -> Vec<f32> {
+    use rayon::prelude::*;
+    let n = x.len();
+    let mut y = vec![0f32; n];
+    y.par_chunks_mut(CHUNK)
+        .zip(chunks.par_chunks_exact((CHUNK * n).max(1)))
+        .for_each(|(out, chunk)| {
+            let sums = chunk_rows(chunk, x);
+            out.copy_from_slice(&sums[..out.len()]);
+        });
+    y
+}
+
+crate::simd::avx2_dispatch! {
+    /// One chunk's [`CHUNK`] sums: one column's run added into all of them per step, so each
+    /// sum is a chain of its own and the eight registers' chains overlap. (Compiled for AVX2
+    /// too: `crate::simd`.)
+    fn chunk_rows(chunk: &[f32], x: &[f32]) -> [f32; CHUNK] {
+        let mut sums = [0f32; CHUNK];
+        for (column, &xj) in chunk.chunks_exact(CHUNK).zip(x) {
+            for (s, a) in sums.iter_mut().zip(column) {
+                *s += a * xj;
+            }
+        }
+        sums
+    }
+}
+
+/// The power iteration on an already clipped matrix in chunks ([`clip_chunks`]).
 fn iterate(clipped: &[f32], n: usize, opts: &PowerIteration) -> Eigen {
-    let matvec = |x: &[f32]| column_matvec(clipped, x, 0.0);
+    let matvec = |x: &[f32]| chunked_matvec(clipped, x);
     let mut x = vec![1.0 / (n as f32).sqrt(); n];
     let mut value = 0.0;
     for it in 1..=opts.max_iterations {
