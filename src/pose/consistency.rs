@@ -217,21 +217,28 @@ fn rows(v: &[Vec<f32>; 3], j: usize) -> [&[f32]; 3] {
     [&v[0][..j], &v[1][..j], &v[2][..j]]
 }
 
+/// Live entries of a column whose angle terms [`column_sums`] computes together.
+const LIVE_BLOCK: usize = 64;
+
 crate::simd::avx2_dispatch! {
     /// -2 ln of the entries (i, j), i < j, of column j, into `out[..j]`: the kernel's sum of
     /// squares, with +inf where the entry is 0 (a gate, or a partial sum past
-    /// [`UNDERFLOW_SUM`]). Every term of every row is computed and the zeros selected, so the
-    /// loop vectorises. W is symmetric in exact arithmetic but not in f32 (acos(-x) is not
+    /// [`UNDERFLOW_SUM`]). W is symmetric in exact arithmetic but not in f32 (acos(-x) is not
     /// exactly pi - acos(x), and the two direction terms swap places), so the CPU and the
     /// kernel both take each pair in the order i < j: the matrix is then symmetric to the bit,
     /// and the CPU computes one half of it.
+    ///
+    /// Two passes, each a loop that vectorises: the gates and the first two terms, which need
+    /// no angle, for every row; then the six angles only for the rows those left open (about
+    /// three in five with the shipped matcher), gathered [`LIVE_BLOCK`] at a time. Each entry
+    /// is the same sum of the same terms either way.
     /// (Compiled for AVX2 too, chosen at run time: `crate::simd`.)
     fn column_sums(c: &Columns, j: usize, g: &Sigmas, min_sep: f32, out: &mut [f32]) {
         let at = |v: &[Vec<f32>; 3], i: usize| Vec3::new(v[0][i], v[1][i], v[2][i]);
         let (bp1, bn1, bp2, bn2) = (at(&c.p1, j), at(&c.n1, j), at(&c.p2, j), at(&c.n2, j));
         let (bf, bs, bt) = (c.feat[j], c.source[j], c.target[j]);
         let gf2 = g.feat * g.feat;
-        // Every array cut to the rows 0..j, so that the loop indexes them without checks.
+        // Every array cut to the rows 0..j, so that the loops index them without checks.
         let (p1, n1, p2, n2) = (
             rows(&c.p1, j),
             rows(&c.n1, j),
@@ -241,32 +248,58 @@ crate::simd::avx2_dispatch! {
         let (feat, source, target) = (&c.feat[..j], &c.source[..j], &c.target[..j]);
         let out = &mut out[..j];
         for i in 0..j {
-            let (ap1, an1) = (
-                Vec3::new(p1[0][i], p1[1][i], p1[2][i]),
-                Vec3::new(n1[0][i], n1[1][i], n1[2][i]),
-            );
-            let (ap2, an2) = (
-                Vec3::new(p2[0][i], p2[1][i], p2[2][i]),
-                Vec3::new(n2[0][i], n2[1][i], n2[2][i]),
-            );
-            let (e1, e2) = (bp1 - ap1, bp2 - ap2);
-            let (l1, l2) = (e1.length(), e2.length());
+            let ap1 = Vec3::new(p1[0][i], p1[1][i], p1[2][i]);
+            let ap2 = Vec3::new(p2[0][i], p2[1][i], p2[2][i]);
+            let (l1, l2) = ((bp1 - ap1).length(), (bp2 - ap2).length());
             let open = source[i] != bs && target[i] != bt && l1.min(l2) >= min_sep;
             let d1 = (feat[i] + bf) / gf2;
             let d2 = (l1 - l2) / g.dist;
             let s2 = d1 + d2 * d2;
-            let d3 = (angle(an1, bn1) - angle(an2, bn2)) / g.normal;
-            let s3 = s2 + d3 * d3;
-            let (u1, u2) = (e1 / l1, e2 / l2);
-            let d4 = (angle(an1, u1) - angle(an2, u2)) / g.direction;
-            let s4 = s3 + d4 * d4;
-            let d5 = (angle(bn1, u1) - angle(bn2, u2)) / g.direction;
-            let stopped = s2 >= UNDERFLOW_SUM || s3 >= UNDERFLOW_SUM || s4 >= UNDERFLOW_SUM;
-            out[i] = if open && !stopped {
-                s4 + d5 * d5
-            } else {
-                f32::INFINITY
+            // A NaN sum stays open, as it would through every term.
+            let stopped = s2 >= UNDERFLOW_SUM;
+            out[i] = if open && !stopped { s2 } else { f32::INFINITY };
+        }
+        let mut live = [0usize; LIVE_BLOCK];
+        let mut i = 0;
+        while i < j {
+            let mut count = 0;
+            while i < j && count < LIVE_BLOCK {
+                live[count] = i;
+                count += (out[i] != f32::INFINITY) as usize;
+                i += 1;
+            }
+            let live = &live[..count];
+            let gather = |v: [&[f32]; 3]| -> [[f32; LIVE_BLOCK]; 3] {
+                std::array::from_fn(|k| {
+                    let mut g = [0f32; LIVE_BLOCK];
+                    for (g, &i) in g.iter_mut().zip(live) {
+                        *g = v[k][i];
+                    }
+                    g
+                })
             };
+            let (gp1, gn1, gp2, gn2) = (gather(p1), gather(n1), gather(p2), gather(n2));
+            let mut sums = [0f32; LIVE_BLOCK];
+            for (s, &i) in sums.iter_mut().zip(live) {
+                *s = out[i];
+            }
+            for (k, s) in sums.iter_mut().enumerate().take(count) {
+                let v = |a: &[[f32; LIVE_BLOCK]; 3]| Vec3::new(a[0][k], a[1][k], a[2][k]);
+                let (ap1, an1, ap2, an2) = (v(&gp1), v(&gn1), v(&gp2), v(&gn2));
+                let (e1, e2) = (bp1 - ap1, bp2 - ap2);
+                let (l1, l2) = (e1.length(), e2.length());
+                let d3 = (angle(an1, bn1) - angle(an2, bn2)) / g.normal;
+                let s3 = *s + d3 * d3;
+                let (u1, u2) = (e1 / l1, e2 / l2);
+                let d4 = (angle(an1, u1) - angle(an2, u2)) / g.direction;
+                let s4 = s3 + d4 * d4;
+                let d5 = (angle(bn1, u1) - angle(bn2, u2)) / g.direction;
+                let stopped = s3 >= UNDERFLOW_SUM || s4 >= UNDERFLOW_SUM;
+                *s = if stopped { f32::INFINITY } else { s4 + d5 * d5 };
+            }
+            for (s, &i) in sums.iter().zip(live) {
+                out[i] = *s;
+            }
         }
     }
 }
