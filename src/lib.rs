@@ -51,6 +51,7 @@ pub mod rng;
 
 pub mod files;
 pub mod limits;
+pub mod par;
 pub mod pipeline;
 pub mod scan;
 mod scratch;

@@ -339,9 +339,13 @@ impl<'a> Aligner<'a> {
         b: &Scan,
         clouds: Option<(&Cloud, &Cloud)>,
     ) -> Result<Alignment> {
+        // On a thread of rayon's pool: each parallel step inside (dozens per matching) is then
+        // shared with the other workers directly, instead of a caller outside the pool handing
+        // it over and sleeping until it is done (two context switches per step).
+        let aligned = crate::par::in_pool(|| self.align_inner(a, b, clouds));
         // A problem found deep inside (a non-finite descriptor, a point the warp cannot take)
         // names the scans it came from.
-        self.align_inner(a, b, clouds).map_err(|e| match e {
+        aligned.map_err(|e| match e {
             Error::BadInput(p) => Error::BadInput(format!(
                 "aligning {} with {}: {p}",
                 a.source.display(),
@@ -443,16 +447,23 @@ impl<'a> Aligner<'a> {
             }
             let (ja, jb) = judge.as_ref().expect("set above");
             let t = Instant::now();
-            let modes = estimate_modes(self.compute, &fa, &fb, matcher, step, o.modes)?;
-            let mut extra = Vec::new();
-            if !observed_done && o.completion {
+            let modes = || estimate_modes(self.compute, &fa, &fb, matcher, step, o.modes);
+            let (modes, extra) = if !observed_done && o.completion {
                 observed_done = true;
-                let (oa, ob) = (
-                    feature_map(a, None, descriptors),
-                    feature_map(b, None, descriptors),
-                );
-                extra = estimate_modes(self.compute, &oa, &ob, matcher, 0, o.modes)?;
-            }
+                // The observed faces' matching needs nothing of this step's: side by side, each
+                // fills the other's one-thread stretches (the fits between power iterations).
+                let observed = || {
+                    let (oa, ob) = (
+                        feature_map(a, None, descriptors),
+                        feature_map(b, None, descriptors),
+                    );
+                    estimate_modes(self.compute, &oa, &ob, matcher, 0, o.modes)
+                };
+                let (m, e) = rayon::join(modes, observed);
+                (m?, e?)
+            } else {
+                (modes()?, Vec::new())
+            };
             timings.matching += t.elapsed().as_secs_f64();
             let t = Instant::now();
             let mut first_score = 0.0;

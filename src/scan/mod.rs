@@ -311,6 +311,11 @@ fn depth_image_for_dog(frame: &Frame) -> Vec<f32> {
 impl Scan {
     /// Resamples `frame` into face 1 of a panorama of face size `size` and computes normals.
     pub fn from_frame(frame: &Frame, size: u32, compute: Compute) -> Result<Scan> {
+        // The sensor keypoints' blurs are many short parallel steps (`crate::par`).
+        crate::par::in_pool(|| Scan::from_frame_here(frame, size, compute))
+    }
+
+    fn from_frame_here(frame: &Frame, size: u32, compute: Compute) -> Result<Scan> {
         frame.validate()?;
         check_face_size(size)?;
         let (depth, color) = match compute {
