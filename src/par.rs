@@ -9,3 +9,20 @@
 pub fn in_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
     rayon::scope(|_| f())
 }
+
+#[cfg(test)]
+mod tests {
+    /// The work runs on a worker and hands its result back, from outside the pool and from
+    /// inside it.
+    #[test]
+    fn runs_on_a_worker_of_the_pool() {
+        assert_eq!(rayon::current_thread_index(), None, "tests run outside the pool");
+        let (on_worker, nested) = super::in_pool(|| {
+            let here = rayon::current_thread_index();
+            let nested = super::in_pool(rayon::current_thread_index);
+            (here.is_some(), nested == here)
+        });
+        assert!(on_worker, "not on a worker");
+        assert!(nested, "a nested call moved to another thread");
+    }
+}
