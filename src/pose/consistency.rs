@@ -86,9 +86,10 @@ pub(crate) fn layouts() -> Vec<crate::gpu::kernels::HostLayout> {
     ]
 }
 
+/// The cosine of the angle between two unit vectors, which [`acos_rounded`] makes the angle.
 #[inline(always)]
-fn angle(a: Vec3, b: Vec3) -> f32 {
-    acos_rounded(a.dot(b).clamp(-1.0, 1.0))
+fn cosine(a: Vec3, b: Vec3) -> f32 {
+    a.dot(b).clamp(-1.0, 1.0)
 }
 
 /// asin(z) / z = sum_k ASIN_SERIES[k] z^(2k), k = 0..ASIN_TERMS: the Taylor series, whose
@@ -279,21 +280,40 @@ crate::simd::avx2_dispatch! {
                 })
             };
             let (gp1, gn1, gp2, gn2) = (gather(p1), gather(n1), gather(p2), gather(n2));
-            let mut sums = [0f32; LIVE_BLOCK];
-            for (s, &i) in sums.iter_mut().zip(live) {
-                *s = out[i];
-            }
-            for (k, s) in sums.iter_mut().enumerate().take(count) {
+            // The six angles' cosines, then the angles a whole array at a time (a loop the
+            // compiler vectorises across entries; inside one entry's terms it packs only the
+            // series' independent products, a few times slower), then the sums.
+            let mut cosines = [[0f32; LIVE_BLOCK]; 6];
+            for k in 0..count {
                 let v = |a: &[[f32; LIVE_BLOCK]; 3]| Vec3::new(a[0][k], a[1][k], a[2][k]);
                 let (ap1, an1, ap2, an2) = (v(&gp1), v(&gn1), v(&gp2), v(&gn2));
                 let (e1, e2) = (bp1 - ap1, bp2 - ap2);
                 let (l1, l2) = (e1.length(), e2.length());
-                let d3 = (angle(an1, bn1) - angle(an2, bn2)) / g.normal;
-                let s3 = *s + d3 * d3;
                 let (u1, u2) = (e1 / l1, e2 / l2);
-                let d4 = (angle(an1, u1) - angle(an2, u2)) / g.direction;
+                for (c, (a, b)) in cosines.iter_mut().zip([
+                    (an1, bn1),
+                    (an2, bn2),
+                    (an1, u1),
+                    (an2, u2),
+                    (bn1, u1),
+                    (bn2, u2),
+                ]) {
+                    c[k] = cosine(a, b);
+                }
+            }
+            for c in &mut cosines {
+                for v in c.iter_mut() {
+                    *v = acos_rounded(*v);
+                }
+            }
+            let [a3, b3, a4, b4, a5, b5] = &cosines;
+            let mut sums = [0f32; LIVE_BLOCK];
+            for (k, (s, &i)) in sums.iter_mut().zip(live).enumerate() {
+                let d3 = (a3[k] - b3[k]) / g.normal;
+                let s3 = out[i] + d3 * d3;
+                let d4 = (a4[k] - b4[k]) / g.direction;
                 let s4 = s3 + d4 * d4;
-                let d5 = (angle(bn1, u1) - angle(bn2, u2)) / g.direction;
+                let d5 = (a5[k] - b5[k]) / g.direction;
                 let stopped = s3 >= UNDERFLOW_SUM || s4 >= UNDERFLOW_SUM;
                 *s = if stopped { f32::INFINITY } else { s4 + d5 * d5 };
             }
@@ -435,6 +455,10 @@ impl ConsistencyTerms {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn angle(a: Vec3, b: Vec3) -> f32 {
+        acos_rounded(cosine(a, b))
+    }
 
     /// The entry as DESIGN.md §4.3 writes it, every term computed.
     fn direct(a: &Candidate, b: &Candidate, g: &Sigmas) -> f32 {
