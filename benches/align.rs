@@ -89,8 +89,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut error = f64::NAN;
     for run in 0..=RUNS {
         let start = Instant::now();
-        let a = Scan::from_frame(&fa, size, compute)?;
-        let b = Scan::from_frame(&fb, size, compute)?;
+        // Side by side, as `relpose align` resamples them.
+        let (a, b) = rayon::join(
+            || Scan::from_frame(&fa, size, compute),
+            || Scan::from_frame(&fb, size, compute),
+        );
+        let (a, b) = (a?, b?);
         let resample = start.elapsed().as_secs_f64();
         let start = Instant::now();
         let (ca, cb) = (

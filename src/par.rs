@@ -16,7 +16,11 @@ mod tests {
     /// inside it.
     #[test]
     fn runs_on_a_worker_of_the_pool() {
-        assert_eq!(rayon::current_thread_index(), None, "tests run outside the pool");
+        assert_eq!(
+            rayon::current_thread_index(),
+            None,
+            "tests run outside the pool"
+        );
         let (on_worker, nested) = super::in_pool(|| {
             let here = rayon::current_thread_index();
             let nested = super::in_pool(rayon::current_thread_index);

@@ -1644,8 +1644,8 @@ fn align(
     let size = aligner.completer.face_size();
     let here = std::path::Path::new("");
     let compute = aligner.compute;
-    let la = ScanSpec::parse(a, here)?.load(size, compute)?;
-    let lb = ScanSpec::parse(b, here)?.load(size, compute)?;
+    let (sa, sb) = (ScanSpec::parse(a, here)?, ScanSpec::parse(b, here)?);
+    let (la, lb) = ScanSpec::load_pair(&sa, &sb, size, compute)?;
     let (ca, cb) = (la.cloud(), lb.cloud());
     let r = aligner.align_with_clouds(&la.scan, &lb.scan, Some((&ca, &cb)))?;
     let p = r.pose;
@@ -1812,8 +1812,8 @@ fn batch(
         &list,
         out,
         |p, base| {
-            let la = ScanSpec::parse(&p.a, base)?.load(size, compute)?;
-            let lb = ScanSpec::parse(&p.b, base)?.load(size, compute)?;
+            let (sa, sb) = (ScanSpec::parse(&p.a, base)?, ScanSpec::parse(&p.b, base)?);
+            let (la, lb) = ScanSpec::load_pair(&sa, &sb, size, compute)?;
             let (ca, cb) = (la.cloud(), lb.cloud());
             let r = aligner.align_with_clouds(&la.scan, &lb.scan, Some((&ca, &cb)))?;
             Ok(Outcome {

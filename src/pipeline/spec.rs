@@ -159,6 +159,19 @@ impl ScanSpec {
         Ok(ScanSpec::Frame(FrameSource::SevenScenes(path)))
     }
 
+    /// Loads the scans of a pair side by side (decoding a frame's images and resampling it
+    /// are mostly one thread's work), with A's problem first where both have one.
+    pub fn load_pair(
+        a: &ScanSpec,
+        b: &ScanSpec,
+        size: u32,
+        compute: Compute,
+    ) -> Result<(Loaded, Loaded)> {
+        let (la, lb) =
+            crate::par::in_pool(|| rayon::join(|| a.load(size, compute), || b.load(size, compute)));
+        Ok((la?, lb?))
+    }
+
     /// Loads the scan at face size `size` (the network's).
     pub fn load(&self, size: u32, compute: Compute) -> Result<Loaded> {
         match self {
