@@ -84,11 +84,6 @@ pub fn blur_cpu(src: &[f32], width: usize, height: usize, sigma: f32, direction:
     // A whole row of sums at a time, one tap after another over contiguous values
     // (vectorised): each pixel's sum still runs in tap order with the kernel's clamped
     // neighbours, so the values are the per-pixel loop's. Rows in parallel.
-    let finish = |out_row: &mut [f32], sums: &[f32]| {
-        for (o, s) in out_row.iter_mut().zip(sums) {
-            *o = s / norm;
-        }
-    };
     if direction == 0 {
         out.par_chunks_mut(width)
             .zip(src.par_chunks(width))
@@ -98,29 +93,40 @@ pub fn blur_cpu(src: &[f32], width: usize, height: usize, sigma: f32, direction:
                 padded.extend(std::iter::repeat_n(row[0], radius));
                 padded.extend_from_slice(row);
                 padded.extend(std::iter::repeat_n(row[width - 1], radius));
-                let mut sums = vec![0f32; width];
-                for (k, wk) in taps.iter().enumerate() {
-                    for (s, v) in sums.iter_mut().zip(&padded[k..k + width]) {
-                        *s += wk * v;
-                    }
-                }
-                finish(out_row, &sums);
+                let sources: Vec<&[f32]> = (0..taps.len()).map(|k| &padded[k..k + width]).collect();
+                blur_row(&taps, &sources, norm, out_row);
             });
     } else {
         out.par_chunks_mut(width)
             .enumerate()
             .for_each(|(y, out_row)| {
-                let mut sums = vec![0f32; width];
-                for (k, wk) in taps.iter().enumerate() {
-                    let sy = (y + k).saturating_sub(radius).min(height - 1);
-                    for (s, v) in sums.iter_mut().zip(&src[sy * width..(sy + 1) * width]) {
-                        *s += wk * v;
-                    }
-                }
-                finish(out_row, &sums);
+                let sources: Vec<&[f32]> = (0..taps.len())
+                    .map(|k| {
+                        let sy = (y + k).saturating_sub(radius).min(height - 1);
+                        &src[sy * width..(sy + 1) * width]
+                    })
+                    .collect();
+                blur_row(&taps, &sources, norm, out_row);
             });
     }
     out
+}
+
+crate::simd::avx2_dispatch! {
+    /// One row of [`blur_cpu`]: `out = sum_k taps[k] sources[k] / norm`, the terms added in
+    /// tap order from 0 (`sources[k]`: the row's values under tap k). Outside the parallel
+    /// loop's closure, so that it is compiled for AVX2 too (`crate::simd`).
+    fn blur_row(taps: &[f32], sources: &[&[f32]], norm: f32, out: &mut [f32]) {
+        out.fill(0.0);
+        for (wk, source) in taps.iter().zip(sources) {
+            for (s, v) in out.iter_mut().zip(source.iter()) {
+                *s += wk * v;
+            }
+        }
+        for o in out.iter_mut() {
+            *o /= norm;
+        }
+    }
 }
 
 /// CPU twin of `dog_extrema.wgsl`: `blurred` holds LEVELS planes; returns (LEVELS-1) planes.
