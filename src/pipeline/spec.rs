@@ -167,8 +167,8 @@ impl ScanSpec {
         size: u32,
         compute: Compute,
     ) -> Result<(Loaded, Loaded)> {
-        let (la, lb) =
-            crate::par::in_pool(|| rayon::join(|| a.load(size, compute), || b.load(size, compute)));
+        // rayon::join runs both on the pool's threads, from wherever it is called.
+        let (la, lb) = rayon::join(|| a.load(size, compute), || b.load(size, compute));
         Ok((la?, lb?))
     }
 
