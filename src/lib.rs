@@ -55,7 +55,7 @@ pub mod par;
 pub mod pipeline;
 pub mod scan;
 mod scratch;
-mod simd;
+pub mod simd;
 pub mod synth;
 pub mod warp;
 

@@ -261,7 +261,10 @@ fn cpu_top_two_is_the_exact_scan_on_near_ties_and_odd_values() {
             width,
         };
         let suppression = rng.below(4) as f32 + 1.0;
-        let got = relpose::pose::matching::top_two_cpu(&q, &map, suppression);
+        // The same peaks at every instruction set the CPU has.
+        let got = relpose::simd::at_every_level(|| {
+            relpose::pose::matching::top_two_cpu(&q, &map, suppression)
+        });
         let want = two_passes(&q, &map, suppression);
         assert_eq!(got.len(), want.len());
         for (k, (g, w)) in got.iter().zip(&want).enumerate() {
@@ -415,7 +418,9 @@ fn power_iteration_of_size(rng: &mut Rng, n: usize) {
     };
     let fast = power_iteration_cpu(&w, &r, delta, &opts);
     let columns = transposed(&w, n);
-    let from_columns = power_iteration_columns(&columns, &r, delta, &opts);
+    // The same iterates at every instruction set the CPU has.
+    let from_columns =
+        relpose::simd::at_every_level(|| power_iteration_columns(&columns, &r, delta, &opts));
     let mut x = vec![1.0 / (n as f32).sqrt(); n];
     let mut value = 0.0;
     for _ in 0..iterations {
@@ -428,7 +433,7 @@ fn power_iteration_of_size(rng: &mut Rng, n: usize) {
         assert_eq!(e.value, value);
     }
     // The plain W x that the spectral weights take, from the same column-major matrix.
-    let got = matvec_columns(&columns, &x);
+    let got = relpose::simd::at_every_level(|| matvec_columns(&columns, &x));
     let want = matvec_cpu(&w, &r, &x, None);
     assert_eq!(
         got.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),

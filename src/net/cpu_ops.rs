@@ -666,8 +666,8 @@ fn lane_sum(v: &[f32], centre: f64, square: bool) -> f64 {
     lanes.iter().sum::<f64>() + tail
 }
 
-crate::simd::avx2_dispatch! {
-    /// Mean and 1 / standard deviation of one group, in f64. (Compiled for AVX2 too, chosen
+crate::simd::simd_dispatch! {
+    /// Mean and 1 / standard deviation of one group, in f64. (Compiled for AVX-512 and AVX2 too, chosen
     /// at run time: `crate::simd`.)
     fn moments(v: &[f32], eps: f64) -> (f32, f32) {
         let n = v.len() as f64;
@@ -685,9 +685,9 @@ fn leaky_factor(v: f32, slope: f32) -> f32 {
     if v > 0.0 { 1.0 } else { slope }
 }
 
-crate::simd::avx2_dispatch! {
+crate::simd::simd_dispatch! {
     /// One channel of GroupNorm + LeakyReLU: `y = leaky(g (x - mean) rstd + b)`. (Compiled
-    /// for AVX2 too, chosen at run time: `crate::simd`.)
+    /// for AVX-512 and AVX2 too, chosen at run time: `crate::simd`.)
     fn normalize_leaky(y: &mut [f32], x: &[f32], affine: (f32, f32), moments: (f32, f32), slope: f32) {
         let ((g, b), (mean, rstd)) = (affine, moments);
         for (y, &x) in y.iter_mut().zip(x) {
@@ -722,9 +722,9 @@ fn value_grad(
     (g_xhat, terms)
 }
 
-crate::simd::avx2_dispatch! {
+crate::simd::simd_dispatch! {
     /// [`value_grad`] over one channel, its four sums in [`LANES`] partial sums each (the
-    /// tail in lane 0). (Compiled for AVX2 too, chosen at run time: `crate::simd`.)
+    /// tail in lane 0). (Compiled for AVX-512 and AVX2 too, chosen at run time: `crate::simd`.)
     fn channel_grad(
         gx: &mut [f32],
         x: &[f32],
@@ -1066,8 +1066,8 @@ fn exp_f64(y: f64) -> f64 {
     p * f64::from_bits(k_bits.wrapping_add(1023) << 52)
 }
 
-crate::simd::avx2_dispatch! {
-    /// [`tanh_f32`] of every value. (Compiled for AVX2 too, chosen at run time: `crate::simd`.)
+crate::simd::simd_dispatch! {
+    /// [`tanh_f32`] of every value. (Compiled for AVX-512 and AVX2 too, chosen at run time: `crate::simd`.)
     fn tanh_all(y: &mut [f32], x: &[f32]) {
         for (y, &x) in y.iter_mut().zip(x) {
             *y = tanh_f32(x);
@@ -1075,8 +1075,8 @@ crate::simd::avx2_dispatch! {
     }
 }
 
-crate::simd::avx2_dispatch! {
-    /// `y + bias` of every value, through [`tanh_f32`] when `tanh` is set. (Compiled for AVX2
+crate::simd::simd_dispatch! {
+    /// `y + bias` of every value, through [`tanh_f32`] when `tanh` is set. (Compiled for AVX-512 and AVX2
     /// too, chosen at run time: `crate::simd`.)
     fn add_bias_tanh(y: &mut [f32], bias: f32, tanh: bool) {
         if tanh {
@@ -1276,6 +1276,45 @@ mod tests {
                         "{m}x{k}x{n} ({i}, {j}): {got} against {want}"
                     );
                 }
+            }
+        }
+    }
+
+    /// The dispatched loops give the same bits at every instruction set the CPU has
+    /// (`crate::simd`), on lengths that are and are not multiples of the lanes, with values of
+    /// both signs and large ones.
+    #[test]
+    fn dispatched_loops_are_the_same_at_every_level() {
+        let (mut rng, seed) = crate::rng::Rng::fresh();
+        for n in [1usize, 7, 8, 17, 37, 1000] {
+            let x: Vec<f32> = (0..n)
+                .map(|_| rng.range(-4.0, 4.0) as f32 * if rng.below(8) == 0 { 1e3 } else { 1.0 })
+                .collect();
+            let gy = rng.vec_f32(n, -1.0, 1.0);
+            let (affine, slope) = ((1.3f32, -0.2f32), 0.2f32);
+            let got = crate::simd::at_every_level(|| {
+                let m = moments(&x, 1e-5);
+                let mut y = vec![f32::NAN; n];
+                normalize_leaky(&mut y, &x, affine, m, slope);
+                let mut gx = vec![f32::NAN; n];
+                let lanes = channel_grad(&mut gx, &x, &gy, affine, m, slope);
+                let mut t = vec![f32::NAN; n];
+                tanh_all(&mut t, &x);
+                let (mut b, mut c) = (x.clone(), x.clone());
+                add_bias_tanh(&mut b, 0.3, true);
+                add_bias_tanh(&mut c, 0.3, false);
+                (m, y, gx, lanes, t, b, c)
+            });
+            // And the values they stand for (the reference for the rest is elsewhere).
+            let (m, _, _, _, t, _, c) = got;
+            let mean = x.iter().map(|v| *v as f64).sum::<f64>() / n as f64;
+            assert!(
+                (m.0 as f64 - mean).abs() <= 1e-4 * (1.0 + mean.abs()),
+                "seed {seed}"
+            );
+            for ((t, c), x) in t.iter().zip(&c).zip(&x) {
+                assert_eq!(t.to_bits(), tanh_f32(*x).to_bits(), "seed {seed}");
+                assert_eq!(c.to_bits(), (x + 0.3).to_bits(), "seed {seed}");
             }
         }
     }

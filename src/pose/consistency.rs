@@ -221,7 +221,7 @@ fn rows(v: &[Vec<f32>; 3], j: usize) -> [&[f32]; 3] {
 /// Live entries of a column whose angle terms [`column_sums`] computes together.
 const LIVE_BLOCK: usize = 64;
 
-crate::simd::avx2_dispatch! {
+crate::simd::simd_dispatch! {
     /// -2 ln of the entries (i, j), i < j, of column j, into `out[..j]`: the kernel's sum of
     /// squares, with +inf where the entry is 0 (a gate, or a partial sum past
     /// [`UNDERFLOW_SUM`]). W is symmetric in exact arithmetic but not in f32 (acos(-x) is not
@@ -233,7 +233,7 @@ crate::simd::avx2_dispatch! {
     /// no angle, for every row; then the six angles only for the rows those left open (about
     /// three in five with the shipped matcher), gathered [`LIVE_BLOCK`] at a time. Each entry
     /// is the same sum of the same terms either way.
-    /// (Compiled for AVX2 too, chosen at run time: `crate::simd`.)
+    /// (Compiled for AVX-512 and AVX2 too, chosen at run time: `crate::simd`.)
     fn column_sums(c: &Columns, j: usize, g: &Sigmas, min_sep: f32, out: &mut [f32]) {
         let at = |v: &[Vec<f32>; 3], i: usize| Vec3::new(v[0][i], v[1][i], v[2][i]);
         let (bp1, bn1, bp2, bn2) = (at(&c.p1, j), at(&c.n1, j), at(&c.p2, j), at(&c.n2, j));
@@ -550,7 +550,8 @@ mod tests {
                 }
             })
             .collect();
-        let w = consistency_cpu(&c, &g, 0.12);
+        // The same entries at every instruction set the CPU has (`crate::simd`).
+        let w = crate::simd::at_every_level(|| consistency_cpu(&c, &g, 0.12));
         let (mut zero, mut positive) = (0, 0);
         for i in 0..n {
             for j in 0..n {

@@ -112,10 +112,10 @@ pub fn blur_cpu(src: &[f32], width: usize, height: usize, sigma: f32, direction:
     out
 }
 
-crate::simd::avx2_dispatch! {
+crate::simd::simd_dispatch! {
     /// One row of [`blur_cpu`]: `out = sum_k taps[k] sources[k] / norm`, the terms added in
     /// tap order from 0 (`sources[k]`: the row's values under tap k). Outside the parallel
-    /// loop's closure, so that it is compiled for AVX2 too (`crate::simd`).
+    /// loop's closure, so that it is compiled for AVX-512 and AVX2 too (`crate::simd`).
     fn blur_row(taps: &[f32], sources: &[&[f32]], norm: f32, out: &mut [f32]) {
         out.fill(0.0);
         for (wk, source) in taps.iter().zip(sources) {
@@ -610,7 +610,8 @@ mod tests {
         ] {
             let src = rng.vec_f32(w * h, -1.0, 1.0);
             for direction in [0, 1] {
-                let got = blur_cpu(&src, w, h, sigma, direction);
+                // The same at every instruction set the CPU has (`crate::simd`).
+                let got = crate::simd::at_every_level(|| blur_cpu(&src, w, h, sigma, direction));
                 let want = blur_per_pixel(&src, w, h, sigma, direction);
                 let same = got
                     .iter()

@@ -166,10 +166,10 @@ fn write(
     }
 }
 
-/// The body of [`products_of_group`]: two blocks at a time (eight independent sums in
-/// registers), then a last single block.
+/// The body of [`products_of_group`]: `B` blocks at a time (`4 B` independent sums in
+/// registers), then the last blocks one at a time.
 #[inline(always)]
-fn products_body<M: MulAdd>(
+fn products_body<M: MulAdd, const B: usize>(
     q: &[f32],
     norms: &[f32; QUERY_GROUP],
     dim: usize,
@@ -184,10 +184,11 @@ fn products_body<M: MulAdd>(
             qt[k * QUERY_GROUP + g] = *v;
         }
     }
-    let pairs = blocks.chunks_exact(2 * dim * LANES);
-    let last = pairs.remainder();
-    for (b, pair) in pairs.enumerate() {
-        let acc = block_products::<M, 2>(&qt, dim, pair);
+    let groups = blocks.chunks_exact(B * dim * LANES);
+    let last = groups.remainder();
+    let full = groups.len();
+    for (b, group) in groups.enumerate() {
+        let acc = block_products::<M, B>(&qt, dim, group);
         for (g, sums) in acc.iter().enumerate() {
             for (j, sums) in sums.iter().enumerate() {
                 write(
@@ -195,18 +196,25 @@ fn products_body<M: MulAdd>(
                     stride,
                     pixel_norms,
                     norms[g],
-                    (2 * b + j) * LANES,
+                    (B * b + j) * LANES,
                     g,
                     sums,
                 );
             }
         }
     }
-    if !last.is_empty() {
-        let acc = block_products::<M, 1>(&qt, dim, last);
-        let at = stride - LANES;
+    for (j, block) in last.chunks_exact(dim * LANES).enumerate() {
+        let acc = block_products::<M, 1>(&qt, dim, block);
         for (g, sums) in acc.iter().enumerate() {
-            write(rows, stride, pixel_norms, norms[g], at, g, &sums[0]);
+            write(
+                rows,
+                stride,
+                pixel_norms,
+                norms[g],
+                (B * full + j) * LANES,
+                g,
+                &sums[0],
+            );
         }
     }
 }
@@ -226,7 +234,26 @@ fn products_of_group(
     rows: &mut [f32],
 ) {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+    use crate::simd::{Level, level};
+    #[cfg(target_arch = "x86_64")]
+    if level() == Level::Avx512 {
+        // 32 vector registers: four blocks of sums per pass.
+        #[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
+        fn fused512(
+            q: &[f32],
+            norms: &[f32; QUERY_GROUP],
+            dim: usize,
+            blocks: &[f32],
+            pixel_norms: &[f32],
+            rows: &mut [f32],
+        ) {
+            products_body::<Fused, 4>(q, norms, dim, blocks, pixel_norms, rows)
+        }
+        // SAFETY: the CPU has AVX-512 F and VL, AVX2 and FMA (`Level::Avx512`).
+        return unsafe { fused512(q, norms, dim, blocks, pixel_norms, rows) };
+    }
+    #[cfg(target_arch = "x86_64")]
+    if level() == Level::Avx2 && std::arch::is_x86_feature_detected!("fma") {
         #[target_feature(enable = "avx2,fma")]
         fn fused(
             q: &[f32],
@@ -236,12 +263,12 @@ fn products_of_group(
             pixel_norms: &[f32],
             rows: &mut [f32],
         ) {
-            products_body::<Fused>(q, norms, dim, blocks, pixel_norms, rows)
+            products_body::<Fused, 2>(q, norms, dim, blocks, pixel_norms, rows)
         }
         // SAFETY: the CPU has AVX2 and FMA, checked just above.
         return unsafe { fused(q, norms, dim, blocks, pixel_norms, rows) };
     }
-    products_body::<Separate>(q, norms, dim, blocks, pixel_norms, rows)
+    products_body::<Separate, 2>(q, norms, dim, blocks, pixel_norms, rows)
 }
 
 /// The squared distance as [`nearest_cpu`] and the kernel sum it: each channel's squared
@@ -370,14 +397,14 @@ fn smallest(d: &[f32]) -> f32 {
         .fold(f32::INFINITY, |a, &v| if v < a { v } else { a })
 }
 
-crate::simd::avx2_dispatch! {
+crate::simd::simd_dispatch! {
     /// The two peaks of one query (`q`) from its approximate distances to every pixel
     /// (`approx`, +inf where a pixel may not match), each within `slack / 2` of the exact one:
     /// the nearest pixel, then the nearest outside the box of `suppression` pixels around it,
     /// as scans of the exact distances in pixel order with `<` from f32::MAX find them. The
     /// exact nearest is within `slack` of the smallest approximate distance, so only pixels
     /// that close (in the panorama rows whose smallest is that close) get their exact distance.
-    /// (Compiled for AVX2 too, chosen at run time: `crate::simd`.)
+    /// (Compiled for AVX-512 and AVX2 too, chosen at run time: `crate::simd`.)
     fn peaks_of(
         approx: &[f32],
         slack: f32,

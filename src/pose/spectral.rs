@@ -160,10 +160,10 @@ fn column_matvec(columns: &[f32], x: &[f32], y0: f32) -> Vec<f32> {
     y
 }
 
-crate::simd::avx2_dispatch! {
+crate::simd::simd_dispatch! {
     /// Rows `i0..i0 + out.len()` of [`column_matvec`], added into `out`: four columns per pass
     /// over the block, so that y is loaded and stored a quarter as often, each y_i still adding
-    /// its terms in j order. (Compiled for AVX2 too, chosen at run time: `crate::simd`.)
+    /// its terms in j order. (Compiled for AVX-512 and AVX2 too, chosen at run time: `crate::simd`.)
     fn rows_of(columns: &[f32], x: &[f32], i0: usize, out: &mut [f32]) {
         let (n, m) = (x.len(), out.len());
         let col = |j: usize| &columns[j * n + i0..][..m];
@@ -217,8 +217,8 @@ pub fn power_iteration_columns(
     })
 }
 
-/// Rows of the clipped matrix per chunk of [`clip_chunks`]: eight AVX registers of sums, which
-/// stay in registers through the whole row of the matrix.
+/// Rows of the clipped matrix per chunk of [`clip_chunks`]: eight AVX registers of sums (four
+/// AVX-512 ones), which stay in registers through the whole row of the matrix.
 const CHUNK: usize = 64;
 
 /// `out = max(W_ij (d_i - r_j), 0)` from the column-major W, in chunks of [`CHUNK`] rows: chunk
@@ -243,8 +243,8 @@ fn clip_chunks(columns: &[f32], d: &[f32], r: &[f32], out: &mut [f32]) {
         });
 }
 
-crate::simd::avx2_dispatch! {
-    /// One column's rows of [`clip_chunks`]. (Compiled for AVX2 too: `crate::simd`.)
+crate::simd::simd_dispatch! {
+    /// One column's rows of [`clip_chunks`]. (Compiled for AVX-512 and AVX2 too: `crate::simd`.)
     fn clip_column(column: &[f32], d: &[f32], rj: f32, out: &mut [f32]) {
         for ((o, w), di) in out.iter_mut().zip(column).zip(d) {
             *o = (w * (di - rj)).max(0.0);
@@ -267,10 +267,10 @@ fn chunked_matvec(chunks: &[f32], x: &[f32]) -> Vec<f32> {
     y
 }
 
-crate::simd::avx2_dispatch! {
+crate::simd::simd_dispatch! {
     /// One chunk's [`CHUNK`] sums: one column's run added into all of them per step, so each
-    /// sum is a chain of its own and the eight registers' chains overlap. (Compiled for AVX2
-    /// too: `crate::simd`.)
+    /// sum is a chain of its own and the registers' chains overlap. (Compiled for AVX-512 and
+    /// AVX2 too: `crate::simd`.)
     fn chunk_rows(chunk: &[f32], x: &[f32]) -> [f32; CHUNK] {
         let mut sums = [0f32; CHUNK];
         for (column, &xj) in chunk.chunks_exact(CHUNK).zip(x) {
