@@ -138,38 +138,52 @@ pub fn dog_extrema_cpu(
     contrast: f32,
     edge: f32,
 ) -> Vec<f32> {
-    let plane = width * height;
-    let dog = |k: usize, x: usize, y: usize| {
-        blurred[(k + 1) * plane + y * width + x] - blurred[k * plane + y * width + x]
-    };
     use rayon::prelude::*;
+    let plane = width * height;
     let mut out = vec![0f32; (levels - 1) * plane];
-    if width == 0 {
+    if width == 0 || height < 3 || levels < 4 {
         return out;
     }
-    // Rows in parallel: each pixel's test reads `blurred` alone.
-    out.par_chunks_mut(width)
+    // The differences once, each the value the test below would take again for every
+    // neighbour that reads it (27 times).
+    let mut dog = vec![0f32; (levels - 1) * plane];
+    dog.par_chunks_mut(width)
         .enumerate()
         .for_each(|(row, line)| {
-            let (k, y) = (row / height, row % height);
-            if k >= 1 && k + 2 < levels && y >= 1 && y + 1 < height {
-                extrema_of_row(&dog, k, y, contrast, edge, line);
+            let (lower, upper) = (&blurred[row * width..], &blurred[plane + row * width..]);
+            for ((d, a), b) in line.iter_mut().zip(lower).zip(upper) {
+                *d = b - a;
+            }
+        });
+    // Rows in parallel, of the levels that have a level on each side: each pixel's test reads
+    // `dog` alone.
+    out[plane..(levels - 2) * plane]
+        .par_chunks_mut(width)
+        .enumerate()
+        .for_each(|(row, line)| {
+            let (k, y) = (1 + row / height, row % height);
+            if y >= 1 && y + 1 < height {
+                extrema_of_row(
+                    &dog[(k - 1) * plane..(k + 2) * plane],
+                    width,
+                    y,
+                    contrast,
+                    edge,
+                    line,
+                );
             }
         });
     out
 }
 
-/// Row `y` of DoG level `k` of [`dog_extrema_cpu`] into `line` (the row's width).
-fn extrema_of_row(
-    dog: &impl Fn(usize, usize, usize) -> f32,
-    k: usize,
-    y: usize,
-    contrast: f32,
-    edge: f32,
-    line: &mut [f32],
-) {
+/// Row `y` of the middle one of three DoG levels (`dog`, three planes of `width` columns) into
+/// `line` (the row's width): a pixel beyond the contrast that is above or below all 26
+/// neighbours and passes the edge test keeps its |DoG|.
+fn extrema_of_row(dog: &[f32], width: usize, y: usize, contrast: f32, edge: f32, line: &mut [f32]) {
+    let plane = dog.len() / 3;
+    let at = |k: usize, x: usize, y: usize| dog[k * plane + y * width + x];
     for x in 1..line.len() - 1 {
-        let v = dog(k, x, y);
+        let v = at(1, x, y);
         if v.abs() <= contrast {
             continue;
         }
@@ -180,7 +194,7 @@ fn extrema_of_row(
                     if dk == 1 && dy == 1 && dx == 1 {
                         continue;
                     }
-                    let n = dog(k + dk - 1, x + dx - 1, y + dy - 1);
+                    let n = at(dk, x + dx - 1, y + dy - 1);
                     is_max = is_max && v > n;
                     is_min = is_min && v < n;
                 }
@@ -189,10 +203,10 @@ fn extrema_of_row(
         if !(is_max || is_min) {
             continue;
         }
-        let dxx = dog(k, x + 1, y) + dog(k, x - 1, y) - 2.0 * v;
-        let dyy = dog(k, x, y + 1) + dog(k, x, y - 1) - 2.0 * v;
-        let dxy = (dog(k, x + 1, y + 1) - dog(k, x - 1, y + 1) - dog(k, x + 1, y - 1)
-            + dog(k, x - 1, y - 1))
+        let dxx = at(1, x + 1, y) + at(1, x - 1, y) - 2.0 * v;
+        let dyy = at(1, x, y + 1) + at(1, x, y - 1) - 2.0 * v;
+        let dxy = (at(1, x + 1, y + 1) - at(1, x - 1, y + 1) - at(1, x + 1, y - 1)
+            + at(1, x - 1, y - 1))
             * 0.25;
         let (tr, det) = (dxx + dyy, dxx * dyy - dxy * dxy);
         if det > 0.0 && tr * tr * edge < (edge + 1.0) * (edge + 1.0) * det {
@@ -491,7 +505,7 @@ impl KeypointParams {
 
 #[cfg(test)]
 mod tests {
-    use super::blur_cpu;
+    use super::{LEVELS, blur_cpu, dog_extrema_cpu, scale_space_cpu};
 
     /// A flat grey map (the DoG finds nothing on it) of face size 16: observed where `seen`,
     /// depth everywhere but in column 0 of every face.
@@ -621,6 +635,116 @@ mod tests {
                     same,
                     "{w}x{h}, sigma {sigma}, direction {direction}, seed {seed}"
                 );
+            }
+        }
+    }
+
+    /// The extremum test with each DoG value taken from the blurred planes where it is read
+    /// (the twin as it was first written): the reference of the twin.
+    fn dog_extrema_per_read(
+        blurred: &[f32],
+        width: usize,
+        height: usize,
+        levels: usize,
+        contrast: f32,
+        edge: f32,
+    ) -> Vec<f32> {
+        let plane = width * height;
+        let dog = |k: usize, x: usize, y: usize| {
+            blurred[(k + 1) * plane + y * width + x] - blurred[k * plane + y * width + x]
+        };
+        use rayon::prelude::*;
+        let mut out = vec![0f32; (levels - 1) * plane];
+        if width == 0 {
+            return out;
+        }
+        // Rows in parallel: each pixel's test reads `blurred` alone.
+        out.par_chunks_mut(width)
+            .enumerate()
+            .for_each(|(row, line)| {
+                let (k, y) = (row / height, row % height);
+                if k >= 1 && k + 2 < levels && y >= 1 && y + 1 < height {
+                    extrema_of_row_per_read(&dog, k, y, contrast, edge, line);
+                }
+            });
+        out
+    }
+
+    /// Row `y` of DoG level `k` of [`dog_extrema_cpu`] into `line` (the row's width).
+    fn extrema_of_row_per_read(
+        dog: &impl Fn(usize, usize, usize) -> f32,
+        k: usize,
+        y: usize,
+        contrast: f32,
+        edge: f32,
+        line: &mut [f32],
+    ) {
+        for x in 1..line.len() - 1 {
+            let v = dog(k, x, y);
+            if v.abs() <= contrast {
+                continue;
+            }
+            let (mut is_max, mut is_min) = (true, true);
+            for dk in 0..3 {
+                for dy in 0..3 {
+                    for dx in 0..3 {
+                        if dk == 1 && dy == 1 && dx == 1 {
+                            continue;
+                        }
+                        let n = dog(k + dk - 1, x + dx - 1, y + dy - 1);
+                        is_max = is_max && v > n;
+                        is_min = is_min && v < n;
+                    }
+                }
+            }
+            if !(is_max || is_min) {
+                continue;
+            }
+            let dxx = dog(k, x + 1, y) + dog(k, x - 1, y) - 2.0 * v;
+            let dyy = dog(k, x, y + 1) + dog(k, x, y - 1) - 2.0 * v;
+            let dxy = (dog(k, x + 1, y + 1) - dog(k, x - 1, y + 1) - dog(k, x + 1, y - 1)
+                + dog(k, x - 1, y - 1))
+                * 0.25;
+            let (tr, det) = (dxx + dyy, dxx * dyy - dxy * dxy);
+            if det > 0.0 && tr * tr * edge < (edge + 1.0) * (edge + 1.0) * det {
+                line[x] = v.abs();
+            }
+        }
+    }
+
+    /// The twin is the test with every DoG value taken where it is read, to the bit: blobs of
+    /// both signs, sizes with and without interior rows, contrasts that pass few and many.
+    #[test]
+    fn dog_computed_once_is_the_test_per_read() {
+        let (mut rng, seed) = crate::rng::Rng::fresh();
+        for (w, h) in [(40usize, 31usize), (3, 3), (7, 2), (1, 9)] {
+            let mut img = rng.vec_f32(w * h, 0.0, 0.2);
+            for _ in 0..6 {
+                let (cx, cy, r) = (
+                    rng.range(0.0, w as f64),
+                    rng.range(0.0, h as f64),
+                    rng.range(1.0, 4.0),
+                );
+                let sign = if rng.below(2) == 0 { 1.0 } else { -1.0 };
+                for (i, v) in img.iter_mut().enumerate() {
+                    let (x, y) = ((i % w) as f64, (i / w) as f64);
+                    *v += (sign * (-((x - cx).powi(2) + (y - cy).powi(2)) / (2.0 * r * r)).exp())
+                        as f32;
+                }
+            }
+            let blurred = scale_space_cpu(&img, w, h);
+            for contrast in [0.0, 0.005, 0.05] {
+                let got = dog_extrema_cpu(&blurred, w, h, LEVELS, contrast, 10.0);
+                let want = dog_extrema_per_read(&blurred, w, h, LEVELS, contrast, 10.0);
+                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(
+                    bits(&got),
+                    bits(&want),
+                    "{w}x{h}, contrast {contrast}, seed {seed}"
+                );
+                if w * h > 1000 && contrast == 0.005 {
+                    assert!(got.iter().any(|v| *v > 0.0), "seed {seed}: no extremum");
+                }
             }
         }
     }
