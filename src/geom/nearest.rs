@@ -73,8 +73,43 @@ impl NearestTree {
     /// Of points at the same distance the first in the caller's order is kept, as a scan of
     /// every point finds it (on a real frame's cloud equal distances do occur).
     pub fn nearest_within(&self, q: &Vector3<f64>, max_d2: f64) -> Option<(usize, f64)> {
-        let q = [q.x, q.y, q.z];
         let mut best: Option<(usize, f64)> = None;
+        self.walk(q, max_d2, |k, d2, bound| {
+            let better = match best {
+                Some((b, bd2)) => d2 < bd2 || (d2 == bd2 && self.index[k] < self.index[b]),
+                None => d2 <= *bound,
+            };
+            if better {
+                best = Some((k, d2));
+                *bound = d2;
+            }
+            false
+        });
+        best.map(|(k, d2)| (self.index[k] as usize, d2))
+    }
+
+    /// Whether some point has a squared distance to `q` at most `max_d2` (inclusive): whether
+    /// [`NearestTree::nearest_within`] finds one, stopping at the first such point.
+    pub fn any_within(&self, q: &Vector3<f64>, max_d2: f64) -> bool {
+        let mut found = false;
+        self.walk(q, max_d2, |_, d2, bound| {
+            found = d2 <= *bound;
+            found
+        });
+        found
+    }
+
+    /// The walk both searches share: the near side of each split first, skipping nodes whose
+    /// side lies beyond the bound. `visit(k, d2, bound)` sees each point of a visited leaf (tree
+    /// order `k`, squared distance `d2`), may lower the bound, and returns true to stop.
+    #[inline(always)]
+    fn walk(
+        &self,
+        q: &Vector3<f64>,
+        max_d2: f64,
+        mut visit: impl FnMut(usize, f64, &mut f64) -> bool,
+    ) {
+        let q = [q.x, q.y, q.z];
         let mut bound = max_d2;
         // (node, lo, hi, the squared distance from q to the node's side of its parent's split).
         let mut stack: [(usize, usize, usize, f64); 64] = [(0, 0, 0, 0.0); 64];
@@ -90,14 +125,8 @@ impl NearestTree {
                 for k in lo..hi {
                     let p = &self.points[k];
                     let (dx, dy, dz) = (p[0] - q[0], p[1] - q[1], p[2] - q[2]);
-                    let d2 = dx * dx + dy * dy + dz * dz;
-                    let better = match best {
-                        Some((b, bd2)) => d2 < bd2 || (d2 == bd2 && self.index[k] < self.index[b]),
-                        None => d2 <= bound,
-                    };
-                    if better {
-                        best = Some((k, d2));
-                        bound = d2;
+                    if visit(k, dx * dx + dy * dy + dz * dz, &mut bound) {
+                        return;
                     }
                 }
                 continue;
@@ -116,7 +145,6 @@ impl NearestTree {
             stack[top + 1] = (near.0, near.1, near.2, 0.0);
             top += 2;
         }
-        best.map(|(k, d2)| (self.index[k] as usize, d2))
     }
 }
 
@@ -167,6 +195,7 @@ mod tests {
                         .enumerate()
                         .min_by(|a, b| a.1.total_cmp(&b.1))
                         .unwrap_or((usize::MAX, f64::INFINITY));
+                    assert_eq!(tree.any_within(&q, max_d2), want <= max_d2, "seed {seed}");
                     match tree.nearest_within(&q, max_d2) {
                         Some((k, d2)) => {
                             assert_eq!(d2, (points[k] - q).norm_squared(), "seed {seed}");
@@ -183,6 +212,7 @@ mod tests {
                 let q = points[0] + Vector3::new(0.0, 0.0, 0.1);
                 let d2 = (points[0] - q).norm_squared();
                 assert!(tree.nearest_within(&q, d2).is_some(), "seed {seed}");
+                assert!(tree.any_within(&q, d2), "seed {seed}");
             }
         }
     }

@@ -184,10 +184,12 @@ impl<'a> Target<'a> {
         let d2 = distance * distance;
         let stride = src.len().div_ceil(SHARE_POINTS).max(1);
         let queries = moved(src, stride, pose);
-        let hits = self
-            .nearest_all(&queries, d2)
-            .iter()
-            .filter(|n| n.is_some())
+        // Whether a partner exists, not which is nearest: the search stops at the first.
+        use rayon::prelude::*;
+        let hits = queries
+            .par_iter()
+            .with_min_len(64)
+            .filter(|q| self.tree.any_within(q, d2))
             .count();
         hits as f64 / queries.len().max(1) as f64
     }
