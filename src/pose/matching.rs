@@ -397,6 +397,27 @@ fn smallest(d: &[f32]) -> f32 {
         .fold(f32::INFINITY, |a, &v| if v < a { v } else { a })
 }
 
+/// The smallest value of `d` where `keep` is set (as [`smallest`]; +inf when none is kept).
+#[inline(always)]
+fn smallest_where(d: &[f32], keep: &[bool]) -> f32 {
+    let mut lanes = [f32::INFINITY; LANES];
+    let chunks = d.chunks_exact(LANES).zip(keep.chunks_exact(LANES));
+    let done = d.len() - d.len() % LANES;
+    for (c, k) in chunks {
+        for l in 0..LANES {
+            let v = if k[l] { c[l] } else { f32::INFINITY };
+            lanes[l] = if v < lanes[l] { v } else { lanes[l] };
+        }
+    }
+    d[done..]
+        .iter()
+        .zip(&keep[done..])
+        .filter(|(_, k)| **k)
+        .map(|(v, _)| v)
+        .chain(&lanes)
+        .fold(f32::INFINITY, |a, &v| if v < a { v } else { a })
+}
+
 crate::simd::simd_dispatch! {
     /// The two peaks of one query (`q`) from its approximate distances to every pixel
     /// (`approx`, +inf where a pixel may not match), each within `slack / 2` of the exact one:
@@ -451,18 +472,17 @@ crate::simd::simd_dispatch! {
         let outside =
             |r: usize, c: usize| box_distance((c as i64, r as i64), (c0, r0), w) as f32 > suppression;
         // The smallest approximate distance outside the box: whole rows beyond it, the
-        // columns outside it in the rows it reaches.
+        // columns outside it in the rows it reaches. In those rows a pixel is outside exactly
+        // when its column is outside in row r0 (the box distance is the larger of the column's
+        // and the row's, and the row's is within the box), so one mask of columns serves them.
+        let outside_column: Vec<bool> = (0..width).map(|c| outside(r0 as usize, c)).collect();
         let mut second_floor = f32::INFINITY;
         for (r, &m) in row_smallest.iter().enumerate() {
             let m = if ((r as i64 - r0).abs() as f32) > suppression {
                 m
             } else {
                 let start = r * width;
-                let row = &approx[start..(start + width).min(approx.len())];
-                row.iter()
-                    .enumerate()
-                    .filter(|&(c, _)| outside(r, c))
-                    .fold(f32::INFINITY, |a, (_, &v)| if v < a { v } else { a })
+                smallest_where(&approx[start..(start + width).min(approx.len())], &outside_column)
             };
             second_floor = if m < second_floor { m } else { second_floor };
         }
