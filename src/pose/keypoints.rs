@@ -163,25 +163,25 @@ pub fn dog_extrema_cpu(
         .for_each(|(row, line)| {
             let (k, y) = (1 + row / height, row % height);
             if y >= 1 && y + 1 < height {
-                extrema_of_row(
-                    &dog[(k - 1) * plane..(k + 2) * plane],
-                    width,
-                    y,
-                    contrast,
-                    edge,
-                    line,
-                );
+                let at = |dk: usize, x: usize, y: usize| dog[(k - 1 + dk) * plane + y * width + x];
+                extrema_of_row(at, y, contrast, edge, line);
             }
         });
     out
 }
 
-/// Row `y` of the middle one of three DoG levels (`dog`, three planes of `width` columns) into
-/// `line` (the row's width): a pixel beyond the contrast that is above or below all 26
-/// neighbours and passes the edge test keeps its |DoG|.
-fn extrema_of_row(dog: &[f32], width: usize, y: usize, contrast: f32, edge: f32, line: &mut [f32]) {
-    let plane = dog.len() / 3;
-    let at = |k: usize, x: usize, y: usize| dog[k * plane + y * width + x];
+/// Row `y` of the middle one of three DoG levels into `line` (the row's width): a pixel beyond
+/// the contrast that is above or below all 26 neighbours and passes the edge test keeps its
+/// |DoG|. `at(dk, x, y)` is the DoG at (x, y) of the level below (dk = 0), of this one (1) and
+/// of the one above (2).
+#[inline(always)]
+fn extrema_of_row(
+    at: impl Fn(usize, usize, usize) -> f32,
+    y: usize,
+    contrast: f32,
+    edge: f32,
+    line: &mut [f32],
+) {
     for x in 1..line.len() - 1 {
         let v = at(1, x, y);
         if v.abs() <= contrast {
@@ -639,8 +639,9 @@ mod tests {
         }
     }
 
-    /// The extremum test with each DoG value taken from the blurred planes where it is read
-    /// (the twin as it was first written): the reference of the twin.
+    /// The extremum test with each DoG value taken from the blurred planes where it is read,
+    /// on every row of every level, skipping the rows without neighbours as it goes (the twin
+    /// as it was first written): the reference of the twin's planes and rows.
     fn dog_extrema_per_read(
         blurred: &[f32],
         width: usize,
@@ -653,63 +654,18 @@ mod tests {
         let dog = |k: usize, x: usize, y: usize| {
             blurred[(k + 1) * plane + y * width + x] - blurred[k * plane + y * width + x]
         };
-        use rayon::prelude::*;
         let mut out = vec![0f32; (levels - 1) * plane];
         if width == 0 {
             return out;
         }
-        // Rows in parallel: each pixel's test reads `blurred` alone.
-        out.par_chunks_mut(width)
-            .enumerate()
-            .for_each(|(row, line)| {
-                let (k, y) = (row / height, row % height);
-                if k >= 1 && k + 2 < levels && y >= 1 && y + 1 < height {
-                    extrema_of_row_per_read(&dog, k, y, contrast, edge, line);
-                }
-            });
-        out
-    }
-
-    /// Row `y` of DoG level `k` of [`dog_extrema_cpu`] into `line` (the row's width).
-    fn extrema_of_row_per_read(
-        dog: &impl Fn(usize, usize, usize) -> f32,
-        k: usize,
-        y: usize,
-        contrast: f32,
-        edge: f32,
-        line: &mut [f32],
-    ) {
-        for x in 1..line.len() - 1 {
-            let v = dog(k, x, y);
-            if v.abs() <= contrast {
-                continue;
-            }
-            let (mut is_max, mut is_min) = (true, true);
-            for dk in 0..3 {
-                for dy in 0..3 {
-                    for dx in 0..3 {
-                        if dk == 1 && dy == 1 && dx == 1 {
-                            continue;
-                        }
-                        let n = dog(k + dk - 1, x + dx - 1, y + dy - 1);
-                        is_max = is_max && v > n;
-                        is_min = is_min && v < n;
-                    }
-                }
-            }
-            if !(is_max || is_min) {
-                continue;
-            }
-            let dxx = dog(k, x + 1, y) + dog(k, x - 1, y) - 2.0 * v;
-            let dyy = dog(k, x, y + 1) + dog(k, x, y - 1) - 2.0 * v;
-            let dxy = (dog(k, x + 1, y + 1) - dog(k, x - 1, y + 1) - dog(k, x + 1, y - 1)
-                + dog(k, x - 1, y - 1))
-                * 0.25;
-            let (tr, det) = (dxx + dyy, dxx * dyy - dxy * dxy);
-            if det > 0.0 && tr * tr * edge < (edge + 1.0) * (edge + 1.0) * det {
-                line[x] = v.abs();
+        for (row, line) in out.chunks_mut(width).enumerate() {
+            let (k, y) = (row / height, row % height);
+            if k >= 1 && k + 2 < levels && y >= 1 && y + 1 < height {
+                let at = |dk: usize, x: usize, y: usize| dog(k + dk - 1, x, y);
+                super::extrema_of_row(at, y, contrast, edge, line);
             }
         }
+        out
     }
 
     /// The twin is the test with every DoG value taken where it is read, to the bit: blobs of
