@@ -63,7 +63,8 @@ pub fn levels() -> Vec<Level> {
 
 /// Runs `f` with the dispatched loops capped at `cap`, on every thread: for tests that compare
 /// the levels. Other work running meanwhile runs at the cap too, which changes no result (the
-/// levels give the same bits), only its speed.
+/// levels give the same bits), only its speed. Not reentrant: `f` must not call it again (the
+/// inner call would wait for the outer one's lock).
 pub fn with_level<R>(cap: Level, f: impl FnOnce() -> R) -> R {
     let _one = CAPPING.lock().unwrap_or_else(|e| e.into_inner());
     // Restored even when `f` panics (a failing test).
