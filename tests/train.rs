@@ -77,6 +77,15 @@ fn descriptor_loss_with_hard_negatives_and_the_distance_hinge_trains() {
         last < 0.8 * first,
         "descriptor term {first:.3} -> {last:.3}: {terms:?}"
     );
+    // Positives drawn from observed pixels with completed partners: another loss, finite.
+    let mut cross = o.clone();
+    cross.observed_to_completed = 1.0;
+    let c = Trainer::new(cross, &data).unwrap().step().unwrap().0[4];
+    assert!(
+        c.is_finite() && c >= 0.0 && c != terms[0],
+        "{c} against {}",
+        terms[0]
+    );
     let mut original = o;
     original.hard_negatives = 0;
     original.descriptor_hinge = Hinge::Squared;
@@ -325,6 +334,14 @@ fn bad_training_options_and_a_diverged_run_are_errors() {
         (
             "hard_negatives",
             Box::new(|o: &mut TrainOptions| o.hard_negatives = 1_000_000),
+        ),
+        (
+            "observed_to_completed",
+            Box::new(|o: &mut TrainOptions| o.observed_to_completed = 1.5),
+        ),
+        (
+            "observed_to_completed",
+            Box::new(|o: &mut TrainOptions| o.observed_to_completed = f64::NAN),
         ),
     ] {
         let mut o = tiny_options(1);

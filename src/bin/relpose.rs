@@ -1400,6 +1400,7 @@ fn train(
     opts.teacher = descriptor.teacher.clone();
     opts.pull_weight = descriptor.pull_weight;
     opts.confidence_weight = descriptor.confidence_weight;
+    opts.observed_to_completed = descriptor.observed_to_completed;
     opts.config.confidence = descriptor.confidence_weight > 0.0;
     opts.config.descriptor_skips = descriptor.descriptor_skips;
     opts.steps = steps;
@@ -1457,6 +1458,10 @@ struct DescriptorLossArgs {
     /// Pixels of A sampled per pair for the descriptor loss
     #[arg(long, default_value_t = 256)]
     descriptor_samples: usize,
+    /// Share of those drawn from pixels A observed whose partner B did not observe (the
+    /// completed partners a pair without overlap is matched through)
+    #[arg(long, default_value_t = 0.0)]
+    observed_to_completed: f64,
     /// Negatives per positive: 0 = one random pixel of B; k = the hardest of k random pixels
     /// of B at least 0.3 m from the true partner
     #[arg(long, default_value_t = 0)]

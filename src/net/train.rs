@@ -92,6 +92,11 @@ pub struct TrainOptions {
     /// network configuration with `confidence`).
     #[serde(default)]
     pub confidence_weight: f64,
+    /// Share of the descriptor loss's positives drawn from pixels that A's sample observed and
+    /// whose partner B's sample did not (the completed partners that a scan without overlap
+    /// must be matched through); the rest are drawn from all of A's pixels, as before.
+    #[serde(default)]
+    pub observed_to_completed: f64,
 }
 
 /// What a run trains (DESIGN.md §4, the descriptor stage): the paper first trains a descriptor
@@ -204,6 +209,12 @@ impl TrainOptions {
         if self.confidence_weight > 0.0 && !self.config.confidence {
             return bad("confidence_weight needs a network with a confidence head".into());
         }
+        if !(0.0..=1.0).contains(&self.observed_to_completed) {
+            return bad(format!(
+                "observed_to_completed is {}; expected a share in [0, 1]",
+                self.observed_to_completed
+            ));
+        }
         if self.hard_negatives > MAX_HARD_NEGATIVES {
             return bad(format!(
                 "hard_negatives is {}; expected at most {MAX_HARD_NEGATIVES}",
@@ -240,6 +251,7 @@ impl TrainOptions {
             teacher: None,
             pull_weight: 0.0,
             confidence_weight: 0.0,
+            observed_to_completed: 0.0,
         }
     }
 }
@@ -261,6 +273,8 @@ pub struct Sample {
     /// The whole ground-truth panorama as network input: the descriptor stage's input, and
     /// the teacher's when a completion run has one (set by the trainer).
     pub ground_truth: Option<HashMap<String, Vec<f32>>>,
+    /// 1 where the sample's own scan observed the pixel.
+    pub observed: Vec<u8>,
 }
 
 impl Sample {
@@ -336,6 +350,7 @@ pub fn make_sample(
         semantic: view.semantic.iter().map(|&c| c as u32).collect(),
         valid: view.depth.iter().map(|d| (*d > 0.0) as u8 as f32).collect(),
         ground_truth: None,
+        observed: own.mask.clone(),
     })
 }
 
@@ -360,17 +375,23 @@ fn stack(
     Tensor::from_vec(data, (samples.len(), channels, hw.0, hw.1), device).map_err(net_err)
 }
 
+/// Draws of an observed pixel of A per observed-to-completed positive before an ordinary draw.
+const CROSS_TRIES: usize = 8;
+
 /// Hard negatives are drawn at least this far (m) from the true partner's surface point.
 pub(crate) const HARD_NEGATIVE_MIN_M: f32 = 0.3;
 
 /// Per-pair descriptor correspondences: pixels of A, their nearest surface point in B (within
 /// 0.08 m: positives), and random pixels of B (negatives: one per positive, or `hard` per
-/// positive drawn away from the partner, see `TrainOptions::hard_negatives`).
+/// positive drawn away from the partner, see `TrainOptions::hard_negatives`). With `cross`
+/// (A's and B's observed masks and a share), that share of the draws takes a pixel A observed
+/// and keeps it only if B did not observe its partner (a few tries, then an ordinary draw).
 fn correspondences(
     a: &View,
     b: &View,
     count: usize,
     hard: usize,
+    cross: Option<(&[u8], &[u8], f64)>,
     rng: &mut Rng,
 ) -> (Vec<u32>, Vec<u32>, Vec<u32>) {
     let pts_b: Vec<[f32; 3]> = b.surface.clone();
@@ -382,11 +403,37 @@ fn correspondences(
     if valid_a.is_empty() || valid_b.is_empty() {
         return (ia, ib, neg);
     }
-    for _ in 0..count {
-        let i = valid_a[rng.below(valid_a.len())];
+    let observed_a: Vec<usize> = match cross {
+        Some((mask_a, _, _)) => valid_a
+            .iter()
+            .copied()
+            .filter(|&i| mask_a[i] == 1)
+            .collect(),
+        None => Vec::new(),
+    };
+    let partner_of = |i: usize| {
         let nn = tree.nearest_one::<SquaredEuclidean>(&a.surface[i]);
-        if nn.distance <= 0.08 * 0.08 {
-            let partner = valid_b[nn.item as usize];
+        (nn.distance <= 0.08 * 0.08).then(|| valid_b[nn.item as usize])
+    };
+    for _ in 0..count {
+        let mut drawn = None;
+        if let Some((_, mask_b, share)) = cross
+            && !observed_a.is_empty()
+            && rng.f64() < share
+        {
+            for _ in 0..CROSS_TRIES {
+                let i = observed_a[rng.below(observed_a.len())];
+                if let Some(j) = partner_of(i).filter(|&j| mask_b[j] == 0) {
+                    drawn = Some((i, Some(j)));
+                    break;
+                }
+            }
+        }
+        let (i, partner) = drawn.unwrap_or_else(|| {
+            let i = valid_a[rng.below(valid_a.len())];
+            (i, partner_of(i))
+        });
+        if let Some(partner) = partner {
             ia.push(i as u32);
             ib.push(partner as u32);
             if hard == 0 {
@@ -713,11 +760,21 @@ impl Trainer {
                 }
                 samples.push(sample);
             }
+            let n = samples.len();
+            let share = self.opts.observed_to_completed;
+            let cross = (share > 0.0).then(|| {
+                (
+                    &samples[n - 2].observed[..],
+                    &samples[n - 1].observed[..],
+                    share,
+                )
+            });
             let (pa, pb, neg) = correspondences(
                 &va,
                 &vb,
                 self.opts.descriptor_samples,
                 self.opts.hard_negatives,
+                cross,
                 &mut self.rng,
             );
             corr.push(PairCorrespondences {
@@ -1060,4 +1117,61 @@ pub fn run(
         }
     }
     Ok(trainer)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Two views of one row of `n` surface points 0.2 m apart, B's shifted by `shift` pixels.
+    fn views(n: usize, shift: usize) -> (View, View) {
+        let view = |offset: usize| View {
+            size: 1,
+            color: vec![[0; 3]; n],
+            depth: vec![1.0; n],
+            normal: vec![[0.0, 0.0, -1.0]; n],
+            surface: (0..n)
+                .map(|i| [((i + offset) % n) as f32 * 0.2, 0.0, 0.0])
+                .collect(),
+            instance: vec![1; n],
+            semantic: vec![1; n],
+        };
+        (view(0), view(shift))
+    }
+
+    #[test]
+    fn observed_to_completed_draws_take_observed_pixels_with_completed_partners() {
+        let n = 400;
+        let (a, b) = views(n, 7);
+        let mut rng = Rng::new(3);
+        let mask_a: Vec<u8> = (0..n).map(|_| (rng.f64() < 0.3) as u8).collect();
+        let mask_b: Vec<u8> = (0..n).map(|_| (rng.f64() < 0.5) as u8).collect();
+        let cross = |i: u32, j: u32| mask_a[i as usize] == 1 && mask_b[j as usize] == 0;
+        // The partner is the same surface point: pixel i of A is pixel i - 7 of B.
+        let partner = |i: u32| ((i as usize + n - 7) % n) as u32;
+        let (ia, ib, neg) =
+            correspondences(&a, &b, 300, 2, Some((&mask_a, &mask_b, 1.0)), &mut rng);
+        assert_eq!((ia.len(), ib.len(), neg.len()), (300, 300, 600));
+        assert!(
+            ia.iter()
+                .zip(&ib)
+                .all(|(&i, &j)| j == partner(i) && cross(i, j))
+        );
+        // About half of the draws at share 0.5; ordinary draws are cross about 0.3 x 0.5.
+        let (ia, ib, _) = correspondences(&a, &b, 2000, 0, Some((&mask_a, &mask_b, 0.5)), &mut rng);
+        let share = ia.iter().zip(&ib).filter(|(i, j)| cross(**i, **j)).count() as f64 / 2000.0;
+        assert!((0.5..0.7).contains(&share), "cross share {share}");
+        let (ia, ib, _) = correspondences(&a, &b, 2000, 0, None, &mut rng);
+        let share = ia.iter().zip(&ib).filter(|(i, j)| cross(**i, **j)).count() as f64 / 2000.0;
+        assert!(
+            (0.08..0.25).contains(&share),
+            "ordinary cross share {share}"
+        );
+        // Where B observed everything, the draws fall back to ordinary ones.
+        let all = vec![1u8; n];
+        let (ia, ib, _) = correspondences(&a, &b, 100, 0, Some((&mask_a, &all, 1.0)), &mut rng);
+        assert_eq!(ia.len(), 100);
+        assert!(ia.iter().zip(&ib).all(|(&i, &j)| j == partner(i)));
+        assert!(ia.iter().any(|&i| mask_a[i as usize] == 0));
+    }
 }
