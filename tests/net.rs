@@ -496,20 +496,21 @@ fn shipped_model_loads_and_beats_the_baseline_on_fresh_rooms() {
     )
     .unwrap();
     // Its figures on these rooms, pinned: a faster kernel or op may reorder sums (the last
-    // digits), but it must not change what the shipped weights do (issue 12).
+    // digits), but it must not change what the shipped weights do (issue 12). Pinned again when
+    // the whole-face model was replaced on 2026-12-20 (the one before: 0.44987, 25.12°, 70.39%).
     let figures = (
         model.depth_l1(),
         model.normal_mean_deg(),
         model.semantic_accuracy(),
     );
     eprintln!("shipped model on the seed-99 rooms: {figures:?}");
-    assert!((figures.0 - 0.44987).abs() < 2e-4, "depth L1 {figures:?}");
+    assert!((figures.0 - 0.44456).abs() < 2e-4, "depth L1 {figures:?}");
     assert!(
-        (figures.1 - 25.1211).abs() < 0.01,
+        (figures.1 - 25.0061).abs() < 0.01,
         "normal error {figures:?}"
     );
     assert!(
-        (figures.2 - 70.3918).abs() < 0.05,
+        (figures.2 - 71.2355).abs() < 0.05,
         "semantic accuracy {figures:?}"
     );
     let gain = 1.0 - model.depth_l1() / baseline.depth_l1();
