@@ -515,6 +515,31 @@ fn align_command_on_the_sample_pair_prints_the_pose_and_writes_its_files() {
     }
     let m: [[f64; 4]; 4] = serde_json::from_value(v["pose"]["matrix"].clone()).unwrap();
     Pose::from_matrix4(&m).unwrap();
+    // The up check read both frames' ups, which the ground truth carries onto each other
+    // (these frames look down by about 30°), and every hypothesis keeps them together.
+    let [ua, ub]: [[f64; 3]; 2] = serde_json::from_value(v["ups"].clone()).expect("ups");
+    let (ua, ub) = (Vector3::from(ua), Vector3::from(ub));
+    let camera = |name: &str| {
+        let text = std::fs::read_to_string(format!("assets/sample/{name}.pose.txt")).unwrap();
+        let n: Vec<f64> = text
+            .split_whitespace()
+            .map(|x| x.parse().unwrap())
+            .collect();
+        let m: [[f64; 4]; 4] = std::array::from_fn(|r| std::array::from_fn(|c| n[4 * r + c]));
+        Pose::from_matrix4(&m).unwrap()
+    };
+    let truth = Pose::between_cameras(&camera("frame-000010"), &camera("frame-000050"));
+    assert!(degrees_between(&(truth.r * ua), &ub) < 6.0);
+    assert!(
+        degrees_between(&ub, &-Vector3::y()) > 15.0,
+        "the camera's up is not the room's"
+    );
+    for h in v["hypotheses"].as_array().unwrap() {
+        let m: [[f64; 4]; 4] = serde_json::from_value(h["pose"]["matrix"].clone()).unwrap();
+        let r = Pose::from_matrix4(&m).unwrap().r;
+        let tol = relpose::pipeline::UP_TOLERANCE_DEG;
+        assert!(degrees_between(&(r * ua), &ub) <= tol + 1e-6, "{h}");
+    }
     let ply_bytes = std::fs::read(&ply).unwrap();
     let header_end = ply_bytes
         .windows(11)
@@ -559,6 +584,19 @@ fn align_command_on_the_sample_pair_prints_the_pose_and_writes_its_files() {
         !out.status.success() && err.contains("--ply draws"),
         "{err}"
     );
+    // Without the up check there are no ups.
+    let out = relpose(&[
+        "align",
+        "assets/sample/frame-000010",
+        "assets/sample/frame-000050",
+        "--no-up",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    assert!(out.status.success());
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert!(v["ups"].is_null());
     // A bad side names its file.
     let out = relpose(&["align", "assets/sample/frame-000010", "assets/sample/nope"]);
     let err = String::from_utf8_lossy(&out.stderr);
@@ -857,6 +895,62 @@ fn pairs_of_a_frame_folder_are_sorted_into_buckets_with_their_ground_truth() {
 /// The identity is a hypothesis like the matcher's answers, scored the same way: with a
 /// matcher that can find nothing (too few keypoints) it is the only answer, and a confident
 /// one for a scan aligned with itself; turned off, nothing is left.
+/// A view from a camera tilted by `tilt_deg` about its own x axis, with the room's up in its
+/// camera frame.
+fn tilted_view(rng: &mut Rng, size: u32, tilt_deg: f64) -> (View, Vector3<f64>) {
+    let room = Room::generate(rng.next_u64());
+    let upright = sample_cameras(&room, 1, rng)[0];
+    let tilt = Pose::from_axis_angle(Vector3::x(), tilt_deg.to_radians(), Vector3::zeros());
+    let camera = Pose::new(upright.r * tilt.r, upright.t);
+    (
+        render_cpu(&room, size, &camera),
+        camera.r.transpose() * Vector3::y(),
+    )
+}
+
+fn degrees_between(x: &Vector3<f64>, y: &Vector3<f64>) -> f64 {
+    x.normalize()
+        .dot(&y.normalize())
+        .clamp(-1.0, 1.0)
+        .acos()
+        .to_degrees()
+}
+
+/// A scan's up is read from its surfaces, not from the camera: from a coarse up off by the
+/// camera's tilt (what a network trained on upright cameras would give: the camera's own up),
+/// the observed floors and walls take it back to the room's.
+#[test]
+fn a_scans_up_is_read_from_its_surfaces_not_from_the_camera() {
+    use relpose::pipeline::gravity::{coarse_up, refine_up, scan_up};
+    let (mut rng, seed) = Rng::fresh();
+    for tilt in [0.0, 20.0, -30.0] {
+        let (v, truth) = tilted_view(&mut rng, 32, tilt);
+        let scan = Scan::from_view(&v, None, "tilted".into());
+        let c = perfect_completion(&v);
+        let coarse = coarse_up(&scan, &c).expect("the room has a floor");
+        assert!(degrees_between(&coarse, &truth) < 5.0, "seed {seed}");
+        let up = scan_up(&scan, &c).expect("an up");
+        assert!(
+            degrees_between(&up, &truth) < 3.0,
+            "seed {seed}, tilt {tilt}"
+        );
+        let camera_up = -Vector3::y();
+        assert!((degrees_between(&camera_up, &truth) - tilt.abs()).abs() < 8.0);
+        let refined = refine_up(&scan, camera_up).expect("an up");
+        assert!(
+            degrees_between(&refined, &truth) < 3.0,
+            "seed {seed}, tilt {tilt}: {:.1}° off",
+            degrees_between(&refined, &truth)
+        );
+    }
+    // A scan without observed normals gives none.
+    let (v, _) = tilted_view(&mut rng, 32, 0.0);
+    let mut scan = Scan::from_view(&v, None, "bare".into());
+    let c = perfect_completion(&v);
+    scan.normal.iter_mut().for_each(|n| *n = [0.0; 3]);
+    assert!(scan_up(&scan, &c).is_none());
+}
+
 #[test]
 fn the_identity_is_kept_as_a_hypothesis_unless_turned_off() {
     let mut rng = rng("pipeline_identity");

@@ -299,6 +299,14 @@ struct PipelineArgs {
     /// Do not keep "the scans did not move" (the identity) as a hypothesis
     #[arg(long)]
     no_identity: bool,
+    /// The up check's tolerance, degrees: with each scan's up read from its completion and
+    /// observed surfaces, hypotheses that turn A's up further than this from B's are set aside
+    /// and the rest are levelled onto it
+    #[arg(long, default_value_t = relpose::pipeline::UP_TOLERANCE_DEG, conflicts_with = "no_up")]
+    up_tolerance: f64,
+    /// No up check
+    #[arg(long)]
+    no_up: bool,
     /// Align every pair with one model: without it (and without --weights and --params),
     /// pairs where a scan sees only a sensor's window of its front face go to the shipped
     /// sensor model and its parameters
@@ -1548,6 +1556,7 @@ impl PipelineArgs {
             o.refine = None;
         }
         o.identity_hypothesis = !self.no_identity;
+        o.up_tolerance_deg = (!self.no_up).then_some(self.up_tolerance);
         o
     }
 }
@@ -2491,6 +2500,8 @@ fn main() -> ExitCode {
                 steps: 3,
                 no_refine: true,
                 no_identity: false,
+                up_tolerance: relpose::pipeline::UP_TOLERANCE_DEG,
+                no_up: false,
                 one_model: true,
                 device: *device,
             },

@@ -11,6 +11,7 @@
 
 pub mod batch;
 pub mod calibrate;
+pub mod gravity;
 pub mod pairs;
 pub mod refine;
 pub mod select;
@@ -74,6 +75,17 @@ pub struct AlignOptions {
     pub refine: Option<Refinement>,
     /// Keep each step's feature maps in the answer (for pictures).
     pub keep_maps: bool,
+    /// With each scan's up read from it (`gravity`), hypotheses that turn A's up more than
+    /// this (degrees) from B's are set aside and the rest are levelled onto it; `None` = off.
+    #[serde(default = "default_up_tolerance")]
+    pub up_tolerance_deg: Option<f64>,
+}
+
+/// The shipped tolerance of the up check (degrees; chosen on val pairs, assets/model/README.md).
+pub const UP_TOLERANCE_DEG: f64 = 20.0;
+
+fn default_up_tolerance() -> Option<f64> {
+    Some(UP_TOLERANCE_DEG)
 }
 
 impl Default for AlignOptions {
@@ -89,6 +101,7 @@ impl Default for AlignOptions {
             distinct_deg: 10.0,
             refine: Some(Refinement::default()),
             keep_maps: false,
+            up_tolerance_deg: default_up_tolerance(),
         }
     }
 }
@@ -191,6 +204,9 @@ pub struct Alignment {
     pub candidates: Vec<Hypothesis>,
     /// Every recurrent step's answer.
     pub steps: Vec<StepResult>,
+    /// Each scan's up as the up check read it (A's, then B's; unit vectors, each in its own
+    /// camera frame); `None` where the check was off, found no up or stepped aside.
+    pub ups: Option<[[f64; 3]; 2]>,
     /// The refinement of the chosen pose, when it ran.
     pub refinement: Option<Refined>,
     /// Seconds the whole alignment took.
@@ -401,6 +417,11 @@ impl<'a> Aligner<'a> {
         // without completion).
         let mut judge: Option<(FeatureMap, FeatureMap)> = None;
         let mut current: Option<Pose> = None;
+        // Both scans' ups, from the step-0 completions; hypotheses beyond the tolerance wait
+        // here (pose, source) in case none is within it.
+        let mut ups: Option<gravity::Ups> = None;
+        let mut tilted: Vec<(Pose, String)> = Vec::new();
+        let up_tolerance = o.up_tolerance_deg.filter(|t| *t > 0.0);
         let mut observed_done = !o.observed_hypothesis;
         let step_count = if o.completion { o.steps } else { 1 };
         // Each scan's last forward pass: its own stream's encoder is the same in every step.
@@ -436,6 +457,9 @@ impl<'a> Aligner<'a> {
                     cb = describe_completion(d, b, cb)?;
                 }
                 timings.completion += t.elapsed().as_secs_f64();
+                if step == 0 && up_tolerance.is_some() {
+                    ups = gravity::Ups::of(a, &ca, b, &cb);
+                }
                 (Some(ca), Some(cb))
             } else {
                 (None, None)
@@ -467,32 +491,32 @@ impl<'a> Aligner<'a> {
             timings.matching += t.elapsed().as_secs_f64();
             let t = Instant::now();
             let mut first_score = 0.0;
-            for (k, e) in modes.iter().enumerate() {
-                if e.failure.is_some() {
+            let found = modes
+                .iter()
+                .enumerate()
+                .filter(|(_, e)| e.failure.is_none())
+                .map(|(k, e)| (k, e.pose, format!("step {step} mode {k}")));
+            let observed = extra
+                .iter()
+                .enumerate()
+                .filter(|(_, e)| e.failure.is_none())
+                .map(|(k, e)| (usize::MAX, e.pose, format!("observed mode {k}")));
+            for (k, pose, source) in found.chain(observed).collect::<Vec<_>>() {
+                let Some(pose) = upright(ups.as_ref(), up_tolerance, &pose) else {
+                    tilted.push((pose, source));
                     continue;
-                }
-                let score = agreement(a, b, ja, jb, &e.pose);
+                };
+                let score = agreement(a, b, ja, jb, &pose);
                 if k == 0 {
                     first_score = score;
                 }
                 hypotheses.push(Hypothesis {
-                    pose: e.pose,
+                    pose,
                     score,
-                    source: format!("step {step} mode {k}"),
+                    source,
                     refinement: None,
                     evidence: Vec::new(),
                 });
-            }
-            for (k, e) in extra.iter().enumerate() {
-                if e.failure.is_none() {
-                    hypotheses.push(Hypothesis {
-                        pose: e.pose,
-                        score: agreement(a, b, ja, jb, &e.pose),
-                        source: format!("observed mode {k}"),
-                        refinement: None,
-                        evidence: Vec::new(),
-                    });
-                }
             }
             timings.scoring += t.elapsed().as_secs_f64();
             current = best(&hypotheses).map(|h| h.pose);
@@ -515,17 +539,34 @@ impl<'a> Aligner<'a> {
             }
         }
         let (ja, jb) = judge.expect("at least one step ran");
+        let t = Instant::now();
         if o.identity_hypothesis {
-            let t = Instant::now();
-            hypotheses.push(Hypothesis {
-                pose: Pose::identity(),
-                score: agreement(a, b, &ja, &jb, &Pose::identity()),
-                source: "identity".into(),
-                refinement: None,
-                evidence: Vec::new(),
-            });
-            timings.scoring += t.elapsed().as_secs_f64();
+            match upright(ups.as_ref(), up_tolerance, &Pose::identity()) {
+                Some(pose) => hypotheses.push(Hypothesis {
+                    pose,
+                    score: agreement(a, b, &ja, &jb, &pose),
+                    source: "identity".into(),
+                    refinement: None,
+                    evidence: Vec::new(),
+                }),
+                None => tilted.push((Pose::identity(), "identity".into())),
+            }
         }
+        // Where every hypothesis turns the ups apart, the up check has nothing to choose from
+        // and steps aside.
+        if hypotheses.is_empty() {
+            for (pose, source) in tilted {
+                hypotheses.push(Hypothesis {
+                    pose,
+                    score: agreement(a, b, &ja, &jb, &pose),
+                    source,
+                    refinement: None,
+                    evidence: Vec::new(),
+                });
+            }
+            ups = None;
+        }
+        timings.scoring += t.elapsed().as_secs_f64();
         // Refine every answer that is not a near-repeat of a better-scored one: before
         // refinement the scores of nearly right poses are low (observed surfaces agree only
         // within centimetres).
@@ -550,7 +591,9 @@ impl<'a> Aligner<'a> {
             // Each hypothesis alone, so in parallel with the same answers as one by one.
             use rayon::prelude::*;
             kept.par_iter_mut().try_for_each(|h| -> Result<()> {
-                let r = refine::refine(ca, &target, &h.pose, opts)?;
+                let mut r = refine::refine(ca, &target, &h.pose, opts)?;
+                // An ICP answer that turns the ups apart is not kept either.
+                r.kept &= upright(ups.as_ref(), up_tolerance, &r.pose).is_some();
                 if r.kept {
                     h.pose = r.pose;
                     h.source += "+icp";
@@ -603,6 +646,7 @@ impl<'a> Aligner<'a> {
             selected: chosen_share.is_some(),
             candidates,
             steps,
+            ups: ups.map(|u| [u.a.into(), u.b.into()]),
             seconds: start.elapsed().as_secs_f64(),
             timings,
             maps,
@@ -612,6 +656,15 @@ impl<'a> Aligner<'a> {
 
 fn yes() -> bool {
     true
+}
+
+/// The pose levelled onto the scans' ups where it turns them apart by at most the tolerance,
+/// `None` beyond it; the pose itself without ups or a tolerance.
+fn upright(ups: Option<&gravity::Ups>, tolerance: Option<f64>, pose: &Pose) -> Option<Pose> {
+    match (ups, tolerance) {
+        (Some(u), Some(t)) => (u.tilt_deg(pose) <= t).then(|| u.level(pose)),
+        _ => Some(*pose),
+    }
 }
 
 /// Hypotheses closer than this (degrees) are refined once.
