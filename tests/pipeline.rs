@@ -504,6 +504,7 @@ fn align_command_on_the_sample_pair_prints_the_pose_and_writes_its_files() {
         "quaternion",
         "confidence",
         "step 2",
+        "up check: A's up",
         "ground truth",
     ] {
         assert!(stdout.contains(words), "`{words}` missing:\n{stdout}");

@@ -1747,6 +1747,16 @@ fn align(
             h.source
         );
     }
+    match &r.ups {
+        Some([a, b]) => println!(
+            "up check: A's up ({:.3}, {:.3}, {:.3}), B's up ({:.3}, {:.3}, {:.3}), each in its camera frame; hypotheses within {}° of them, levelled",
+            a[0], a[1], a[2], b[0], b[1], b[2], args.up_tolerance
+        ),
+        None if args.no_up => println!("up check: off"),
+        None => println!(
+            "up check: stood aside (no up read from a scan, or no hypothesis within the tolerance)"
+        ),
+    }
     if let Some(f) = &r.refinement {
         println!(
             "refinement: {} (share of A's points with a partner in B within 3 cm: {:.1}% -> {:.1}%, {} iterations)",
