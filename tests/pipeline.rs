@@ -312,6 +312,13 @@ fn the_aligner_runs_every_step_and_returns_distinct_scored_hypotheses() {
     let al = Aligner::new(Completer::Candle(&net), Matcher::default(), Compute::Cpu);
     let e = al.align(&small, &b).unwrap_err().to_string();
     assert!(e.contains("sixteen") && e.contains("face size"), "{e}");
+    // An up tolerance that is no angle is an error, not a silent switch.
+    let mut al = al;
+    for t in [f64::NAN, 0.0, -5.0, 181.0, f64::INFINITY] {
+        al.options.up_tolerance_deg = Some(t);
+        let e = al.align(&a, &b).unwrap_err().to_string();
+        assert!(e.contains("up tolerance"), "{t}: {e}");
+    }
 }
 
 #[test]
@@ -585,6 +592,20 @@ fn align_command_on_the_sample_pair_prints_the_pose_and_writes_its_files() {
         !out.status.success() && err.contains("--ply draws"),
         "{err}"
     );
+    // An up tolerance that is no angle is refused before anything runs.
+    for bad in ["0", "nan", "200"] {
+        let out = relpose(&[
+            "align",
+            "assets/sample/frame-000010",
+            "assets/sample/frame-000050",
+            &format!("--up-tolerance={bad}"),
+        ]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success() && err.contains("--up-tolerance"),
+            "{err}"
+        );
+    }
     // Without the up check there are no ups.
     let out = relpose(&[
         "align",

@@ -302,7 +302,7 @@ struct PipelineArgs {
     /// The up check's tolerance, degrees: with each scan's up read from its completion and
     /// observed surfaces, hypotheses that turn A's up further than this from B's are set aside
     /// and the rest are levelled onto it
-    #[arg(long, default_value_t = relpose::pipeline::UP_TOLERANCE_DEG, conflicts_with = "no_up")]
+    #[arg(long, default_value_t = relpose::pipeline::UP_TOLERANCE_DEG, conflicts_with = "no_up", value_parser = up_tolerance)]
     up_tolerance: f64,
     /// No up check
     #[arg(long)]
@@ -1498,6 +1498,18 @@ struct DescriptorLossArgs {
     /// --init from weights without them starts that head fresh
     #[arg(long)]
     descriptor_skips: bool,
+}
+
+/// `--up-tolerance`: an angle in (0, 180] degrees.
+fn up_tolerance(text: &str) -> std::result::Result<f64, String> {
+    let t: f64 = text.parse().map_err(|e| format!("{e}"))?;
+    if t.is_finite() && t > 0.0 && t <= 180.0 {
+        Ok(t)
+    } else {
+        Err(format!(
+            "{t}°: expected more than 0 and at most 180 (--no-up turns the check off)"
+        ))
+    }
 }
 
 /// The network, the adapter and the parameters an alignment needs, loaded once.

@@ -394,6 +394,13 @@ impl<'a> Aligner<'a> {
                 crate::limits::MAX_STEPS
             )));
         }
+        if let Some(t) = o.up_tolerance_deg
+            && !(t.is_finite() && t > 0.0 && t <= 180.0)
+        {
+            return Err(Error::BadInput(format!(
+                "up tolerance {t}°: expected more than 0 and at most 180 (or no up check)"
+            )));
+        }
         let s = completer.face_size();
         for (name, scan) in [("A", a), ("B", b)] {
             if scan.size != s {
@@ -421,7 +428,7 @@ impl<'a> Aligner<'a> {
         // here (pose, source) in case none is within it.
         let mut ups: Option<gravity::Ups> = None;
         let mut tilted: Vec<(Pose, String)> = Vec::new();
-        let up_tolerance = o.up_tolerance_deg.filter(|t| *t > 0.0);
+        let up_tolerance = o.up_tolerance_deg;
         let mut observed_done = !o.observed_hypothesis;
         let step_count = if o.completion { o.steps } else { 1 };
         // Each scan's last forward pass: its own stream's encoder is the same in every step.
