@@ -395,7 +395,8 @@ enum EvalCommand {
         /// Write every pair's result per method as JSON Lines (as `relpose batch` does)
         #[arg(long)]
         results: Option<PathBuf>,
-        /// Also run the matcher's ablations for ours (closed form, IRLS only, spectral only)
+        /// Also run the ablations of ours: without the up check (ours-no-up) and the matcher's
+        /// (closed form, IRLS only, spectral only)
         #[arg(long)]
         ablations: bool,
         /// Only these methods (comma-separated: ours, ours-nr, ours-nc, identity)
@@ -2133,6 +2134,14 @@ fn eval_methods(
         ),
     ];
     if ablations {
+        v.push((
+            "ours-no-up".to_string(),
+            relpose::AlignOptions {
+                up_tolerance_deg: None,
+                ..base.clone()
+            },
+            None,
+        ));
         for (name, mode) in [
             ("ours-closed-form", MatchMode::ClosedForm),
             ("ours-irls-only", MatchMode::IrlsOnly),
