@@ -1331,6 +1331,9 @@ fn a_fitted_selection_chooses_among_the_refined_hypotheses() {
         Scan::from_view(&vb, None, "b".into()),
     );
     let mut al = Aligner::new(Completer::Candle(&net), Matcher::default(), Compute::Cpu);
+    // A random network's floor can be anywhere, and the up check would then set most
+    // hypotheses aside: this test is about choosing among several.
+    al.options.up_tolerance_deg = None;
     let r = al.align(&a, &b).unwrap();
     assert!(r.candidates.len() >= r.hypotheses.len() && r.candidates.len() >= 2);
     assert!(
