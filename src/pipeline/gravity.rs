@@ -1,8 +1,8 @@
 //! Each scan's up direction, read from the scan: two scans of one room share the room's up,
 //! so a pose that turns A's up far from B's is not a pose of these scans, and a pose close to
-//! it is levelled onto it. On real frames most wrong answers tilt one camera by 60-130° (on
-//! the 7scenes-dev pairs the relative tilt of the truth is at most 42°), where the
-//! synthetic rooms' wrong answers are turns about the vertical.
+//! it is levelled onto it. On real frames many wrong answers tilt one camera far (16 of 30 on
+//! the 7scenes-dev pairs, by 46-132°, where the truth tilts it by at most 42°); the synthetic
+//! rooms' wrong answers are turns about the vertical.
 //!
 //! Nothing assumes the camera upright: a coarse up comes from the completion (floor normals
 //! point up, ceiling normals down), and the observed surfaces refine it: floors, table tops
