@@ -914,9 +914,6 @@ fn pairs_of_a_frame_folder_are_sorted_into_buckets_with_their_ground_truth() {
     assert!(e.contains("frame-000050"), "{e}");
 }
 
-/// The identity is a hypothesis like the matcher's answers, scored the same way: with a
-/// matcher that can find nothing (too few keypoints) it is the only answer, and a confident
-/// one for a scan aligned with itself; turned off, nothing is left.
 /// A view from a camera tilted by `tilt_deg` about its own x axis, with the room's up in its
 /// camera frame.
 fn tilted_view(rng: &mut Rng, size: u32, tilt_deg: f64) -> (View, Vector3<f64>) {
@@ -973,6 +970,9 @@ fn a_scans_up_is_read_from_its_surfaces_not_from_the_camera() {
     assert!(scan_up(&scan, &c).is_none());
 }
 
+/// The identity is a hypothesis like the matcher's answers, scored the same way: with a
+/// matcher that can find nothing (too few keypoints) it is the only answer, and a confident
+/// one for a scan aligned with itself; turned off, nothing is left.
 #[test]
 fn the_identity_is_kept_as_a_hypothesis_unless_turned_off() {
     let mut rng = rng("pipeline_identity");

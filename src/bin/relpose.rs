@@ -1504,12 +1504,9 @@ struct DescriptorLossArgs {
 /// `--up-tolerance`: an angle in (0, 180] degrees.
 fn up_tolerance(text: &str) -> std::result::Result<f64, String> {
     let t: f64 = text.parse().map_err(|e| format!("{e}"))?;
-    if t.is_finite() && t > 0.0 && t <= 180.0 {
-        Ok(t)
-    } else {
-        Err(format!(
-            "{t}°: expected more than 0 and at most 180 (--no-up turns the check off)"
-        ))
+    match relpose::pipeline::gravity::tolerance_problem(t) {
+        None => Ok(t),
+        Some(p) => Err(format!("{p} (--no-up turns the check off)")),
     }
 }
 

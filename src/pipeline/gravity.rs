@@ -13,7 +13,6 @@
 use nalgebra::{Matrix3, Rotation3, Unit, Vector3};
 
 use crate::geom::Pose;
-use crate::geom::cube::CubeMap;
 use crate::net::complete::Completion;
 use crate::scan::Scan;
 
@@ -93,6 +92,12 @@ pub fn refine_up(scan: &Scan, coarse: Vector3<f64>) -> Option<Vector3<f64>> {
     Some(up)
 }
 
+/// What is wrong with an up tolerance (degrees), if anything: it must be an angle in (0, 180].
+pub fn tolerance_problem(degrees: f64) -> Option<String> {
+    (!(degrees.is_finite() && degrees > 0.0 && degrees <= 180.0))
+        .then(|| format!("up tolerance {degrees}°: expected more than 0 and at most 180"))
+}
+
 /// A scan's up: the coarse one refined (`None` where either step has too little to go on).
 pub fn scan_up(scan: &Scan, completion: &Completion) -> Option<Vector3<f64>> {
     refine_up(scan, coarse_up(scan, completion)?)
@@ -113,18 +118,10 @@ pub struct Ups {
 impl Ups {
     /// Both scans' ups from their completions; `None` where either has none.
     pub fn of(a: &Scan, ca: &Completion, b: &Scan, cb: &Completion) -> Option<Ups> {
-        let observed: Vec<Vector3<f64>> = (0..a.depth.len())
-            .filter(|&i| a.mask[i] == 1)
-            .map(|i| {
-                let p = a.point(i);
-                Vector3::new(p.x as f64, p.y as f64, p.z as f64)
-            })
-            .collect();
-        let centroid_a = observed.iter().sum::<Vector3<f64>>() / observed.len().max(1) as f64;
         Some(Ups {
             a: scan_up(a, ca)?,
             b: scan_up(b, cb)?,
-            centroid_a,
+            centroid_a: crate::geom::metrics::centroid(&a.observed_points()),
         })
     }
 

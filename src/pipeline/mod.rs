@@ -394,12 +394,8 @@ impl<'a> Aligner<'a> {
                 crate::limits::MAX_STEPS
             )));
         }
-        if let Some(t) = o.up_tolerance_deg
-            && !(t.is_finite() && t > 0.0 && t <= 180.0)
-        {
-            return Err(Error::BadInput(format!(
-                "up tolerance {t}°: expected more than 0 and at most 180 (or no up check)"
-            )));
+        if let Some(p) = o.up_tolerance_deg.and_then(gravity::tolerance_problem) {
+            return Err(Error::BadInput(format!("{p} (or no up check)")));
         }
         let s = completer.face_size();
         for (name, scan) in [("A", a), ("B", b)] {
@@ -428,7 +424,6 @@ impl<'a> Aligner<'a> {
         // here (pose, source) in case none is within it.
         let mut ups: Option<gravity::Ups> = None;
         let mut tilted: Vec<(Pose, String)> = Vec::new();
-        let up_tolerance = o.up_tolerance_deg;
         let mut observed_done = !o.observed_hypothesis;
         let step_count = if o.completion { o.steps } else { 1 };
         // Each scan's last forward pass: its own stream's encoder is the same in every step.
@@ -464,7 +459,7 @@ impl<'a> Aligner<'a> {
                     cb = describe_completion(d, b, cb)?;
                 }
                 timings.completion += t.elapsed().as_secs_f64();
-                if step == 0 && up_tolerance.is_some() {
+                if step == 0 && o.up_tolerance_deg.is_some() {
                     ups = gravity::Ups::of(a, &ca, b, &cb);
                 }
                 (Some(ca), Some(cb))
@@ -502,19 +497,19 @@ impl<'a> Aligner<'a> {
                 .iter()
                 .enumerate()
                 .filter(|(_, e)| e.failure.is_none())
-                .map(|(k, e)| (k, e.pose, format!("step {step} mode {k}")));
+                .map(|(k, e)| (Some(k), e.pose, format!("step {step} mode {k}")));
             let observed = extra
                 .iter()
                 .enumerate()
                 .filter(|(_, e)| e.failure.is_none())
-                .map(|(k, e)| (usize::MAX, e.pose, format!("observed mode {k}")));
-            for (k, pose, source) in found.chain(observed).collect::<Vec<_>>() {
-                let Some(pose) = upright(ups.as_ref(), up_tolerance, &pose) else {
+                .map(|(k, e)| (None, e.pose, format!("observed mode {k}")));
+            for (mode, pose, source) in found.chain(observed) {
+                let Some(pose) = upright(ups.as_ref(), o.up_tolerance_deg, &pose) else {
                     tilted.push((pose, source));
                     continue;
                 };
                 let score = agreement(a, b, ja, jb, &pose);
-                if k == 0 {
+                if mode == Some(0) {
                     first_score = score;
                 }
                 hypotheses.push(Hypothesis {
@@ -548,7 +543,7 @@ impl<'a> Aligner<'a> {
         let (ja, jb) = judge.expect("at least one step ran");
         let t = Instant::now();
         if o.identity_hypothesis {
-            match upright(ups.as_ref(), up_tolerance, &Pose::identity()) {
+            match upright(ups.as_ref(), o.up_tolerance_deg, &Pose::identity()) {
                 Some(pose) => hypotheses.push(Hypothesis {
                     pose,
                     score: agreement(a, b, &ja, &jb, &pose),
@@ -600,7 +595,7 @@ impl<'a> Aligner<'a> {
             kept.par_iter_mut().try_for_each(|h| -> Result<()> {
                 let mut r = refine::refine(ca, &target, &h.pose, opts)?;
                 // An ICP answer that turns the ups apart is not kept either.
-                r.kept &= upright(ups.as_ref(), up_tolerance, &r.pose).is_some();
+                r.kept &= upright(ups.as_ref(), o.up_tolerance_deg, &r.pose).is_some();
                 if r.kept {
                     h.pose = r.pose;
                     h.source += "+icp";
