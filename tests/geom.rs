@@ -6,7 +6,9 @@ use glam::Vec3;
 use nalgebra::{Matrix3, Vector3};
 use relpose::Error;
 use relpose::geom::cube::{CubeFace, face_ray, pixel_point, pixel_ray, project};
-use relpose::geom::{HornInput, Pose, fit_rigid, rotation_error_deg, translation_error};
+use relpose::geom::{
+    HornInput, Pose, fit_rigid, least_turn, rotation_error_deg, translation_error,
+};
 use relpose::rng::Rng;
 
 fn random_pose(rng: &mut Rng) -> Pose {
@@ -211,6 +213,28 @@ fn horn_degenerate_inputs_are_errors_not_nan() {
     assert!(fit(&nan, &p, &[1.0; 5]).is_err());
     assert!(fit(&p, &p[..4], &[1.0; 5]).is_err());
     assert!(fit(&p, &p, &[1.0, -1.0, 1.0, 1.0, 1.0]).is_err());
+}
+
+#[test]
+fn least_turn_takes_one_direction_onto_another_by_the_least_angle() {
+    let mut rng = common::rng("least_turn");
+    for trial in 0..200 {
+        let from = unit(&mut rng);
+        // Every tenth pair nearly opposite or nearly equal: the cases where the axis vanishes.
+        let to = match trial % 10 {
+            0 => (-from + 1e-13 * unit(&mut rng)).normalize(),
+            1 => (from + 1e-13 * unit(&mut rng)).normalize(),
+            _ => unit(&mut rng),
+        };
+        let r = least_turn(&from, &to);
+        assert!((r * from - to).norm() < 1e-9, "trial {trial}");
+        assert!((r.transpose() * r - Matrix3::identity()).abs().max() < 1e-9);
+        assert!((r.determinant() - 1.0).abs() < 1e-9);
+        // The least turn: its angle is the angle between the two.
+        let angle = ((r.trace() - 1.0) / 2.0).clamp(-1.0, 1.0).acos();
+        let between = from.dot(&to).clamp(-1.0, 1.0).acos();
+        assert!((angle - between).abs() < 1e-6, "trial {trial}");
+    }
 }
 
 #[test]

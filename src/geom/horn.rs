@@ -2,7 +2,7 @@
 //! centroids with weights w; `M = Σ w (p2 - c2)(p1 - c1)^T + mu Σ w n2 n1^T`; `M = U S V^T`;
 //! `R = U diag(1, 1, det(U V^T)) V^T`; `t = c2 - R c1`.
 
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::{Matrix3, Rotation3, Unit, Vector3};
 
 use super::Pose;
 use crate::error::{Error, Result};
@@ -101,4 +101,21 @@ pub fn fit_rigid(input: &HornInput) -> Result<Pose> {
     let r = u * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * vt;
     let t = c2 - r * c1;
     Ok(Pose { r, t })
+}
+
+/// The least rotation taking unit vector `from` onto unit vector `to` (a half turn about an axis
+/// across them where they are opposite).
+pub fn least_turn(from: &Vector3<f64>, to: &Vector3<f64>) -> Matrix3<f64> {
+    let cross = from.cross(to);
+    // atan2 keeps the angle finite where acos of a rounded dot product would not be.
+    let angle = cross.norm().atan2(from.dot(to));
+    let axis = match cross.try_normalize(1e-12) {
+        Some(axis) => axis,
+        None if angle < 1.0 => return Matrix3::identity(),
+        None => from
+            .cross(&Vector3::x())
+            .try_normalize(1e-6)
+            .unwrap_or_else(|| from.cross(&Vector3::y()).normalize()),
+    };
+    *Rotation3::from_axis_angle(&Unit::new_unchecked(axis), angle).matrix()
 }

@@ -13,7 +13,7 @@ mod pose;
 
 pub use bucket::Bucket;
 pub use cube::{CubeFace, FACES};
-pub use horn::{HornInput, fit_rigid};
+pub use horn::{HornInput, fit_rigid, least_turn};
 pub use metrics::{rotation_error_deg, translation_error};
 pub use pose::Pose;
 

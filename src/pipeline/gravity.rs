@@ -10,7 +10,7 @@
 //! 27° from upright) two frames' ups agree with their ground truth to within 6°; a camera
 //! tilted by more than about 45° from the room's up is beyond the refinement's first cone.
 
-use nalgebra::{Matrix3, Rotation3, Unit, Vector3};
+use nalgebra::{Matrix3, Vector3};
 
 use crate::geom::Pose;
 use crate::net::complete::Completion;
@@ -138,20 +138,7 @@ impl Ups {
     /// A's observed centroid.
     pub fn level(&self, pose: &Pose) -> Pose {
         let moved = (pose.r * self.a).normalize();
-        let cross = moved.cross(&self.b);
-        // atan2 keeps the angle finite where acos of a rounded dot product would not be.
-        let angle = cross.norm().atan2(moved.dot(&self.b));
-        let axis = match cross.try_normalize(1e-12) {
-            Some(axis) => axis,
-            None if angle < 1.0 => return *pose,
-            // Opposite ups: a half turn about any axis across them.
-            None => moved
-                .cross(&Vector3::x())
-                .try_normalize(1e-6)
-                .unwrap_or_else(|| moved.cross(&Vector3::y()).normalize()),
-        };
-        let turn = Rotation3::from_axis_angle(&Unit::new_unchecked(axis), angle);
-        let r = turn.matrix() * pose.r;
+        let r = crate::geom::least_turn(&moved, &self.b) * pose.r;
         let at = pose.r * self.centroid_a + pose.t;
         Pose::new(r, at - r * self.centroid_a)
     }
