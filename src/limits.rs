@@ -49,6 +49,9 @@ pub(crate) const MAX_WEIGHTS_BYTES: u64 = 2 << 30;
 // Counts.
 /// Pairs in one pair list.
 pub const MAX_PAIRS: usize = 10_000_000;
+/// Frames `relpose pairs` compares, every two of them (19,900 pairs at most: about two minutes
+/// here).
+pub const MAX_PAIR_FRAMES: usize = 200;
 /// Views listed by one room manifest.
 pub(crate) const MAX_VIEWS_PER_ROOM: usize = 10_000;
 /// View pairs in one training batch.

@@ -832,11 +832,15 @@ fn pairs_of_a_frame_folder_are_sorted_into_buckets_with_their_ground_truth() {
         )
         .unwrap();
     }
-    let found = relpose::pipeline::pairs::frame_pairs(&frames, 10, 0, |_, _| {}).unwrap();
-    assert_eq!(found.len(), 3);
+    let found = folder_pairs(&frames, None).unwrap();
+    assert_eq!(
+        (found.pairs.len(), found.frames, found.without_pose),
+        (3, 3, 0)
+    );
     let copy = found
+        .pairs
         .iter()
-        .find(|p| p.b.ends_with("frame-000011"))
+        .find(|p| p.b.name == "frame-000011")
         .unwrap();
     assert!(
         copy.overlap > 0.99 && copy.bucket == relpose::geom::Bucket::High,
@@ -844,6 +848,15 @@ fn pairs_of_a_frame_folder_are_sorted_into_buckets_with_their_ground_truth() {
         copy.overlap
     );
     assert!(relpose::geom::rotation_error_deg(&copy.pose, &relpose::Pose::identity()) < 1e-6);
+    // Two frames of three: the first and the last.
+    let thinned =
+        relpose::pipeline::pairs::frame_pairs(&frames, 10, 0, 2, None, |_, _| {}).unwrap();
+    let names: Vec<_> = thinned
+        .pairs
+        .iter()
+        .map(|p| (p.a.name.as_str(), p.b.name.as_str()))
+        .collect();
+    assert_eq!(names, [("frame-000010", "frame-000050")]);
     // The list lives in another folder; its paths lead back to the frames.
     let list = dir.join("lists").join("pairs.jsonl");
     std::fs::create_dir_all(list.parent().unwrap()).unwrap();
@@ -903,15 +916,167 @@ fn pairs_of_a_frame_folder_are_sorted_into_buckets_with_their_ground_truth() {
         lonely.join("camera-intrinsics.txt"),
     )
     .unwrap();
-    let e = relpose::pipeline::pairs::frame_pairs(&lonely, 10, 0, |_, _| {})
-        .unwrap_err()
-        .to_string();
+    let e = folder_pairs(&lonely, None).unwrap_err().to_string();
     assert!(e.contains("lonely") && e.contains("a pair needs 2"), "{e}");
     std::fs::remove_file(frames.join("frame-000050.pose.txt")).unwrap();
-    let e = relpose::pipeline::pairs::frame_pairs(&frames, 10, 0, |_, _| {})
+    let e = folder_pairs(&frames, None).unwrap_err().to_string();
+    assert!(e.contains("frame-000050"), "{e}");
+}
+
+/// Up to 10 pairs per bucket of a folder's frames (all of them, up to the default count).
+fn folder_pairs(
+    dir: &std::path::Path,
+    intrinsics: Option<relpose::geom::Intrinsics>,
+) -> relpose::Result<relpose::pipeline::pairs::FolderPairs> {
+    use relpose::pipeline::pairs::{DEFAULT_FRAMES, frame_pairs};
+    frame_pairs(dir, 10, 0, DEFAULT_FRAMES, intrinsics, |_, _| {})
+}
+
+/// `relpose pairs` on a TUM sequence made of the sample frames: the same pose and overlap as
+/// the sample's 7-Scenes folder gives, a copied frame at full overlap, a frame that the ground
+/// truth does not cover left out and counted, and entries that batch loads.
+#[test]
+fn pairs_of_a_tum_sequence_agree_with_the_same_frames_in_7_scenes_layout() {
+    let dir = scratch("tum_pairs");
+    let seq = dir.join("seq");
+    std::fs::create_dir_all(seq.join("rgb")).unwrap();
+    std::fs::create_dir_all(seq.join("depth")).unwrap();
+    let (mut rgb, mut depth, mut truth) = (String::new(), String::new(), String::new());
+    // (time, sample frame); the third is a copy of the first, the fourth has no ground truth.
+    let entries = [
+        (1.0, "frame-000010"),
+        (2.0, "frame-000050"),
+        (3.0, "frame-000010"),
+        (9.0, "frame-000050"),
+    ];
+    for (t, frame) in entries {
+        let sample = std::path::Path::new("assets/sample");
+        image::open(sample.join(format!("{frame}.color.jpg")))
+            .unwrap()
+            .save(seq.join(format!("rgb/{t:.3}.png")))
+            .unwrap();
+        // TUM stores 5000 units per metre where 7-Scenes stores millimetres (65535: none).
+        let mm = image::open(sample.join(format!("{frame}.depth.png")))
+            .unwrap()
+            .into_luma16();
+        image::ImageBuffer::from_fn(mm.width(), mm.height(), |x, y| {
+            let v = mm.get_pixel(x, y)[0];
+            image::Luma([if v == 65535 { 0 } else { v * 5 }])
+        })
+        .save(seq.join(format!("depth/{t:.3}.png")))
+        .unwrap();
+        rgb.push_str(&format!("{t:.3} rgb/{t:.3}.png\n"));
+        depth.push_str(&format!("{:.3} depth/{t:.3}.png\n", t + 0.005));
+        if t < 5.0 {
+            let m: Vec<f64> = std::fs::read_to_string(sample.join(format!("{frame}.pose.txt")))
+                .unwrap()
+                .split_whitespace()
+                .map(|w| w.parse().unwrap())
+                .collect();
+            let r = nalgebra::Matrix3::from_fn(|i, j| m[4 * i + j]);
+            let q = nalgebra::UnitQuaternion::from_matrix(&r);
+            truth.push_str(&format!(
+                "{:.3} {} {} {} {} {} {} {}\n",
+                t + 0.001,
+                m[3],
+                m[7],
+                m[11],
+                q.i,
+                q.j,
+                q.k,
+                q.w
+            ));
+        }
+    }
+    std::fs::write(seq.join("rgb.txt"), format!("# colour\n{rgb}")).unwrap();
+    std::fs::write(seq.join("depth.txt"), depth).unwrap();
+    std::fs::write(seq.join("groundtruth.txt"), truth).unwrap();
+    let k = relpose::geom::Intrinsics {
+        fx: 585.0,
+        fy: 585.0,
+        cx: 320.0,
+        cy: 240.0,
+    };
+    let seven = folder_pairs(std::path::Path::new("assets/sample"), None).unwrap();
+    let tum = folder_pairs(&seq, Some(k)).unwrap();
+    assert_eq!((seven.pairs.len(), seven.frames), (1, 2));
+    assert_eq!((tum.pairs.len(), tum.frames, tum.without_pose), (3, 3, 1));
+    let same = tum
+        .pairs
+        .iter()
+        .find(|p| (p.a.name.as_str(), p.b.name.as_str()) == ("1.000", "2.000"))
+        .unwrap();
+    let want = &seven.pairs[0];
+    assert!(
+        (same.overlap - want.overlap).abs() < 1e-3,
+        "{} vs {}",
+        same.overlap,
+        want.overlap
+    );
+    assert!(relpose::geom::rotation_error_deg(&same.pose, &want.pose) < 1e-3);
+    assert!((same.pose.t - want.pose.t).norm() < 1e-6);
+    let copy = tum
+        .pairs
+        .iter()
+        .find(|p| (p.a.name.as_str(), p.b.name.as_str()) == ("1.000", "3.000"))
+        .unwrap();
+    assert!(copy.overlap > 0.99, "{}", copy.overlap);
+    assert!(relpose::geom::rotation_error_deg(&copy.pose, &relpose::Pose::identity()) < 1e-4);
+    // Through the command line: entries that batch can load, named relative to the list.
+    let list = dir.join("lists").join("pairs.jsonl");
+    std::fs::create_dir_all(list.parent().unwrap()).unwrap();
+    let out = relpose_ok(&[
+        "pairs",
+        seq.to_str().unwrap(),
+        "--intrinsics",
+        "585,585,320,240",
+        "--out",
+        list.to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("1 frames left out"), "{stdout}");
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(&list)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 3);
+    for l in &lines {
+        for side in ["a", "b"] {
+            let spec = l[side].as_str().unwrap();
+            assert!(
+                spec.starts_with("tum=../seq,index=")
+                    && spec.ends_with(",intrinsics=585:585:320:240"),
+                "{spec}"
+            );
+            match ScanSpec::parse(spec, list.parent().unwrap()).unwrap() {
+                ScanSpec::Frame(source) => {
+                    assert!(source.load().unwrap().camera_to_world.is_some(), "{spec}")
+                }
+                other => panic!("{spec} read as {other:?}"),
+            }
+        }
+    }
+    // Two frames wanted of four: the first and the last, and the last has no ground truth.
+    let e = relpose::pipeline::pairs::frame_pairs(&seq, 10, 0, 2, None, |_, _| {})
         .unwrap_err()
         .to_string();
-    assert!(e.contains("frame-000050"), "{e}");
+    assert!(
+        e.contains("groundtruth.txt") && e.contains("1 of the 2"),
+        "{e}"
+    );
+    // Without ground truth there are no pairs.
+    std::fs::rename(seq.join("groundtruth.txt"), seq.join("truth.txt")).unwrap();
+    let e = folder_pairs(&seq, Some(k)).unwrap_err().to_string();
+    assert!(
+        e.contains("groundtruth.txt") && e.contains("missing"),
+        "{e}"
+    );
+    // A 7-Scenes folder has its own intrinsics.
+    let e = folder_pairs(std::path::Path::new("assets/sample"), Some(k))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("camera-intrinsics.txt"), "{e}");
 }
 
 /// A view from a camera tilted by `tilt_deg` about its own x axis, with the room's up in its

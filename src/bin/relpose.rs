@@ -203,8 +203,9 @@ enum Command {
         pipeline: PipelineArgs,
     },
     /// Pairs of a folder of posed real frames (7-Scenes layout: frame-XXXXXX.color.{jpg,png},
-    /// .depth.png, .pose.txt camera-to-world, camera-intrinsics.txt), sorted into the overlap
-    /// buckets, as a `relpose batch` list with the ground-truth pose and bucket
+    /// .depth.png, .pose.txt camera-to-world, camera-intrinsics.txt; or a TUM RGB-D sequence:
+    /// rgb.txt, depth.txt, groundtruth.txt), sorted into the overlap buckets, as a `relpose
+    /// batch` list with the ground-truth pose and bucket
     Pairs {
         /// The folder of frames
         dir: PathBuf,
@@ -213,6 +214,12 @@ enum Command {
         per_bucket: usize,
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// Frames used at most, evenly spaced through the folder (every two are compared)
+        #[arg(long, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(2..=relpose::limits::MAX_PAIR_FRAMES as u64), default_value_t = relpose::pipeline::pairs::DEFAULT_FRAMES)]
+        frames: usize,
+        /// A TUM sequence's camera, fx,fy,cx,cy in pixels (default: TUM's 525,525,319.5,239.5)
+        #[arg(long, value_parser = parse_intrinsics)]
+        intrinsics: Option<Intrinsics>,
         /// The JSON Lines pair list
         #[arg(long)]
         out: PathBuf,
@@ -2045,12 +2052,13 @@ fn frame_pairs(
     dir: &std::path::Path,
     per_bucket: usize,
     seed: u64,
+    (frames, intrinsics): (usize, Option<Intrinsics>),
     out: &std::path::Path,
 ) -> Result<()> {
     use relpose::pipeline::pairs;
     relpose::files::check_out(out)?;
     let bar = progress_bar(0, "frames");
-    let found = pairs::frame_pairs(dir, per_bucket, seed, |done, total| {
+    let found = pairs::frame_pairs(dir, per_bucket, seed, frames, intrinsics, |done, total| {
         bar.set_length(total as u64);
         bar.set_position(done as u64);
     })?;
@@ -2059,10 +2067,17 @@ fn frame_pairs(
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => PathBuf::from("."),
     };
-    let text = pairs::batch_lines(&found, &list_dir)?;
+    let text = pairs::batch_lines(&found.pairs, &list_dir)?;
     relpose::files::write_bytes_atomic(out, text.as_bytes())?;
+    if found.without_pose > 0 {
+        println!(
+            "{} frames left out: groundtruth.txt has no pose within 20 ms of them",
+            found.without_pose
+        );
+    }
+    println!("{} frames", found.frames);
     for name in relpose::geom::Bucket::ALL {
-        let n = found.iter().filter(|p| p.bucket == name).count();
+        let n = found.pairs.iter().filter(|p| p.bucket == name).count();
         let note = if n < per_bucket {
             " (the folder has no more)"
         } else {
@@ -2462,8 +2477,10 @@ fn main() -> ExitCode {
             dir,
             per_bucket,
             seed,
+            frames,
+            intrinsics,
             out,
-        } => frame_pairs(dir, *per_bucket, *seed, out),
+        } => frame_pairs(dir, *per_bucket, *seed, (*frames, *intrinsics), out),
         Command::Eval { command } => eval(command),
         Command::Complete {
             frame,

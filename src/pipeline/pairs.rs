@@ -1,7 +1,7 @@
-//! Pair lists of real frames: every two posed frames of a folder (7-Scenes layout), their
-//! overlap on the frames' own points (DESIGN.md §5: the share of one frame's points within
-//! 0.08 m of the other's, the larger of the two directions), sorted into the overlap buckets
-//! and written as `relpose batch` input with the ground-truth pose.
+//! Pair lists of real frames: every two posed frames of a folder (a 7-Scenes folder or a TUM
+//! RGB-D sequence), their overlap on the frames' own points (DESIGN.md §5: the share of one
+//! frame's points within 0.08 m of the other's, the larger of the two directions), sorted into
+//! the overlap buckets and written as `relpose batch` input with the ground-truth pose.
 
 use std::path::{Component, Path, PathBuf};
 
@@ -9,28 +9,52 @@ use serde_json::json;
 
 use super::refine::Cloud;
 use crate::error::{Error, Result};
-use crate::geom::Bucket;
 use crate::geom::Pose;
+use crate::geom::{Bucket, Intrinsics};
 use crate::rng::Rng;
-use crate::scan::load_7scenes;
+use crate::scan::{FrameSource, TUM_DEFAULT_INTRINSICS, tum_color_files};
 use crate::synth::camera::ObservedCloud;
 
 /// Points per frame used for the overlap (an even grid of its valid pixels).
 pub(crate) const OVERLAP_POINTS: usize = 5000;
 
+/// Frames of a folder used by default: every pair of them is compared, so a 1000-frame
+/// sequence is thinned to this many, evenly spaced.
+pub const DEFAULT_FRAMES: usize = 50;
+
+/// One frame of a folder: where it is and the name pair ids use.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FrameRef {
+    /// The frame (a 7-Scenes stem `DIR/frame-000010`, or a TUM sequence's entry).
+    pub source: FrameSource,
+    /// `frame-000010`, or the TUM colour image's file stem.
+    pub name: String,
+}
+
 /// One pair of real frames.
 #[derive(Clone, Debug)]
 pub struct FramePair {
-    /// The frames' stems (`DIR/frame-000010`).
-    pub a: PathBuf,
-    /// The second frame's stem.
-    pub b: PathBuf,
+    /// The first frame.
+    pub a: FrameRef,
+    /// The second frame.
+    pub b: FrameRef,
     /// Share of one frame's points within 0.08 m of the other's, the larger of the two directions.
     pub overlap: f32,
     /// The overlap bucket.
     pub bucket: Bucket,
     /// Ground truth: A's camera frame into B's.
     pub pose: Pose,
+}
+
+/// A folder's pairs and what was left out of them.
+#[derive(Clone, Debug)]
+pub struct FolderPairs {
+    /// The pairs, sorted by bucket and names.
+    pub pairs: Vec<FramePair>,
+    /// Frames the pairs were drawn among.
+    pub frames: usize,
+    /// TUM frames left out because groundtruth.txt has no pose within 20 ms of them.
+    pub without_pose: usize,
 }
 
 /// The stems of a folder's 7-Scenes frames (`frame-XXXXXX.depth.png` with a colour image and
@@ -52,7 +76,8 @@ pub(crate) fn frame_stems(dir: &Path) -> Result<Vec<PathBuf>> {
         return Err(Error::bad_file(
             dir,
             format!(
-                "{} frames (frame-XXXXXX.depth.png with .color.png/.jpg and .pose.txt); a pair needs 2",
+                "{} frames (frame-XXXXXX.depth.png with .color.png/.jpg and .pose.txt, or a TUM \
+                 sequence's rgb.txt); a pair needs 2",
                 stems.len()
             ),
         ));
@@ -60,21 +85,114 @@ pub(crate) fn frame_stems(dir: &Path) -> Result<Vec<PathBuf>> {
     Ok(stems)
 }
 
-/// Up to `per_bucket` pairs per overlap bucket of the folder's frames, drawn with `seed` among
-/// all pairs, sorted by bucket and names. `progress(done, total)` counts frames loaded.
+/// `count` of `n` indices, evenly spaced from the first to the last (all of them where `n` is
+/// not more than `count`).
+fn evenly_spaced(n: usize, count: usize) -> Vec<usize> {
+    if n <= count {
+        return (0..n).collect();
+    }
+    if count == 1 {
+        return vec![0];
+    }
+    (0..count)
+        .map(|i| ((i * (n - 1)) as f64 / (count - 1) as f64).round() as usize)
+        .collect()
+}
+
+/// The frames of `dir`, up to `max_frames` of them evenly spaced: a TUM sequence where the
+/// folder has an rgb.txt (with `intrinsics`, TUM's default where `None`), else 7-Scenes frames.
+fn folder_frames(
+    dir: &Path,
+    max_frames: usize,
+    intrinsics: Option<Intrinsics>,
+) -> Result<Vec<FrameRef>> {
+    if !(2..=crate::limits::MAX_PAIR_FRAMES).contains(&max_frames) {
+        return Err(Error::BadInput(format!(
+            "{max_frames} frames wanted; a pair needs 2, and at most {} are compared",
+            crate::limits::MAX_PAIR_FRAMES
+        )));
+    }
+    if dir.join("rgb.txt").is_file() {
+        let files = tum_color_files(dir)?;
+        if files.len() < 2 {
+            return Err(Error::bad_file(
+                dir.join("rgb.txt"),
+                format!("lists {} frames; a pair needs 2", files.len()),
+            ));
+        }
+        let truth = dir.join("groundtruth.txt");
+        if !truth.is_file() {
+            return Err(Error::bad_file(
+                truth,
+                "is missing: a TUM sequence's pairs need its ground-truth poses",
+            ));
+        }
+        let intrinsics = intrinsics.unwrap_or(TUM_DEFAULT_INTRINSICS);
+        return Ok(evenly_spaced(files.len(), max_frames)
+            .into_iter()
+            .map(|index| FrameRef {
+                source: FrameSource::Tum {
+                    dir: dir.to_path_buf(),
+                    index,
+                    intrinsics,
+                },
+                name: Path::new(&files[index])
+                    .file_stem()
+                    .map_or_else(|| format!("{index}"), |s| s.to_string_lossy().into_owned()),
+            })
+            .collect());
+    }
+    if intrinsics.is_some() {
+        return Err(Error::bad_file(
+            dir,
+            "is a 7-Scenes folder (no rgb.txt): its intrinsics come from camera-intrinsics.txt, \
+             not from --intrinsics",
+        ));
+    }
+    let stems = frame_stems(dir)?;
+    Ok(evenly_spaced(stems.len(), max_frames)
+        .into_iter()
+        .map(|k| FrameRef {
+            name: stems[k]
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default(),
+            source: FrameSource::SevenScenes(stems[k].clone()),
+        })
+        .collect())
+}
+
+/// Up to `per_bucket` pairs per overlap bucket among up to `max_frames` frames of the folder
+/// (evenly spaced), drawn with `seed` among all pairs, sorted by bucket and names.
+/// `progress(done, total)` counts frames loaded. A 7-Scenes frame without its pose is an error;
+/// a TUM frame that groundtruth.txt does not cover is left out (and counted).
 pub fn frame_pairs(
     dir: &Path,
     per_bucket: usize,
     seed: u64,
+    max_frames: usize,
+    intrinsics: Option<Intrinsics>,
     mut progress: impl FnMut(usize, usize),
-) -> Result<Vec<FramePair>> {
-    let stems = frame_stems(dir)?;
+) -> Result<FolderPairs> {
+    let refs = folder_frames(dir, max_frames, intrinsics)?;
     let mut frames = Vec::new();
-    for (k, stem) in stems.iter().enumerate() {
-        let frame = load_7scenes(stem)?;
-        let pose = frame.camera_to_world.ok_or_else(|| {
-            Error::bad_file(stem, "has no pose (frame-XXXXXX.pose.txt, camera-to-world)")
-        })?;
+    let mut without_pose = 0;
+    for (k, r) in refs.iter().enumerate() {
+        let frame = r.source.load()?;
+        let pose = match (frame.camera_to_world, &r.source) {
+            (Some(pose), _) => pose,
+            (None, FrameSource::Tum { .. }) => {
+                without_pose += 1;
+                progress(k + 1, refs.len());
+                continue;
+            }
+            (None, _) => {
+                return Err(Error::bad_file(
+                    dir.join(&r.name),
+                    "has no pose (frame-XXXXXX.pose.txt, camera-to-world)",
+                ));
+            }
+        };
         let cloud = Cloud::from_frame(&frame, OVERLAP_POINTS);
         let points = cloud
             .points
@@ -84,19 +202,29 @@ pub fn frame_pairs(
                 [q.x as f32, q.y as f32, q.z as f32]
             })
             .collect();
-        frames.push((pose, ObservedCloud::from_points(points)));
-        progress(k + 1, stems.len());
+        frames.push((r, pose, ObservedCloud::from_points(points)));
+        progress(k + 1, refs.len());
+    }
+    if frames.len() < 2 {
+        return Err(Error::bad_file(
+            dir.join("groundtruth.txt"),
+            format!(
+                "has a pose within 20 ms for {} of the {} frames used; a pair needs 2",
+                frames.len(),
+                refs.len()
+            ),
+        ));
     }
     let mut all = Vec::new();
     for a in 0..frames.len() {
         for b in a + 1..frames.len() {
-            let overlap = frames[a].1.overlap(&frames[b].1);
+            let overlap = frames[a].2.overlap(&frames[b].2);
             all.push(FramePair {
-                a: stems[a].clone(),
-                b: stems[b].clone(),
+                a: frames[a].0.clone(),
+                b: frames[b].0.clone(),
                 overlap,
                 bucket: Bucket::of(overlap),
-                pose: Pose::between_cameras(&frames[a].0, &frames[b].0),
+                pose: Pose::between_cameras(&frames[a].1, &frames[b].1),
             });
         }
     }
@@ -107,8 +235,12 @@ pub fn frame_pairs(
         counts[p.bucket.index()] += 1;
         counts[p.bucket.index()] <= per_bucket
     });
-    all.sort_by(|p, q| (p.bucket, &p.a, &p.b).cmp(&(q.bucket, &q.a, &q.b)));
-    Ok(all)
+    all.sort_by(|p, q| (p.bucket, &p.a.name, &p.b.name).cmp(&(q.bucket, &q.a.name, &q.b.name)));
+    Ok(FolderPairs {
+        pairs: all,
+        frames: frames.len(),
+        without_pose,
+    })
 }
 
 /// `path` relative to folder `base` (both made absolute first), for lists that move with
@@ -151,21 +283,49 @@ pub(crate) fn relative_to(path: &Path, base: &Path) -> Result<PathBuf> {
     Ok(out)
 }
 
+/// How a batch list names `frame` (`pipeline::spec`'s forms), with paths relative to the list's
+/// folder `list_dir`.
+fn spec_of(frame: &FrameRef, list_dir: &Path) -> Result<String> {
+    match &frame.source {
+        FrameSource::SevenScenes(stem) => {
+            Ok(relative_to(stem, list_dir)?.to_string_lossy().into_owned())
+        }
+        FrameSource::Tum {
+            dir,
+            index,
+            intrinsics,
+        } => {
+            let rel = relative_to(dir, list_dir)?.to_string_lossy().into_owned();
+            if rel.contains([',', '=']) {
+                return Err(Error::bad_file(
+                    dir,
+                    "a TUM folder whose path has `,` or `=` cannot be named in a pair list \
+                     (tum=DIR,index=N); rename it",
+                ));
+            }
+            let mut spec = format!("tum={rel},index={index}");
+            if *intrinsics != TUM_DEFAULT_INTRINSICS {
+                let Intrinsics { fx, fy, cx, cy } = intrinsics;
+                spec.push_str(&format!(",intrinsics={fx}:{fy}:{cx}:{cy}"));
+            }
+            Ok(spec)
+        }
+        FrameSource::Generic { color, .. } => Err(Error::bad_file(
+            color,
+            "a colour + depth pair is not a folder's frame",
+        )),
+    }
+}
+
 /// The pairs as `relpose batch` lines, with paths relative to the list's folder `list_dir`.
 pub fn batch_lines(pairs: &[FramePair], list_dir: &Path) -> Result<String> {
     let mut text = String::new();
     for p in pairs {
-        let (a, b) = (relative_to(&p.a, list_dir)?, relative_to(&p.b, list_dir)?);
-        let name = |s: &Path| {
-            s.file_name()
-                .map(|n| n.to_string_lossy().into_owned())
-                .unwrap_or_default()
-        };
         let line = json!({
-            "a": a.to_string_lossy(),
-            "b": b.to_string_lossy(),
+            "a": spec_of(&p.a, list_dir)?,
+            "b": spec_of(&p.b, list_dir)?,
             "pose": p.pose,
-            "id": format!("{}~{}", name(&p.a), name(&p.b)),
+            "id": format!("{}~{}", p.a.name, p.b.name),
             "bucket": p.bucket.name(),
             "overlap": p.overlap,
         });

@@ -330,6 +330,15 @@ fn read_tum_list(path: &Path) -> Result<Vec<(f64, Vec<String>)>> {
         .collect()
 }
 
+/// The colour images that a TUM sequence's rgb.txt lists, in its order: entry `k` is the frame
+/// [`load_tum`] loads at index `k`.
+pub fn tum_color_files(dir: &Path) -> Result<Vec<String>> {
+    Ok(read_tum_list(&dir.join("rgb.txt"))?
+        .into_iter()
+        .map(|(_, words)| words.into_iter().next().unwrap_or_default())
+        .collect())
+}
+
 /// The entry of `list` nearest in time to `t`, if within `max_dt` seconds.
 fn nearest(list: &[(f64, Vec<String>)], t: f64, max_dt: f64) -> Option<&(f64, Vec<String>)> {
     list.iter()

@@ -8,6 +8,7 @@ pub mod sheet;
 
 pub use load::{
     FrameSource, TUM_DEFAULT_INTRINSICS, decode_depth, load_7scenes, load_generic, load_tum,
+    tum_color_files,
 };
 pub use normals::{depth_jump, normals_cpu, normals_gpu, normals_gpu_into};
 pub use resample::{resample_cpu, resample_gpu, resample_gpu_into, taps_for};
