@@ -833,10 +833,7 @@ fn pairs_of_a_frame_folder_are_sorted_into_buckets_with_their_ground_truth() {
         .unwrap();
     }
     let found = folder_pairs(&frames, None).unwrap();
-    assert_eq!(
-        (found.pairs.len(), found.frames, found.without_pose),
-        (3, 3, 0)
-    );
+    assert_eq!((found.pairs.len(), found.frames, found.left_out), (3, 3, 0));
     let copy = found
         .pairs
         .iter()
@@ -942,14 +939,16 @@ fn pairs_of_a_tum_sequence_agree_with_the_same_frames_in_7_scenes_layout() {
     std::fs::create_dir_all(seq.join("rgb")).unwrap();
     std::fs::create_dir_all(seq.join("depth")).unwrap();
     let (mut rgb, mut depth, mut truth) = (String::new(), String::new(), String::new());
-    // (time, sample frame); the third is a copy of the first, the fourth has no ground truth.
+    // (time, sample frame, depth image's delay, ground truth); the third is a copy of the
+    // first, the fourth has no ground truth, the fifth no depth image within 20 ms.
     let entries = [
-        (1.0, "frame-000010"),
-        (2.0, "frame-000050"),
-        (3.0, "frame-000010"),
-        (9.0, "frame-000050"),
+        (1.0, "frame-000010", 0.005, true),
+        (2.0, "frame-000050", 0.005, true),
+        (3.0, "frame-000010", 0.005, true),
+        (9.0, "frame-000050", 0.005, false),
+        (12.0, "frame-000050", 0.5, true),
     ];
-    for (t, frame) in entries {
+    for (t, frame, delay, posed) in entries {
         let sample = std::path::Path::new("assets/sample");
         image::open(sample.join(format!("{frame}.color.jpg")))
             .unwrap()
@@ -966,8 +965,8 @@ fn pairs_of_a_tum_sequence_agree_with_the_same_frames_in_7_scenes_layout() {
         .save(seq.join(format!("depth/{t:.3}.png")))
         .unwrap();
         rgb.push_str(&format!("{t:.3} rgb/{t:.3}.png\n"));
-        depth.push_str(&format!("{:.3} depth/{t:.3}.png\n", t + 0.005));
-        if t < 5.0 {
+        depth.push_str(&format!("{:.3} depth/{t:.3}.png\n", t + delay));
+        if posed {
             let m: Vec<f64> = std::fs::read_to_string(sample.join(format!("{frame}.pose.txt")))
                 .unwrap()
                 .split_whitespace()
@@ -1000,7 +999,7 @@ fn pairs_of_a_tum_sequence_agree_with_the_same_frames_in_7_scenes_layout() {
     let seven = folder_pairs(std::path::Path::new("assets/sample"), None).unwrap();
     let tum = folder_pairs(&seq, Some(k)).unwrap();
     assert_eq!((seven.pairs.len(), seven.frames), (1, 2));
-    assert_eq!((tum.pairs.len(), tum.frames, tum.without_pose), (3, 3, 1));
+    assert_eq!((tum.pairs.len(), tum.frames, tum.left_out), (3, 3, 2));
     let same = tum
         .pairs
         .iter()
@@ -1034,7 +1033,7 @@ fn pairs_of_a_tum_sequence_agree_with_the_same_frames_in_7_scenes_layout() {
         list.to_str().unwrap(),
     ]);
     let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(stdout.contains("1 frames left out"), "{stdout}");
+    assert!(stdout.contains("2 frames left out"), "{stdout}");
     let lines: Vec<serde_json::Value> = std::fs::read_to_string(&list)
         .unwrap()
         .lines()
@@ -1057,14 +1056,15 @@ fn pairs_of_a_tum_sequence_agree_with_the_same_frames_in_7_scenes_layout() {
             }
         }
     }
-    // Two frames wanted of four: the first and the last, and the last has no ground truth.
-    let e = relpose::pipeline::pairs::frame_pairs(&seq, 10, 0, 2, None, |_, _| {})
-        .unwrap_err()
-        .to_string();
-    assert!(
-        e.contains("groundtruth.txt") && e.contains("1 of the 2"),
-        "{e}"
-    );
+    // Two frames wanted: the first and the last of those with a depth image and a pose.
+    let thinned =
+        relpose::pipeline::pairs::frame_pairs(&seq, 10, 0, 2, Some(k), |_, _| {}).unwrap();
+    let names: Vec<_> = thinned
+        .pairs
+        .iter()
+        .map(|p| (p.a.name.as_str(), p.b.name.as_str()))
+        .collect();
+    assert_eq!(names, [("1.000", "3.000")]);
     // Without ground truth there are no pairs.
     std::fs::rename(seq.join("groundtruth.txt"), seq.join("truth.txt")).unwrap();
     let e = folder_pairs(&seq, Some(k)).unwrap_err().to_string();

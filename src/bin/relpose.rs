@@ -2069,10 +2069,10 @@ fn frame_pairs(
     };
     let text = pairs::batch_lines(&found.pairs, &list_dir)?;
     relpose::files::write_bytes_atomic(out, text.as_bytes())?;
-    if found.without_pose > 0 {
+    if found.left_out > 0 {
         println!(
-            "{} frames left out: groundtruth.txt has no pose within 20 ms of them",
-            found.without_pose
+            "{} frames left out: no depth image or no ground-truth pose within 20 ms of them",
+            found.left_out
         );
     }
     println!("{} frames", found.frames);

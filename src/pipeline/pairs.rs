@@ -12,7 +12,7 @@ use crate::error::{Error, Result};
 use crate::geom::Pose;
 use crate::geom::{Bucket, Intrinsics};
 use crate::rng::Rng;
-use crate::scan::{FrameSource, TUM_DEFAULT_INTRINSICS, tum_color_files};
+use crate::scan::{FrameSource, TUM_DEFAULT_INTRINSICS, tum_entries};
 use crate::synth::camera::ObservedCloud;
 
 /// Points per frame used for the overlap (an even grid of its valid pixels).
@@ -53,8 +53,9 @@ pub struct FolderPairs {
     pub pairs: Vec<FramePair>,
     /// Frames the pairs were drawn among.
     pub frames: usize,
-    /// TUM frames left out because groundtruth.txt has no pose within 20 ms of them.
-    pub without_pose: usize,
+    /// TUM frames left out because depth.txt has no depth image or groundtruth.txt no pose
+    /// within 20 ms of them.
+    pub left_out: usize,
 }
 
 /// The stems of a folder's 7-Scenes frames (`frame-XXXXXX.depth.png` with a colour image and
@@ -100,12 +101,13 @@ fn evenly_spaced(n: usize, count: usize) -> Vec<usize> {
 }
 
 /// The frames of `dir`, up to `max_frames` of them evenly spaced: a TUM sequence where the
-/// folder has an rgb.txt (with `intrinsics`, TUM's default where `None`), else 7-Scenes frames.
+/// folder has an rgb.txt (with `intrinsics`, TUM's default where `None`; only entries with a
+/// depth image and a pose, the others counted), else 7-Scenes frames.
 fn folder_frames(
     dir: &Path,
     max_frames: usize,
     intrinsics: Option<Intrinsics>,
-) -> Result<Vec<FrameRef>> {
+) -> Result<(Vec<FrameRef>, usize)> {
     if !(2..=crate::limits::MAX_PAIR_FRAMES).contains(&max_frames) {
         return Err(Error::BadInput(format!(
             "{max_frames} frames wanted; a pair needs 2, and at most {} are compared",
@@ -113,13 +115,6 @@ fn folder_frames(
         )));
     }
     if dir.join("rgb.txt").is_file() {
-        let files = tum_color_files(dir)?;
-        if files.len() < 2 {
-            return Err(Error::bad_file(
-                dir.join("rgb.txt"),
-                format!("lists {} frames; a pair needs 2", files.len()),
-            ));
-        }
         let truth = dir.join("groundtruth.txt");
         if !truth.is_file() {
             return Err(Error::bad_file(
@@ -127,20 +122,39 @@ fn folder_frames(
                 "is missing: a TUM sequence's pairs need its ground-truth poses",
             ));
         }
+        let entries = tum_entries(dir)?;
+        let usable: Vec<usize> = (0..entries.len())
+            .filter(|&k| entries[k].depth && entries[k].pose)
+            .collect();
+        if usable.len() < 2 {
+            return Err(Error::bad_file(
+                dir,
+                format!(
+                    "{} of rgb.txt's {} frames have a depth image and a ground-truth pose within \
+                     20 ms; a pair needs 2",
+                    usable.len(),
+                    entries.len()
+                ),
+            ));
+        }
         let intrinsics = intrinsics.unwrap_or(TUM_DEFAULT_INTRINSICS);
-        return Ok(evenly_spaced(files.len(), max_frames)
+        let refs = evenly_spaced(usable.len(), max_frames)
             .into_iter()
-            .map(|index| FrameRef {
-                source: FrameSource::Tum {
-                    dir: dir.to_path_buf(),
-                    index,
-                    intrinsics,
-                },
-                name: Path::new(&files[index])
-                    .file_stem()
-                    .map_or_else(|| format!("{index}"), |s| s.to_string_lossy().into_owned()),
+            .map(|k| {
+                let index = usable[k];
+                FrameRef {
+                    source: FrameSource::Tum {
+                        dir: dir.to_path_buf(),
+                        index,
+                        intrinsics,
+                    },
+                    name: Path::new(&entries[index].color)
+                        .file_stem()
+                        .map_or_else(|| format!("{index}"), |s| s.to_string_lossy().into_owned()),
+                }
             })
-            .collect());
+            .collect();
+        return Ok((refs, entries.len() - usable.len()));
     }
     if intrinsics.is_some() {
         return Err(Error::bad_file(
@@ -150,7 +164,7 @@ fn folder_frames(
         ));
     }
     let stems = frame_stems(dir)?;
-    Ok(evenly_spaced(stems.len(), max_frames)
+    let refs = evenly_spaced(stems.len(), max_frames)
         .into_iter()
         .map(|k| FrameRef {
             name: stems[k]
@@ -159,13 +173,14 @@ fn folder_frames(
                 .unwrap_or_default(),
             source: FrameSource::SevenScenes(stems[k].clone()),
         })
-        .collect())
+        .collect();
+    Ok((refs, 0))
 }
 
 /// Up to `per_bucket` pairs per overlap bucket among up to `max_frames` frames of the folder
 /// (evenly spaced), drawn with `seed` among all pairs, sorted by bucket and names.
-/// `progress(done, total)` counts frames loaded. A 7-Scenes frame without its pose is an error;
-/// a TUM frame that groundtruth.txt does not cover is left out (and counted).
+/// `progress(done, total)` counts frames loaded. A frame without its pose is an error; TUM
+/// entries without a depth image or a pose within 20 ms are left out first (and counted).
 pub fn frame_pairs(
     dir: &Path,
     per_bucket: usize,
@@ -174,25 +189,16 @@ pub fn frame_pairs(
     intrinsics: Option<Intrinsics>,
     mut progress: impl FnMut(usize, usize),
 ) -> Result<FolderPairs> {
-    let refs = folder_frames(dir, max_frames, intrinsics)?;
+    let (refs, left_out) = folder_frames(dir, max_frames, intrinsics)?;
     let mut frames = Vec::new();
-    let mut without_pose = 0;
     for (k, r) in refs.iter().enumerate() {
         let frame = r.source.load()?;
-        let pose = match (frame.camera_to_world, &r.source) {
-            (Some(pose), _) => pose,
-            (None, FrameSource::Tum { .. }) => {
-                without_pose += 1;
-                progress(k + 1, refs.len());
-                continue;
-            }
-            (None, _) => {
-                return Err(Error::bad_file(
-                    dir.join(&r.name),
-                    "has no pose (frame-XXXXXX.pose.txt, camera-to-world)",
-                ));
-            }
-        };
+        let pose = frame.camera_to_world.ok_or_else(|| {
+            Error::bad_file(
+                dir.join(&r.name),
+                "has no pose (frame-XXXXXX.pose.txt, camera-to-world)",
+            )
+        })?;
         let cloud = Cloud::from_frame(&frame, OVERLAP_POINTS);
         let points = cloud
             .points
@@ -204,16 +210,6 @@ pub fn frame_pairs(
             .collect();
         frames.push((r, pose, ObservedCloud::from_points(points)));
         progress(k + 1, refs.len());
-    }
-    if frames.len() < 2 {
-        return Err(Error::bad_file(
-            dir.join("groundtruth.txt"),
-            format!(
-                "has a pose within 20 ms for {} of the {} frames used; a pair needs 2",
-                frames.len(),
-                refs.len()
-            ),
-        ));
     }
     let mut all = Vec::new();
     for a in 0..frames.len() {
@@ -239,7 +235,7 @@ pub fn frame_pairs(
     Ok(FolderPairs {
         pairs: all,
         frames: frames.len(),
-        without_pose,
+        left_out,
     })
 }
 

@@ -330,12 +330,54 @@ fn read_tum_list(path: &Path) -> Result<Vec<(f64, Vec<String>)>> {
         .collect()
 }
 
-/// The colour images that a TUM sequence's rgb.txt lists, in its order: entry `k` is the frame
-/// [`load_tum`] loads at index `k`.
-pub fn tum_color_files(dir: &Path) -> Result<Vec<String>> {
-    Ok(read_tum_list(&dir.join("rgb.txt"))?
+/// How far apart in time (seconds) a TUM colour image and the depth image or ground-truth pose
+/// that goes with it may be (TUM's own association tool uses the same).
+pub const TUM_MAX_DT: f64 = 0.02;
+
+/// One entry of a TUM sequence's rgb.txt, as [`load_tum`] would pair it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TumEntry {
+    /// The colour image, as rgb.txt names it.
+    pub color: String,
+    /// Whether depth.txt lists a depth image within [`TUM_MAX_DT`].
+    pub depth: bool,
+    /// Whether groundtruth.txt (where there is one) has a pose within [`TUM_MAX_DT`].
+    pub pose: bool,
+}
+
+/// The entries of a TUM sequence's rgb.txt in its order (entry `k` is what [`load_tum`] loads
+/// at index `k`), with what each has beside it.
+pub fn tum_entries(dir: &Path) -> Result<Vec<TumEntry>> {
+    let rgb = read_tum_list(&dir.join("rgb.txt"))?;
+    let depth = read_tum_list(&dir.join("depth.txt"))?;
+    let gt_path = dir.join("groundtruth.txt");
+    let gt = if present(&gt_path) {
+        read_tum_list(&gt_path)?
+    } else {
+        Vec::new()
+    };
+    // Each list sorted by time once, so that each lookup is a binary search.
+    let times = |list: &[(f64, Vec<String>)]| {
+        let mut t: Vec<f64> = list.iter().map(|e| e.0).collect();
+        t.sort_by(f64::total_cmp);
+        t
+    };
+    let (depth_t, gt_t) = (times(&depth), times(&gt));
+    let near = |sorted: &[f64], t: f64| {
+        let k = sorted.partition_point(|&x| x < t);
+        [k.checked_sub(1), Some(k)]
+            .into_iter()
+            .flatten()
+            .filter_map(|i| sorted.get(i))
+            .any(|&x| (x - t).abs() <= TUM_MAX_DT)
+    };
+    Ok(rgb
         .into_iter()
-        .map(|(_, words)| words.into_iter().next().unwrap_or_default())
+        .map(|(t, words)| TumEntry {
+            color: words.into_iter().next().unwrap_or_default(),
+            depth: near(&depth_t, t),
+            pose: near(&gt_t, t),
+        })
         .collect())
 }
 
@@ -372,7 +414,7 @@ pub fn load_tum(dir: &Path, index: usize, intrinsics: Intrinsics) -> Result<Fram
         )),
     };
     let color = entry_file("rgb.txt", rgb)?;
-    let (_, depth_words) = nearest(&depth_list, *t, 0.02).ok_or_else(|| {
+    let (_, depth_words) = nearest(&depth_list, *t, TUM_MAX_DT).ok_or_else(|| {
         Error::bad_file(
             dir.join("depth.txt"),
             format!("no depth image within 20 ms of {t}"),
@@ -382,7 +424,7 @@ pub fn load_tum(dir: &Path, index: usize, intrinsics: Intrinsics) -> Result<Fram
     let gt_path = dir.join("groundtruth.txt");
     let pose = if present(&gt_path) {
         let gt = read_tum_list(&gt_path)?;
-        match nearest(&gt, *t, 0.02) {
+        match nearest(&gt, *t, TUM_MAX_DT) {
             Some((_, v)) => {
                 let n: Vec<f64> = v
                     .iter()

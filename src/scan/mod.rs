@@ -7,8 +7,8 @@ pub(crate) mod resample;
 pub mod sheet;
 
 pub use load::{
-    FrameSource, TUM_DEFAULT_INTRINSICS, decode_depth, load_7scenes, load_generic, load_tum,
-    tum_color_files,
+    FrameSource, TUM_DEFAULT_INTRINSICS, TUM_MAX_DT, TumEntry, decode_depth, load_7scenes,
+    load_generic, load_tum, tum_entries,
 };
 pub use normals::{depth_jump, normals_cpu, normals_gpu, normals_gpu_into};
 pub use resample::{resample_cpu, resample_gpu, resample_gpu_into, taps_for};
