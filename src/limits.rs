@@ -49,8 +49,8 @@ pub(crate) const MAX_WEIGHTS_BYTES: u64 = 2 << 30;
 // Counts.
 /// Pairs in one pair list.
 pub const MAX_PAIRS: usize = 10_000_000;
-/// Frames `relpose pairs` compares, every two of them (19,900 pairs at most: about two minutes
-/// here).
+/// Frames `relpose pairs` compares, every two of them (19,900 pairs at most: about a minute
+/// on this 2-core machine).
 pub const MAX_PAIR_FRAMES: usize = 200;
 /// Views listed by one room manifest.
 pub(crate) const MAX_VIEWS_PER_ROOM: usize = 10_000;

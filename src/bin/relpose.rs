@@ -2057,7 +2057,7 @@ fn frame_pairs(
 ) -> Result<()> {
     use relpose::pipeline::pairs;
     relpose::files::check_out(out)?;
-    let bar = progress_bar(0, "frames");
+    let bar = progress_bar(0, "frames read, then compared");
     let found = pairs::frame_pairs(dir, per_bucket, seed, frames, intrinsics, |done, total| {
         bar.set_length(total as u64);
         bar.set_position(done as u64);

@@ -179,7 +179,8 @@ fn folder_frames(
 
 /// Up to `per_bucket` pairs per overlap bucket among up to `max_frames` frames of the folder
 /// (evenly spaced), drawn with `seed` among all pairs, sorted by bucket and names.
-/// `progress(done, total)` counts frames loaded. A frame without its pose is an error; TUM
+/// `progress(done, total)` counts frames loaded, then frames compared with those after them
+/// (`total` is twice the frames). A frame without its pose is an error; TUM
 /// entries without a depth image or a pose within 20 ms are left out first (and counted).
 pub fn frame_pairs(
     dir: &Path,
@@ -209,20 +210,27 @@ pub fn frame_pairs(
             })
             .collect();
         frames.push((r, pose, ObservedCloud::from_points(points)));
-        progress(k + 1, refs.len());
+        progress(k + 1, 2 * refs.len());
     }
     let mut all = Vec::new();
     for a in 0..frames.len() {
-        for b in a + 1..frames.len() {
-            let overlap = frames[a].2.overlap(&frames[b].2);
-            all.push(FramePair {
-                a: frames[a].0.clone(),
-                b: frames[b].0.clone(),
-                overlap,
-                bucket: Bucket::of(overlap),
-                pose: Pose::between_cameras(&frames[a].1, &frames[b].1),
-            });
-        }
+        // Each frame against those after it, in parallel (the overlaps are most of the time).
+        use rayon::prelude::*;
+        let row: Vec<FramePair> = (a + 1..frames.len())
+            .into_par_iter()
+            .map(|b| {
+                let overlap = frames[a].2.overlap(&frames[b].2);
+                FramePair {
+                    a: frames[a].0.clone(),
+                    b: frames[b].0.clone(),
+                    overlap,
+                    bucket: Bucket::of(overlap),
+                    pose: Pose::between_cameras(&frames[a].1, &frames[b].1),
+                }
+            })
+            .collect();
+        all.extend(row);
+        progress(refs.len() + a + 1, 2 * refs.len());
     }
     let mut rng = Rng::new(seed);
     rng.shuffle(&mut all);
