@@ -848,12 +848,7 @@ fn pairs_of_a_frame_folder_are_sorted_into_buckets_with_their_ground_truth() {
     // Two frames of three: the first and the last.
     let thinned =
         relpose::pipeline::pairs::frame_pairs(&frames, 10, 0, 2, None, |_, _| {}).unwrap();
-    let names: Vec<_> = thinned
-        .pairs
-        .iter()
-        .map(|p| (p.a.name.as_str(), p.b.name.as_str()))
-        .collect();
-    assert_eq!(names, [("frame-000010", "frame-000050")]);
+    assert_eq!(pair_names(&thinned), [("frame-000010", "frame-000050")]);
     // The list lives in another folder; its paths lead back to the frames.
     let list = dir.join("lists").join("pairs.jsonl");
     std::fs::create_dir_all(list.parent().unwrap()).unwrap();
@@ -918,6 +913,15 @@ fn pairs_of_a_frame_folder_are_sorted_into_buckets_with_their_ground_truth() {
     std::fs::remove_file(frames.join("frame-000050.pose.txt")).unwrap();
     let e = folder_pairs(&frames, None).unwrap_err().to_string();
     assert!(e.contains("frame-000050"), "{e}");
+}
+
+/// The frames' names of each pair, in the list's order.
+fn pair_names(found: &relpose::pipeline::pairs::FolderPairs) -> Vec<(&str, &str)> {
+    found
+        .pairs
+        .iter()
+        .map(|p| (p.a.name.as_str(), p.b.name.as_str()))
+        .collect()
 }
 
 /// Up to 10 pairs per bucket of a folder's frames (all of them, up to the default count).
@@ -1059,12 +1063,7 @@ fn pairs_of_a_tum_sequence_agree_with_the_same_frames_in_7_scenes_layout() {
     // Two frames wanted: the first and the last of those with a depth image and a pose.
     let thinned =
         relpose::pipeline::pairs::frame_pairs(&seq, 10, 0, 2, Some(k), |_, _| {}).unwrap();
-    let names: Vec<_> = thinned
-        .pairs
-        .iter()
-        .map(|p| (p.a.name.as_str(), p.b.name.as_str()))
-        .collect();
-    assert_eq!(names, [("1.000", "3.000")]);
+    assert_eq!(pair_names(&thinned), [("1.000", "3.000")]);
     // Without ground truth there are no pairs.
     std::fs::rename(seq.join("groundtruth.txt"), seq.join("truth.txt")).unwrap();
     let e = folder_pairs(&seq, Some(k)).unwrap_err().to_string();
