@@ -1064,6 +1064,18 @@ fn pairs_of_a_tum_sequence_agree_with_the_same_frames_in_7_scenes_layout() {
     let thinned =
         relpose::pipeline::pairs::frame_pairs(&seq, 10, 0, 2, Some(k), |_, _| {}).unwrap();
     assert_eq!(pair_names(&thinned), [("1.000", "3.000")]);
+    // A folder that a scan string cannot name is refused before anything is read.
+    let comma = dir.join("a,b");
+    std::fs::create_dir_all(&comma).unwrap();
+    std::fs::write(comma.join("rgb.txt"), "").unwrap();
+    let out = relpose(&[
+        "pairs",
+        comma.to_str().unwrap(),
+        "--out",
+        list.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("rename it"), "{err}");
     // Without ground truth there are no pairs.
     std::fs::rename(seq.join("groundtruth.txt"), seq.join("truth.txt")).unwrap();
     let e = folder_pairs(&seq, Some(k)).unwrap_err().to_string();

@@ -2057,16 +2057,17 @@ fn frame_pairs(
 ) -> Result<()> {
     use relpose::pipeline::pairs;
     relpose::files::check_out(out)?;
+    let list_dir = match out.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    pairs::check_nameable(dir, &list_dir)?;
     let bar = progress_bar(0, "frames read, then compared");
     let found = pairs::frame_pairs(dir, per_bucket, seed, frames, intrinsics, |done, total| {
         bar.set_length(total as u64);
         bar.set_position(done as u64);
     })?;
     bar.finish_and_clear();
-    let list_dir = match out.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
     let text = pairs::batch_lines(&found.pairs, &list_dir)?;
     relpose::files::write_bytes_atomic(out, text.as_bytes())?;
     if found.left_out > 0 {

@@ -321,6 +321,23 @@ fn spec_of(frame: &FrameRef, list_dir: &Path) -> Result<String> {
     }
 }
 
+/// Checks, before any frame is read, that the frames of `dir` can be named in a list in
+/// `list_dir` (a TUM folder's path must not hold `,` or `=`).
+pub fn check_nameable(dir: &Path, list_dir: &Path) -> Result<()> {
+    if dir.join("rgb.txt").is_file() {
+        let probe = FrameRef {
+            source: FrameSource::Tum {
+                dir: dir.to_path_buf(),
+                index: 0,
+                intrinsics: TUM_DEFAULT_INTRINSICS,
+            },
+            name: String::new(),
+        };
+        spec_of(&probe, list_dir)?;
+    }
+    Ok(())
+}
+
 /// The pairs as `relpose batch` lines, with paths relative to the list's folder `list_dir`.
 pub fn batch_lines(pairs: &[FramePair], list_dir: &Path) -> Result<String> {
     let mut text = String::new();
