@@ -86,6 +86,11 @@ pub(crate) fn frame_stems(dir: &Path) -> Result<Vec<PathBuf>> {
     Ok(stems)
 }
 
+/// Whether `dir` is a TUM sequence (it has an rgb.txt) rather than a 7-Scenes folder.
+fn is_tum_sequence(dir: &Path) -> bool {
+    dir.join("rgb.txt").is_file()
+}
+
 /// `count` of `n` indices, evenly spaced from the first to the last (all of them where `n` is
 /// not more than `count`).
 fn evenly_spaced(n: usize, count: usize) -> Vec<usize> {
@@ -114,7 +119,7 @@ fn folder_frames(
             crate::limits::MAX_PAIR_FRAMES
         )));
     }
-    if dir.join("rgb.txt").is_file() {
+    if is_tum_sequence(dir) {
         let truth = dir.join("groundtruth.txt");
         if !truth.is_file() {
             return Err(Error::bad_file(
@@ -287,6 +292,20 @@ pub(crate) fn relative_to(path: &Path, base: &Path) -> Result<PathBuf> {
     Ok(out)
 }
 
+/// How a batch list in `list_dir` names the TUM folder `dir`: its path relative to the list,
+/// which must not hold `,` or `=` (the separators of `tum=DIR,index=N`).
+fn tum_folder_name(dir: &Path, list_dir: &Path) -> Result<String> {
+    let rel = relative_to(dir, list_dir)?.to_string_lossy().into_owned();
+    if rel.contains([',', '=']) {
+        return Err(Error::bad_file(
+            dir,
+            "a TUM folder whose path has `,` or `=` cannot be named in a pair list \
+             (tum=DIR,index=N); rename it",
+        ));
+    }
+    Ok(rel)
+}
+
 /// How a batch list names `frame` (`pipeline::spec`'s forms), with paths relative to the list's
 /// folder `list_dir`.
 fn spec_of(frame: &FrameRef, list_dir: &Path) -> Result<String> {
@@ -299,15 +318,7 @@ fn spec_of(frame: &FrameRef, list_dir: &Path) -> Result<String> {
             index,
             intrinsics,
         } => {
-            let rel = relative_to(dir, list_dir)?.to_string_lossy().into_owned();
-            if rel.contains([',', '=']) {
-                return Err(Error::bad_file(
-                    dir,
-                    "a TUM folder whose path has `,` or `=` cannot be named in a pair list \
-                     (tum=DIR,index=N); rename it",
-                ));
-            }
-            let mut spec = format!("tum={rel},index={index}");
+            let mut spec = format!("tum={},index={index}", tum_folder_name(dir, list_dir)?);
             if *intrinsics != TUM_DEFAULT_INTRINSICS {
                 let Intrinsics { fx, fy, cx, cy } = intrinsics;
                 spec.push_str(&format!(",intrinsics={fx}:{fy}:{cx}:{cy}"));
@@ -324,16 +335,8 @@ fn spec_of(frame: &FrameRef, list_dir: &Path) -> Result<String> {
 /// Checks, before any frame is read, that the frames of `dir` can be named in a list in
 /// `list_dir` (a TUM folder's path must not hold `,` or `=`).
 pub fn check_nameable(dir: &Path, list_dir: &Path) -> Result<()> {
-    if dir.join("rgb.txt").is_file() {
-        let probe = FrameRef {
-            source: FrameSource::Tum {
-                dir: dir.to_path_buf(),
-                index: 0,
-                intrinsics: TUM_DEFAULT_INTRINSICS,
-            },
-            name: String::new(),
-        };
-        spec_of(&probe, list_dir)?;
+    if is_tum_sequence(dir) {
+        tum_folder_name(dir, list_dir)?;
     }
     Ok(())
 }

@@ -356,27 +356,12 @@ pub fn tum_entries(dir: &Path) -> Result<Vec<TumEntry>> {
     } else {
         Vec::new()
     };
-    // Each list sorted by time once, so that each lookup is a binary search.
-    let times = |list: &[(f64, Vec<String>)]| {
-        let mut t: Vec<f64> = list.iter().map(|e| e.0).collect();
-        t.sort_by(f64::total_cmp);
-        t
-    };
-    let (depth_t, gt_t) = (times(&depth), times(&gt));
-    let near = |sorted: &[f64], t: f64| {
-        let k = sorted.partition_point(|&x| x < t);
-        [k.checked_sub(1), Some(k)]
-            .into_iter()
-            .flatten()
-            .filter_map(|i| sorted.get(i))
-            .any(|&x| (x - t).abs() <= TUM_MAX_DT)
-    };
     Ok(rgb
-        .into_iter()
+        .iter()
         .map(|(t, words)| TumEntry {
-            color: words.into_iter().next().unwrap_or_default(),
-            depth: near(&depth_t, t),
-            pose: near(&gt_t, t),
+            color: words.first().cloned().unwrap_or_default(),
+            depth: nearest(&depth, *t, TUM_MAX_DT).is_some(),
+            pose: nearest(&gt, *t, TUM_MAX_DT).is_some(),
         })
         .collect())
 }
