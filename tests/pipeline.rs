@@ -1400,6 +1400,28 @@ fn shipped_models_build_the_default_aligner() {
         format!("{:?}", aligner.matcher),
         format!("{:?}", params.matcher)
     );
+    // Both answer by the agreement score: the fitted choice for whole faces is an option
+    // (assets/model/README.md, "Choosing among the refined hypotheses").
+    assert!(aligner.selection.is_none() && params.selection.is_none());
+    assert!(window.selection.is_none() && sensor.selection.is_none());
+}
+
+/// The optional whole-face parameters with a fitted choice read back whole: the shipped
+/// matcher, a choice over this build's evidence and a calibration of its shares.
+#[test]
+fn the_whole_face_choice_file_reads_with_its_calibration() {
+    use relpose::pipeline::{PipelineParams, select::EVIDENCE, shipped};
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("assets/model/pipeline-small64-select.json");
+    let p = PipelineParams::read(&path).unwrap();
+    let shipped = shipped::params().unwrap();
+    assert_eq!(p.matcher, shipped.matcher);
+    assert_eq!(p.descriptors, shipped.descriptors);
+    let s = p.selection.expect("a fitted choice");
+    assert_eq!(s.features, EVIDENCE.map(String::from).to_vec());
+    assert_eq!(s.pairs, 300);
+    let c = p.calibration.expect("a calibration of the choice's shares");
+    assert!(c.pairs == 300 && c.probability(0.5) > c.probability(0.1));
 }
 
 /// `relpose calibrate` fits the curve to (confidence, rot_err < 10°) of the `ours` lines, skips
