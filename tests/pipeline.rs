@@ -1076,6 +1076,22 @@ fn pairs_of_a_tum_sequence_agree_with_the_same_frames_in_7_scenes_layout() {
     ]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("rename it"), "{err}");
+    // A pose without a rotation (a zero quaternion) names the file and the time.
+    let good = std::fs::read_to_string(seq.join("groundtruth.txt")).unwrap();
+    let zeroed: String = good
+        .lines()
+        .map(|l| {
+            let w: Vec<&str> = l.split_whitespace().collect();
+            format!("{} {} {} {} 0 0 0 0\n", w[0], w[1], w[2], w[3])
+        })
+        .collect();
+    std::fs::write(seq.join("groundtruth.txt"), zeroed).unwrap();
+    let e = folder_pairs(&seq, Some(k)).unwrap_err().to_string();
+    assert!(
+        e.contains("groundtruth.txt") && e.contains("pose at") && e.contains("no direction"),
+        "{e}"
+    );
+    std::fs::write(seq.join("groundtruth.txt"), good).unwrap();
     // Without ground truth there are no pairs.
     std::fs::rename(seq.join("groundtruth.txt"), seq.join("truth.txt")).unwrap();
     let e = folder_pairs(&seq, Some(k)).unwrap_err().to_string();
