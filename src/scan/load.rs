@@ -423,15 +423,8 @@ pub fn load_tum(dir: &Path, index: usize, intrinsics: Intrinsics) -> Result<Fram
                     ));
                 }
                 Some(
-                    Pose::from_quaternion([n[6], n[3], n[4], n[5]], [n[0], n[1], n[2]]).map_err(
-                        |e| {
-                            let why = match e {
-                                Error::BadInput(m) => m,
-                                other => other.to_string(),
-                            };
-                            Error::bad_file(&gt_path, format!("pose at {t}: {why}"))
-                        },
-                    )?,
+                    Pose::from_quaternion([n[6], n[3], n[4], n[5]], [n[0], n[1], n[2]])
+                        .map_err(|e| Error::bad_file(&gt_path, format!("pose at {t}: {e}")))?,
                 )
             }
             None => None,
