@@ -86,6 +86,10 @@ fn descriptor_loss_with_hard_negatives_and_the_distance_hinge_trains() {
         "{c} against {}",
         terms[0]
     );
+    let mut softmax = o.clone();
+    softmax.descriptor_hinge = Hinge::Softmax;
+    let s = Trainer::new(softmax, &data).unwrap().step().unwrap().0[4];
+    assert!(s.is_finite() && s > 0.0 && s != terms[0], "{s}");
     let mut original = o;
     original.hard_negatives = 0;
     original.descriptor_hinge = Hinge::Squared;
@@ -464,11 +468,18 @@ fn teacher_and_confidence_options_are_checked() {
     let mut negative = tiny_options(1);
     negative.config.confidence = true;
     negative.confidence_weight = -1.0;
+    let mut softmax_alone = tiny_options(1);
+    softmax_alone.descriptor_hinge = relpose::net::train::Hinge::Softmax;
+    let mut frozen = softmax_alone.clone();
+    frozen.hard_negatives = 4;
+    frozen.descriptor_temperature = 0.0;
     for (o, want) in [
         (pull_alone, "teacher"),
         (headless, "confidence head"),
         (taught_teacher, "descriptor stage"),
         (negative, "confidence_weight"),
+        (softmax_alone, "hard_negatives > 0"),
+        (frozen, "descriptor_temperature"),
     ] {
         let err = o.check().unwrap_err().to_string();
         assert!(err.contains(want), "{err}");

@@ -1412,11 +1412,13 @@ fn train(
     opts.descriptor_samples = descriptor.descriptor_samples;
     opts.hard_negatives = descriptor.hard_negatives;
     opts.descriptor_hinge = descriptor.descriptor_hinge;
+    opts.descriptor_temperature = descriptor.descriptor_temperature;
     opts.stage = descriptor.stage;
     opts.teacher = descriptor.teacher.clone();
     opts.pull_weight = descriptor.pull_weight;
     opts.confidence_weight = descriptor.confidence_weight;
     opts.observed_to_completed = descriptor.observed_to_completed;
+    opts.observed_negatives = descriptor.observed_negatives;
     opts.config.confidence = descriptor.confidence_weight > 0.0;
     opts.config.descriptor_skips = descriptor.descriptor_skips;
     opts.steps = steps;
@@ -1478,14 +1480,23 @@ struct DescriptorLossArgs {
     /// completed partners a pair without overlap is matched through)
     #[arg(long, default_value_t = 0.0)]
     observed_to_completed: f64,
+    /// Draw the negatives of those positives from B's observed pixels, where an observed
+    /// pixel's nearest descriptor mostly lies when its partner was completed
+    #[arg(long)]
+    observed_negatives: bool,
     /// Negatives per positive: 0 = one random pixel of B; k = the hardest of k random pixels
     /// of B at least 0.3 m from the true partner
     #[arg(long, default_value_t = 0)]
     hard_negatives: usize,
-    /// The negatives' hinge: on the squared distance (the original) or on the distance, which
-    /// still pushes apart descriptors that have collapsed together
+    /// The negatives' hinge: on the squared distance (the original), on the distance, which
+    /// still pushes apart descriptors that have collapsed together, or softmax: no hinge, the
+    /// cross-entropy of the true partner among itself and all --hard-negatives negatives
+    /// (InfoNCE), which ranks it against many pixels at once
     #[arg(long, value_enum, default_value_t = relpose::net::train::Hinge::Squared)]
     descriptor_hinge: relpose::net::train::Hinge,
+    /// Temperature of the softmax loss on squared descriptor distances
+    #[arg(long, default_value_t = 0.25)]
+    descriptor_temperature: f64,
     /// What to train: the completion network, or the descriptor network (the same network
     /// given whole ground-truth panoramas, on the descriptor loss alone) that a completion run
     /// can then pull towards with --teacher

@@ -67,6 +67,9 @@ pub struct TrainOptions {
     /// What the negatives' hinge acts on (the original: the squared distance).
     #[serde(default)]
     pub descriptor_hinge: Hinge,
+    /// Temperature of the `Softmax` loss on squared descriptor distances.
+    #[serde(default = "default_descriptor_temperature")]
+    pub descriptor_temperature: f64,
     /// Write a checkpoint and the weights every this many steps.
     pub checkpoint_every: usize,
     /// Steps after this one use `lr * lr_drop_factor` (none: constant lr).
@@ -97,6 +100,10 @@ pub struct TrainOptions {
     /// must be matched through); the rest are drawn from all of A's pixels, as before.
     #[serde(default)]
     pub observed_to_completed: f64,
+    /// The negatives of those observed-to-completed positives are drawn from B's observed
+    /// pixels (at least `HARD_NEGATIVE_MIN_M` from the partner) instead of all of B's.
+    #[serde(default)]
+    pub observed_negatives: bool,
 }
 
 /// What a run trains (DESIGN.md §4, the descriptor stage): the paper first trains a descriptor
@@ -144,6 +151,15 @@ pub enum Hinge {
     Squared,
     /// `relu(margin - d)`.
     Distance,
+    /// No hinge: the cross-entropy of the true partner among itself and all `hard_negatives`
+    /// negatives, logits `-d² / descriptor_temperature` (InfoNCE). It trains the ranking
+    /// against many pixels that `eval descriptors` measures, where a hinge stops pushing once
+    /// the nearest negative is past the margin; it replaces the positive's pull as well.
+    Softmax,
+}
+
+fn default_descriptor_temperature() -> f64 {
+    0.25
 }
 
 fn default_lr_drop_factor() -> f64 {
@@ -221,6 +237,17 @@ impl TrainOptions {
                 self.hard_negatives
             ));
         }
+        if self.descriptor_hinge == Hinge::Softmax {
+            let t = self.descriptor_temperature;
+            if !(t.is_finite() && t > 0.0) {
+                return bad(format!(
+                    "descriptor_temperature is {t}; expected a finite value > 0"
+                ));
+            }
+            if self.hard_negatives == 0 {
+                return bad("the softmax descriptor loss needs hard_negatives > 0 (its negatives per positive)".into());
+            }
+        }
         Ok(())
     }
 
@@ -243,6 +270,7 @@ impl TrainOptions {
             descriptor_samples: 256,
             hard_negatives: 0,
             descriptor_hinge: Hinge::Squared,
+            descriptor_temperature: default_descriptor_temperature(),
             checkpoint_every: 100,
             lr_drop_at: None,
             lr_drop_factor: default_lr_drop_factor(),
@@ -252,6 +280,7 @@ impl TrainOptions {
             pull_weight: 0.0,
             confidence_weight: 0.0,
             observed_to_completed: 0.0,
+            observed_negatives: false,
         }
     }
 }
@@ -381,6 +410,17 @@ const CROSS_TRIES: usize = 8;
 /// Hard negatives are drawn at least this far (m) from the true partner's surface point.
 pub(crate) const HARD_NEGATIVE_MIN_M: f32 = 0.3;
 
+/// The observed-to-completed draws of [`correspondences`]: both scans' observed masks, the
+/// share of positives drawn that way, and whether their negatives come from B's observed
+/// pixels.
+#[derive(Clone, Copy)]
+struct Cross<'a> {
+    observed_a: &'a [u8],
+    observed_b: &'a [u8],
+    share: f64,
+    observed_negatives: bool,
+}
+
 /// Per-pair descriptor correspondences: pixels of A, their nearest surface point in B (within
 /// 0.08 m: positives), and random pixels of B (negatives: one per positive, or `hard` per
 /// positive drawn away from the partner, see `TrainOptions::hard_negatives`). With `cross`
@@ -391,7 +431,7 @@ fn correspondences(
     b: &View,
     count: usize,
     hard: usize,
-    cross: Option<(&[u8], &[u8], f64)>,
+    cross: Option<Cross>,
     rng: &mut Rng,
 ) -> (Vec<u32>, Vec<u32>, Vec<u32>) {
     let pts_b: Vec<[f32; 3]> = b.surface.clone();
@@ -403,13 +443,23 @@ fn correspondences(
     if valid_a.is_empty() || valid_b.is_empty() {
         return (ia, ib, neg);
     }
-    let observed_a: Vec<usize> = match cross {
-        Some((mask_a, _, _)) => valid_a
+    let observed_a: Vec<usize> = match &cross {
+        Some(c) => valid_a
             .iter()
             .copied()
-            .filter(|&i| mask_a[i] == 1)
+            .filter(|&i| c.observed_a[i] == 1)
             .collect(),
         None => Vec::new(),
+    };
+    // B's observed pixels: the negatives of observed-to-completed positives with
+    // `observed_negatives`.
+    let observed_b: Vec<usize> = match &cross {
+        Some(c) if c.observed_negatives => valid_b
+            .iter()
+            .copied()
+            .filter(|&j| c.observed_b[j] == 1)
+            .collect(),
+        _ => Vec::new(),
     };
     let partner_of = |i: usize| {
         let nn = tree.nearest_one::<SquaredEuclidean>(&a.surface[i]);
@@ -417,18 +467,24 @@ fn correspondences(
     };
     for _ in 0..count {
         let mut drawn = None;
-        if let Some((_, mask_b, share)) = cross
+        if let Some(c) = &cross
             && !observed_a.is_empty()
-            && rng.f64() < share
+            && rng.f64() < c.share
         {
             for _ in 0..CROSS_TRIES {
                 let i = observed_a[rng.below(observed_a.len())];
-                if let Some(j) = partner_of(i).filter(|&j| mask_b[j] == 0) {
+                if let Some(j) = partner_of(i).filter(|&j| c.observed_b[j] == 0) {
                     drawn = Some((i, Some(j)));
                     break;
                 }
             }
         }
+        // Observed-to-completed positives compete with B's observed pixels, where such a
+        // query's nearest descriptor mostly lies: their negatives come from there.
+        let pool = match drawn {
+            Some(_) if !observed_b.is_empty() => &observed_b,
+            _ => &valid_b,
+        };
         let (i, partner) = drawn.unwrap_or_else(|| {
             let i = valid_a[rng.below(valid_a.len())];
             (i, partner_of(i))
@@ -437,7 +493,7 @@ fn correspondences(
             ia.push(i as u32);
             ib.push(partner as u32);
             if hard == 0 {
-                neg.push(valid_b[rng.below(valid_b.len())] as u32);
+                neg.push(pool[rng.below(pool.len())] as u32);
                 continue;
             }
             let far = |j: usize| {
@@ -447,18 +503,74 @@ fn correspondences(
             };
             for _ in 0..hard {
                 // A few tries for a far pixel; a room too small for one keeps the last draw.
-                let mut j = valid_b[rng.below(valid_b.len())];
+                let mut j = pool[rng.below(pool.len())];
                 for _ in 0..8 {
                     if far(j) {
                         break;
                     }
-                    j = valid_b[rng.below(valid_b.len())];
+                    j = pool[rng.below(pool.len())];
                 }
                 neg.push(j as u32);
             }
         }
     }
     (ia, ib, neg)
+}
+
+/// The descriptor loss of one pair's positives: `xa`, `xb` the descriptors of A's pixels and of
+/// their partners (dim x n), `xn` those of the k negatives per positive (dim x n·k, each
+/// positive's k together).
+fn descriptor_term(xa: &Tensor, xb: &Tensor, xn: &Tensor, opts: &TrainOptions) -> Result<Tensor> {
+    let e = net_err;
+    let (dim, n) = xa.dims2().map_err(e)?;
+    // Squared distance of each positive pair.
+    let dpos = (xa - xb).map_err(e)?.sqr().map_err(e)?.sum(0).map_err(e)?;
+    // Squared distances to each positive's k negatives (k = 1: the one).
+    let k = xn.dims2().map_err(e)?.1 / n;
+    let dneg = xn
+        .reshape((dim, n, k))
+        .map_err(e)?
+        .broadcast_sub(&xa.unsqueeze(2).map_err(e)?)
+        .map_err(e)?
+        .sqr()
+        .map_err(e)?
+        .sum(0)
+        .map_err(e)?;
+    Ok(match opts.descriptor_hinge {
+        Hinge::Softmax => {
+            let logits = Tensor::cat(&[&dpos.unsqueeze(1).map_err(e)?, &dneg], 1)
+                .map_err(e)?
+                .affine(-1.0 / opts.descriptor_temperature, 0.0)
+                .map_err(e)?;
+            candle_nn::ops::log_softmax(&logits, 1)
+                .map_err(e)?
+                .narrow(1, 0, 1)
+                .map_err(e)?
+                .mean_all()
+                .map_err(e)?
+                .neg()
+                .map_err(e)?
+        }
+        hinge => {
+            let pos = dpos.mean_all().map_err(e)?;
+            // The hardest of the k negatives.
+            let dneg = dneg.min(1).map_err(e)?;
+            let dneg = match hinge {
+                // The small offset keeps the root's gradient finite where a negative
+                // coincides.
+                Hinge::Distance => dneg.affine(1.0, 1e-6).map_err(e)?.sqrt().map_err(e)?,
+                _ => dneg,
+            };
+            let hinge = dneg
+                .affine(-1.0, opts.descriptor_margin)
+                .map_err(e)?
+                .relu()
+                .map_err(e)?
+                .mean_all()
+                .map_err(e)?;
+            (pos + hinge).map_err(e)?
+        }
+    })
 }
 
 /// The loss terms a step reports, in this order.
@@ -569,7 +681,6 @@ fn losses(
         if pa.is_empty() {
             continue;
         }
-        let n = pa.len();
         let fa = f.get(*ia).map_err(e)?.reshape((dim, h * w)).map_err(e)?;
         let fb = f.get(*ib).map_err(e)?.reshape((dim, h * w)).map_err(e)?;
         let idx = |v: &Vec<u32>| Tensor::from_vec(v.clone(), v.len(), device).map_err(e);
@@ -577,46 +688,9 @@ fn losses(
             fa.index_select(&idx(pa)?, 1).map_err(e)?,
             fb.index_select(&idx(pb)?, 1).map_err(e)?,
         );
-        let pos = (&xa - &xb)
-            .map_err(e)?
-            .sqr()
-            .map_err(e)?
-            .sum(0)
-            .map_err(e)?
-            .mean_all()
-            .map_err(e)?;
         let xn = fb.index_select(&idx(neg)?, 1).map_err(e)?;
-        // Squared distance to the hardest of each positive's k negatives (k = 1: the one).
-        let k = neg.len() / n;
-        let dneg = xn
-            .reshape((dim, n, k))
-            .map_err(e)?
-            .broadcast_sub(&xa.unsqueeze(2).map_err(e)?)
-            .map_err(e)?
-            .sqr()
-            .map_err(e)?
-            .sum(0)
-            .map_err(e)?
-            .min(1)
-            .map_err(e)?;
-        let dneg = match opts.descriptor_hinge {
-            Hinge::Squared => dneg,
-            // The small offset keeps the root's gradient finite where a negative coincides.
-            Hinge::Distance => dneg.affine(1.0, 1e-6).map_err(e)?.sqrt().map_err(e)?,
-        };
-        let hinge = dneg
-            .affine(-1.0, opts.descriptor_margin)
-            .map_err(e)?
-            .relu()
-            .map_err(e)?
-            .mean_all()
-            .map_err(e)?;
-        l_f = (l_f
-            + (pos + hinge)
-                .map_err(e)?
-                .affine(1.0 / corr.len() as f64, 0.0)
-                .map_err(e)?)
-        .map_err(e)?;
+        let term = descriptor_term(&xa, &xb, &xn, opts)?;
+        l_f = (l_f + term.affine(1.0 / corr.len() as f64, 0.0).map_err(e)?).map_err(e)?;
     }
     // Squared L2 to the teacher's descriptors, per pixel with depth.
     let l_p = match teacher {
@@ -762,12 +836,11 @@ impl Trainer {
             }
             let n = samples.len();
             let share = self.opts.observed_to_completed;
-            let cross = (share > 0.0).then(|| {
-                (
-                    &samples[n - 2].observed[..],
-                    &samples[n - 1].observed[..],
-                    share,
-                )
+            let cross = (share > 0.0).then(|| Cross {
+                observed_a: &samples[n - 2].observed[..],
+                observed_b: &samples[n - 1].observed[..],
+                share,
+                observed_negatives: self.opts.observed_negatives,
             });
             let (pa, pb, neg) = correspondences(
                 &va,
@@ -1123,6 +1196,65 @@ pub fn run(
 mod tests {
     use super::*;
 
+    /// Every form of the descriptor loss against the same loss written out in plain Rust, on
+    /// fresh random descriptors.
+    #[test]
+    fn the_descriptor_term_is_each_hinge_and_the_softmax_written_out() {
+        let (dim, n, k) = (5, 7, 3);
+        let (mut rng, seed) = Rng::fresh();
+        eprintln!("RELPOSE_TEST_SEED={seed}");
+        let mut draw =
+            |len: usize| -> Vec<f32> { (0..len).map(|_| (rng.f64() * 2.0 - 1.0) as f32).collect() };
+        let (a, b, neg) = (draw(dim * n), draw(dim * n), draw(dim * n * k));
+        let t = |v: &[f32], cols: usize| {
+            Tensor::from_vec(v.to_vec(), (dim, cols), &Device::Cpu).unwrap()
+        };
+        let d2 = |x: &[f32], i: usize, y: &[f32], j: usize, cols_y: usize| -> f64 {
+            (0..dim)
+                .map(|c| (x[c * n + i] - y[c * cols_y + j]) as f64)
+                .map(|d| d * d)
+                .sum()
+        };
+        let mut opts = TrainOptions::new(NetConfig::small());
+        opts.descriptor_margin = 0.8;
+        opts.descriptor_temperature = 0.3;
+        for hinge in [Hinge::Squared, Hinge::Distance, Hinge::Softmax] {
+            opts.descriptor_hinge = hinge;
+            let got = descriptor_term(&t(&a, n), &t(&b, n), &t(&neg, n * k), &opts)
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap() as f64;
+            let mut want = 0.0;
+            for p in 0..n {
+                let pos = d2(&a, p, &b, p, n);
+                let negs: Vec<f64> = (0..k).map(|j| d2(&a, p, &neg, p * k + j, n * k)).collect();
+                want += match hinge {
+                    Hinge::Softmax => {
+                        let t = opts.descriptor_temperature;
+                        let sum: f64 = std::iter::once(pos)
+                            .chain(negs.iter().copied())
+                            .map(|d| (-d / t).exp())
+                            .sum();
+                        pos / t + sum.ln()
+                    }
+                    _ => {
+                        let hardest = negs.iter().copied().fold(f64::INFINITY, f64::min);
+                        let d = if hinge == Hinge::Distance {
+                            (hardest + 1e-6).sqrt()
+                        } else {
+                            hardest
+                        };
+                        pos + (opts.descriptor_margin - d).max(0.0)
+                    }
+                } / n as f64;
+            }
+            assert!(
+                (got - want).abs() < 1e-4 * want.abs().max(1.0),
+                "{hinge:?}: {got} against {want}"
+            );
+        }
+    }
+
     /// Two views of one row of `n` surface points 0.2 m apart, B's shifted by `shift` pixels.
     fn views(n: usize, shift: usize) -> (View, View) {
         let view = |offset: usize| View {
@@ -1149,16 +1281,60 @@ mod tests {
         let cross = |i: u32, j: u32| mask_a[i as usize] == 1 && mask_b[j as usize] == 0;
         // The partner is the same surface point: pixel i of A is pixel i - 7 of B.
         let partner = |i: u32| ((i as usize + n - 7) % n) as u32;
-        let (ia, ib, neg) =
-            correspondences(&a, &b, 300, 2, Some((&mask_a, &mask_b, 1.0)), &mut rng);
+        fn draws<'a>(a: &'a [u8], b: &'a [u8], share: f64, negatives: bool) -> Option<Cross<'a>> {
+            Some(Cross {
+                observed_a: a,
+                observed_b: b,
+                share,
+                observed_negatives: negatives,
+            })
+        }
+        let (ia, ib, neg) = correspondences(
+            &a,
+            &b,
+            300,
+            2,
+            draws(&mask_a, &mask_b, 1.0, false),
+            &mut rng,
+        );
         assert_eq!((ia.len(), ib.len(), neg.len()), (300, 300, 600));
         assert!(
             ia.iter()
                 .zip(&ib)
                 .all(|(&i, &j)| j == partner(i) && cross(i, j))
         );
+        // Random negatives fall on B's observed half about half the time; with
+        // observed_negatives always (but for the few draws that found no observed-to-completed
+        // pair in CROSS_TRIES and fell back to an ordinary one), and still far from the partner.
+        let observed_share = |neg: &[u32]| {
+            neg.iter().filter(|&&j| mask_b[j as usize] == 1).count() as f64 / neg.len() as f64
+        };
+        assert!(
+            (0.35..0.65).contains(&observed_share(&neg)),
+            "{}",
+            observed_share(&neg)
+        );
+        let (ia, ib, neg) =
+            correspondences(&a, &b, 300, 2, draws(&mask_a, &mask_b, 1.0, true), &mut rng);
+        assert!(observed_share(&neg) > 0.95, "{}", observed_share(&neg));
+        let fell_back = ia.iter().zip(&ib).filter(|(i, j)| !cross(**i, **j)).count();
+        assert!(fell_back < 15, "{fell_back}");
+        let far =
+            |j: u32, p: u32| (b.surface[j as usize][0] - b.surface[p as usize][0]).abs() >= 0.3;
+        assert!(
+            neg.chunks(2)
+                .zip(&ib)
+                .all(|(ks, &p)| ks.iter().all(|&j| far(j, p)))
+        );
         // About half of the draws at share 0.5; ordinary draws are cross about 0.3 x 0.5.
-        let (ia, ib, _) = correspondences(&a, &b, 2000, 0, Some((&mask_a, &mask_b, 0.5)), &mut rng);
+        let (ia, ib, _) = correspondences(
+            &a,
+            &b,
+            2000,
+            0,
+            draws(&mask_a, &mask_b, 0.5, false),
+            &mut rng,
+        );
         let share = ia.iter().zip(&ib).filter(|(i, j)| cross(**i, **j)).count() as f64 / 2000.0;
         assert!((0.5..0.7).contains(&share), "cross share {share}");
         let (ia, ib, _) = correspondences(&a, &b, 2000, 0, None, &mut rng);
@@ -1169,7 +1345,8 @@ mod tests {
         );
         // Where B observed everything, the draws fall back to ordinary ones.
         let all = vec![1u8; n];
-        let (ia, ib, _) = correspondences(&a, &b, 100, 0, Some((&mask_a, &all, 1.0)), &mut rng);
+        let (ia, ib, _) =
+            correspondences(&a, &b, 100, 0, draws(&mask_a, &all, 1.0, true), &mut rng);
         assert_eq!(ia.len(), 100);
         assert!(ia.iter().zip(&ib).all(|(&i, &j)| j == partner(i)));
         assert!(ia.iter().any(|&i| mask_a[i as usize] == 0));
