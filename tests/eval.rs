@@ -295,6 +295,13 @@ fn descriptor_recall_is_exact_for_surface_points_and_chance_for_noise() {
     assert_eq!(all(&p).median_rank, 1.0);
     assert!(all(&n).recall_1px < 10.0, "{:?}", all(&n));
     assert!(all(&n).median_rank > 10.0, "{:?}", all(&n));
+    // Perfect descriptors find the partner itself: on B's observed face exactly when the
+    // partner is there.
+    for r in p.iter().filter(|r| r.queries > 0 && r.class != "all") {
+        let partner_observed = r.class.ends_with("-obs");
+        let want = if partner_observed { 95.0..=100.0 } else { 0.0..=5.0 };
+        assert!(want.contains(&r.nearest_observed), "{r:?}");
+    }
     for r in p.iter().chain(&n) {
         assert!(r.recall_1px <= r.recall_5px && r.recall_5px <= r.recall_20px || r.queries == 0);
     }

@@ -80,6 +80,8 @@ pub struct Tally {
     pub hits: [[usize; 3]; 4],
     /// Per class, each query's partner rank (1 = nearest descriptor).
     pub ranks: [Vec<usize>; 4],
+    /// Per class, queries whose nearest descriptor is on a pixel B observed.
+    pub nearest_observed: [usize; 4],
 }
 
 /// The angle between two panorama pixels' rays in pixels of 90° / s (a face's mean pixel
@@ -118,6 +120,7 @@ impl Tally {
                 }
             }
             let px = pixel_distance(best, q.b, fb.size);
+            self.nearest_observed[q.class] += (fb.observed[best] == 1) as usize;
             for (r, radius) in RADII_PX.iter().enumerate() {
                 if px <= *radius + 1e-6 {
                     self.hits[q.class][r] += 1;
@@ -131,14 +134,14 @@ impl Tally {
     pub fn rows(&self, descriptors: &str) -> Vec<RecallRow> {
         let row = |name: &str, classes: &[usize]| {
             let n: usize = classes.iter().map(|&c| self.ranks[c].len()).sum();
-            let share = |r: usize| {
-                let h: usize = classes.iter().map(|&c| self.hits[c][r]).sum();
+            let percent = |h: usize| {
                 if n == 0 {
                     f64::NAN
                 } else {
                     100.0 * h as f64 / n as f64
                 }
             };
+            let share = |r: usize| percent(classes.iter().map(|&c| self.hits[c][r]).sum());
             let mut ranks: Vec<usize> = classes
                 .iter()
                 .flat_map(|&c| self.ranks[c].iter().copied())
@@ -152,6 +155,7 @@ impl Tally {
                 recall_5px: share(1),
                 recall_20px: share(2),
                 median_rank: ranks.get(n / 2).map_or(f64::NAN, |&r| r as f64),
+                nearest_observed: percent(classes.iter().map(|&c| self.nearest_observed[c]).sum()),
             }
         };
         let mut out: Vec<RecallRow> = (0..4).map(|c| row(CLASSES[c], &[c])).collect();
@@ -178,24 +182,41 @@ pub struct RecallRow {
     pub recall_20px: f64,
     /// The partners' median rank among B's pixels (1 = nearest).
     pub median_rank: f64,
+    /// Share of queries whose nearest descriptor is on a pixel B observed (in percent): an
+    /// observed pixel of A whose partner B completed is drawn to B's observed face when this is
+    /// far above B's observed share of pixels. Absent (NaN) in files written before it.
+    #[serde(default = "not_measured")]
+    pub nearest_observed: f64,
+}
+
+fn not_measured() -> f64 {
+    f64::NAN
 }
 
 /// The rows as a text table.
 pub fn print_recall(rows: &[RecallRow]) -> String {
     let mut s = format!(
-        "{:<14} {:<12} {:>7} {:>8} {:>8} {:>8} {:>11}\n",
-        "descriptors", "A-B", "queries", "@1px %", "@5px %", "@20px %", "median rank"
+        "{:<14} {:<12} {:>7} {:>8} {:>8} {:>8} {:>11} {:>13}\n",
+        "descriptors",
+        "A-B",
+        "queries",
+        "@1px %",
+        "@5px %",
+        "@20px %",
+        "median rank",
+        "on B's obs. %"
     );
     for r in rows {
         s += &format!(
-            "{:<14} {:<12} {:>7} {:>8.1} {:>8.1} {:>8.1} {:>11.0}\n",
+            "{:<14} {:<12} {:>7} {:>8.1} {:>8.1} {:>8.1} {:>11.0} {:>13.1}\n",
             r.descriptors,
             r.class,
             r.queries,
             r.recall_1px,
             r.recall_5px,
             r.recall_20px,
-            r.median_rank
+            r.median_rank,
+            r.nearest_observed
         );
     }
     s
