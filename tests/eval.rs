@@ -299,7 +299,11 @@ fn descriptor_recall_is_exact_for_surface_points_and_chance_for_noise() {
     // partner is there.
     for r in p.iter().filter(|r| r.queries > 0 && r.class != "all") {
         let partner_observed = r.class.ends_with("-obs");
-        let want = if partner_observed { 95.0..=100.0 } else { 0.0..=5.0 };
+        let want = if partner_observed {
+            95.0..=100.0
+        } else {
+            0.0..=5.0
+        };
         assert!(want.contains(&r.nearest_observed), "{r:?}");
     }
     for r in p.iter().chain(&n) {
