@@ -473,6 +473,8 @@ fn teacher_and_confidence_options_are_checked() {
     let mut frozen = softmax_alone.clone();
     frozen.hard_negatives = 4;
     frozen.descriptor_temperature = 0.0;
+    let mut negatives_alone = tiny_options(1);
+    negatives_alone.observed_negatives = true;
     for (o, want) in [
         (pull_alone, "teacher"),
         (headless, "confidence head"),
@@ -480,6 +482,7 @@ fn teacher_and_confidence_options_are_checked() {
         (negative, "confidence_weight"),
         (softmax_alone, "hard_negatives > 0"),
         (frozen, "descriptor_temperature"),
+        (negatives_alone, "observed_to_completed is 0"),
     ] {
         let err = o.check().unwrap_err().to_string();
         assert!(err.contains(want), "{err}");

@@ -231,6 +231,11 @@ impl TrainOptions {
                 self.observed_to_completed
             ));
         }
+        if self.observed_negatives && self.observed_to_completed == 0.0 {
+            return bad(
+                "observed_negatives applies to observed-to-completed positives; observed_to_completed is 0".into(),
+            );
+        }
         if self.hard_negatives > MAX_HARD_NEGATIVES {
             return bad(format!(
                 "hard_negatives is {}; expected at most {MAX_HARD_NEGATIVES}",
