@@ -448,22 +448,17 @@ fn correspondences(
     if valid_a.is_empty() || valid_b.is_empty() {
         return (ia, ib, neg);
     }
-    let observed_a: Vec<usize> = match &cross {
-        Some(c) => valid_a
-            .iter()
-            .copied()
-            .filter(|&i| c.observed_a[i] == 1)
-            .collect(),
+    let observed = |valid: &[usize], mask: &[u8]| -> Vec<usize> {
+        valid.iter().copied().filter(|&i| mask[i] == 1).collect()
+    };
+    let observed_a = match &cross {
+        Some(c) => observed(&valid_a, c.observed_a),
         None => Vec::new(),
     };
     // B's observed pixels: the negatives of observed-to-completed positives with
     // `observed_negatives`.
-    let observed_b: Vec<usize> = match &cross {
-        Some(c) if c.observed_negatives => valid_b
-            .iter()
-            .copied()
-            .filter(|&j| c.observed_b[j] == 1)
-            .collect(),
+    let observed_b = match &cross {
+        Some(c) if c.observed_negatives => observed(&valid_b, c.observed_b),
         _ => Vec::new(),
     };
     let partner_of = |i: usize| {
@@ -1286,22 +1281,22 @@ mod tests {
         let cross = |i: u32, j: u32| mask_a[i as usize] == 1 && mask_b[j as usize] == 0;
         // The partner is the same surface point: pixel i of A is pixel i - 7 of B.
         let partner = |i: u32| ((i as usize + n - 7) % n) as u32;
-        fn draws<'a>(a: &'a [u8], b: &'a [u8], share: f64, negatives: bool) -> Option<Cross<'a>> {
-            Some(Cross {
-                observed_a: a,
-                observed_b: b,
+        // Draws with observed-to-completed positives at `share`.
+        let draw = |count: usize,
+                    hard: usize,
+                    mask_b: &[u8],
+                    share: f64,
+                    negatives: bool,
+                    rng: &mut Rng| {
+            let cross = Cross {
+                observed_a: &mask_a,
+                observed_b: mask_b,
                 share,
                 observed_negatives: negatives,
-            })
-        }
-        let (ia, ib, neg) = correspondences(
-            &a,
-            &b,
-            300,
-            2,
-            draws(&mask_a, &mask_b, 1.0, false),
-            &mut rng,
-        );
+            };
+            correspondences(&a, &b, count, hard, Some(cross), rng)
+        };
+        let (ia, ib, neg) = draw(300, 2, &mask_b, 1.0, false, &mut rng);
         assert_eq!((ia.len(), ib.len(), neg.len()), (300, 300, 600));
         assert!(
             ia.iter()
@@ -1319,8 +1314,7 @@ mod tests {
             "{}",
             observed_share(&neg)
         );
-        let (ia, ib, neg) =
-            correspondences(&a, &b, 300, 2, draws(&mask_a, &mask_b, 1.0, true), &mut rng);
+        let (ia, ib, neg) = draw(300, 2, &mask_b, 1.0, true, &mut rng);
         assert!(observed_share(&neg) > 0.95, "{}", observed_share(&neg));
         let fell_back = ia.iter().zip(&ib).filter(|(i, j)| !cross(**i, **j)).count();
         assert!(fell_back < 15, "{fell_back}");
@@ -1332,14 +1326,7 @@ mod tests {
                 .all(|(ks, &p)| ks.iter().all(|&j| far(j, p)))
         );
         // About half of the draws at share 0.5; ordinary draws are cross about 0.3 x 0.5.
-        let (ia, ib, _) = correspondences(
-            &a,
-            &b,
-            2000,
-            0,
-            draws(&mask_a, &mask_b, 0.5, false),
-            &mut rng,
-        );
+        let (ia, ib, _) = draw(2000, 0, &mask_b, 0.5, false, &mut rng);
         let share = ia.iter().zip(&ib).filter(|(i, j)| cross(**i, **j)).count() as f64 / 2000.0;
         assert!((0.5..0.7).contains(&share), "cross share {share}");
         let (ia, ib, _) = correspondences(&a, &b, 2000, 0, None, &mut rng);
@@ -1350,8 +1337,7 @@ mod tests {
         );
         // Where B observed everything, the draws fall back to ordinary ones.
         let all = vec![1u8; n];
-        let (ia, ib, _) =
-            correspondences(&a, &b, 100, 0, draws(&mask_a, &all, 1.0, true), &mut rng);
+        let (ia, ib, _) = draw(100, 0, &all, 1.0, true, &mut rng);
         assert_eq!(ia.len(), 100);
         assert!(ia.iter().zip(&ib).all(|(&i, &j)| j == partner(i)));
         assert!(ia.iter().any(|&i| mask_a[i as usize] == 0));
