@@ -473,6 +473,9 @@ fn teacher_and_confidence_options_are_checked() {
     let mut frozen = softmax_alone.clone();
     frozen.hard_negatives = 4;
     frozen.descriptor_temperature = 0.0;
+    // Finite and positive, but its loss would be 1e30 at the first step.
+    let mut scorching = frozen.clone();
+    scorching.descriptor_temperature = 1e-30;
     let mut negatives_alone = tiny_options(1);
     negatives_alone.observed_negatives = true;
     for (o, want) in [
@@ -482,6 +485,7 @@ fn teacher_and_confidence_options_are_checked() {
         (negative, "confidence_weight"),
         (softmax_alone, "hard_negatives > 0"),
         (frozen, "descriptor_temperature"),
+        (scorching, "expected 0.01 to 100"),
         (negatives_alone, "observed_to_completed is 0"),
     ] {
         let err = o.check().unwrap_err().to_string();

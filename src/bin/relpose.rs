@@ -1494,7 +1494,7 @@ struct DescriptorLossArgs {
     /// (InfoNCE), which ranks it against many pixels at once
     #[arg(long, value_enum, default_value_t = relpose::net::train::Hinge::Squared)]
     descriptor_hinge: relpose::net::train::Hinge,
-    /// Temperature of the softmax loss on squared descriptor distances
+    /// Temperature of the softmax loss on squared descriptor distances (0.01 to 100)
     #[arg(long, default_value_t = 0.25)]
     descriptor_temperature: f64,
     /// What to train: the completion network, or the descriptor network (the same network

@@ -64,7 +64,8 @@ pub struct TrainOptions {
     /// `HARD_NEGATIVE_MIN_M` from the true partner.
     #[serde(default)]
     pub hard_negatives: usize,
-    /// What the negatives' hinge acts on (the original: the squared distance).
+    /// The descriptor loss's form: a hinge on the squared distance (the original), a hinge on
+    /// the distance, or the softmax over the true partner and the hard negatives.
     #[serde(default)]
     pub descriptor_hinge: Hinge,
     /// Temperature of the `Softmax` loss on squared descriptor distances.
@@ -162,6 +163,11 @@ fn default_descriptor_temperature() -> f64 {
     0.25
 }
 
+/// The softmax's temperatures: its loss and gradients scale as 1 / temperature, so below about
+/// 0.01 one step throws the weights out (at 1e-30 the first loss is 1e30).
+const MIN_TEMPERATURE: f64 = 0.01;
+const MAX_TEMPERATURE: f64 = 100.0;
+
 fn default_lr_drop_factor() -> f64 {
     0.1
 }
@@ -244,9 +250,9 @@ impl TrainOptions {
         }
         if self.descriptor_hinge == Hinge::Softmax {
             let t = self.descriptor_temperature;
-            if !(t.is_finite() && t > 0.0) {
+            if !(t.is_finite() && (MIN_TEMPERATURE..=MAX_TEMPERATURE).contains(&t)) {
                 return bad(format!(
-                    "descriptor_temperature is {t}; expected a finite value > 0"
+                    "descriptor_temperature is {t:?}; expected {MIN_TEMPERATURE} to {MAX_TEMPERATURE}"
                 ));
             }
             if self.hard_negatives == 0 {
