@@ -250,7 +250,8 @@ impl TrainOptions {
         }
         if self.descriptor_hinge == Hinge::Softmax {
             let t = self.descriptor_temperature;
-            if !(t.is_finite() && (MIN_TEMPERATURE..=MAX_TEMPERATURE).contains(&t)) {
+            // The range holds neither NaN nor the infinities.
+            if !(MIN_TEMPERATURE..=MAX_TEMPERATURE).contains(&t) {
                 return bad(format!(
                     "descriptor_temperature is {t:?}; expected {MIN_TEMPERATURE} to {MAX_TEMPERATURE}"
                 ));
