@@ -15,7 +15,7 @@ use relpose::pipeline::batch::{Outcome, read_results, run};
 use relpose::pipeline::calibrate::Calibration;
 use relpose::pipeline::refine::{Cloud, Refinement, Target, refine};
 use relpose::pipeline::spec::ScanSpec;
-use relpose::pipeline::{Aligner, Descriptors, agreement, feature_map};
+use relpose::pipeline::{Aligner, ConfidenceKind, Descriptors, agreement, feature_map};
 use relpose::pose::Matcher;
 use relpose::rng::Rng;
 use relpose::synth::camera::sample_cameras;
@@ -300,6 +300,23 @@ fn the_aligner_runs_every_step_and_returns_distinct_scored_hypotheses() {
             "tiny random net: rotation error {:.1}°",
             relpose::geom::rotation_error_deg(&r.pose, &truth)
         );
+        // The observed agreement as the confidence: the same answer, and its confidence is
+        // the agreement of the points it lays on the other scan's observed surfaces over their
+        // count (both directions), whatever the margin was.
+        al.confidence = ConfidenceKind::ObservedAgreement;
+        let o = al.align(&a, &b).unwrap();
+        assert_eq!(o.pose, r.pose);
+        assert_eq!(o.confidence_kind, ConfidenceKind::ObservedAgreement);
+        let e = &o.hypotheses[0].evidence;
+        let (agreement, hits) = (e[0], e[14]);
+        let ratio = if hits > 0.0 { agreement / hits } else { 0.0 };
+        assert!(
+            (o.confidence - ratio).abs() < 1e-12,
+            "{} {ratio}",
+            o.confidence
+        );
+        assert!((0.0..=1.0).contains(&o.confidence));
+        al.confidence = ConfidenceKind::Margin;
         // Without completion there is one step and no network time.
         al.options.completion = false;
         let r = al.align(&a, &b).unwrap();
@@ -1339,6 +1356,7 @@ fn sensor_windows_are_aligned_with_the_window_model() {
             pairs: 1,
         }),
         selection: None,
+        confidence: relpose::pipeline::ConfidenceKind::Margin,
     });
     al.calibration = Some(Calibration {
         offset: 3.0,
@@ -1489,6 +1507,63 @@ fn calibrate_fits_results_into_parameters() {
         .replace(&format!("\"slope\": {}", c.slope), "\"slope\": -1.0");
     std::fs::write(&out, bad).unwrap();
     assert!(PipelineParams::read(&out).is_err());
+}
+
+/// The observed-agreement confidence pools both directions: agreement over hits, 0 without hits.
+#[test]
+fn the_observed_agreement_is_agreement_over_hits_of_both_directions() {
+    use relpose::pipeline::{observed_agreement, select::OneWay};
+    let one = |hits, agreement| OneWay {
+        observed_hits: hits,
+        observed_agreement: agreement,
+        ..OneWay::default()
+    };
+    // Pooled, not the mean of the two ratios (that would be 0.375).
+    assert_eq!(observed_agreement(&one(0.5, 0.375), &one(0.25, 0.0)), 0.5);
+    assert_eq!(observed_agreement(&one(0.25, 0.0), &one(0.5, 0.375)), 0.5);
+    // Hits in one direction only.
+    assert_eq!(observed_agreement(&one(0.5, 0.125), &one(0.0, 0.0)), 0.25);
+    // Nothing lands on an observed surface: nothing corroborates the answer.
+    assert_eq!(observed_agreement(&one(0.0, 0.0), &one(0.0, 0.0)), 0.0);
+    assert_eq!(observed_agreement(&one(0.5, 0.5), &one(0.5, 0.5)), 1.0);
+}
+
+/// A parameter file names its confidence kind; older files mean the margin, unknown kinds are
+/// an error that names the file.
+#[test]
+fn the_confidence_kind_is_read_from_parameter_files() {
+    use relpose::pipeline::{PipelineParams, shipped};
+    let dir = scratch("confidence_kind");
+    // The whole-face model's file asks for the observed agreement, the sensor model's for
+    // the margin (it says nothing).
+    assert_eq!(
+        shipped::params().unwrap().confidence,
+        ConfidenceKind::ObservedAgreement
+    );
+    assert_eq!(
+        shipped::sensor_params().unwrap().confidence,
+        ConfidenceKind::Margin
+    );
+    let mut v = serde_json::to_value(shipped::params().unwrap()).unwrap();
+    v.as_object_mut().unwrap().remove("confidence");
+    let file = dir.join("older.json");
+    std::fs::write(&file, v.to_string()).unwrap();
+    assert_eq!(
+        PipelineParams::read(&file).unwrap().confidence,
+        ConfidenceKind::Margin
+    );
+    v["confidence"] = serde_json::json!("gut-feeling");
+    let file = dir.join("unknown.json");
+    std::fs::write(&file, v.to_string()).unwrap();
+    let e = PipelineParams::read(&file).unwrap_err().to_string();
+    assert!(
+        e.contains("unknown.json") && e.contains("gut-feeling"),
+        "{e}"
+    );
+    // Written back, a margin file stays as it was read.
+    let margin = PipelineParams::read(&dir.join("older.json")).unwrap();
+    let text = serde_json::to_string(&margin).unwrap();
+    assert!(!text.contains("confidence\""), "{text}");
 }
 
 /// Both shipped parameter files carry a calibration, and an alignment reports its probability.

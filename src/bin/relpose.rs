@@ -1733,10 +1733,15 @@ fn align(
             r.confidence
         );
     } else {
-        println!(
-            "confidence: {:.3} (0-1: how much better each scan's observed points agree with the other's completion under this pose than under the best distinct alternative)",
-            r.confidence
-        );
+        let what = match r.confidence_kind {
+            relpose::pipeline::ConfidenceKind::Margin => {
+                "how much better each scan's observed points agree with the other's completion under this pose than under the best distinct alternative"
+            }
+            relpose::pipeline::ConfidenceKind::ObservedAgreement => {
+                "how well each scan's observed points agree with the other's observed surfaces where this pose lays them there"
+            }
+        };
+        println!("confidence: {:.3} (0-1: {what})", r.confidence);
     }
     if let Some(p) = r.probability {
         println!(
@@ -2370,6 +2375,7 @@ fn tune_pipeline(
         matcher: aligner.matcher.clone(),
         calibration: None,
         selection: None,
+        confidence: aligner.confidence,
     };
     relpose::files::write_json(out, &params, "pipeline parameters")?;
     println!("wrote {}", out.display());

@@ -50,6 +50,30 @@ pub enum Descriptors {
     Both,
 }
 
+/// What an answer's confidence measures (a parameter file's `confidence`). The calibration
+/// that turns it into a probability is fitted to the same kind.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, serde::Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum ConfidenceKind {
+    /// How much better the answer's agreement score is than the best distinct alternative's
+    /// (its score when there is none): low where the room reads almost as well another way.
+    #[default]
+    Margin,
+    /// Where the answer lays each scan's observed points on the other scan's observed
+    /// surfaces, how well they agree there (depth, colour and normal; both directions, their
+    /// agreement over their count; 0 where none lands there). A wrong reading of a room lays
+    /// one wall on another of the same paint at the right depth, but the pictures, doors and
+    /// furniture on them do not agree, and nothing observed corroborates an answer that lays
+    /// no observed point on the other's observed surfaces.
+    ObservedAgreement,
+}
+
+impl ConfidenceKind {
+    fn is_margin(&self) -> bool {
+        *self == ConfidenceKind::Margin
+    }
+}
+
 /// What the alignment does beyond the matcher's parameters.
 #[derive(Clone, Debug, PartialEq, Serialize, serde::Deserialize)]
 pub struct AlignOptions {
@@ -186,9 +210,10 @@ pub struct StepMaps {
 pub struct Alignment {
     /// Maps points of A's camera frame into B's: `p_B = R p_A + t`.
     pub pose: Pose,
-    /// In [0, 1]: the best hypothesis's score minus the best distinct alternative's (its score
-    /// when there is none); with a fitted [`select::Selection`], the chosen hypothesis's share
-    /// of the preference among the refined ones.
+    /// In [0, 1]: what `confidence_kind` says (by default the best hypothesis's score minus
+    /// the best distinct alternative's, its score when there is none); with a fitted
+    /// [`select::Selection`], the chosen hypothesis's share of the preference among the refined
+    /// ones.
     pub confidence: f64,
     /// The chance that the rotation error is under [`calibrate::SUCCESS_DEG`], from the
     /// confidence through the calibration fitted on validation pairs for the model that
@@ -198,6 +223,8 @@ pub struct Alignment {
     pub hypotheses: Vec<Hypothesis>,
     /// Whether a fitted [`select::Selection`] ordered them (else the agreement score did).
     pub selected: bool,
+    /// What `confidence` measures, without a fitted selection.
+    pub confidence_kind: ConfidenceKind,
     /// Every refined hypothesis with its evidence, in the order of preference, before the
     /// near-repeats are dropped (what `relpose select` fits on); empty without refinement.
     #[serde(skip)]
@@ -240,6 +267,8 @@ pub struct Aligner<'a> {
     /// Chooses among the refined hypotheses for pairs the first model aligns; `None` takes
     /// the best agreement score.
     pub selection: Option<select::Selection>,
+    /// What the confidence of pairs the first model aligns measures.
+    pub confidence: ConfidenceKind,
 }
 
 /// The network and matcher for sensor windows: a model trained on whole faces completes a
@@ -258,6 +287,8 @@ pub struct WindowModel<'a> {
     pub calibration: Option<calibrate::Calibration>,
     /// Chooses among the refined hypotheses for the pairs this model aligns.
     pub selection: Option<select::Selection>,
+    /// What the confidence of the pairs this model aligns measures.
+    pub confidence: ConfidenceKind,
 }
 
 /// What [`Aligner::model_for`] picked for a pair.
@@ -272,6 +303,8 @@ pub struct ModelFor<'s, 'a> {
     pub calibration: Option<calibrate::Calibration>,
     /// Chooses among the refined hypotheses.
     pub selection: Option<&'s select::Selection>,
+    /// What the confidence measures.
+    pub confidence: ConfidenceKind,
 }
 
 /// The share of a scan's front-face pixels that it observed.
@@ -296,6 +329,7 @@ impl<'a> Aligner<'a> {
             calibration: None,
             describer: None,
             selection: None,
+            confidence: ConfidenceKind::Margin,
         }
     }
 
@@ -310,6 +344,7 @@ impl<'a> Aligner<'a> {
         a.options.descriptors = params.descriptors;
         a.calibration = params.calibration;
         a.selection = params.selection.clone();
+        a.confidence = params.confidence;
         a
     }
 
@@ -331,6 +366,7 @@ impl<'a> Aligner<'a> {
                 descriptors: w.descriptors,
                 calibration: w.calibration,
                 selection: w.selection.as_ref(),
+                confidence: w.confidence,
             },
             _ => ModelFor {
                 completer: &self.completer,
@@ -338,6 +374,7 @@ impl<'a> Aligner<'a> {
                 descriptors: self.options.descriptors,
                 calibration: self.calibration,
                 selection: self.selection.as_ref(),
+                confidence: self.confidence,
             },
         }
     }
@@ -385,6 +422,7 @@ impl<'a> Aligner<'a> {
             descriptors,
             calibration,
             selection,
+            confidence: confidence_kind,
         } = self.model_for(a, b);
         matcher.validate()?;
         if o.steps == 0 || o.steps > crate::limits::MAX_STEPS {
@@ -630,14 +668,20 @@ impl<'a> Aligner<'a> {
             };
             kept = distinct_in_order(&candidates, o.distinct_deg, o.hypotheses.max(1));
         }
-        // Confidence: how much better the answer agrees than the best distinct alternative.
-        // A room that reads as well under another pose (a symmetric one) is not a sure answer.
-        // A fitted selection says how sure it is itself.
-        let (pose, confidence) = match (kept.as_slice(), chosen_share) {
-            ([], _) => (Pose::identity(), 0.0),
-            ([first, ..], Some(share)) => (first.pose, share),
-            ([only], None) => (only.pose, only.score),
-            ([first, second, ..], None) => (first.pose, (first.score - second.score).max(0.0)),
+        // Confidence, by default how much better the answer agrees than the best distinct
+        // alternative: a room that reads as well under another pose (a symmetric one) is not a
+        // sure answer. A fitted selection says how sure it is itself.
+        let (pose, confidence) = match (kept.as_slice(), chosen_share, confidence_kind) {
+            ([], _, _) => (Pose::identity(), 0.0),
+            ([first, ..], Some(share), _) => (first.pose, share),
+            ([first, ..], None, ConfidenceKind::ObservedAgreement) => {
+                let (ab, ba) = agreement_both_ways(a, b, &ja, &jb, &first.pose);
+                (first.pose, observed_agreement(&ab, &ba))
+            }
+            ([only], None, ConfidenceKind::Margin) => (only.pose, only.score),
+            ([first, second, ..], None, ConfidenceKind::Margin) => {
+                (first.pose, (first.score - second.score).max(0.0))
+            }
         };
         Ok(Alignment {
             pose,
@@ -646,6 +690,7 @@ impl<'a> Aligner<'a> {
             refinement: kept.first().and_then(|h| h.refinement.clone()),
             hypotheses: kept,
             selected: chosen_share.is_some(),
+            confidence_kind,
             candidates,
             steps,
             ups: ups.map(|u| [u.a.into(), u.b.into()]),
@@ -927,6 +972,18 @@ fn one_way(from: &Scan, into: &FeatureMap, pose: &Pose) -> select::OneWay {
     w
 }
 
+/// [`ConfidenceKind::ObservedAgreement`] from both directions' [`select::OneWay`] (A's points
+/// on B's map, B's on A's): the agreement of the points that land on the other scan's observed
+/// surfaces over their count (0 where none does).
+pub fn observed_agreement(ab: &select::OneWay, ba: &select::OneWay) -> f64 {
+    let hits = ab.observed_hits + ba.observed_hits;
+    if hits > 0.0 {
+        ((ab.observed_agreement + ba.observed_agreement) / hits).clamp(0.0, 1.0)
+    } else {
+        0.0
+    }
+}
+
 /// Both directions of [`one_way`]: A's points against `map_b`, B's against `map_a`.
 fn agreement_both_ways(
     a: &Scan,
@@ -959,6 +1016,9 @@ pub struct PipelineParams {
     /// The choice among refined hypotheses (`relpose select`), when fitted.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub selection: Option<select::Selection>,
+    /// What the confidence measures (without a choice); files without it mean the margin.
+    #[serde(default, skip_serializing_if = "ConfidenceKind::is_margin")]
+    pub confidence: ConfidenceKind,
 }
 
 impl PipelineParams {
@@ -979,6 +1039,7 @@ impl PipelineParams {
                     matcher,
                     calibration: None,
                     selection: None,
+                    confidence: ConfidenceKind::Margin,
                 },
                 Err(_) => {
                     return Err(Error::bad_file(
@@ -1107,6 +1168,7 @@ pub mod shipped {
             below_share: SENSOR_BELOW_SHARE,
             calibration: params.calibration,
             selection: params.selection,
+            confidence: params.confidence,
         })
     }
 }
