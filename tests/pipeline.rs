@@ -538,6 +538,13 @@ fn align_command_on_the_sample_pair_prints_the_pose_and_writes_its_files() {
     for key in ["pose", "confidence", "hypotheses", "steps", "seconds"] {
         assert!(v.get(key).is_some(), "{key} missing");
     }
+    // Kinect frames: the sensor model aligns them, and its confidence is the margin, in words
+    // and in the file.
+    assert_eq!(v["confidence_kind"], "margin");
+    assert!(
+        stdout.contains("than under the best distinct alternative"),
+        "{stdout}"
+    );
     let m: [[f64; 4]; 4] = serde_json::from_value(v["pose"]["matrix"].clone()).unwrap();
     Pose::from_matrix4(&m).unwrap();
     // The up check read both frames' ups, which the ground truth carries onto each other
