@@ -555,3 +555,60 @@ fn ground_truth_descriptor_commands_run() {
     ]);
     assert_eq!(refused.status.code(), Some(2));
 }
+
+/// `eval align --results`: a line per pair and method; the `ours` lines carry every refined
+/// candidate with its evidence and error (what `relpose select` fits on), the other methods'
+/// lines leave them out.
+#[test]
+fn eval_align_results_carry_candidates_on_ours_lines_only() {
+    let root = common::scratch("eval_align_results");
+    let (data, pairs) = common::synth_pairs(&root, 64, 4, 1);
+    let results = root.join("results.jsonl");
+    common::relpose_ok(&[
+        "eval",
+        "align",
+        pairs.to_str().unwrap(),
+        "--data",
+        data.to_str().unwrap(),
+        "--per-bucket",
+        "1",
+        "--methods",
+        "ours,ours-nc",
+        "--results",
+        results.to_str().unwrap(),
+        "--device",
+        "cpu",
+    ]);
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(&results)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let of = |m: &str| lines.iter().filter(|l| l["method"] == m).count();
+    assert!(of("ours") > 0 && of("ours") == of("ours-nc"), "{lines:?}");
+    for l in &lines {
+        let evidence = relpose::pipeline::select::EVIDENCE.len();
+        match l["method"].as_str().unwrap() {
+            "ours" => {
+                let cs = l["candidates"]
+                    .as_array()
+                    .expect("ours lines carry candidates");
+                assert!(!cs.is_empty());
+                for c in cs {
+                    assert_eq!(c["evidence"].as_array().unwrap().len(), evidence);
+                    assert!(c["error_deg"].as_f64().unwrap() >= 0.0);
+                }
+            }
+            _ => assert!(l.get("candidates").is_none(), "{l}"),
+        }
+        let (c, p) = (&l["confidence"], &l["probability"]);
+        assert!((0.0..=1.0).contains(&c.as_f64().unwrap()), "{l}");
+        assert!(
+            p.is_null() || (0.0..=1.0).contains(&p.as_f64().unwrap()),
+            "{l}"
+        );
+    }
+    // What select reads from them: one candidate list per `ours` line.
+    let read = relpose::pipeline::select::read_candidates(&results).unwrap();
+    assert_eq!(read.len(), of("ours"));
+}

@@ -2269,19 +2269,22 @@ fn eval_align(
                 .iter()
                 .map(|h| rotation_error_deg(&h.pose, truth))
                 .collect();
-            // Every refined candidate with its evidence, for `relpose select`.
-            let candidates = relpose::pipeline::select::candidates_json(
-                r.as_ref().map_or(&[][..], |r| &r.candidates[..]),
-                Some(truth),
-            );
             let p = &set.pairs[chosen[i]];
-            lines += &serde_json::json!({"method": name, "room": p.room, "a": p.a, "b": p.b,
-                "bucket": bucket.name(), "overlap": p.overlap,
+            let mut line = serde_json::json!({"method": name, "room": p.room, "a": p.a,
+                "b": p.b, "bucket": bucket.name(), "overlap": p.overlap,
                 "rot_err": result.rot_err_deg, "trans_err": result.trans_err_m,
                 "confidence": result.confidence, "probability": result.probability,
                 "scores": scores, "inliers": inliers, "errors_deg": errors,
-                "candidates": candidates, "seconds": result.seconds})
-            .to_string();
+                "seconds": result.seconds});
+            // Every refined candidate with its evidence, for `relpose select` (which reads the
+            // `ours` lines only: the ablations leave them out, a quarter of the file each).
+            if name == "ours" {
+                line["candidates"] = relpose::pipeline::select::candidates_json(
+                    r.as_ref().map_or(&[][..], |r| &r.candidates[..]),
+                    Some(truth),
+                );
+            }
+            lines += &line.to_string();
             lines.push('\n');
             out.push(result);
             bar.set_position(i as u64 + 1);
