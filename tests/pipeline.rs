@@ -1567,6 +1567,11 @@ fn the_confidence_kind_is_read_from_parameter_files() {
         e.contains("unknown.json") && e.contains("gut-feeling"),
         "{e}"
     );
+    // Not a name at all: the message still says what the names are.
+    v["confidence"] = serde_json::Value::Null;
+    std::fs::write(&file, v.to_string()).unwrap();
+    let e = PipelineParams::read(&file).unwrap_err().to_string();
+    assert!(e.contains("unknown.json") && e.contains("a string"), "{e}");
     // Written back, a margin file stays as it was read.
     let margin = PipelineParams::read(&dir.join("older.json")).unwrap();
     let text = serde_json::to_string(&margin).unwrap();

@@ -53,7 +53,7 @@ pub enum Descriptors {
 /// What an answer's confidence measures (a parameter file's `confidence`). The calibration
 /// that turns it into a probability is fitted to the same kind.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, serde::Deserialize, Default)]
-#[serde(rename_all = "kebab-case")]
+#[serde(rename_all = "kebab-case", try_from = "String")]
 pub enum ConfidenceKind {
     /// How much better the answer's agreement score is than the best distinct alternative's
     /// (its score when there is none): low where the room reads almost as well another way.
@@ -71,6 +71,21 @@ pub enum ConfidenceKind {
 impl ConfidenceKind {
     fn is_margin(&self) -> bool {
         *self == ConfidenceKind::Margin
+    }
+}
+
+/// Read from its name, so that a wrong value (a number, null, another spelling) gets a message
+/// that says which names there are.
+impl TryFrom<String> for ConfidenceKind {
+    type Error = String;
+    fn try_from(name: String) -> std::result::Result<Self, String> {
+        match name.as_str() {
+            "margin" => Ok(ConfidenceKind::Margin),
+            "observed-agreement" => Ok(ConfidenceKind::ObservedAgreement),
+            _ => Err(format!(
+                "unknown confidence kind `{name}`: `margin` or `observed-agreement`"
+            )),
+        }
     }
 }
 
