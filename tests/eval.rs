@@ -579,11 +579,7 @@ fn eval_align_results_carry_candidates_on_ours_lines_only() {
         "--device",
         "cpu",
     ]);
-    let lines: Vec<serde_json::Value> = std::fs::read_to_string(&results)
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
+    let lines = common::json_lines(&results);
     let of = |m: &str| lines.iter().filter(|l| l["method"] == m).count();
     assert!(of("ours") > 0 && of("ours") == of("ours-nc"), "{lines:?}");
     for l in &lines {

@@ -5,7 +5,7 @@
 mod common;
 
 use candle_core::Device;
-use common::{gpu, relpose, relpose_ok, rng, scratch, tiny_net_config};
+use common::{gpu, json_lines, relpose, relpose_ok, rng, scratch, tiny_net_config};
 use nalgebra::Vector3;
 use relpose::geom::cube::CubeMap;
 use relpose::net::ModelSpec;
@@ -384,14 +384,6 @@ fn fake_outcome(seed: u64) -> Outcome {
     }
 }
 
-fn lines(path: &std::path::Path) -> Vec<serde_json::Value> {
-    std::fs::read_to_string(path)
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect()
-}
-
 #[test]
 fn batch_reports_bad_pairs_resumes_and_redoes_a_torn_line() {
     let dir = scratch("batch_resume");
@@ -430,7 +422,7 @@ fn batch_reports_bad_pairs_resumes_and_redoes_a_torn_line() {
         vec![1, 3, 5],
         "lines 4 and 6 fail before aligning"
     );
-    let got = lines(&out);
+    let got = json_lines(&out);
     assert_eq!(got.len(), 5);
     assert_eq!(got[0]["id"], "one");
     assert!(got[0]["rot_err"].as_f64().unwrap() < 1.0);
@@ -456,7 +448,7 @@ fn batch_reports_bad_pairs_resumes_and_redoes_a_torn_line() {
     let s = run(&list, &out, align, |_, _| {}).unwrap();
     assert_eq!((s.skipped, s.aligned, s.failed), (2, 0, 3));
     assert_eq!(*calls.borrow(), vec![3]);
-    assert_eq!(lines(&out).len(), 5);
+    assert_eq!(json_lines(&out).len(), 5);
     // A torn last line (killed mid-write) is dropped and its pair done again.
     let mut text = std::fs::read_to_string(&out).unwrap();
     let keep: Vec<&str> = text.lines().filter(|l| !l.contains("error")).collect();
@@ -467,7 +459,7 @@ fn batch_reports_bad_pairs_resumes_and_redoes_a_torn_line() {
     let s = run(&list, &out, align, |_, _| {}).unwrap();
     assert_eq!(s.skipped, 1);
     assert_eq!(*calls.borrow(), vec![3, 5]);
-    let got = lines(&out);
+    let got = json_lines(&out);
     assert_eq!(got.len(), 5);
     let mut done: Vec<u64> = got.iter().map(|v| v["line"].as_u64().unwrap()).collect();
     done.sort();
@@ -683,7 +675,7 @@ fn batch_and_table_commands_on_the_sample_pair() {
         "{}",
         String::from_utf8_lossy(&run.stderr)
     );
-    let got = lines(&out);
+    let got = json_lines(&out);
     assert_eq!(got.len(), 2);
     assert_eq!(got[0]["id"], "sample");
     assert!(got[0]["rot_err"].is_number() && got[0]["confidence"].is_number());
@@ -827,7 +819,7 @@ fn a_batch_killed_mid_run_loses_at_most_the_pair_in_flight() {
         "{}",
         String::from_utf8_lossy(&rerun.stderr)
     );
-    let got = lines(&out);
+    let got = json_lines(&out);
     let mut ids: Vec<u64> = got.iter().map(|v| v["id"].as_u64().unwrap()).collect();
     ids.sort();
     assert_eq!(
@@ -1062,11 +1054,7 @@ fn pairs_of_a_tum_sequence_agree_with_the_same_frames_in_7_scenes_layout() {
     ]);
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(stdout.contains("2 frames left out"), "{stdout}");
-    let lines: Vec<serde_json::Value> = std::fs::read_to_string(&list)
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
+    let lines = json_lines(&list);
     assert_eq!(lines.len(), 3);
     for l in &lines {
         for side in ["a", "b"] {
@@ -1784,7 +1772,7 @@ fn batch_candidates_are_what_select_reads() {
         Ok(o)
     };
     run(&list, &out, align, |_, _| {}).unwrap();
-    let got = lines(&out);
+    let got = json_lines(&out);
     let c = got[0]["candidates"].as_array().unwrap();
     assert_eq!(c.len(), 2);
     assert_eq!(c[1]["source"], "step 0 mode 1");

@@ -48,6 +48,15 @@ pub fn scratch(name: &str) -> std::path::PathBuf {
     dir
 }
 
+/// A JSON Lines file (results, pair lists) as one value per line.
+pub fn json_lines(path: &std::path::Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
 /// Runs the relpose binary with `args`.
 pub fn relpose(args: &[&str]) -> std::process::Output {
     std::process::Command::new(env!("CARGO_BIN_EXE_relpose"))
