@@ -13,6 +13,7 @@ use relpose::net::ModelSpec;
 use relpose::net::candle::CandleNet;
 use relpose::net::train::{TrainOptions, Trainer};
 use relpose::scan::load_7scenes;
+use relpose::synth::Layout;
 use relpose::synth::dataset::{self, parse_manifest, read_manifest, read_view};
 use relpose::synth::pairs::PairSet;
 
@@ -311,7 +312,16 @@ fn tiny_dataset() -> &'static Path {
     DATA.get_or_init(|| {
         let root = common::scratch("bad_dataset");
         let rooms = common::rooms_for(23, 1, 0);
-        dataset::generate(common::gpu(), &root, rooms, 32, 23, |_, _| {}).unwrap();
+        dataset::generate(
+            common::gpu(),
+            &root,
+            rooms,
+            32,
+            23,
+            Layout::Independent,
+            |_, _| {},
+        )
+        .unwrap();
         root
     })
 }

@@ -10,7 +10,7 @@ use relpose::Pose;
 use relpose::synth::dataset::{self, Split, list_rooms, read_manifest, read_view};
 use relpose::synth::observe::Observation;
 use relpose::synth::pairs::{PairSet, sample_pairs};
-use relpose::synth::{Renderer, RoomMesh};
+use relpose::synth::{Layout, Renderer, RoomMesh};
 
 fn files(root: &Path) -> BTreeMap<String, Vec<u8>> {
     let mut out = BTreeMap::new();
@@ -29,8 +29,8 @@ fn files(root: &Path) -> BTreeMap<String, Vec<u8>> {
 fn same_seed_same_bytes_and_resume_continues_exactly() {
     let gpu = common::gpu();
     let (a, b) = (common::scratch("ds_a"), common::scratch("ds_b"));
-    dataset::generate(gpu, &a, 2, 16, 7, |_, _| {}).unwrap();
-    dataset::generate(gpu, &b, 2, 16, 7, |_, _| {}).unwrap();
+    dataset::generate(gpu, &a, 2, 16, 7, Layout::Independent, |_, _| {}).unwrap();
+    dataset::generate(gpu, &b, 2, 16, 7, Layout::Independent, |_, _| {}).unwrap();
     let (fa, fb) = (files(&a), files(&b));
     assert_eq!(fa.len(), 2 * (1 + 25 * 5));
     assert!(fa == fb, "two datasets from one seed differ");
@@ -38,24 +38,31 @@ fn same_seed_same_bytes_and_resume_continues_exactly() {
     std::fs::remove_file(a.join("room_00001/manifest.json")).unwrap();
     std::fs::remove_file(a.join("room_00001/view_03.depth.exr")).unwrap();
     let mut calls = 0;
-    let skipped = dataset::generate(gpu, &a, 2, 16, 7, |_, _| calls += 1).unwrap();
+    let skipped =
+        dataset::generate(gpu, &a, 2, 16, 7, Layout::Independent, |_, _| calls += 1).unwrap();
     assert_eq!(skipped, 1);
     assert_eq!(calls, 1 + 25);
     assert!(files(&a) == fb, "resumed dataset differs");
     // Another seed gives other rooms.
     let c = common::scratch("ds_c");
-    dataset::generate(gpu, &c, 1, 16, 8, |_, _| {}).unwrap();
+    dataset::generate(gpu, &c, 1, 16, 8, Layout::Independent, |_, _| {}).unwrap();
     assert_ne!(
         read_manifest(&c.join("room_00000")).unwrap().room,
         read_manifest(&a.join("room_00000")).unwrap().room
     );
+    // The same seed with tied layouts is not the same dataset: nothing is skipped.
+    let mut calls = 0;
+    let skipped = dataset::generate(gpu, &a, 2, 16, 7, Layout::Tied, |_, _| calls += 1).unwrap();
+    assert_eq!((skipped, calls), (0, 2 * 25));
+    let room = read_manifest(&a.join("room_00000")).unwrap().room;
+    assert_eq!(room.layout, Layout::Tied);
 }
 
 #[test]
 fn views_read_back_as_rendered() {
     let gpu = common::gpu();
     let root = common::scratch("ds_round");
-    dataset::generate(gpu, &root, 1, 16, 3, |_, _| {}).unwrap();
+    dataset::generate(gpu, &root, 1, 16, 3, Layout::Independent, |_, _| {}).unwrap();
     let dir = &list_rooms(&root).unwrap()[0];
     let m = read_manifest(dir).unwrap();
     assert_eq!(
@@ -84,7 +91,7 @@ fn views_read_back_as_rendered() {
 fn malformed_dataset_files_are_typed_errors_naming_the_file() {
     let gpu = common::gpu();
     let root = common::scratch("ds_bad");
-    dataset::generate(gpu, &root, 1, 16, 5, |_, _| {}).unwrap();
+    dataset::generate(gpu, &root, 1, 16, 5, Layout::Independent, |_, _| {}).unwrap();
     let dir = root.join("room_00000");
     let m = read_manifest(&dir).unwrap();
     let named = |r: relpose::Result<relpose::synth::View>, file: &str| {
@@ -120,7 +127,7 @@ fn malformed_dataset_files_are_typed_errors_naming_the_file() {
 fn pairs_fill_buckets_with_consistent_poses() {
     let gpu = common::gpu();
     let root = common::scratch("ds_pairs");
-    dataset::generate(gpu, &root, 3, 16, 11, |_, _| {}).unwrap();
+    dataset::generate(gpu, &root, 3, 16, 11, Layout::Independent, |_, _| {}).unwrap();
     // Few rooms: draw from every split the dataset has.
     let splits: Vec<Split> = list_rooms(&root)
         .unwrap()
@@ -161,7 +168,7 @@ fn pairs_under_a_kinect_window_measure_overlap_on_the_window() {
     use relpose::synth::camera::ObservedCloud;
     let gpu = common::gpu();
     let root = common::scratch("ds_pairs_kinect");
-    dataset::generate(gpu, &root, 3, 16, 12, |_, _| {}).unwrap();
+    dataset::generate(gpu, &root, 3, 16, 12, Layout::Independent, |_, _| {}).unwrap();
     let split = read_manifest(&list_rooms(&root).unwrap()[0]).unwrap().split;
     let set = sample_pairs(&root, 3, split, 2, Observation::Kinect, |_, _| {}).unwrap();
     assert_eq!(set.observation, Observation::Kinect);

@@ -8,6 +8,7 @@ use relpose::eval::{PairResult, rows};
 use relpose::geom::rotation_error_deg;
 use relpose::pose::tune::minimise;
 use relpose::pose::{Matcher, estimate};
+use relpose::synth::Layout;
 use relpose::synth::dataset;
 use relpose::synth::observe::Observation;
 use relpose::synth::pairs::sample_pairs;
@@ -73,7 +74,7 @@ fn table_rows_follow_the_protocol_and_json_format() {
 fn oracle_module_recovers_rendered_pairs_on_gpu_and_cpu() {
     let gpu = common::gpu();
     let root = common::scratch("eval_oracle");
-    dataset::generate(gpu, &root, 2, 32, 21, |_, _| {}).unwrap();
+    dataset::generate(gpu, &root, 2, 32, 21, Layout::Independent, |_, _| {}).unwrap();
     let split = dataset::read_manifest(&root.join("room_00000"))
         .unwrap()
         .split;
@@ -119,7 +120,7 @@ fn oracle_module_recovers_rendered_pairs_on_gpu_and_cpu() {
 fn module_failures_are_zero_confidence_or_typed_errors() {
     let gpu = common::gpu();
     let root = common::scratch("eval_fail");
-    dataset::generate(gpu, &root, 1, 16, 2, |_, _| {}).unwrap();
+    dataset::generate(gpu, &root, 1, 16, 2, Layout::Independent, |_, _| {}).unwrap();
     let m = dataset::read_manifest(&root.join("room_00000")).unwrap();
     let view = dataset::read_view(&root.join("room_00000"), &m, 0).unwrap();
     let mut flat = feature_map(&view, OracleInput::OracleObserved);

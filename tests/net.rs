@@ -16,6 +16,7 @@ use relpose::net::complete::Completer;
 use relpose::net::wgsl::{GpuTensor, WgslNet, ops};
 use relpose::net::{ModelSpec, NetConfig};
 use relpose::rng::Rng;
+use relpose::synth::Layout;
 
 fn tensor(v: &[f32], shape: &[usize]) -> Tensor {
     Tensor::from_vec(v.to_vec(), shape, &Device::Cpu).unwrap()
@@ -483,6 +484,7 @@ fn shipped_model_loads_and_beats_the_baseline_on_fresh_rooms() {
         common::rooms_for(seed, 4, 0),
         64,
         seed,
+        Layout::Independent,
         |_, _| {},
     )
     .unwrap();

@@ -8,7 +8,7 @@ use nalgebra::Vector3;
 use relpose::geom::cube::pixel_ray;
 use relpose::synth::camera::{ObservedCloud, camera_pose, sample_cameras};
 use relpose::synth::room::class;
-use relpose::synth::{Renderer, Room, RoomMesh, View, render_cpu};
+use relpose::synth::{CLASSES, Layout, Renderer, Room, RoomMesh, View, render_cpu};
 
 fn render(room: &Room, size: u32, pose: &relpose::Pose) -> View {
     let gpu = common::gpu();
@@ -184,6 +184,97 @@ fn rooms_are_deterministic_furnished_and_varied() {
     }
     assert_eq!(kinds.len(), 3);
     assert!(l_shapes > 3);
+}
+
+/// The walls of a rectangular room that a part touches: 0 x = x0, 1 x = x1, 2 z = z0, 3 z = z1.
+fn walls_touched(room: &Room, p: &relpose::synth::room::Part) -> Vec<usize> {
+    let r = room.floor[0];
+    let near = |a: f32, b: f32| (a - b).abs() < 0.02;
+    [
+        near(p.min[0], r.x0),
+        near(p.max[0], r.x1),
+        near(p.min[2], r.z0),
+        near(p.max[2], r.z1),
+    ]
+    .iter()
+    .enumerate()
+    .filter_map(|(k, &t)| t.then_some(k))
+    .collect()
+}
+
+#[test]
+fn tied_rooms_face_the_television_to_the_sofa_and_keep_windows_on_the_side_walls() {
+    let named = |name: &str| CLASSES.iter().position(|c| *c == name).unwrap() as u8;
+    let (sofa, bed, tv, window) = (
+        named("sofa"),
+        named("bed"),
+        named("television"),
+        named("window"),
+    );
+    let (mut facing, mut pairs, mut windows) = (0, 0, 0);
+    for seed in 0..80u64 {
+        let room = Room::generate_with(seed, Layout::Tied);
+        assert_eq!(room, Room::generate_with(seed, Layout::Tied));
+        assert_eq!(room.layout, Layout::Tied);
+        assert_eq!(
+            Room::generate_with(seed, Layout::Independent),
+            Room::generate(seed)
+        );
+        if room.floor.len() != 1 {
+            continue;
+        }
+        let first = |class: u8| {
+            room.parts
+                .iter()
+                .find(|p| room.instances[p.instance as usize].class == class)
+        };
+        // The sofa's (or the bed's) back wall is the anchor: the only wall its largest part
+        // touches, as it stands off the side walls.
+        let Some(anchor) = first(sofa)
+            .or(first(bed))
+            .map(|p| walls_touched(&room, p))
+            .filter(|w| w.len() == 1)
+            .map(|w| w[0])
+        else {
+            continue;
+        };
+        let opposite = anchor ^ 1;
+        if let Some(t) = first(tv) {
+            pairs += 1;
+            facing += walls_touched(&room, t).contains(&opposite) as usize;
+        }
+        for p in room
+            .parts
+            .iter()
+            .filter(|p| room.instances[p.instance as usize].class == window)
+        {
+            windows += 1;
+            let on = walls_touched(&room, p);
+            assert!(
+                !on.contains(&anchor) && !on.contains(&opposite),
+                "seed {seed}: a window on wall {on:?}, the anchor is {anchor}"
+            );
+        }
+    }
+    assert!(
+        pairs >= 15 && windows >= 10,
+        "{pairs} televisions, {windows} windows"
+    );
+    assert_eq!(
+        facing, pairs,
+        "televisions on the wall facing the sofa or bed"
+    );
+}
+
+#[test]
+fn a_tied_room_is_written_as_tied_and_an_independent_one_without_the_field() {
+    let tied = serde_json::to_value(Room::generate_with(5, Layout::Tied)).unwrap();
+    assert_eq!(tied["layout"], "tied");
+    let plain = serde_json::to_value(Room::generate(5)).unwrap();
+    assert!(plain.get("layout").is_none());
+    // Manifests from before layouts read as independent rooms.
+    let back: Room = serde_json::from_value(plain).unwrap();
+    assert_eq!(back, Room::generate(5));
 }
 
 #[test]

@@ -7,6 +7,7 @@ mod common;
 use relpose::eval::completion::{CompletionErrors, nearest_column};
 use relpose::net::train::{TrainOptions, Trainer, make_sample, perturbation};
 use relpose::rng::Rng;
+use relpose::synth::Layout;
 use relpose::synth::dataset;
 use relpose::synth::observe::Observation;
 
@@ -36,7 +37,16 @@ fn run_opts(
 fn tiny_dataset(name: &str) -> std::path::PathBuf {
     let root = common::scratch(name);
     // Enough rooms that the train split is not empty (80% of rooms land there).
-    dataset::generate(common::gpu(), &root, 6, 32, 17, |_, _| {}).unwrap();
+    dataset::generate(
+        common::gpu(),
+        &root,
+        6,
+        32,
+        17,
+        Layout::Independent,
+        |_, _| {},
+    )
+    .unwrap();
     root
 }
 
@@ -241,7 +251,16 @@ fn train_eval_and_complete_commands() {
     // from the weights written.
     let data64 = common::scratch("train_cli_64");
     let rooms = common::rooms_for(3, 1, 1);
-    dataset::generate(common::gpu(), &data64, rooms, 64, 3, |_, _| {}).unwrap();
+    dataset::generate(
+        common::gpu(),
+        &data64,
+        rooms,
+        64,
+        3,
+        Layout::Independent,
+        |_, _| {},
+    )
+    .unwrap();
     let out = common::scratch("train_cli_64_out");
     let ok = run(&[
         "train",

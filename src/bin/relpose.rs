@@ -273,6 +273,11 @@ struct SynthGenerate {
     /// Dataset seed: the same seed gives the same files
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// How each room's contents relate across its walls: independent (the default, what the
+    /// shipped models were trained on) or tied (sofa or bed against one wall, the television
+    /// facing it, windows on the side walls)
+    #[arg(long, value_enum, default_value_t = relpose::synth::Layout::Independent)]
+    layout: relpose::synth::Layout,
     /// Output folder (one subfolder per room)
     #[arg(long)]
     out: Option<PathBuf>,
@@ -768,10 +773,15 @@ fn synth(command: &Option<SynthCommand>, generate: &SynthGenerate) -> Result<()>
             let gpu = Gpu::new()?;
             let bar = progress_bar(rooms * dataset::VIEWS_PER_ROOM, "views");
             let start = std::time::Instant::now();
-            let skipped =
-                dataset::generate(&gpu, out, rooms, generate.size, generate.seed, |done, _| {
-                    bar.set_position(done as u64)
-                })?;
+            let skipped = dataset::generate(
+                &gpu,
+                out,
+                rooms,
+                generate.size,
+                generate.seed,
+                generate.layout,
+                |done, _| bar.set_position(done as u64),
+            )?;
             bar.finish();
             println!(
                 "{rooms} rooms at face size {} in {} ({skipped} already complete) in {:.1} s on {}",

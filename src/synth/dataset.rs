@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use super::camera::sample_cameras;
 use super::render::{Renderer, RoomMesh, View};
-use super::room::Room;
+use super::room::{Layout, Room};
 use crate::error::{Error, Result};
 use crate::files::{
     ExrPrecision, read_exr, read_image, read_text_limited, write_atomic, write_exr, write_json,
@@ -393,11 +393,12 @@ fn generate_room(
     renderer: &Renderer,
     root: &Path,
     seed: u64,
+    layout: Layout,
     index: usize,
     mut on_view: impl FnMut(),
 ) -> Result<()> {
     let rseed = room_seed(seed, index);
-    let room = Room::generate(rseed);
+    let room = Room::generate_with(rseed, layout);
     let mut rng = Rng::new(rseed ^ 0xCA3E_7A5E);
     let cameras = sample_cameras(&room, VIEWS_PER_ROOM, &mut rng);
     let dir = room_dir(root, index);
@@ -433,22 +434,26 @@ fn generate_room(
     write_json(&dir.join(MANIFEST), &manifest, "manifest")
 }
 
-/// Whether room `index` is already complete for this seed and face size.
-fn room_done(root: &Path, seed: u64, index: usize, size: u32) -> bool {
+/// Whether room `index` is already complete for this seed, layout and face size.
+fn room_done(root: &Path, seed: u64, layout: Layout, index: usize, size: u32) -> bool {
     read_manifest(&room_dir(root, index)).is_ok_and(|m| {
-        m.dataset_seed == seed && m.face_size == size && m.views.len() == VIEWS_PER_ROOM
+        m.dataset_seed == seed
+            && m.room.layout == layout
+            && m.face_size == size
+            && m.views.len() == VIEWS_PER_ROOM
     })
 }
 
-/// Generates `rooms` rooms at face size `size` into `root`, skipping complete ones (resume).
-/// `progress(done_views, total_views)` is called after every view. Returns how many rooms
-/// were skipped as already complete.
+/// Generates `rooms` rooms laid out by `layout` at face size `size` into `root`, skipping
+/// complete ones (resume). `progress(done_views, total_views)` is called after every view.
+/// Returns how many rooms were skipped as already complete.
 pub fn generate(
     gpu: &Gpu,
     root: &Path,
     rooms: usize,
     size: u32,
     seed: u64,
+    layout: Layout,
     mut progress: impl FnMut(usize, usize),
 ) -> Result<usize> {
     let renderer = Renderer::new(gpu, size)?;
@@ -457,13 +462,13 @@ pub fn generate(
     let mut done = 0;
     let mut skipped = 0;
     for index in 0..rooms {
-        if room_done(root, seed, index, size) {
+        if room_done(root, seed, layout, index, size) {
             skipped += 1;
             done += VIEWS_PER_ROOM;
             progress(done, total);
             continue;
         }
-        generate_room(gpu, &renderer, root, seed, index, || {
+        generate_room(gpu, &renderer, root, seed, layout, index, || {
             done += 1;
             progress(done, total);
         })?;

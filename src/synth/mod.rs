@@ -11,4 +11,4 @@ pub mod render;
 pub mod room;
 
 pub use render::{Renderer, RoomMesh, View, render_cpu};
-pub use room::{CLASSES, Room, RoomKind};
+pub use room::{CLASSES, Layout, Room, RoomKind};

@@ -1,6 +1,6 @@
 //! Furnishing rules: what each kind of room holds and how each piece is built from boxes.
 
-use super::plan::{Panel, wall_strip};
+use super::plan::{Panel, Wall, wall_strip};
 use super::{Pattern, Rect, Room, class};
 use crate::rng::Rng;
 
@@ -191,9 +191,21 @@ impl Room {
         }
     }
 
-    /// A cabinet / wardrobe / shelf against a wall.
+    /// The walls the room's main piece goes against: a tied room's anchor, else any.
+    fn main_walls(&self) -> Vec<Wall> {
+        match self.anchor {
+            Some(anchor) => vec![anchor],
+            None => self.walls(),
+        }
+    }
+
+    /// A cabinet / wardrobe / shelf against a wall (in a tied office, one facing the desks).
     pub(super) fn cabinet(&mut self, rng: &mut Rng, w: f32, d: f32, h: f32) -> Option<Rect> {
-        let (f, _) = self.against_wall(rng, w, d)?;
+        let walls = match self.anchor {
+            Some(anchor) if self.kind == super::RoomKind::Office => self.walls_opposite(&anchor),
+            _ => self.walls(),
+        };
+        let (f, _) = self.against_wall_of(rng, w, d, &walls)?;
         let m = self.material(
             rng,
             &[Pattern::Wood, Pattern::Plain, Pattern::Stripes],
@@ -208,7 +220,10 @@ impl Room {
 
     pub(super) fn bedroom(&mut self, rng: &mut Rng) {
         let (bw, bl) = (rng.range(1.0, 1.8) as f32, rng.range(1.9, 2.1) as f32);
-        if let Some((f, dir)) = self.against_wall(rng, bw, bl) {
+        let walls = self.main_walls();
+        let mut bed = None;
+        if let Some((f, dir)) = self.against_wall_of(rng, bw, bl, &walls) {
+            bed = Some(f);
             let m = self.material(
                 rng,
                 &[
@@ -262,14 +277,18 @@ impl Room {
         if rng.f64() < 0.5 {
             self.desk_corner(rng);
         }
-        if rng.f64() < 0.4 {
-            self.tv(rng);
+        let tv_chance = if self.anchor.is_some() { 0.7 } else { 0.4 };
+        if rng.f64() < tv_chance {
+            self.tv(rng, bed.as_ref());
         }
     }
 
     pub(super) fn living_room(&mut self, rng: &mut Rng) {
         let sw = rng.range(1.6, 2.4) as f32;
-        if let Some((f, dir)) = self.against_wall(rng, sw, 0.9) {
+        let walls = self.main_walls();
+        let mut sofa = None;
+        if let Some((f, dir)) = self.against_wall_of(rng, sw, 0.9, &walls) {
+            sofa = Some(f);
             let m = self.material(
                 rng,
                 &[Pattern::Noise, Pattern::Plain, Pattern::Checker],
@@ -295,7 +314,7 @@ impl Room {
                 self.on_top(rng, &c, top, class::LAMP);
             }
         }
-        self.tv(rng);
+        self.tv(rng, sofa.as_ref());
         for _ in 0..1 + rng.below(2) {
             if let Some(f) = self.free_spot(rng, 0.45, 0.45, 0.3) {
                 self.chair(rng, (f.x0 + f.x1) / 2.0, (f.z0 + f.z1) / 2.0);
@@ -316,7 +335,11 @@ impl Room {
     /// A desk against a wall with a chair in front and a computer or lamp on it.
     pub(super) fn desk_corner(&mut self, rng: &mut Rng) {
         let (w, d) = (rng.range(1.0, 1.6) as f32, rng.range(0.6, 0.8) as f32);
-        if let Some((f, dir)) = self.against_wall(rng, w, d) {
+        let walls = match self.kind {
+            super::RoomKind::Office => self.main_walls(),
+            _ => self.walls(),
+        };
+        if let Some((f, dir)) = self.against_wall_of(rng, w, d, &walls) {
             self.table(rng, &f, 0.75);
             let thing = if rng.f64() < 0.7 {
                 class::COMPUTER
@@ -335,21 +358,25 @@ impl Room {
         }
     }
 
-    pub(super) fn tv(&mut self, rng: &mut Rng) {
+    /// A television on a wall; in a tied room, across from `facing` (the sofa, the bed).
+    pub(super) fn tv(&mut self, rng: &mut Rng, facing: Option<&Rect>) {
         let m = self.material(rng, &[Pattern::Plain], 0.02, 0.15);
         let w = rng.range(0.8, 1.4) as f32;
         let y0 = rng.range(0.9, 1.3) as f32;
-        self.wall_panel(
-            rng,
-            &Panel {
-                class: class::TELEVISION,
-                material: m,
-                width: w,
-                y0,
-                y1: y0 + w * 0.58,
-                depth: 0.06,
-                gap: 0.0,
-            },
-        );
+        let panel = Panel {
+            class: class::TELEVISION,
+            material: m,
+            width: w,
+            y0,
+            y1: y0 + w * 0.58,
+            depth: 0.06,
+            gap: 0.0,
+        };
+        match (self.anchor, facing) {
+            (Some(anchor), Some(f)) => self.panel_facing(rng, &anchor, f, &panel),
+            _ => {
+                self.wall_panel(rng, &panel);
+            }
+        }
     }
 }

@@ -28,6 +28,38 @@ pub enum RoomKind {
     Office,
 }
 
+/// How a room's contents relate across its walls.
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum Layout {
+    /// Every piece against a wall drawn at random, every wall of one material: without
+    /// overlap, nothing seen tells which wall is behind the camera.
+    #[default]
+    Independent,
+    /// Rooms laid out as people do: one wall (the anchor, often of an accent material) holds
+    /// the sofa, the bed's head or the desks; the wall opposite holds the television facing it
+    /// (or the office's cabinets); windows go on the two side walls. What one wall holds tells
+    /// what the one opposite holds.
+    Tied,
+}
+
+impl Layout {
+    /// Whether this is the default (manifests of such rooms leave the field out).
+    pub fn is_independent(&self) -> bool {
+        *self == Layout::Independent
+    }
+}
+
 /// A procedural surface pattern, numbered as `shaders/include/material.wgsl` switches on it
 /// (and as dataset manifests store it).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -168,6 +200,12 @@ pub struct Room {
     pub materials: Vec<Material>,
     /// Footprints of furniture standing on the floor (cameras keep out of them).
     pub footprints: Vec<Rect>,
+    /// How its contents were laid out (absent in manifests of independent rooms).
+    #[serde(default, skip_serializing_if = "Layout::is_independent")]
+    pub layout: Layout,
+    /// With [`Layout::Tied`], the wall the furniture is arranged about (while furnishing).
+    #[serde(skip)]
+    anchor: Option<plan::Wall>,
 }
 
 fn random_color(rng: &mut Rng, lo: f32, hi: f32) -> [f32; 3] {
@@ -205,8 +243,14 @@ impl Room {
         });
     }
 
-    /// The room of `seed`.
+    /// The room of `seed`, laid out independently.
     pub fn generate(seed: u64) -> Room {
+        Room::generate_with(seed, Layout::Independent)
+    }
+
+    /// The room of `seed` laid out by `layout`. An independent room draws the same numbers as
+    /// before layouts existed, so older datasets reproduce.
+    pub fn generate_with(seed: u64, layout: Layout) -> Room {
         let mut rng = Rng::new(seed);
         let kind = [RoomKind::Bedroom, RoomKind::LivingRoom, RoomKind::Office][rng.below(3)];
         let (w, d) = (rng.range(3.0, 8.0) as f32, rng.range(3.0, 8.0) as f32);
@@ -238,6 +282,10 @@ impl Room {
             }]
         };
         let mut room = Room::bare(seed, kind, floor, height);
+        if layout == Layout::Tied {
+            room.layout = layout;
+            room.anchor = Some(room.pick_anchor(&mut rng));
+        }
         room.shell(&mut rng);
         room.openings(&mut rng);
         match kind {
@@ -246,6 +294,7 @@ impl Room {
             RoomKind::Office => room.office(&mut rng),
         }
         room.wall_decor(&mut rng);
+        room.anchor = None;
         room
     }
 }
@@ -276,6 +325,8 @@ impl Room {
             instances: vec![Instance { class: 255 }],
             materials: Vec::new(),
             footprints: Vec::new(),
+            layout: Layout::Independent,
+            anchor: None,
         }
     }
 }

@@ -5,7 +5,7 @@ use super::{Pattern, Rect, Room, class};
 use crate::rng::Rng;
 
 /// One wall segment of the floor outline, with the direction into the room.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub(super) struct Wall {
     /// Along x (true: z is fixed) or along z.
     pub(super) along_x: bool,
@@ -170,15 +170,19 @@ impl Room {
         corners_in && !self.footprints.iter().any(|o| o.overlaps(&f.grow(0.05)))
     }
 
-    /// Tries to place an object of footprint `w x d` (along the wall x across) against a random
-    /// wall; returns the footprint and the wall's inward direction as (dx, dz).
-    pub(super) fn against_wall(
+    /// Tries to place an object of footprint `w x d` (along the wall x across) against one of
+    /// `walls`, drawn at random; returns the footprint and the wall's inward direction as
+    /// (dx, dz).
+    pub(super) fn against_wall_of(
         &mut self,
         rng: &mut Rng,
         w: f32,
         d: f32,
+        walls: &[Wall],
     ) -> Option<(Rect, (f32, f32))> {
-        let walls = self.walls();
+        if walls.is_empty() {
+            return None;
+        }
         for _ in 0..40 {
             let wall = walls[rng.below(walls.len())];
             if wall.to - wall.from < w + 0.2 {
@@ -234,8 +238,21 @@ impl Room {
     /// A panel on a wall (door, window, picture, television, curtain): `w` wide, from height y0
     /// to y1, `depth` thick, standing `gap` off the wall.
     pub(super) fn wall_panel(&mut self, rng: &mut Rng, panel: &Panel) -> Option<(Wall, f32)> {
-        let w = panel.width;
         let walls = self.walls();
+        self.wall_panel_of(rng, panel, &walls)
+    }
+
+    /// [`Room::wall_panel`] on one of `walls`.
+    pub(super) fn wall_panel_of(
+        &mut self,
+        rng: &mut Rng,
+        panel: &Panel,
+        walls: &[Wall],
+    ) -> Option<(Wall, f32)> {
+        let w = panel.width;
+        if walls.is_empty() {
+            return None;
+        }
         for _ in 0..30 {
             let wall = walls[rng.below(walls.len())];
             if wall.to - wall.from < w + 0.3 {
@@ -284,6 +301,62 @@ impl Room {
         true
     }
 
+    /// A tied room's anchor: a wall drawn among those long enough for a sofa or a bed (the
+    /// longest if none is).
+    pub(super) fn pick_anchor(&self, rng: &mut Rng) -> Wall {
+        let walls = self.walls();
+        let long: Vec<Wall> = walls
+            .iter()
+            .copied()
+            .filter(|w| w.to - w.from >= 2.8)
+            .collect();
+        if long.is_empty() {
+            let longest = walls
+                .iter()
+                .max_by(|a, b| (a.to - a.from).total_cmp(&(b.to - b.from)));
+            return *longest.expect("an outline has walls");
+        }
+        long[rng.below(long.len())]
+    }
+
+    /// The walls facing `wall` across the room.
+    pub(super) fn walls_opposite(&self, wall: &Wall) -> Vec<Wall> {
+        self.walls()
+            .into_iter()
+            .filter(|w| w.along_x == wall.along_x && w.inward == -wall.inward)
+            .collect()
+    }
+
+    /// The walls at right angles to `wall`.
+    pub(super) fn walls_beside(&self, wall: &Wall) -> Vec<Wall> {
+        self.walls()
+            .into_iter()
+            .filter(|w| w.along_x != wall.along_x)
+            .collect()
+    }
+
+    /// A panel on a wall opposite `anchor`, centred across from footprint `f` (a television
+    /// facing the sofa) where it fits, else anywhere on those walls.
+    pub(super) fn panel_facing(&mut self, rng: &mut Rng, anchor: &Wall, f: &Rect, panel: &Panel) {
+        let centre = if anchor.along_x {
+            (f.x0 + f.x1) / 2.0
+        } else {
+            (f.z0 + f.z1) / 2.0
+        };
+        let w = panel.width;
+        let opposite = self.walls_opposite(anchor);
+        for shift in [0.0f32, 0.3, -0.3, 0.6, -0.6] {
+            let at = centre - w / 2.0 + shift;
+            let fits = |wall: &&Wall| at >= wall.from + 0.15 && at + w <= wall.to - 0.15;
+            if let Some(wall) = opposite.iter().find(fits).copied()
+                && self.panel_at(wall, at, panel)
+            {
+                return;
+            }
+        }
+        self.wall_panel_of(rng, panel, &opposite);
+    }
+
     /// Floor, ceiling and walls.
     pub(super) fn shell(&mut self, rng: &mut Rng) {
         let h = self.height;
@@ -310,6 +383,22 @@ impl Room {
             0.45,
             0.9,
         );
+        // A tied room's anchor wall is often of its own material, as accent walls are.
+        let anchor_m = match self.anchor {
+            Some(_) if rng.f64() < 0.75 => self.material(
+                rng,
+                &[
+                    Pattern::Plain,
+                    Pattern::Noise,
+                    Pattern::Stripes,
+                    Pattern::Tiles,
+                    Pattern::Wood,
+                ],
+                0.15,
+                0.85,
+            ),
+            _ => wall_m,
+        };
         let (floor, ceiling, wall) = (
             self.instance(class::FLOOR),
             self.instance(class::CEILING),
@@ -338,7 +427,12 @@ impl Room {
                     z1: to,
                 }
             };
-            self.block(wall, wall_m, &f, -WALL_THICKNESS, h + WALL_THICKNESS);
+            let m = if Some(wl) == self.anchor {
+                anchor_m
+            } else {
+                wall_m
+            };
+            self.block(wall, m, &f, -WALL_THICKNESS, h + WALL_THICKNESS);
         }
     }
 
@@ -380,12 +474,17 @@ impl Room {
                 }
             }
         }
+        // A tied room's windows are on the side walls, off the anchor and the wall facing it.
+        let window_walls = match self.anchor {
+            Some(anchor) => self.walls_beside(&anchor),
+            None => self.walls(),
+        };
         for _ in 0..rng.below(3) {
             let m = self.material(rng, &[Pattern::Plain, Pattern::Noise], 0.6, 0.95);
             let w = rng.range(0.8, 1.6) as f32;
             let sill = rng.range(0.8, 1.0) as f32;
             let top = (sill + rng.range(1.0, 1.4) as f32).min(self.height - 0.2);
-            if let Some((wall, at)) = self.wall_panel(
+            if let Some((wall, at)) = self.wall_panel_of(
                 rng,
                 &Panel {
                     class: class::WINDOW,
@@ -396,6 +495,7 @@ impl Room {
                     depth: 0.03,
                     gap: 0.0,
                 },
+                &window_walls,
             ) {
                 let cm = self.material(
                     rng,
