@@ -199,13 +199,16 @@ impl Room {
         }
     }
 
-    /// A cabinet / wardrobe / shelf against a wall (in a tied office, one facing the desks).
-    pub(super) fn cabinet(&mut self, rng: &mut Rng, w: f32, d: f32, h: f32) -> Option<Rect> {
-        let walls = match self.anchor {
-            Some(anchor) if self.kind == super::RoomKind::Office => self.walls_opposite(&anchor),
-            _ => self.walls(),
-        };
-        let (f, _) = self.against_wall_of(rng, w, d, &walls)?;
+    /// A cabinet / wardrobe / shelf against one of `walls`.
+    pub(super) fn cabinet(
+        &mut self,
+        rng: &mut Rng,
+        w: f32,
+        d: f32,
+        h: f32,
+        walls: &[Wall],
+    ) -> Option<Rect> {
+        let (f, _) = self.against_wall_of(rng, w, d, walls)?;
         let m = self.material(
             rng,
             &[Pattern::Wood, Pattern::Plain, Pattern::Stripes],
@@ -273,9 +276,9 @@ impl Room {
             }
         }
         let (w, h) = (rng.range(1.0, 2.0) as f32, rng.range(1.8, 2.2) as f32);
-        self.cabinet(rng, w, 0.6, h);
+        self.cabinet(rng, w, 0.6, h, &self.walls());
         if rng.f64() < 0.5 {
-            self.desk_corner(rng);
+            self.desk_corner(rng, &self.walls());
         }
         let tv_chance = if self.anchor.is_some() { 0.7 } else { 0.4 };
         if rng.f64() < tv_chance {
@@ -308,7 +311,7 @@ impl Room {
             }
         }
         let (w, h) = (rng.range(0.8, 1.6) as f32, rng.range(0.5, 0.9) as f32);
-        if let Some(c) = self.cabinet(rng, w, 0.45, h) {
+        if let Some(c) = self.cabinet(rng, w, 0.45, h, &self.walls()) {
             let top = self.parts.last().unwrap().max[1];
             if rng.f64() < 0.5 {
                 self.on_top(rng, &c, top, class::LAMP);
@@ -322,24 +325,27 @@ impl Room {
         }
     }
 
+    /// Desks, and cabinets (in a tied office, the desks along the anchor and the cabinets
+    /// facing them).
     pub(super) fn office(&mut self, rng: &mut Rng) {
+        let desk_walls = self.main_walls();
+        let cabinet_walls = match self.anchor {
+            Some(anchor) => self.walls_opposite(&anchor),
+            None => self.walls(),
+        };
         for _ in 0..1 + rng.below(3) {
-            self.desk_corner(rng);
+            self.desk_corner(rng, &desk_walls);
         }
         for _ in 0..1 + rng.below(2) {
             let (w, h) = (rng.range(0.8, 1.6) as f32, rng.range(1.0, 2.0) as f32);
-            self.cabinet(rng, w, 0.45, h);
+            self.cabinet(rng, w, 0.45, h, &cabinet_walls);
         }
     }
 
-    /// A desk against a wall with a chair in front and a computer or lamp on it.
-    pub(super) fn desk_corner(&mut self, rng: &mut Rng) {
+    /// A desk against one of `walls` with a chair in front and a computer or lamp on it.
+    pub(super) fn desk_corner(&mut self, rng: &mut Rng, walls: &[Wall]) {
         let (w, d) = (rng.range(1.0, 1.6) as f32, rng.range(0.6, 0.8) as f32);
-        let walls = match self.kind {
-            super::RoomKind::Office => self.main_walls(),
-            _ => self.walls(),
-        };
-        if let Some((f, dir)) = self.against_wall_of(rng, w, d, &walls) {
+        if let Some((f, dir)) = self.against_wall_of(rng, w, d, walls) {
             self.table(rng, &f, 0.75);
             let thing = if rng.f64() < 0.7 {
                 class::COMPUTER
