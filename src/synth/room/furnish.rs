@@ -193,10 +193,7 @@ impl Room {
 
     /// The walls the room's main piece goes against: a tied room's anchor, else any.
     fn main_walls(&self) -> Vec<Wall> {
-        match self.anchor {
-            Some(anchor) => vec![anchor],
-            None => self.walls(),
-        }
+        self.walls_tied_by(|_, anchor| vec![*anchor])
     }
 
     /// A cabinet / wardrobe / shelf against one of `walls`.
@@ -329,10 +326,7 @@ impl Room {
     /// facing them).
     pub(super) fn office(&mut self, rng: &mut Rng) {
         let desk_walls = self.main_walls();
-        let cabinet_walls = match self.anchor {
-            Some(anchor) => self.walls_opposite(&anchor),
-            None => self.walls(),
-        };
+        let cabinet_walls = self.walls_tied_by(Room::walls_opposite);
         for _ in 0..1 + rng.below(3) {
             self.desk_corner(rng, &desk_walls);
         }

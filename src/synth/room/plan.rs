@@ -319,6 +319,14 @@ impl Room {
         long[rng.below(long.len())]
     }
 
+    /// In a tied room, the walls `tie` picks about its anchor; in any other, every wall.
+    pub(super) fn walls_tied_by(&self, tie: impl Fn(&Room, &Wall) -> Vec<Wall>) -> Vec<Wall> {
+        match self.anchor {
+            Some(anchor) => tie(self, &anchor),
+            None => self.walls(),
+        }
+    }
+
     /// The walls facing `wall` across the room.
     pub(super) fn walls_opposite(&self, wall: &Wall) -> Vec<Wall> {
         self.walls()
@@ -475,10 +483,7 @@ impl Room {
             }
         }
         // A tied room's windows are on the side walls, off the anchor and the wall facing it.
-        let window_walls = match self.anchor {
-            Some(anchor) => self.walls_beside(&anchor),
-            None => self.walls(),
-        };
+        let window_walls = self.walls_tied_by(Room::walls_beside);
         for _ in 0..rng.below(3) {
             let m = self.material(rng, &[Pattern::Plain, Pattern::Noise], 0.6, 0.95);
             let w = rng.range(0.8, 1.6) as f32;
