@@ -6,6 +6,8 @@
 
 pub mod bucket;
 pub mod cube;
+pub mod distortion;
+pub mod fpfh;
 pub(crate) mod horn;
 pub mod metrics;
 pub mod nearest;

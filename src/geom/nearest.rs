@@ -99,6 +99,28 @@ impl NearestTree {
         found
     }
 
+    /// Every point with a squared distance to `q` at most `max_d2` (inclusive), as (index in
+    /// the caller's order, squared distance), into `out` (cleared first), sorted by distance
+    /// (ties by index) and cut to the `max_count` nearest: a hybrid radius search, as local
+    /// features and normals take their neighbourhoods.
+    pub fn within(
+        &self,
+        q: &Vector3<f64>,
+        max_d2: f64,
+        max_count: usize,
+        out: &mut Vec<(usize, f64)>,
+    ) {
+        out.clear();
+        self.walk(q, max_d2, |k, d2, bound| {
+            if d2 <= *bound {
+                out.push((self.index[k] as usize, d2));
+            }
+            false
+        });
+        out.sort_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
+        out.truncate(max_count);
+    }
+
     /// The walk both searches share: the near side of each split first, skipping nodes whose
     /// side lies beyond the bound. `visit(k, d2, bound)` sees each point of a visited leaf (tree
     /// order `k`, squared distance `d2`), may lower the bound, and returns true to stop.
@@ -205,6 +227,28 @@ mod tests {
                         }
                         None => assert!(want > max_d2, "seed {seed}: missed one within"),
                     }
+                }
+            }
+            // The radius search against a scan of every point, cut at several counts.
+            let mut found = Vec::new();
+            for _ in 0..200 {
+                let q = Vector3::new(
+                    rng.range(-1.0, 4.0),
+                    rng.range(-0.5, 0.5),
+                    rng.range(-0.3, 0.3),
+                );
+                for (max_d, count) in [(0.05, usize::MAX), (0.2, 7), (10.0, 30), (0.0, 5)] {
+                    let max_d2: f64 = max_d * max_d;
+                    let mut want: Vec<(usize, f64)> = points
+                        .iter()
+                        .map(|p| (p - q).norm_squared())
+                        .enumerate()
+                        .filter(|(_, d2)| *d2 <= max_d2)
+                        .collect();
+                    want.sort_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
+                    want.truncate(count);
+                    tree.within(&q, max_d2, count, &mut found);
+                    assert_eq!(found, want, "seed {seed}: radius {max_d}, count {count}");
                 }
             }
             // A point exactly on the bound is found.

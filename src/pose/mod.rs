@@ -5,6 +5,7 @@
 
 pub mod consistency;
 pub mod fit;
+pub mod geometric;
 pub mod keypoints;
 pub mod matching;
 pub mod spectral;

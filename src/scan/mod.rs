@@ -5,6 +5,7 @@ mod load;
 pub(crate) mod normals;
 pub(crate) mod resample;
 pub mod sheet;
+mod undistort;
 
 pub use load::{
     FrameSource, TUM_DEFAULT_INTRINSICS, TUM_MAX_DT, TumEntry, decode_depth, load_7scenes,
