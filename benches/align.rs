@@ -118,9 +118,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     println!(
         "  relpose: rotation error {error:.2} deg; {total:.3} s per pair (median): resample with \
          the sensor keypoints {resample:.3}, clouds {clouds:.3}, completion {:.3}, warp {:.3}, \
-         matching {:.3} (keypoints on the faces, candidates, spectral + IRLS), scoring {:.3}, \
-         refinement {:.3}",
-        t.completion, t.warp, t.matching, t.scoring, t.refinement
+         matching {:.3} (keypoints on the faces, candidates, spectral + IRLS), geometric \
+         hypotheses {:.3}, scoring {:.3}, refinement {:.3}",
+        t.completion, t.warp, t.matching, t.geometric, t.scoring, t.refinement
     );
     println!(
         "  relpose per pair, all {RUNS} runs: {:?} s",

@@ -23,6 +23,8 @@ fn table_rows_follow_the_protocol_and_json_format() {
         seconds: 0.5,
         confidence: 1.0,
         probability: None,
+        top_rot_err: None,
+        pool_rot_err: None,
     };
     let results = vec![
         r(0, 1.0, 0.05),

@@ -358,6 +358,29 @@ fn scan_names_parse_into_their_forms() {
         s,
         ScanSpec::Frame(relpose::scan::FrameSource::Generic { depth_scale, .. }) if depth_scale == 5000.0
     ));
+    // A lens's five coefficients, OpenCV's order.
+    let s = ScanSpec::parse("tum=seq,index=2,dist=0.26:-0.95:-0.005:0.003:1.16", base).unwrap();
+    assert!(matches!(
+        s,
+        ScanSpec::Frame(relpose::scan::FrameSource::Tum { distortion: Some(d), .. }) if d.k2 == -0.95 && d.k3 == 1.16
+    ));
+    let s = ScanSpec::parse(
+        "color=c.png,depth=d.png,intrinsics=500:500:320:240,dist=0.1:0:0:0:0",
+        base,
+    )
+    .unwrap();
+    assert!(matches!(
+        s,
+        ScanSpec::Frame(relpose::scan::FrameSource::Generic { distortion: Some(d), .. }) if d.k1 == 0.1
+    ));
+    for (bad, named) in [
+        ("tum=seq,dist=0.1:0:0:0", "five coefficients"),
+        ("tum=seq,dist=0.1:0:zero:0:0", "p1 `zero` is not a number"),
+        ("tum=seq,dist=0.1:0:0:0:inf", "k3 is inf"),
+    ] {
+        let e = ScanSpec::parse(bad, base).unwrap_err().to_string();
+        assert!(e.contains(named) && e.contains(bad), "`{bad}`: {e}");
+    }
     for bad in [
         "",
         "color=c.png,depth=d.png",
@@ -381,7 +404,69 @@ fn fake_outcome(seed: u64) -> Outcome {
         inliers: Some(0.25),
         probability: Some(0.75),
         candidates: Vec::new(),
+        top: Vec::new(),
+        pool: Vec::new(),
     }
+}
+
+/// Results carry the top hypotheses with their probabilities and (with ground truth) their
+/// errors, and the least error in the pool; the table counts both per bucket: how often one of
+/// the top three was right, and how often the pool held a right one.
+#[test]
+fn batch_results_carry_the_top_and_the_pool_and_the_table_counts_them() {
+    use relpose::pipeline::Hypothesis;
+    let dir = scratch("batch_top");
+    let list = dir.join("pairs.jsonl");
+    let out = dir.join("results.jsonl");
+    let identity = "[[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]";
+    std::fs::write(
+        &list,
+        format!(
+            "{{\"a\": \"x1\", \"b\": \"y1\", \"pose\": {identity}, \"bucket\": \"[0.5,1]\"}}\n\
+             {{\"a\": \"x2\", \"b\": \"y2\", \"pose\": {identity}, \"bucket\": \"[0.5,1]\"}}\n"
+        ),
+    )
+    .unwrap();
+    let turn = |deg: f64| Pose::from_axis_angle(Vector3::y(), deg.to_radians(), Vector3::zeros());
+    let align = |p: &relpose::pipeline::batch::PairLine, _: &std::path::Path| {
+        // Pair 1 answers 40° off with the right pose second; pair 2 has no right one at all,
+        // though its pool (not its top) holds a pose 7° off.
+        let (answer, second, pool) = if p.line == 1 {
+            (40.0, 2.0, 2.0)
+        } else {
+            (50.0, 90.0, 7.0)
+        };
+        let mut o = fake_outcome(0);
+        o.pose = turn(answer);
+        o.top = [answer, second]
+            .iter()
+            .enumerate()
+            .map(|(k, d)| Hypothesis {
+                probability: Some(0.5 / (k + 1) as f64),
+                ..Hypothesis::new(turn(*d), 0.1, format!("step 0 mode {k}"))
+            })
+            .collect();
+        o.pool = vec![turn(answer), turn(second), turn(pool)];
+        Ok(o)
+    };
+    run(&list, &out, align, |_, _| {}).unwrap();
+    let got = json_lines(&out);
+    let top = got[0]["top"].as_array().unwrap();
+    assert_eq!(top.len(), 2);
+    assert!((top[1]["rot_err"].as_f64().unwrap() - 2.0).abs() < 1e-6);
+    assert_eq!(top[1]["probability"].as_f64(), Some(0.25));
+    assert!((got[1]["pool_rot_err"].as_f64().unwrap() - 7.0).abs() < 1e-6);
+    let r = read_results(&out).unwrap();
+    let rows = relpose::eval::rows(
+        "ours",
+        &r.pairs.into_iter().map(|p| p.1).collect::<Vec<_>>(),
+    );
+    let high = &rows[0];
+    assert_eq!(high.rot_lt_10, 0.0);
+    assert_eq!(high.top3_lt_10, Some(50.0));
+    assert_eq!(high.pool_lt_10, Some(100.0));
+    let text = relpose::eval::print_table(&rows);
+    assert!(text.contains("top3") && text.contains("pool"), "{text}");
 }
 
 #[test]
@@ -491,6 +576,73 @@ fn batch_of_a_list_that_is_not_one_is_an_error_naming_it() {
     .unwrap_err()
     .to_string();
     assert!(e.contains("is a directory"), "{e}");
+}
+
+/// The sample pair overlaps by 95%: the clouds' geometric match leaves no doubt, so the
+/// sensor model's fitted exit takes it without the recurrent steps, within 1° and 2 cm of the
+/// frames' ground truth; `--no-geometric` runs the steps and gets it as well. Each answer's top
+/// hypotheses carry probabilities.
+#[test]
+fn the_sample_pair_is_taken_from_its_geometric_match() {
+    let dir = scratch("align_geometric");
+    let json = dir.join("a.json");
+    let pair = ["assets/sample/frame-000010", "assets/sample/frame-000050"];
+    let truth = {
+        let camera = |name: &str| {
+            let text = std::fs::read_to_string(format!("{name}.pose.txt")).unwrap();
+            let n: Vec<f64> = text
+                .split_whitespace()
+                .map(|x| x.parse().unwrap())
+                .collect();
+            let m: [[f64; 4]; 4] = std::array::from_fn(|r| std::array::from_fn(|c| n[4 * r + c]));
+            Pose::from_matrix4(&m).unwrap()
+        };
+        Pose::between_cameras(&camera(pair[0]), &camera(pair[1]))
+    };
+    for extra in [&[][..], &["--no-geometric"][..]] {
+        let mut args = vec!["align", pair[0], pair[1], "--json", json.to_str().unwrap()];
+        args.extend_from_slice(extra);
+        let out = relpose_ok(&args);
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        let m: [[f64; 4]; 4] = serde_json::from_value(v["pose"]["matrix"].clone()).unwrap();
+        let pose = Pose::from_matrix4(&m).unwrap();
+        let centroid = Vector3::new(0.0, 0.0, 2.0);
+        assert!(
+            relpose::geom::rotation_error_deg(&pose, &truth) < 1.0,
+            "{extra:?}: {stdout}"
+        );
+        assert!(
+            relpose::geom::translation_error(&pose, &truth, &centroid) < 0.02,
+            "{extra:?}"
+        );
+        let top = v["hypotheses"].as_array().unwrap();
+        assert!(!top.is_empty() && top.iter().all(|h| h["probability"].as_f64().is_some()));
+        assert_eq!(top[0]["probability"], v["probability"]);
+        if extra.is_empty() {
+            assert_eq!(v["confidence_kind"], "geometric-inliers", "{stdout}");
+            assert!(v["steps"].as_array().unwrap().is_empty());
+            assert_eq!(top[0]["source"], "geometric mode 0+icp");
+            let exit = relpose::pipeline::shipped::sensor_params()
+                .unwrap()
+                .geometric_exit
+                .unwrap();
+            assert_eq!(v["probability"].as_f64(), Some(exit.probability));
+            assert!(v["confidence"].as_f64().unwrap() >= exit.inliers);
+            assert!(
+                stdout.contains("taken without the recurrent steps"),
+                "{stdout}"
+            );
+        } else {
+            assert_eq!(v["confidence_kind"], "margin");
+            assert_eq!(v["steps"].as_array().unwrap().len(), 3);
+            assert!(
+                top.iter()
+                    .all(|h| !h["source"].as_str().unwrap().contains("geometric"))
+            );
+        }
+    }
 }
 
 #[test]
@@ -863,7 +1015,8 @@ fn pairs_of_a_frame_folder_are_sorted_into_buckets_with_their_ground_truth() {
     assert!(relpose::geom::rotation_error_deg(&copy.pose, &relpose::Pose::identity()) < 1e-6);
     // Two frames of three: the first and the last.
     let thinned =
-        relpose::pipeline::pairs::frame_pairs(&frames, 10, 0, 2, None, |_, _| {}).unwrap();
+        relpose::pipeline::pairs::frame_pairs(&frames, 10, 0, 2, Default::default(), |_, _| {})
+            .unwrap();
     assert_eq!(pair_names(&thinned), [("frame-000010", "frame-000050")]);
     // The list lives in another folder; its paths lead back to the frames.
     let list = dir.join("lists").join("pairs.jsonl");
@@ -946,7 +1099,11 @@ fn folder_pairs(
     intrinsics: Option<relpose::geom::Intrinsics>,
 ) -> relpose::Result<relpose::pipeline::pairs::FolderPairs> {
     use relpose::pipeline::pairs::{DEFAULT_FRAMES, frame_pairs};
-    frame_pairs(dir, 10, 0, DEFAULT_FRAMES, intrinsics, |_, _| {})
+    let camera = relpose::pipeline::pairs::TumCamera {
+        intrinsics,
+        distortion: None,
+    };
+    frame_pairs(dir, 10, 0, DEFAULT_FRAMES, camera, |_, _| {})
 }
 
 /// `relpose pairs` on a TUM sequence made of the sample frames: the same pose and overlap as
@@ -1072,9 +1229,55 @@ fn pairs_of_a_tum_sequence_agree_with_the_same_frames_in_7_scenes_layout() {
             }
         }
     }
+    // A lens: the list's scans carry its coefficients (colons for the intrinsics too) and
+    // load undistorted; a coefficient that is not a number is named.
+    relpose_ok(&[
+        "pairs",
+        seq.to_str().unwrap(),
+        "--intrinsics",
+        "585:585:320:240",
+        "--dist",
+        "0.01:0:0:0:0",
+        "--out",
+        list.to_str().unwrap(),
+    ]);
+    for l in json_lines(&list) {
+        let spec = l["a"].as_str().unwrap();
+        assert!(
+            spec.ends_with(",intrinsics=585:585:320:240,dist=0.01:0:0:0:0"),
+            "{spec}"
+        );
+        match ScanSpec::parse(spec, list.parent().unwrap()).unwrap() {
+            ScanSpec::Frame(source) => assert!(source.load().is_ok(), "{spec}"),
+            other => panic!("{spec} read as {other:?}"),
+        }
+    }
+    let out = relpose(&[
+        "pairs",
+        seq.to_str().unwrap(),
+        "--dist",
+        "0:x:0:0:0",
+        "--out",
+        list.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("k2 `x` is not a number"),
+        "{err}"
+    );
     // Two frames wanted: the first and the last of those with a depth image and a pose.
-    let thinned =
-        relpose::pipeline::pairs::frame_pairs(&seq, 10, 0, 2, Some(k), |_, _| {}).unwrap();
+    let thinned = relpose::pipeline::pairs::frame_pairs(
+        &seq,
+        10,
+        0,
+        2,
+        relpose::pipeline::pairs::TumCamera {
+            intrinsics: Some(k),
+            distortion: None,
+        },
+        |_, _| {},
+    )
+    .unwrap();
     assert_eq!(pair_names(&thinned), [("1.000", "3.000")]);
     // A folder that a scan string cannot name is refused before anything is read.
     let comma = dir.join("a,b");
@@ -1350,8 +1553,11 @@ fn sensor_windows_are_aligned_with_the_window_model() {
             slope: 0.1,
             pairs: 1,
         }),
+        probability: None,
         selection: None,
         confidence: relpose::pipeline::ConfidenceKind::Margin,
+        up_check: relpose::pipeline::UpCheck::Veto,
+        geometric_exit: None,
     });
     al.calibration = Some(Calibration {
         offset: 3.0,
@@ -1566,17 +1772,31 @@ fn the_confidence_kind_is_read_from_parameter_files() {
     assert!(!text.contains("confidence\""), "{text}");
 }
 
-/// Both shipped parameter files carry a calibration, and an alignment reports its probability.
+/// Both shipped parameter files give probabilities: the whole-face model's a curve in its
+/// confidence (synthetic val pairs), the sensor model's a model over each hypothesis's evidence
+/// and the geometric exit, both fitted on the real validation pairs of tum-rpy-val.
 #[test]
 fn shipped_parameters_are_calibrated() {
     use relpose::pipeline::shipped;
-    for p in [
-        shipped::params().unwrap(),
-        shipped::sensor_params().unwrap(),
-    ] {
-        let c = p.calibration.expect("shipped calibration");
-        assert!(c.pairs >= 100 && c.slope > 0.0);
-    }
+    let c = shipped::params()
+        .unwrap()
+        .calibration
+        .expect("shipped calibration");
+    assert!(c.pairs >= 100 && c.slope > 0.0);
+    let sensor = shipped::sensor_params().unwrap();
+    assert!(
+        sensor.calibration.is_none(),
+        "the evidence model takes the curve's place"
+    );
+    let m = sensor.probability.expect("the sensor model's probability");
+    assert_eq!(m.pairs, 150);
+    assert_eq!(m.features, relpose::pipeline::probability::feature_names());
+    let exit = sensor.geometric_exit.expect("the geometric exit");
+    assert!(
+        exit.inliers > 0.5 && exit.inliers <= 1.0 && exit.probability > 0.9,
+        "{exit:?}"
+    );
+    assert_eq!(sensor.up_check, relpose::pipeline::UpCheck::Veto);
 }
 
 #[test]
@@ -1590,6 +1810,8 @@ fn probability_split_counts_each_side() {
         seconds: 0.0,
         confidence: 0.0,
         probability,
+        top_rot_err: None,
+        pool_rot_err: None,
     };
     assert!(probability_split(&[r(1.0, None)], 0.5).is_none());
     let line = probability_split(
@@ -1762,11 +1984,8 @@ fn batch_candidates_are_what_select_reads() {
             .into_iter()
             .enumerate()
             .map(|(k, pose)| Hypothesis {
-                pose,
-                score: 0.1 * k as f64,
-                source: format!("step 0 mode {k}"),
-                refinement: None,
                 evidence: vec![k as f64; EVIDENCE.len()],
+                ..Hypothesis::new(pose, 0.1 * k as f64, format!("step 0 mode {k}"))
             })
             .collect();
         Ok(o)

@@ -17,6 +17,8 @@ fn result(bucket: usize, rot: f64, confidence: f64) -> PairResult {
         seconds: 0.25,
         confidence,
         probability: None,
+        top_rot_err: None,
+        pool_rot_err: None,
     }
 }
 

@@ -188,6 +188,7 @@ fn tum_sequence_associates_by_time_and_reads_ground_truth() {
         dir: dir.clone(),
         index: 1,
         intrinsics: K,
+        distortion: None,
     }
     .load()
     .unwrap();

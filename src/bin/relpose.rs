@@ -6,6 +6,7 @@ use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use relpose::geom::Intrinsics;
+use relpose::geom::distortion::Distortion;
 use relpose::scan::{FrameSource, TUM_DEFAULT_INTRINSICS, sheet};
 use relpose::{Compute, Error, Gpu, Result, Scan};
 
@@ -40,6 +41,12 @@ enum Command {
         /// Results with ground truth of the pipeline these parameters run: `eval align
         /// --results` on val pairs (lines of method `ours`) or `relpose batch` output
         results: PathBuf,
+        /// Fit the probability on everything measured of each top hypothesis (its margin,
+        /// rank, agreeing candidates and evidence; results of `relpose batch --candidates`)
+        /// instead of a curve in the confidence alone, and the inlier share from which the
+        /// geometric match is taken without the steps
+        #[arg(long)]
+        from_evidence: bool,
         #[command(flatten)]
         refit: RefitArgs,
     },
@@ -217,9 +224,13 @@ enum Command {
         /// Frames used at most, evenly spaced through the folder (every two are compared)
         #[arg(long, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(2..=relpose::limits::MAX_PAIR_FRAMES as u64), default_value_t = relpose::pipeline::pairs::DEFAULT_FRAMES)]
         frames: usize,
-        /// A TUM sequence's camera, fx,fy,cx,cy in pixels (default: TUM's 525,525,319.5,239.5)
+        /// A TUM sequence's camera, fx:fy:cx:cy in pixels (default: TUM's 525:525:319.5:239.5)
         #[arg(long, value_parser = parse_intrinsics)]
         intrinsics: Option<Intrinsics>,
+        /// A TUM sequence's lens distortion, OpenCV's k1:k2:p1:p2:k3 (default: none); the
+        /// frames are undistorted when read, and the list's scans carry it (`dist=`)
+        #[arg(long, value_parser = parse_distortion)]
+        dist: Option<Distortion>,
         /// The JSON Lines pair list
         #[arg(long)]
         out: PathBuf,
@@ -319,6 +330,14 @@ struct PipelineArgs {
     /// No up check
     #[arg(long)]
     no_up: bool,
+    /// No geometric hypotheses (the clouds' local-geometry features matched and fitted
+    /// robustly, beside the steps' matches): the `ours-no-geometric` ablation
+    #[arg(long)]
+    no_geometric: bool,
+    /// The sensor model's pipeline parameters (JSON, as `relpose select --sensor` or
+    /// `relpose calibrate --sensor` write them); default: the shipped ones
+    #[arg(long, conflicts_with = "one_model")]
+    sensor_params: Option<PathBuf>,
     /// Align every pair with one model: without it (and without --weights and --params),
     /// pairs where a scan sees only a sensor's window of its front face go to the shipped
     /// sensor model and its parameters
@@ -606,17 +625,25 @@ struct FrameArgs {
     /// Depth image: 16-bit PNG or float EXR, metres = value / --depth-scale
     #[arg(long, requires = "color")]
     depth: Option<PathBuf>,
-    /// fx,fy,cx,cy in pixels (required for --color/--depth; default for --tum: 525,525,319.5,239.5)
+    /// fx:fy:cx:cy in pixels (required for --color/--depth; default for --tum: 525:525:319.5:239.5)
     #[arg(long, value_parser = parse_intrinsics)]
     intrinsics: Option<Intrinsics>,
+    /// Lens distortion, OpenCV's k1:k2:p1:p2:k3, undone when the frame is read (--tum, --color)
+    #[arg(long, value_parser = parse_distortion, conflicts_with = "frame")]
+    dist: Option<Distortion>,
     /// Stored depth units per metre for --depth (1000 = millimetres)
     #[arg(long, default_value_t = 1000.0)]
     depth_scale: f64,
 }
 
+fn parse_distortion(s: &str) -> std::result::Result<Distortion, String> {
+    Distortion::parse(s)
+}
+
+/// fx:fy:cx:cy, as scan specs write them (commas, the old separator here, are read too).
 fn parse_intrinsics(s: &str) -> std::result::Result<Intrinsics, String> {
     let v: Vec<f64> = s
-        .split(',')
+        .split([':', ','])
         .map(|w| {
             w.trim()
                 .parse::<f64>()
@@ -625,7 +652,7 @@ fn parse_intrinsics(s: &str) -> std::result::Result<Intrinsics, String> {
         .collect::<std::result::Result<_, _>>()?;
     match v[..] {
         [fx, fy, cx, cy] if fx > 0.0 && fy > 0.0 => Ok(Intrinsics { fx, fy, cx, cy }),
-        _ => Err("expected fx,fy,cx,cy with fx, fy > 0".into()),
+        _ => Err("expected fx:fy:cx:cy with fx, fy > 0".into()),
     }
 }
 
@@ -636,6 +663,7 @@ impl FrameArgs {
                 dir: dir.clone(),
                 index: self.index,
                 intrinsics: self.intrinsics.unwrap_or(TUM_DEFAULT_INTRINSICS),
+                distortion: self.dist,
             });
         }
         if let (Some(color), Some(depth), Some(intrinsics)) =
@@ -646,6 +674,7 @@ impl FrameArgs {
                 depth: depth.clone(),
                 intrinsics,
                 depth_scale: self.depth_scale,
+                distortion: self.dist,
             });
         }
         match &self.frame {
@@ -1594,6 +1623,9 @@ impl PipelineArgs {
             o.refine = None;
         }
         o.identity_hypothesis = !self.no_identity;
+        if self.no_geometric {
+            o.geometric = None;
+        }
         o.up_tolerance_deg = (!self.no_up).then_some(self.up_tolerance);
         o
     }
@@ -1612,11 +1644,14 @@ impl PipelineParts {
             a.describer = Some(completer(net, self.gpu.as_ref(), args.device)?);
         }
         if let Some(net) = &self.sensor {
-            let mut window = relpose::pipeline::shipped::window_model(completer(
-                net,
-                self.gpu.as_ref(),
-                args.device,
-            )?)?;
+            let params = match &args.sensor_params {
+                Some(p) => relpose::pipeline::PipelineParams::read(p)?,
+                None => relpose::pipeline::shipped::sensor_params()?,
+            };
+            let mut window = relpose::pipeline::shipped::window_model_with(
+                completer(net, self.gpu.as_ref(), args.device)?,
+                params,
+            );
             if let Some(d) = args.descriptors {
                 window.descriptors = d;
             }
@@ -1750,13 +1785,14 @@ fn align(
             relpose::pipeline::ConfidenceKind::ObservedAgreement => {
                 "how well each scan's observed points agree with the other's observed surfaces where this pose lays them there"
             }
+            relpose::pipeline::ConfidenceKind::GeometricInliers => {
+                "the share of A's points with a partner in B within 3 cm: the clouds' geometric match left no doubt, so it was taken without the recurrent steps"
+            }
         };
         println!("confidence: {:.3} (0-1: {what})", r.confidence);
     }
     if let Some(p) = r.probability {
-        println!(
-            "probability of a rotation error under 10°: {p:.2} (the confidence through a calibration fitted on validation pairs)"
-        );
+        println!("probability of a rotation error under 10°: {p:.2} (fitted on validation pairs)");
     }
     for st in &r.steps {
         println!(
@@ -1883,15 +1919,7 @@ fn batch(
             let (la, lb) = ScanSpec::load_pair(&sa, &sb, size, compute)?;
             let (ca, cb) = (la.cloud(), lb.cloud());
             let r = aligner.align_with_clouds(&la.scan, &lb.scan, Some((&ca, &cb)))?;
-            Ok(Outcome {
-                pose: r.pose,
-                confidence: r.confidence,
-                seconds: r.seconds,
-                centroid_a: observed_centroid(&la.scan),
-                inliers: r.refinement.as_ref().map(|f| f.inliers_after),
-                probability: r.probability,
-                candidates: if candidates { r.candidates } else { Vec::new() },
-            })
+            Ok(Outcome::of(r, observed_centroid(&la.scan), candidates))
         },
         |done, total| {
             bar.set_length(total as u64);
@@ -2078,7 +2106,8 @@ fn frame_pairs(
     dir: &std::path::Path,
     per_bucket: usize,
     seed: u64,
-    (frames, intrinsics): (usize, Option<Intrinsics>),
+    frames: usize,
+    camera: relpose::pipeline::pairs::TumCamera,
     out: &std::path::Path,
 ) -> Result<()> {
     use relpose::pipeline::pairs;
@@ -2089,7 +2118,7 @@ fn frame_pairs(
     };
     pairs::check_nameable(dir, &list_dir)?;
     let bar = progress_bar(0, "frames read, then compared");
-    let found = pairs::frame_pairs(dir, per_bucket, seed, frames, intrinsics, |done, total| {
+    let found = pairs::frame_pairs(dir, per_bucket, seed, frames, camera, |done, total| {
         bar.set_length(total as u64);
         bar.set_position(done as u64);
     })?;
@@ -2181,6 +2210,14 @@ fn eval_methods(
             },
             None,
         ));
+        v.push((
+            "ours-no-geometric".to_string(),
+            relpose::AlignOptions {
+                geometric: None,
+                ..base.clone()
+            },
+            None,
+        ));
         for (name, mode) in [
             ("ours-closed-form", MatchMode::ClosedForm),
             ("ours-irls-only", MatchMode::IrlsOnly),
@@ -2267,6 +2304,8 @@ fn eval_align(
                 seconds: r.as_ref().map_or(0.0, |r| r.seconds),
                 confidence: r.as_ref().map_or(0.0, |r| r.confidence),
                 probability: r.as_ref().and_then(|r| r.probability),
+                top_rot_err: None,
+                pool_rot_err: None,
             };
             // Per hypothesis (best first): its score, its refined inlier share and its
             // rotation error, for studies of the selection and the confidence.
@@ -2387,8 +2426,11 @@ fn tune_pipeline(
         descriptors: aligner.options.descriptors,
         matcher: aligner.matcher.clone(),
         calibration: None,
+        probability: None,
         selection: None,
         confidence: aligner.confidence,
+        up_check: aligner.up_check,
+        geometric_exit: aligner.geometric_exit,
     };
     relpose::files::write_json(out, &params, "pipeline parameters")?;
     println!("wrote {}", out.display());
@@ -2418,8 +2460,65 @@ fn calibrate(results: &std::path::Path, refit: &RefitArgs) -> Result<()> {
         );
     }
     p.calibration = Some(c);
+    // The curve is what gives the probabilities now, not an earlier evidence model.
+    p.probability = None;
     relpose::files::write_json(out, &p, "pipeline parameters")?;
     println!("wrote {}", out.display());
+    Ok(())
+}
+
+/// `relpose calibrate --from-evidence`: the probability model fitted to the top hypotheses of
+/// the results' pairs, written into the parameters that gave them, with an out-of-fold check
+/// of what it says of the answers.
+fn calibrate_from_evidence(results: &std::path::Path, refit: &RefitArgs) -> Result<()> {
+    use relpose::pipeline::calibrate::SUCCESS_DEG;
+    use relpose::pipeline::probability::{
+        Probability, feature_names, out_of_fold, read_pair_samples,
+    };
+    let mut p = refit.params()?;
+    let defaults = relpose::AlignOptions::default();
+    let pairs = read_pair_samples(results, defaults.distinct_deg, defaults.hypotheses)?;
+    let samples: Vec<(Vec<f64>, bool)> = pairs.iter().flatten().cloned().collect();
+    let m = Probability::fit(&samples, pairs.len())
+        .map_err(|e| relpose::Error::bad_file(results, e.to_string()))?;
+    let right = samples.iter().filter(|s| s.1).count();
+    println!(
+        "{} pairs, {} top hypotheses, {right} of them under {SUCCESS_DEG}°; weights:",
+        pairs.len(),
+        samples.len()
+    );
+    for (name, w) in feature_names().iter().zip(&m.weights) {
+        println!("  {name:<28} {w:+.3}");
+    }
+    let folds = 5;
+    let held =
+        out_of_fold(&pairs, folds).map_err(|e| relpose::Error::bad_file(results, e.to_string()))?;
+    let sure: Vec<bool> = held
+        .iter()
+        .filter(|(q, _)| *q >= 0.5)
+        .map(|(_, ok)| *ok)
+        .collect();
+    let answers_right = held.iter().filter(|(_, ok)| *ok).count();
+    println!(
+        "out of fold ({folds} folds): {} of {} answers at probability >= 0.5, {} of them right; {} of the {answers_right} right answers among them",
+        sure.len(),
+        held.len(),
+        sure.iter().filter(|ok| **ok).count(),
+        sure.iter().filter(|ok| **ok).count()
+    );
+    p.probability = Some(m);
+    // The model takes the curve's place.
+    p.calibration = None;
+    p.geometric_exit = relpose::pipeline::probability::fit_geometric_exit(results)?;
+    match &p.geometric_exit {
+        Some(g) => println!(
+            "geometric exit: the refined geometric match is taken at once from an inlier share of {:.2} ({} val pairs, probability {:.3})",
+            g.inliers, g.pairs, g.probability
+        ),
+        None => println!("geometric exit: none (no val pair's geometric match would be taken)"),
+    }
+    relpose::files::write_json(&refit.out, &p, "pipeline parameters")?;
+    println!("wrote {}", refit.out.display());
     Ok(())
 }
 
@@ -2510,8 +2609,19 @@ fn main() -> ExitCode {
             seed,
             frames,
             intrinsics,
+            dist,
             out,
-        } => frame_pairs(dir, *per_bucket, *seed, (*frames, *intrinsics), out),
+        } => frame_pairs(
+            dir,
+            *per_bucket,
+            *seed,
+            *frames,
+            relpose::pipeline::pairs::TumCamera {
+                intrinsics: *intrinsics,
+                distortion: *dist,
+            },
+            out,
+        ),
         Command::Eval { command } => eval(command),
         Command::Complete {
             frame,
@@ -2578,6 +2688,8 @@ fn main() -> ExitCode {
                 no_identity: false,
                 up_tolerance: relpose::pipeline::UP_TOLERANCE_DEG,
                 no_up: false,
+                no_geometric: false,
+                sensor_params: None,
                 one_model: true,
                 device: *device,
             },
@@ -2586,7 +2698,12 @@ fn main() -> ExitCode {
             out,
         ),
         Command::Select { results, refit } => select(results, refit),
-        Command::Calibrate { results, refit } => calibrate(results, refit),
+        Command::Calibrate {
+            results,
+            from_evidence: true,
+            refit,
+        } => calibrate_from_evidence(results, refit),
+        Command::Calibrate { results, refit, .. } => calibrate(results, refit),
         Command::Tune {
             pairs,
             data,

@@ -227,6 +227,8 @@ pub fn run_maps(
             seconds,
             confidence: est.confidence,
             probability: None,
+            top_rot_err: None,
+            pool_rot_err: None,
         });
         progress(i + 1);
     }

@@ -25,6 +25,14 @@ pub struct PairResult {
     /// The calibrated chance that the rotation error is under 10°, where the method gives one.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub probability: Option<f64>,
+    /// The least rotation error among the method's best three distinct answers (its top-3),
+    /// where it gives them.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub top_rot_err: Option<f64>,
+    /// The least rotation error among every candidate the answer was chosen from (the pool),
+    /// where the method records them.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub pool_rot_err: Option<f64>,
 }
 
 /// How the pairs whose calibrated probability is at least `threshold` fared, beside the rest:
@@ -107,6 +115,14 @@ pub struct Row {
     #[serde(deserialize_with = "nan_if_null")]
     /// Mean seconds per pair.
     pub seconds_per_pair: f64,
+    /// Share of pairs with one of the method's best three distinct answers under 10°, where it
+    /// gives them (every pair of the row).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub top3_lt_10: Option<f64>,
+    /// Share of pairs whose pool of candidates held one under 10° (how often the right answer
+    /// was there to choose), where the method records its pool.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pool_lt_10: Option<f64>,
 }
 
 /// Rows of empty buckets hold NaN, which JSON writes as null: read null back as NaN.
@@ -158,7 +174,19 @@ fn row(method: &str, bucket: &str, results: &[&PairResult]) -> Row {
         trans_mean: mean(&|r| r.trans_err_m),
         trans_median: median(results.iter().map(|r| r.trans_err_m).collect()),
         seconds_per_pair: mean(&|r| r.seconds),
+        top3_lt_10: share_of_given(results, |r| r.top_rot_err),
+        pool_lt_10: share_of_given(results, |r| r.pool_rot_err),
     }
+}
+
+/// The share (0-100) of `results` whose `err` is under 10°, where every one of them has it.
+fn share_of_given(
+    results: &[&PairResult],
+    err: impl Fn(&PairResult) -> Option<f64>,
+) -> Option<f64> {
+    let errs: Option<Vec<f64>> = results.iter().map(|r| err(r)).collect();
+    let errs = errs.filter(|e| !e.is_empty())?;
+    Some(100.0 * errs.iter().filter(|e| **e < 10.0).count() as f64 / errs.len() as f64)
 }
 
 /// Rows for each overlap bucket, then over all pairs.
@@ -180,10 +208,29 @@ pub fn rows(method: &str, results: &[PairResult]) -> Vec<Row> {
     out
 }
 
-/// The table as text, one line per row.
+/// A share that a row may lack, as text of `width` (a dash where it is missing).
+fn optional_share(v: Option<f64>, width: usize) -> String {
+    match v {
+        Some(v) if v.is_finite() => format!("{v:>width$.1}"),
+        _ => format!("{:>width$}", "-"),
+    }
+}
+
+/// The table as text, one line per row; with the top-3 and pool shares under 10° where any
+/// row has them.
 pub fn print_table(rows: &[Row]) -> String {
+    let extra = rows
+        .iter()
+        .any(|r| r.top3_lt_10.is_some() || r.pool_lt_10.is_some());
+    let tail = |top: String, pool: String| {
+        if extra {
+            format!(" | {top} {pool}\n")
+        } else {
+            "\n".to_string()
+        }
+    };
     let mut s = format!(
-        "{:<18} {:<10} {:>5} | {:>6} {:>6} {:>6} {:>7} {:>7} | {:>6} {:>6} {:>6} {:>6} {:>6} | {:>6}\n",
+        "{:<18} {:<10} {:>5} | {:>6} {:>6} {:>6} {:>7} {:>7} | {:>6} {:>6} {:>6} {:>6} {:>6} | {:>6}",
         "method",
         "overlap",
         "pairs",
@@ -199,9 +246,10 @@ pub fn print_table(rows: &[Row]) -> String {
         "med",
         "s/pair"
     );
+    s += &tail(format!("{:>6}", "top3"), format!("{:>6}", "pool"));
     for r in rows {
         s += &format!(
-            "{:<18} {:<10} {:>5} | {:>6.1} {:>6.1} {:>6.1} {:>7.2} {:>7.2} | {:>6.1} {:>6.1} {:>6.1} {:>6.3} {:>6.3} | {:>6.3}\n",
+            "{:<18} {:<10} {:>5} | {:>6.1} {:>6.1} {:>6.1} {:>7.2} {:>7.2} | {:>6.1} {:>6.1} {:>6.1} {:>6.3} {:>6.3} | {:>6.3}",
             r.method,
             r.bucket,
             r.pairs,
@@ -217,6 +265,14 @@ pub fn print_table(rows: &[Row]) -> String {
             r.trans_median,
             r.seconds_per_pair
         );
+        s += &tail(
+            optional_share(r.top3_lt_10, 6),
+            optional_share(r.pool_lt_10, 6),
+        );
+    }
+    if extra {
+        s += "top3: share with one of the best three distinct answers under 10°; pool: share whose \
+              candidates held one under 10° (what a perfect choice would get)\n";
     }
     s
 }

@@ -144,6 +144,49 @@ pub struct Outcome {
     pub probability: Option<f64>,
     /// The refined candidates to record (`Alignment::candidates`); empty records none.
     pub candidates: Vec<crate::pipeline::Hypothesis>,
+    /// The best distinct hypotheses with their probabilities (`Alignment::hypotheses`), the
+    /// answer first: the results' `"top"`.
+    pub top: Vec<crate::pipeline::Hypothesis>,
+    /// Every refined candidate's pose (the pool the answer was chosen from): with ground
+    /// truth, the results' `"pool_rot_err"` is the least rotation error among them.
+    pub pool: Vec<Pose>,
+}
+
+impl Outcome {
+    /// What an alignment gave, with A's observed centroid; `candidates` records its refined
+    /// candidates too.
+    pub fn of(
+        r: crate::pipeline::Alignment,
+        centroid_a: Vector3<f64>,
+        candidates: bool,
+    ) -> Outcome {
+        Outcome {
+            pose: r.pose,
+            confidence: r.confidence,
+            seconds: r.seconds,
+            centroid_a,
+            inliers: r.refinement.as_ref().map(|f| f.inliers_after),
+            probability: r.probability,
+            pool: r.candidates.iter().map(|h| h.pose).collect(),
+            candidates: if candidates { r.candidates } else { Vec::new() },
+            top: r.hypotheses,
+        }
+    }
+}
+
+/// The results' `"top"`: each hypothesis's pose, source, confidence and probability, with
+/// ground truth its rotation error (`"rot_err"`).
+fn top_json(top: &[crate::pipeline::Hypothesis], truth: Option<&Pose>) -> Value {
+    top.iter()
+        .map(|h| {
+            let mut o = serde_json::json!({"estimate": h.pose, "source": h.source,
+                "confidence": h.confidence, "probability": h.probability});
+            if let Some(t) = truth {
+                o["rot_err"] = rotation_error_deg(&h.pose, t).into();
+            }
+            o
+        })
+        .collect()
 }
 
 /// The result line of a pair.
@@ -168,6 +211,9 @@ fn result_line(
                 o.insert("probability".into(), p.into());
             }
             o.insert("seconds".into(), r.seconds.into());
+            if !r.top.is_empty() {
+                o.insert("top".into(), top_json(&r.top, truth));
+            }
             if !r.candidates.is_empty() {
                 o.insert(
                     "candidates".into(),
@@ -176,6 +222,14 @@ fn result_line(
             }
             if let Some(t) = truth {
                 o.insert("rot_err".into(), rotation_error_deg(&r.pose, t).into());
+                if let Some(least) = r
+                    .pool
+                    .iter()
+                    .map(|p| rotation_error_deg(p, t))
+                    .reduce(f64::min)
+                {
+                    o.insert("pool_rot_err".into(), least.into());
+                }
                 o.insert(
                     "trans_err".into(),
                     translation_error(&r.pose, t, &r.centroid_a).into(),
@@ -351,6 +405,19 @@ pub struct Results {
     pub failed: usize,
 }
 
+/// The least rotation error among a result line's `"top"` hypotheses (the top-3 the
+/// tables count), where it has them with ground truth.
+fn top_rot_err(v: &Value) -> Option<f64> {
+    v.get("top")?
+        .as_array()?
+        .iter()
+        .take(3)
+        .map(|h| h.get("rot_err").and_then(Value::as_f64))
+        .collect::<Option<Vec<f64>>>()?
+        .into_iter()
+        .reduce(f64::min)
+}
+
 /// Reads a results file (see [`Results`]).
 pub fn read_results(path: &Path) -> Result<Results> {
     parse_results(
@@ -417,6 +484,8 @@ pub(crate) fn parse_results(text: &str, path: &Path) -> Result<Results> {
                 seconds: num("seconds").unwrap_or(0.0),
                 confidence: num("confidence").unwrap_or(0.0),
                 probability: num("probability"),
+                top_rot_err: top_rot_err(&v),
+                pool_rot_err: num("pool_rot_err"),
             },
         ));
     }

@@ -13,6 +13,7 @@ pub mod batch;
 pub mod calibrate;
 pub mod gravity;
 pub mod pairs;
+pub mod probability;
 pub mod refine;
 pub mod select;
 pub mod show;
@@ -30,6 +31,7 @@ use crate::geom::{Pose, rotation_error_deg};
 use crate::gpu::Compute;
 use crate::net::candle::LayerMemo;
 use crate::net::complete::{Completer, Completion, NetInput, Planes};
+use crate::pose::geometric::GeometricParams;
 use crate::pose::{FeatureMap, Matcher, estimate_modes};
 use crate::scan::Scan;
 use crate::warp::warp_scan;
@@ -66,6 +68,44 @@ pub enum ConfidenceKind {
     /// furniture on them do not agree, and nothing observed corroborates an answer that lays
     /// no observed point on the other's observed surfaces.
     ObservedAgreement,
+    /// The answer was the geometric match taken without the steps ([`GeometricExit`]): its
+    /// refined share of A's points with a partner in B. Only an answer says this; a parameter
+    /// file cannot ask for it.
+    GeometricInliers,
+}
+
+/// Where the clouds' geometric match leaves no doubt, it is the answer at once, without the
+/// recurrent steps (a real pair with much overlap then takes a fraction of the time): when the
+/// ICP, started from it, keeps an answer with at least this share of A's points within the
+/// refinement's inlier distance of B's. Fitted on validation pairs, where every answer taken
+/// this way was right; `probability` is that record's (right + 1) / (taken + 2).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GeometricExit {
+    /// The least refined inlier share that takes the geometric answer.
+    pub inliers: f64,
+    /// The chance such an answer is within [`calibrate::SUCCESS_DEG`].
+    pub probability: f64,
+    /// Validation pairs whose answer was taken this way (for the record).
+    pub pairs: usize,
+}
+
+impl GeometricExit {
+    fn check(&self) -> std::result::Result<(), String> {
+        if !(self.inliers > 0.0 && self.inliers <= 1.0) {
+            return Err(format!(
+                "geometric_exit: inliers {} must be in (0, 1]",
+                self.inliers
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.probability) {
+            return Err(format!(
+                "geometric_exit: probability {} must be in [0, 1]",
+                self.probability
+            ));
+        }
+        Ok(())
+    }
 }
 
 impl ConfidenceKind {
@@ -86,6 +126,25 @@ impl TryFrom<String> for ConfidenceKind {
                 "unknown confidence kind `{name}`: `margin` or `observed-agreement`"
             )),
         }
+    }
+}
+
+/// What the up check does with a hypothesis that turns A's up from B's by more than the
+/// tolerance (a parameter file's `up_check`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, serde::Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum UpCheck {
+    /// Sets it aside while any hypothesis is within the tolerance.
+    #[default]
+    Veto,
+    /// Keeps it, unlevelled, for the choice to weigh its tilt (the evidence `tilt`): where the
+    /// ups are misread (a camera rolled or pitched far), a veto would discard the right answer.
+    Weigh,
+}
+
+impl UpCheck {
+    fn is_veto(&self) -> bool {
+        *self == UpCheck::Veto
     }
 }
 
@@ -112,6 +171,10 @@ pub struct AlignOptions {
     pub distinct_deg: f64,
     /// ICP on the observed points at the end; `None` = off.
     pub refine: Option<Refinement>,
+    /// Geometric hypotheses from the clouds' local geometry ([`crate::pose::geometric`]),
+    /// scored and refined beside the others; `None` = off ("ours-no-geometric").
+    #[serde(default = "default_geometric")]
+    pub geometric: Option<GeometricParams>,
     /// Keep each step's feature maps in the answer (for pictures).
     pub keep_maps: bool,
     /// With each scan's up read from it (`gravity`), hypotheses that turn A's up more than
@@ -122,6 +185,10 @@ pub struct AlignOptions {
 
 /// The shipped tolerance of the up check (degrees; chosen on val pairs, assets/model/README.md).
 pub const UP_TOLERANCE_DEG: f64 = 20.0;
+
+fn default_geometric() -> Option<GeometricParams> {
+    Some(GeometricParams::default())
+}
 
 fn default_up_tolerance() -> Option<f64> {
     Some(UP_TOLERANCE_DEG)
@@ -139,6 +206,7 @@ impl Default for AlignOptions {
             hypotheses: 3,
             distinct_deg: 10.0,
             refine: Some(Refinement::default()),
+            geometric: default_geometric(),
             keep_maps: false,
             up_tolerance_deg: default_up_tolerance(),
         }
@@ -162,6 +230,27 @@ pub struct Hypothesis {
     /// refined; empty before.
     #[serde(skip)]
     pub evidence: Vec<f64>,
+    /// Its confidence, of the kind the answer's is ([`Alignment::confidence`]): for the
+    /// answer, the answer's; 0 until the hypotheses are ranked.
+    pub confidence: f64,
+    /// The calibrated chance that it is within [`calibrate::SUCCESS_DEG`] of the truth, where
+    /// the model has a calibration.
+    pub probability: Option<f64>,
+}
+
+impl Hypothesis {
+    /// A hypothesis not yet refined or ranked.
+    pub fn new(pose: Pose, score: f64, source: String) -> Hypothesis {
+        Hypothesis {
+            pose,
+            score,
+            source,
+            refinement: None,
+            evidence: Vec::new(),
+            confidence: 0.0,
+            probability: None,
+        }
+    }
 }
 
 /// One recurrent step's answer.
@@ -192,6 +281,8 @@ pub struct Timings {
     pub matching: f64,
     /// Scoring hypotheses.
     pub scoring: f64,
+    /// The geometric hypotheses (features of both clouds, their matching and the RANSAC).
+    pub geometric: f64,
     /// The final ICP refinement.
     pub refinement: f64,
 }
@@ -203,6 +294,7 @@ impl Timings {
         self.warp += other.warp;
         self.matching += other.matching;
         self.scoring += other.scoring;
+        self.geometric += other.geometric;
         self.refinement += other.refinement;
     }
 }
@@ -276,6 +368,9 @@ pub struct Aligner<'a> {
     pub window: Option<WindowModel<'a>>,
     /// Turns the confidence into [`Alignment::probability`] for pairs the first model aligns.
     pub calibration: Option<calibrate::Calibration>,
+    /// Where fitted, gives the probabilities instead, from everything measured of each
+    /// hypothesis, for pairs the first model aligns.
+    pub probability: Option<probability::Probability>,
     /// A descriptor-stage network that describes each completed panorama in place of the
     /// completion's own descriptor channels ([`describe_completion`]); `None` keeps them.
     pub describer: Option<Completer<'a>>,
@@ -284,6 +379,11 @@ pub struct Aligner<'a> {
     pub selection: Option<select::Selection>,
     /// What the confidence of pairs the first model aligns measures.
     pub confidence: ConfidenceKind,
+    /// What the up check does beyond its tolerance, for pairs the first model aligns.
+    pub up_check: UpCheck,
+    /// Takes the geometric match at once where it leaves no doubt, for pairs the first model
+    /// aligns; `None` never does.
+    pub geometric_exit: Option<GeometricExit>,
 }
 
 /// The network and matcher for sensor windows: a model trained on whole faces completes a
@@ -300,10 +400,17 @@ pub struct WindowModel<'a> {
     pub below_share: f64,
     /// Turns the confidence into [`Alignment::probability`] for the pairs this model aligns.
     pub calibration: Option<calibrate::Calibration>,
+    /// Where fitted, gives the probabilities instead, for the pairs this model aligns.
+    pub probability: Option<probability::Probability>,
     /// Chooses among the refined hypotheses for the pairs this model aligns.
     pub selection: Option<select::Selection>,
     /// What the confidence of the pairs this model aligns measures.
     pub confidence: ConfidenceKind,
+    /// What the up check does beyond its tolerance, for the pairs this model aligns.
+    pub up_check: UpCheck,
+    /// Takes the geometric match at once where it leaves no doubt, for the pairs this model
+    /// aligns.
+    pub geometric_exit: Option<GeometricExit>,
 }
 
 /// What [`Aligner::model_for`] picked for a pair.
@@ -316,10 +423,16 @@ pub struct ModelFor<'s, 'a> {
     pub descriptors: Descriptors,
     /// Turns the confidence into a probability.
     pub calibration: Option<calibrate::Calibration>,
+    /// Gives the probabilities from each hypothesis's evidence instead, where fitted.
+    pub probability: Option<&'s probability::Probability>,
     /// Chooses among the refined hypotheses.
     pub selection: Option<&'s select::Selection>,
     /// What the confidence measures.
     pub confidence: ConfidenceKind,
+    /// What the up check does beyond its tolerance.
+    pub up_check: UpCheck,
+    /// Takes the geometric match at once where it leaves no doubt.
+    pub geometric_exit: Option<GeometricExit>,
 }
 
 /// The share of a scan's front-face pixels that it observed.
@@ -342,9 +455,12 @@ impl<'a> Aligner<'a> {
             options: AlignOptions::default(),
             window: None,
             calibration: None,
+            probability: None,
             describer: None,
             selection: None,
             confidence: ConfidenceKind::Margin,
+            up_check: UpCheck::Veto,
+            geometric_exit: None,
         }
     }
 
@@ -358,8 +474,11 @@ impl<'a> Aligner<'a> {
         let mut a = Aligner::new(completer, params.matcher.clone(), compute);
         a.options.descriptors = params.descriptors;
         a.calibration = params.calibration;
+        a.probability = params.probability.clone();
         a.selection = params.selection.clone();
         a.confidence = params.confidence;
+        a.up_check = params.up_check;
+        a.geometric_exit = params.geometric_exit;
         a
     }
 
@@ -380,16 +499,22 @@ impl<'a> Aligner<'a> {
                 matcher: &w.matcher,
                 descriptors: w.descriptors,
                 calibration: w.calibration,
+                probability: w.probability.as_ref(),
                 selection: w.selection.as_ref(),
                 confidence: w.confidence,
+                up_check: w.up_check,
+                geometric_exit: w.geometric_exit,
             },
             _ => ModelFor {
                 completer: &self.completer,
                 matcher: &self.matcher,
                 descriptors: self.options.descriptors,
                 calibration: self.calibration,
+                probability: self.probability.as_ref(),
                 selection: self.selection.as_ref(),
                 confidence: self.confidence,
+                up_check: self.up_check,
+                geometric_exit: self.geometric_exit,
             },
         }
     }
@@ -436,10 +561,15 @@ impl<'a> Aligner<'a> {
             matcher,
             descriptors,
             calibration,
+            probability,
             selection,
             confidence: confidence_kind,
+            up_check,
+            geometric_exit,
         } = self.model_for(a, b);
         matcher.validate()?;
+        // Where the model's up check weighs the tilt, nothing is set aside.
+        let soft_up = up_check == UpCheck::Weigh;
         if o.steps == 0 || o.steps > crate::limits::MAX_STEPS {
             return Err(Error::BadInput(format!(
                 "{} recurrent steps; expected 1 to {}",
@@ -466,6 +596,62 @@ impl<'a> Aligner<'a> {
             }
         }
         let mut timings = Timings::default();
+        // The clouds the refinement and the geometric hypotheses work on: the given ones (a
+        // frame's full resolution), else the scans' observed pixels.
+        let own;
+        let clouds = match clouds {
+            Some(c) => c,
+            None => {
+                own = (Cloud::from_scan(a), Cloud::from_scan(b));
+                (&own.0, &own.1)
+            }
+        };
+        let t = Instant::now();
+        let geometric = match &o.geometric {
+            Some(p) => crate::pose::geometric::estimate(&clouds.0.points, &clouds.1.points, p)?,
+            None => Vec::new(),
+        };
+        timings.geometric += t.elapsed().as_secs_f64();
+        if let (Some(exit), Some(opts), Some(first), false) =
+            (geometric_exit, &o.refine, geometric.first(), o.keep_maps)
+        {
+            let t = Instant::now();
+            let r = refine::refine(clouds.0, &refine::Target::new(clouds.1), &first.pose, opts)?;
+            timings.refinement += t.elapsed().as_secs_f64();
+            if r.kept && r.inliers_after >= exit.inliers {
+                let t = Instant::now();
+                let (fa, fb) = (
+                    feature_map(a, None, descriptors),
+                    feature_map(b, None, descriptors),
+                );
+                let (ab, ba) = agreement_both_ways(a, b, &fa, &fb, &r.pose);
+                let mut h = Hypothesis::new(
+                    r.pose,
+                    select::score(&ab, &ba),
+                    "geometric mode 0+icp".into(),
+                );
+                h.evidence = select::evidence(&ab, &ba, r.inliers_after, true, 0.0);
+                h.confidence = r.inliers_after;
+                h.probability = Some(exit.probability);
+                h.refinement = Some(r.clone());
+                timings.scoring += t.elapsed().as_secs_f64();
+                return Ok(Alignment {
+                    pose: r.pose,
+                    confidence: h.confidence,
+                    probability: h.probability,
+                    refinement: Some(r),
+                    hypotheses: vec![h.clone()],
+                    selected: false,
+                    confidence_kind: ConfidenceKind::GeometricInliers,
+                    candidates: vec![h],
+                    steps: Vec::new(),
+                    ups: None,
+                    seconds: start.elapsed().as_secs_f64(),
+                    timings,
+                    maps: Vec::new(),
+                });
+            }
+        }
         let mut hypotheses: Vec<Hypothesis> = Vec::new();
         let mut steps = Vec::new();
         let mut maps = Vec::new();
@@ -494,18 +680,20 @@ impl<'a> Aligner<'a> {
                 };
                 timings.warp += t.elapsed().as_secs_f64();
                 let t = Instant::now();
-                let complete = |scan: &Scan, w: Option<&crate::warp::Warped>, memo| {
-                    let input = NetInput {
-                        own: Planes::of_scan(scan),
-                        warped: w.map(Planes::of_warped),
+                let complete =
+                    |scan: &Scan, w: Option<&crate::warp::Warped>, memo: &mut LayerMemo| {
+                        let input = NetInput {
+                            own: Planes::of_scan(scan),
+                            warped: w.map(Planes::of_warped),
+                        };
+                        completer.complete_reusing(&input, Some(memo))
                     };
-                    completer.complete_reusing(&input, Some(memo))
-                };
                 let (memo_a, memo_b) = &mut memos;
-                let (ca, cb) = rayon::join(
-                    || complete(a, warped.as_ref().map(|w| &w.0), memo_a),
-                    || complete(b, warped.as_ref().map(|w| &w.1), memo_b),
-                );
+                let (wa, wb) = match &warped {
+                    Some((wa, wb)) => (Some(wa), Some(wb)),
+                    None => (None, None),
+                };
+                let (ca, cb) = rayon::join(|| complete(a, wa, memo_a), || complete(b, wb, memo_b));
                 let (mut ca, mut cb) = (ca?, cb?);
                 if let Some(d) = &self.describer {
                     ca = describe_completion(d, a, ca)?;
@@ -557,7 +745,8 @@ impl<'a> Aligner<'a> {
                 .filter(|(_, e)| e.failure.is_none())
                 .map(|(k, e)| (None, e.pose, format!("observed mode {k}")));
             for (mode, pose, source) in found.chain(observed) {
-                let Some(pose) = upright(ups.as_ref(), o.up_tolerance_deg, &pose) else {
+                let Some(pose) = up_checked(ups.as_ref(), o.up_tolerance_deg, soft_up, &pose)
+                else {
                     tilted.push((pose, source));
                     continue;
                 };
@@ -565,13 +754,7 @@ impl<'a> Aligner<'a> {
                 if mode == Some(0) {
                     first_score = score;
                 }
-                hypotheses.push(Hypothesis {
-                    pose,
-                    score,
-                    source,
-                    refinement: None,
-                    evidence: Vec::new(),
-                });
+                hypotheses.push(Hypothesis::new(pose, score, source));
             }
             timings.scoring += t.elapsed().as_secs_f64();
             current = best(&hypotheses).map(|h| h.pose);
@@ -595,29 +778,33 @@ impl<'a> Aligner<'a> {
         }
         let (ja, jb) = judge.expect("at least one step ran");
         let t = Instant::now();
-        if o.identity_hypothesis {
-            match upright(ups.as_ref(), o.up_tolerance_deg, &Pose::identity()) {
-                Some(pose) => hypotheses.push(Hypothesis {
+        // The sources that need no step: the identity and the clouds' geometric matches.
+        let identity = o
+            .identity_hypothesis
+            .then(|| (Pose::identity(), "identity".to_string()));
+        let geometric = geometric
+            .iter()
+            .enumerate()
+            .map(|(k, g)| (g.pose, format!("geometric mode {k}")));
+        for (pose, source) in identity.into_iter().chain(geometric) {
+            match up_checked(ups.as_ref(), o.up_tolerance_deg, soft_up, &pose) {
+                Some(pose) => hypotheses.push(Hypothesis::new(
                     pose,
-                    score: agreement(a, b, &ja, &jb, &pose),
-                    source: "identity".into(),
-                    refinement: None,
-                    evidence: Vec::new(),
-                }),
-                None => tilted.push((Pose::identity(), "identity".into())),
+                    agreement(a, b, &ja, &jb, &pose),
+                    source,
+                )),
+                None => tilted.push((pose, source)),
             }
         }
         // Where every hypothesis turns the ups apart, the up check has nothing to choose from
         // and steps aside.
         if hypotheses.is_empty() {
             for (pose, source) in tilted {
-                hypotheses.push(Hypothesis {
+                hypotheses.push(Hypothesis::new(
                     pose,
-                    score: agreement(a, b, &ja, &jb, &pose),
+                    agreement(a, b, &ja, &jb, &pose),
                     source,
-                    refinement: None,
-                    evidence: Vec::new(),
-                });
+                ));
             }
             ups = None;
         }
@@ -634,21 +821,14 @@ impl<'a> Aligner<'a> {
         };
         if let (Some(opts), false) = (&o.refine, kept.is_empty()) {
             let t = Instant::now();
-            let own;
-            let (ca, cb) = match clouds {
-                Some(c) => c,
-                None => {
-                    own = (Cloud::from_scan(a), Cloud::from_scan(b));
-                    (&own.0, &own.1)
-                }
-            };
+            let (ca, cb) = clouds;
             let target = refine::Target::new(cb);
             // Each hypothesis alone, so in parallel with the same answers as one by one.
             use rayon::prelude::*;
             kept.par_iter_mut().try_for_each(|h| -> Result<()> {
                 let mut r = refine::refine(ca, &target, &h.pose, opts)?;
                 // An ICP answer that turns the ups apart is not kept either.
-                r.kept &= upright(ups.as_ref(), o.up_tolerance_deg, &r.pose).is_some();
+                r.kept &= up_checked(ups.as_ref(), o.up_tolerance_deg, soft_up, &r.pose).is_some();
                 if r.kept {
                     h.pose = r.pose;
                     h.source += "+icp";
@@ -663,7 +843,8 @@ impl<'a> Aligner<'a> {
                 h.score = select::score(&ab, &ba);
                 let inliers = h.refinement.as_ref().map_or(0.0, |r| r.inliers_after);
                 let refined = h.refinement.as_ref().is_some_and(|r| r.kept);
-                h.evidence = select::evidence(&ab, &ba, inliers, refined);
+                let tilt = ups.as_ref().map_or(0.0, |u| u.tilt_deg(&h.pose));
+                h.evidence = select::evidence(&ab, &ba, inliers, refined, tilt);
             }
             timings.scoring += t.elapsed().as_secs_f64();
             kept.sort_by(|x, y| y.score.total_cmp(&x.score));
@@ -677,31 +858,67 @@ impl<'a> Aligner<'a> {
                         .collect();
                     ranked.sort_by(|x, y| y.0.total_cmp(&x.0));
                     chosen_share = ranked.first().map(|r| r.0);
-                    ranked.into_iter().map(|r| r.1).collect()
+                    ranked
+                        .into_iter()
+                        .map(|(share, mut h)| {
+                            h.confidence = share;
+                            h
+                        })
+                        .collect()
                 }
                 None => kept,
             };
             kept = distinct_in_order(&candidates, o.distinct_deg, o.hypotheses.max(1));
         }
-        // Confidence, by default how much better the answer agrees than the best distinct
+        // Confidence, by default how much better a hypothesis agrees than the best distinct
         // alternative: a room that reads as well under another pose (a symmetric one) is not a
-        // sure answer. A fitted selection says how sure it is itself.
-        let (pose, confidence) = match (kept.as_slice(), chosen_share, confidence_kind) {
-            ([], _, _) => (Pose::identity(), 0.0),
-            ([first, ..], Some(share), _) => (first.pose, share),
-            ([first, ..], None, ConfidenceKind::ObservedAgreement) => {
-                let (ab, ba) = agreement_both_ways(a, b, &ja, &jb, &first.pose);
-                (first.pose, observed_agreement(&ab, &ba))
+        // sure answer. A fitted selection says how sure it is itself (each one's share).
+        if chosen_share.is_none() {
+            let scores: Vec<f64> = kept.iter().map(|h| h.score).collect();
+            for (k, h) in kept.iter_mut().enumerate() {
+                h.confidence = match confidence_kind {
+                    ConfidenceKind::ObservedAgreement => {
+                        let (ab, ba) = agreement_both_ways(a, b, &ja, &jb, &h.pose);
+                        observed_agreement(&ab, &ba)
+                    }
+                    // A parameter file cannot ask for the geometric answer's kind.
+                    ConfidenceKind::Margin | ConfidenceKind::GeometricInliers => {
+                        let other = (0..scores.len())
+                            .filter(|&j| j != k)
+                            .map(|j| scores[j])
+                            .reduce(f64::max);
+                        other.map_or(h.score, |o| (h.score - o).max(0.0))
+                    }
+                };
             }
-            ([only], None, ConfidenceKind::Margin) => (only.pose, only.score),
-            ([first, second, ..], None, ConfidenceKind::Margin) => {
-                (first.pose, (first.score - second.score).max(0.0))
-            }
-        };
+        }
+        let pool: Vec<Pose> = if candidates.is_empty() {
+            &kept
+        } else {
+            &candidates
+        }
+        .iter()
+        .map(|h| h.pose)
+        .collect();
+        let chances: Vec<Option<f64>> = (0..kept.len())
+            .map(|k| match probability {
+                Some(m) => Some(m.of(&probability::features(&kept, k, &pool))),
+                None => calibration.map(|c| c.probability(kept[k].confidence)),
+            })
+            .collect();
+        for (h, p) in kept.iter_mut().zip(chances) {
+            h.probability = p;
+        }
+        let (pose, confidence) = kept
+            .first()
+            .map_or((Pose::identity(), 0.0), |h| (h.pose, h.confidence));
         Ok(Alignment {
             pose,
             confidence,
-            probability: calibration.map(|c| c.probability(confidence)),
+            probability: match kept.first() {
+                Some(h) => h.probability,
+                None => calibration.map(|c| c.probability(0.0)),
+            },
             refinement: kept.first().and_then(|h| h.refinement.clone()),
             hypotheses: kept,
             selected: chosen_share.is_some(),
@@ -729,6 +946,17 @@ fn upright(ups: Option<&gravity::Ups>, tolerance: Option<f64>, pose: &Pose) -> O
     }
 }
 
+/// [`upright`], except that a pose beyond the tolerance is kept as it is where the choice
+/// among the hypotheses weighs the tilt itself (`soft`): then the up check only levels.
+fn up_checked(
+    ups: Option<&gravity::Ups>,
+    tolerance: Option<f64>,
+    soft: bool,
+    pose: &Pose,
+) -> Option<Pose> {
+    upright(ups, tolerance, pose).or(soft.then_some(*pose))
+}
+
 /// Hypotheses closer than this (degrees) are refined once.
 const REPEAT_DEG: f64 = 2.0;
 /// Most hypotheses refined per alignment.
@@ -746,7 +974,7 @@ fn distinct(mut h: Vec<Hypothesis>, min_deg: f64, count: usize) -> Vec<Hypothesi
 
 /// The first hypotheses of `h` in its order, greedily, each more than `min_deg` of rotation
 /// from those kept.
-fn distinct_in_order(h: &[Hypothesis], min_deg: f64, count: usize) -> Vec<Hypothesis> {
+pub(crate) fn distinct_in_order(h: &[Hypothesis], min_deg: f64, count: usize) -> Vec<Hypothesis> {
     let mut out: Vec<Hypothesis> = Vec::new();
     for x in h {
         if out.len() == count {
@@ -1028,12 +1256,23 @@ pub struct PipelineParams {
     /// The confidence's calibration (`relpose calibrate`), when fitted.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub calibration: Option<calibrate::Calibration>,
+    /// The probability from each hypothesis's evidence (`relpose calibrate --from-evidence`),
+    /// when fitted; it takes the calibration's place.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub probability: Option<probability::Probability>,
     /// The choice among refined hypotheses (`relpose select`), when fitted.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub selection: Option<select::Selection>,
     /// What the confidence measures (without a choice); files without it mean the margin.
     #[serde(default, skip_serializing_if = "ConfidenceKind::is_margin")]
     pub confidence: ConfidenceKind,
+    /// What the up check does beyond its tolerance; files without it veto.
+    #[serde(default, skip_serializing_if = "UpCheck::is_veto")]
+    pub up_check: UpCheck,
+    /// Takes the geometric match at once where it leaves no doubt (fitted on validation
+    /// pairs); files without it never do.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub geometric_exit: Option<GeometricExit>,
 }
 
 impl PipelineParams {
@@ -1053,8 +1292,11 @@ impl PipelineParams {
                     descriptors: Descriptors::default(),
                     matcher,
                     calibration: None,
+                    probability: None,
                     selection: None,
                     confidence: ConfidenceKind::Margin,
+                    up_check: UpCheck::Veto,
+                    geometric_exit: None,
                 },
                 Err(_) => {
                     return Err(Error::bad_file(
@@ -1072,6 +1314,12 @@ impl PipelineParams {
         }
         if let Some(s) = &p.selection {
             s.check().map_err(|e| Error::bad_file(path, e))?;
+        }
+        if let Some(m) = &p.probability {
+            m.check().map_err(|e| Error::bad_file(path, e))?;
+        }
+        if let Some(g) = &p.geometric_exit {
+            g.check().map_err(|e| Error::bad_file(path, e))?;
         }
         Ok(p)
     }
@@ -1175,15 +1423,25 @@ pub mod shipped {
     /// ([`sensor_net`]), matched with [`sensor_params`], for pairs where a scan observes less
     /// than [`SENSOR_BELOW_SHARE`] of its front face. Set it as [`super::Aligner::window`].
     pub fn window_model(completer: super::Completer<'_>) -> Result<super::WindowModel<'_>> {
-        let params = sensor_params()?;
-        Ok(super::WindowModel {
+        Ok(window_model_with(completer, sensor_params()?))
+    }
+
+    /// [`window_model`] with other parameters for the sensor model (refitted ones).
+    pub fn window_model_with(
+        completer: super::Completer<'_>,
+        params: PipelineParams,
+    ) -> super::WindowModel<'_> {
+        super::WindowModel {
             completer,
             matcher: params.matcher,
             descriptors: params.descriptors,
             below_share: SENSOR_BELOW_SHARE,
             calibration: params.calibration,
+            probability: params.probability,
             selection: params.selection,
             confidence: params.confidence,
-        })
+            up_check: params.up_check,
+            geometric_exit: params.geometric_exit,
+        }
     }
 }

@@ -105,13 +105,23 @@ fn evenly_spaced(n: usize, count: usize) -> Vec<usize> {
         .collect()
 }
 
+/// The camera of a TUM sequence whose pairs are drawn: its intrinsics (TUM's default where
+/// `None`) and its lens distortion (none where `None`). A 7-Scenes folder has its own.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct TumCamera {
+    /// fx, fy, cx, cy.
+    pub intrinsics: Option<Intrinsics>,
+    /// OpenCV's k1, k2, p1, p2, k3.
+    pub distortion: Option<crate::geom::distortion::Distortion>,
+}
+
 /// The frames of `dir`, up to `max_frames` of them evenly spaced: a TUM sequence where the
 /// folder has an rgb.txt (with `intrinsics`, TUM's default where `None`; only entries with a
 /// depth image and a pose, the others counted), else 7-Scenes frames.
 fn folder_frames(
     dir: &Path,
     max_frames: usize,
-    intrinsics: Option<Intrinsics>,
+    camera: TumCamera,
 ) -> Result<(Vec<FrameRef>, usize)> {
     if !(2..=crate::limits::MAX_PAIR_FRAMES).contains(&max_frames) {
         return Err(Error::BadInput(format!(
@@ -142,7 +152,7 @@ fn folder_frames(
                 ),
             ));
         }
-        let intrinsics = intrinsics.unwrap_or(TUM_DEFAULT_INTRINSICS);
+        let intrinsics = camera.intrinsics.unwrap_or(TUM_DEFAULT_INTRINSICS);
         let refs = evenly_spaced(usable.len(), max_frames)
             .into_iter()
             .map(|k| {
@@ -152,6 +162,7 @@ fn folder_frames(
                         dir: dir.to_path_buf(),
                         index,
                         intrinsics,
+                        distortion: camera.distortion,
                     },
                     name: Path::new(&entries[index].color)
                         .file_stem()
@@ -161,11 +172,11 @@ fn folder_frames(
             .collect();
         return Ok((refs, entries.len() - usable.len()));
     }
-    if intrinsics.is_some() {
+    if camera.intrinsics.is_some() || camera.distortion.is_some() {
         return Err(Error::bad_file(
             dir,
-            "is a 7-Scenes folder (no rgb.txt): its intrinsics come from camera-intrinsics.txt, \
-             not from --intrinsics",
+            "is a 7-Scenes folder (no rgb.txt): its camera comes from camera-intrinsics.txt, \
+             not from --intrinsics or --dist",
         ));
     }
     let stems = frame_stems(dir)?;
@@ -192,10 +203,10 @@ pub fn frame_pairs(
     per_bucket: usize,
     seed: u64,
     max_frames: usize,
-    intrinsics: Option<Intrinsics>,
+    camera: TumCamera,
     mut progress: impl FnMut(usize, usize),
 ) -> Result<FolderPairs> {
-    let (refs, left_out) = folder_frames(dir, max_frames, intrinsics)?;
+    let (refs, left_out) = folder_frames(dir, max_frames, camera)?;
     let mut frames = Vec::new();
     for (k, r) in refs.iter().enumerate() {
         let frame = r.source.load()?;
@@ -317,11 +328,15 @@ fn spec_of(frame: &FrameRef, list_dir: &Path) -> Result<String> {
             dir,
             index,
             intrinsics,
+            distortion,
         } => {
             let mut spec = format!("tum={},index={index}", tum_folder_name(dir, list_dir)?);
             if *intrinsics != TUM_DEFAULT_INTRINSICS {
                 let Intrinsics { fx, fy, cx, cy } = intrinsics;
                 spec.push_str(&format!(",intrinsics={fx}:{fy}:{cx}:{cy}"));
+            }
+            if let Some(d) = distortion {
+                spec.push_str(&format!(",dist={}", d.spec()));
             }
             Ok(spec)
         }

@@ -46,12 +46,13 @@ impl OneWay {
 
 /// The names of a hypothesis's evidence, in order: the mean and the smaller of both
 /// directions for each [`OneWay`] share, then the refined inlier share, the agreement score and
-/// whether the ICP kept its answer. Where a hypothesis came from (a step's match, the observed
+/// whether the ICP kept its answer, then how far it turns the scans' ups apart (the up check's
+/// tilt in degrees over 90; 0 where no up was read). Where a hypothesis came from (a step's match, the observed
 /// faces' match, the identity) is left out on purpose: how often each source is right depends
 /// on the scans (on synthetic Kinect windows the observed faces' match is the least reliable,
 /// on real frames it is often the right one), so a preference for a source learned on one kind
 /// of scan misleads on another.
-pub const EVIDENCE: [&str; 19] = [
+pub const EVIDENCE: [&str; 20] = [
     "observed_agreement_mean",
     "observed_agreement_min",
     "observed_geometry_mean",
@@ -71,6 +72,7 @@ pub const EVIDENCE: [&str; 19] = [
     "inliers",
     "score",
     "refined",
+    "tilt",
 ];
 
 /// The agreement score of a pose from both directions of its scoring: their mean.
@@ -79,8 +81,9 @@ pub fn score(ab: &OneWay, ba: &OneWay) -> f64 {
 }
 
 /// A hypothesis's evidence ([`EVIDENCE`]) from both directions of its scoring (its agreement
-/// score among them), its refinement's inlier share and whether the ICP kept its answer.
-pub fn evidence(ab: &OneWay, ba: &OneWay, inliers: f64, refined: bool) -> Vec<f64> {
+/// score among them), its refinement's inlier share, whether the ICP kept its answer and its
+/// tilt of the ups (degrees).
+pub fn evidence(ab: &OneWay, ba: &OneWay, inliers: f64, refined: bool, tilt_deg: f64) -> Vec<f64> {
     let mut v = Vec::with_capacity(EVIDENCE.len());
     let shares = |o: &OneWay| {
         [
@@ -101,6 +104,7 @@ pub fn evidence(ab: &OneWay, ba: &OneWay, inliers: f64, refined: bool) -> Vec<f6
     v.push(inliers);
     v.push(score(ab, ba));
     v.push(if refined { 1.0 } else { 0.0 });
+    v.push(tilt_deg / 90.0);
     debug_assert_eq!(v.len(), EVIDENCE.len());
     v
 }
@@ -137,12 +141,20 @@ const FIT_RATE: f64 = 0.1;
 
 impl Selection {
     pub(crate) fn check(&self) -> std::result::Result<(), String> {
-        if self.features.iter().map(String::as_str).ne(EVIDENCE) {
+        // A prefix, so that a choice fitted before later evidence was added reads what it read.
+        let n = self.features.len();
+        if n == 0
+            || n > EVIDENCE.len()
+            || self
+                .features
+                .iter()
+                .map(String::as_str)
+                .ne(EVIDENCE[..n].iter().copied())
+        {
             return Err(format!(
-                "selection: features must be exactly {EVIDENCE:?} (this build's evidence)"
+                "selection: features must be this build's evidence {EVIDENCE:?}, or its first ones"
             ));
         }
-        let n = EVIDENCE.len();
         if self.mean.len() != n || self.scale.len() != n || self.weights.len() != n {
             return Err(format!(
                 "selection: mean, scale and weights need {n} values each"
@@ -467,7 +479,7 @@ mod tests {
             observed_agreement: 0.2,
             ..Default::default()
         };
-        let v = evidence(&ab, &ba, 0.3, true);
+        let v = evidence(&ab, &ba, 0.3, true, 45.0);
         let at = |name: &str| v[EVIDENCE.iter().position(|n| *n == name).unwrap()];
         assert!((at("observed_agreement_mean") - 0.3).abs() < 1e-12);
         assert_eq!(at("observed_agreement_min"), 0.2);
@@ -477,7 +489,8 @@ mod tests {
         // (0.4 - 0.1 + 0.2) / 2: agreement less violations, per direction, then the mean.
         assert!((at("score") - 0.25).abs() < 1e-12);
         assert_eq!(at("refined"), 1.0);
-        assert_eq!(evidence(&ab, &ba, 0.0, false)[18], 0.0);
+        assert_eq!(at("tilt"), 0.5);
+        assert_eq!(evidence(&ab, &ba, 0.0, false, 0.0)[18], 0.0);
         assert_eq!(v.len(), EVIDENCE.len());
         assert!((ab.score() - 0.3).abs() < 1e-12);
     }

@@ -3,9 +3,13 @@
 //! Forms (one string each, so that either side of a pair can be any of them):
 //! - `DIR/frame-000010` (or any of its files): a 7-Scenes-style frame;
 //! - `DATA/room_00012/view_03`: a view of a `relpose synth` dataset (its observed face);
-//! - `tum=DIR[,index=N][,intrinsics=fx:fy:cx:cy]`: a TUM RGB-D sequence's N-th frame;
-//! - `color=C.png,depth=D.png,intrinsics=fx:fy:cx:cy[,scale=1000]`: a generic colour + depth
-//!   pair (depth: 16-bit PNG or float EXR; metres = value / scale).
+//! - `tum=DIR[,index=N][,intrinsics=fx:fy:cx:cy][,dist=k1:k2:p1:p2:k3]`: a TUM RGB-D
+//!   sequence's N-th frame;
+//! - `color=C.png,depth=D.png,intrinsics=fx:fy:cx:cy[,scale=1000][,dist=k1:k2:p1:p2:k3]`: a
+//!   generic colour + depth pair (depth: 16-bit PNG or float EXR; metres = value / scale).
+//!
+//! `dist=` gives OpenCV's five distortion coefficients of the camera (TUM freiburg1's colour
+//! images are not undistorted); the frame is undistorted on loading.
 //!
 //! Relative paths are resolved against a base folder (a batch file's folder).
 
@@ -14,6 +18,7 @@ use std::path::{Path, PathBuf};
 use super::refine::Cloud;
 use crate::error::{Error, Result};
 use crate::geom::Intrinsics;
+use crate::geom::distortion::Distortion;
 use crate::gpu::Compute;
 use crate::scan::{Frame, FrameSource, Scan, TUM_DEFAULT_INTRINSICS};
 use crate::synth::dataset::{read_manifest, read_view};
@@ -96,9 +101,9 @@ impl ScanSpec {
                 }
             }
             let allowed: &[&str] = if keys.contains_key("tum") {
-                &["tum", "index", "intrinsics"]
+                &["tum", "index", "intrinsics", "dist"]
             } else {
-                &["color", "depth", "intrinsics", "scale"]
+                &["color", "depth", "intrinsics", "scale", "dist"]
             };
             if let Some(k) = keys.keys().find(|k| !allowed.contains(k)) {
                 return Err(Error::BadInput(format!(
@@ -109,6 +114,12 @@ impl ScanSpec {
             let intrinsics = keys
                 .get("intrinsics")
                 .map(|s| parse_intrinsics(s, text))
+                .transpose()?;
+            let distortion = keys
+                .get("dist")
+                .map(|d| {
+                    Distortion::parse(d).map_err(|e| Error::BadInput(format!("scan `{text}`: {e}")))
+                })
                 .transpose()?;
             if let Some(dir) = keys.get("tum") {
                 let index = match keys.get("index") {
@@ -121,6 +132,7 @@ impl ScanSpec {
                     dir: join(dir),
                     index,
                     intrinsics: intrinsics.unwrap_or(TUM_DEFAULT_INTRINSICS),
+                    distortion,
                 }));
             }
             let (Some(color), Some(depth), Some(intrinsics)) =
@@ -145,6 +157,7 @@ impl ScanSpec {
                 depth: join(depth),
                 intrinsics,
                 depth_scale: scale,
+                distortion,
             }));
         }
         let path = join(text);

@@ -7,6 +7,7 @@ use crate::error::{Error, Result};
 use crate::files::{
     decode_image, is_relative_inside, present, read_bytes_limited, read_image, read_text_limited,
 };
+use crate::geom::distortion::Distortion;
 use crate::geom::{Intrinsics, Pose};
 use crate::limits::{MAX_IMAGE_FILE_BYTES, MAX_LIST_BYTES, MAX_TEXT_BYTES};
 
@@ -31,6 +32,8 @@ pub enum FrameSource {
         index: usize,
         /// The camera's intrinsics.
         intrinsics: Intrinsics,
+        /// The colour camera's lens distortion, undone on loading; `None` for a pinhole.
+        distortion: Option<Distortion>,
     },
     /// A colour image and a depth image (16-bit PNG in 1/scale metres, or EXR in metres * 1/scale).
     Generic {
@@ -42,25 +45,37 @@ pub enum FrameSource {
         intrinsics: Intrinsics,
         /// Depth units per metre (1000 for millimetres).
         depth_scale: f64,
+        /// The lens distortion, undone on loading; `None` for a pinhole.
+        distortion: Option<Distortion>,
     },
 }
 
 impl FrameSource {
     /// Reads the frame, checking what it reads.
+    /// A distortion is undone ([`Frame::undistorted`]).
     pub fn load(&self) -> Result<Frame> {
-        match self {
-            FrameSource::SevenScenes(p) => load_7scenes(p),
+        let (frame, distortion) = match self {
+            FrameSource::SevenScenes(p) => (load_7scenes(p)?, None),
             FrameSource::Tum {
                 dir,
                 index,
                 intrinsics,
-            } => load_tum(dir, *index, *intrinsics),
+                distortion,
+            } => (load_tum(dir, *index, *intrinsics)?, distortion.as_ref()),
             FrameSource::Generic {
                 color,
                 depth,
                 intrinsics,
                 depth_scale,
-            } => load_generic(color, depth, *intrinsics, *depth_scale),
+                distortion,
+            } => (
+                load_generic(color, depth, *intrinsics, *depth_scale)?,
+                distortion.as_ref(),
+            ),
+        };
+        match distortion {
+            Some(d) => frame.undistorted(d),
+            None => Ok(frame),
         }
     }
 }
