@@ -406,6 +406,7 @@ fn fake_outcome(seed: u64) -> Outcome {
         candidates: Vec::new(),
         top: Vec::new(),
         pool: Vec::new(),
+        geometric_match: None,
     }
 }
 
@@ -447,6 +448,14 @@ fn batch_results_carry_the_top_and_the_pool_and_the_table_counts_them() {
             })
             .collect();
         o.pool = vec![turn(answer), turn(second), turn(pool)];
+        // The geometric match: wrong for pair 1 (at a share of 0.3), right for pair 2 (0.6).
+        o.geometric_match = Some(relpose::pipeline::refine::Refined {
+            pose: turn(if p.line == 1 { answer } else { pool }),
+            inliers_before: 0.1,
+            inliers_after: 0.3 * p.line as f64,
+            kept: true,
+            iterations: 5,
+        });
         Ok(o)
     };
     run(&list, &out, align, |_, _| {}).unwrap();
@@ -456,6 +465,14 @@ fn batch_results_carry_the_top_and_the_pool_and_the_table_counts_them() {
     assert!((top[1]["rot_err"].as_f64().unwrap() - 2.0).abs() < 1e-6);
     assert_eq!(top[1]["probability"].as_f64(), Some(0.25));
     assert!((got[1]["pool_rot_err"].as_f64().unwrap() - 7.0).abs() < 1e-6);
+    assert!((got[1]["geometric_match"]["rot_err"].as_f64().unwrap() - 7.0).abs() < 1e-6);
+    assert_eq!(got[1]["geometric_match"]["inliers"].as_f64(), Some(0.6));
+    // The exit is fitted on those matches: above the wrong one's share, taking the right one.
+    let exit = relpose::pipeline::probability::fit_geometric_exit(&out)
+        .unwrap()
+        .unwrap();
+    assert_eq!((exit.inliers, exit.pairs), (0.31, 1));
+    assert!((exit.probability - 2.0 / 3.0).abs() < 1e-12);
     let r = read_results(&out).unwrap();
     let rows = relpose::eval::rows(
         "ours",

@@ -150,6 +150,9 @@ pub struct Outcome {
     /// Every refined candidate's pose (the pool the answer was chosen from): with ground
     /// truth, the results' `"pool_rot_err"` is the least rotation error among them.
     pub pool: Vec<Pose>,
+    /// The refined geometric match (`Alignment::geometric_match`): the results'
+    /// `"geometric_match"`, what `relpose calibrate --from-evidence` fits the exit on.
+    pub geometric_match: Option<crate::pipeline::refine::Refined>,
 }
 
 impl Outcome {
@@ -170,6 +173,7 @@ impl Outcome {
             pool: r.candidates.iter().map(|h| h.pose).collect(),
             candidates: if candidates { r.candidates } else { Vec::new() },
             top: r.hypotheses,
+            geometric_match: r.geometric_match,
         }
     }
 }
@@ -213,6 +217,14 @@ fn result_line(
             o.insert("seconds".into(), r.seconds.into());
             if !r.top.is_empty() {
                 o.insert("top".into(), top_json(&r.top, truth));
+            }
+            if let Some(g) = &r.geometric_match {
+                let mut m = serde_json::json!({"estimate": g.pose, "inliers": g.inliers_after,
+                    "kept": g.kept});
+                if let Some(t) = truth {
+                    m["rot_err"] = rotation_error_deg(&g.pose, t).into();
+                }
+                o.insert("geometric_match".into(), m);
             }
             if !r.candidates.is_empty() {
                 o.insert(

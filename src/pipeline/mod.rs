@@ -343,6 +343,9 @@ pub struct Alignment {
     pub ups: Option<[[f64; 3]; 2]>,
     /// The refinement of the chosen pose, when it ran.
     pub refinement: Option<Refined>,
+    /// The clouds' first geometric match refined by the ICP from where the RANSAC left it,
+    /// when both ran: what the geometric exit ([`GeometricExit`]) decides on.
+    pub geometric_match: Option<Refined>,
     /// Seconds the whole alignment took.
     pub seconds: f64,
     /// Those seconds by stage.
@@ -612,45 +615,54 @@ impl<'a> Aligner<'a> {
             None => Vec::new(),
         };
         timings.geometric += t.elapsed().as_secs_f64();
-        if let (Some(exit), Some(opts), Some(first), false) =
-            (geometric_exit, &o.refine, geometric.first(), o.keep_maps)
+        // The geometric match refined at once: what the exit decides on (measured on every pair,
+        // so that the exit's threshold is fitted on exactly this).
+        let geometric_match = match (&o.refine, geometric.first()) {
+            (Some(opts), Some(first)) => {
+                let t = Instant::now();
+                let r =
+                    refine::refine(clouds.0, &refine::Target::new(clouds.1), &first.pose, opts)?;
+                timings.refinement += t.elapsed().as_secs_f64();
+                Some(r)
+            }
+            _ => None,
+        };
+        if let (Some(exit), Some(r), false) = (geometric_exit, &geometric_match, o.keep_maps)
+            && r.kept
+            && r.inliers_after >= exit.inliers
         {
             let t = Instant::now();
-            let r = refine::refine(clouds.0, &refine::Target::new(clouds.1), &first.pose, opts)?;
-            timings.refinement += t.elapsed().as_secs_f64();
-            if r.kept && r.inliers_after >= exit.inliers {
-                let t = Instant::now();
-                let (fa, fb) = (
-                    feature_map(a, None, descriptors),
-                    feature_map(b, None, descriptors),
-                );
-                let (ab, ba) = agreement_both_ways(a, b, &fa, &fb, &r.pose);
-                let mut h = Hypothesis::new(
-                    r.pose,
-                    select::score(&ab, &ba),
-                    "geometric mode 0+icp".into(),
-                );
-                h.evidence = select::evidence(&ab, &ba, r.inliers_after, true, 0.0);
-                h.confidence = r.inliers_after;
-                h.probability = Some(exit.probability);
-                h.refinement = Some(r.clone());
-                timings.scoring += t.elapsed().as_secs_f64();
-                return Ok(Alignment {
-                    pose: r.pose,
-                    confidence: h.confidence,
-                    probability: h.probability,
-                    refinement: Some(r),
-                    hypotheses: vec![h.clone()],
-                    selected: false,
-                    confidence_kind: ConfidenceKind::GeometricInliers,
-                    candidates: vec![h],
-                    steps: Vec::new(),
-                    ups: None,
-                    seconds: start.elapsed().as_secs_f64(),
-                    timings,
-                    maps: Vec::new(),
-                });
-            }
+            let (fa, fb) = (
+                feature_map(a, None, descriptors),
+                feature_map(b, None, descriptors),
+            );
+            let (ab, ba) = agreement_both_ways(a, b, &fa, &fb, &r.pose);
+            let mut h = Hypothesis::new(
+                r.pose,
+                select::score(&ab, &ba),
+                "geometric mode 0+icp".into(),
+            );
+            h.evidence = select::evidence(&ab, &ba, r.inliers_after, true, 0.0);
+            h.confidence = r.inliers_after;
+            h.probability = Some(exit.probability);
+            h.refinement = Some(r.clone());
+            timings.scoring += t.elapsed().as_secs_f64();
+            return Ok(Alignment {
+                pose: r.pose,
+                confidence: h.confidence,
+                probability: h.probability,
+                refinement: Some(r.clone()),
+                hypotheses: vec![h.clone()],
+                selected: false,
+                confidence_kind: ConfidenceKind::GeometricInliers,
+                candidates: vec![h],
+                steps: Vec::new(),
+                ups: None,
+                geometric_match,
+                seconds: start.elapsed().as_secs_f64(),
+                timings,
+                maps: Vec::new(),
+            });
         }
         let mut hypotheses: Vec<Hypothesis> = Vec::new();
         let mut steps = Vec::new();
@@ -926,6 +938,7 @@ impl<'a> Aligner<'a> {
             candidates,
             steps,
             ups: ups.map(|u| [u.a.into(), u.b.into()]),
+            geometric_match,
             seconds: start.elapsed().as_secs_f64(),
             timings,
             maps,

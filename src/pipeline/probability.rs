@@ -254,34 +254,22 @@ pub fn read_pair_samples(
     Ok(out)
 }
 
-/// The geometric exit ([`super::GeometricExit`]) fitted to validation results with candidates
-/// (`relpose batch --candidates` with ground truth): over the pairs whose refined geometric
-/// match (`geometric mode 0+icp`) has a refined inlier share above that of every wrong one,
-/// the least such share (a hundredth above the highest wrong one); its probability is their
-/// record's (right + 1) / (taken + 2). `None` where no pair would be taken.
+/// The geometric exit ([`super::GeometricExit`]) fitted to validation results (`relpose
+/// batch` with ground truth, run without an exit or with one the fit will not lower): over
+/// the pairs whose refined geometric match (`"geometric_match"`, kept by the ICP) has an
+/// inlier share above that of every wrong one, the least such share (a hundredth above the
+/// highest wrong one); its probability is their record's (right + 1) / (taken + 2). `None`
+/// where no pair would be taken.
 pub fn fit_geometric_exit(path: &std::path::Path) -> Result<Option<super::GeometricExit>> {
-    let inliers_at = EVIDENCE
-        .iter()
-        .position(|n| *n == "inliers")
-        .expect("the evidence has the inlier share");
     let mut samples: Vec<(f64, bool)> = Vec::new();
-    for (i, v) in super::calibrate::pipeline_lines(path)? {
-        let list = v
-            .get("candidates")
-            .and_then(|c| c.as_array())
-            .ok_or_else(|| Error::bad_file(path, format!("line {}: no \"candidates\"", i + 1)))?;
-        for c in list {
-            if c.get("source").and_then(|s| s.as_str()) != Some("geometric mode 0+icp") {
-                continue;
-            }
-            let inliers = c
-                .get("evidence")
-                .and_then(|e| e.get(inliers_at))
-                .and_then(|x| x.as_f64());
-            let error = c.get("error_deg").and_then(|x| x.as_f64());
-            if let (Some(share), Some(error)) = (inliers, error) {
-                samples.push((share, error < SUCCESS_DEG));
-            }
+    for (_, v) in super::calibrate::pipeline_lines(path)? {
+        let Some(m) = v.get("geometric_match") else {
+            continue;
+        };
+        let number = |k: &str| m.get(k).and_then(|x| x.as_f64());
+        let kept = m.get("kept").and_then(|x| x.as_bool()) == Some(true);
+        if let (true, Some(share), Some(error)) = (kept, number("inliers"), number("rot_err")) {
+            samples.push((share, error < SUCCESS_DEG));
         }
     }
     let worst_wrong = samples
