@@ -1,7 +1,7 @@
 //! The figures of `relpose eval plot`, as PNG: the cumulative rotation-error curve per overlap
 //! bucket for every method (the paper's Fig. 5), the completion error against the angle from
-//! the observed face (Fig. 6), and confidence against error (is a confident answer a right
-//! one?). Text uses an embedded DejaVu Sans, so nothing depends on the machine's fonts.
+//! the observed face (Fig. 6), confidence against error (is a confident answer a right
+//! one?) and the reliability of the probability (predicted against observed). Text uses an embedded DejaVu Sans, so nothing depends on the machine's fonts.
 
 use std::path::{Path, PathBuf};
 
@@ -204,6 +204,98 @@ pub(crate) fn confidence_scatter(
     Ok(true)
 }
 
+/// The bins of a reliability figure: predicted probability in tenths.
+const RELIABILITY_BINS: usize = 10;
+
+/// Per tenth of predicted probability, the mean prediction, the observed share of right
+/// answers (rotation error under 10°) and the count; empty bins left out.
+pub(crate) fn reliability_bins(results: &[PairResult]) -> Vec<(f64, f64, usize)> {
+    let mut bins = vec![(0.0, 0usize, 0usize); RELIABILITY_BINS];
+    for r in results {
+        let Some(p) = r.probability.filter(|p| p.is_finite()) else {
+            continue;
+        };
+        let k = ((p * RELIABILITY_BINS as f64) as usize).min(RELIABILITY_BINS - 1);
+        bins[k].0 += p;
+        bins[k].1 += (r.rot_err_deg < crate::pipeline::calibrate::SUCCESS_DEG) as usize;
+        bins[k].2 += 1;
+    }
+    bins.into_iter()
+        .filter(|b| b.2 > 0)
+        .map(|(sum, right, n)| (sum / n as f64, right as f64 / n as f64, n))
+        .collect()
+}
+
+/// Predicted probability against the observed share of right answers, a curve per method
+/// with probabilities, each point labelled with its count: a calibrated method lies on the
+/// diagonal.
+pub(crate) fn reliability(path: &Path, methods: &[(String, Vec<PairResult>)]) -> Result<bool> {
+    let shown: Vec<(usize, &str, Vec<(f64, f64, usize)>)> = methods
+        .iter()
+        .enumerate()
+        .map(|(k, (name, r))| (k, name.as_str(), reliability_bins(r)))
+        .filter(|(_, _, bins)| !bins.is_empty())
+        .collect();
+    if shown.is_empty() {
+        return Ok(false);
+    }
+    draw_png(path, (620, 560), |root| {
+        root.fill(&WHITE).map_err(e)?;
+        let mut chart = ChartBuilder::on(root)
+            .caption(
+                "probability of an error under 10° against how often it was",
+                (FONT, 18),
+            )
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(50)
+            .build_cartesian_2d(0f64..1f64, 0f64..1.08f64)
+            .map_err(e)?;
+        chart
+            .configure_mesh()
+            .x_desc("predicted probability (mean of each tenth)")
+            .y_desc("share under 10°")
+            .label_style((FONT, 13))
+            .draw()
+            .map_err(e)?;
+        chart
+            .draw_series(LineSeries::new(
+                [(0.0, 0.0), (1.0, 1.0)],
+                ShapeStyle::from(&RGBColor(160, 160, 160)).stroke_width(1),
+            ))
+            .map_err(e)?;
+        for (k, name, bins) in &shown {
+            let c = colour(*k);
+            let total: usize = bins.iter().map(|b| b.2).sum();
+            chart
+                .draw_series(LineSeries::new(
+                    bins.iter().map(|b| (b.0, b.1)),
+                    ShapeStyle::from(&c).stroke_width(2),
+                ))
+                .map_err(e)?
+                .label(format!("{name} ({total} pairs)"))
+                .legend(move |(x, y)| PathElement::new([(x, y), (x + 18, y)], c.stroke_width(2)));
+            chart
+                .draw_series(bins.iter().map(|b| {
+                    EmptyElement::at((b.0, b.1))
+                        + Circle::new((0, 0), 4, c.filled())
+                        + Text::new(format!("{}", b.2), (6, -14), (FONT, 12).into_font().color(&c))
+                }))
+                .map_err(e)?;
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperLeft)
+            .label_font((FONT, 14))
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()
+            .map_err(e)?;
+        Ok(())
+    })?;
+    Ok(true)
+}
+
 /// One bin of `eval completion --json`'s `per_angle`.
 #[derive(Deserialize)]
 pub(crate) struct AngleBin {
@@ -392,6 +484,10 @@ pub fn plot(inputs: &[PathBuf], out: &Path) -> Result<Vec<PathBuf>> {
         written.push(f);
         let f = out.join("confidence.png");
         if confidence_scatter(&f, &methods)? {
+            written.push(f);
+        }
+        let f = out.join("reliability.png");
+        if reliability(&f, &methods)? {
             written.push(f);
         }
     }
