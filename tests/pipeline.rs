@@ -410,24 +410,30 @@ fn fake_outcome(seed: u64) -> Outcome {
     }
 }
 
+/// The identity as a pair list's bare 4x4 pose.
+const IDENTITY: &str = "[[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]";
+
+/// A fresh folder with a pair list of `text`: the list's path and where its results go.
+fn batch_files(name: &str, text: &str) -> (std::path::PathBuf, std::path::PathBuf) {
+    let dir = scratch(name);
+    let list = dir.join("pairs.jsonl");
+    std::fs::write(&list, text).unwrap();
+    (list, dir.join("results.jsonl"))
+}
+
 /// Results carry the top hypotheses with their probabilities and (with ground truth) their
 /// errors, and the least error in the pool; the table counts both per bucket: how often one of
 /// the top three was right, and how often the pool held a right one.
 #[test]
 fn batch_results_carry_the_top_and_the_pool_and_the_table_counts_them() {
     use relpose::pipeline::Hypothesis;
-    let dir = scratch("batch_top");
-    let list = dir.join("pairs.jsonl");
-    let out = dir.join("results.jsonl");
-    let identity = "[[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]";
-    std::fs::write(
-        &list,
-        format!(
-            "{{\"a\": \"x1\", \"b\": \"y1\", \"pose\": {identity}, \"bucket\": \"[0.5,1]\"}}\n\
-             {{\"a\": \"x2\", \"b\": \"y2\", \"pose\": {identity}, \"bucket\": \"[0.5,1]\"}}\n"
+    let (list, out) = batch_files(
+        "batch_top",
+        &format!(
+            "{{\"a\": \"x1\", \"b\": \"y1\", \"pose\": {IDENTITY}, \"bucket\": \"[0.5,1]\"}}\n\
+             {{\"a\": \"x2\", \"b\": \"y2\", \"pose\": {IDENTITY}, \"bucket\": \"[0.5,1]\"}}\n"
         ),
-    )
-    .unwrap();
+    );
     let turn = |deg: f64| Pose::from_axis_angle(Vector3::y(), deg.to_radians(), Vector3::zeros());
     let align = |p: &relpose::pipeline::batch::PairLine, _: &std::path::Path| {
         // Pair 1 answers 40° off with the right pose second; pair 2 has no right one at all,
@@ -488,13 +494,10 @@ fn batch_results_carry_the_top_and_the_pool_and_the_table_counts_them() {
 
 #[test]
 fn batch_reports_bad_pairs_resumes_and_redoes_a_torn_line() {
-    let dir = scratch("batch_resume");
-    let list = dir.join("pairs.jsonl");
-    let out = dir.join("results.jsonl");
-    let identity = "[[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]";
-    std::fs::write(
-        &list,
-        format!(
+    let identity = IDENTITY;
+    let (list, out) = batch_files(
+        "batch_resume",
+        &format!(
             "{{\"a\": \"x1\", \"b\": \"y1\", \"id\": \"one\", \"bucket\": \"[0.5,1]\", \"pose\": {{\"matrix\": {identity}}}}}\n\
              # a comment\n\
              {{\"a\": \"x2\", \"b\": \"missing\"}}\n\
@@ -502,11 +505,10 @@ fn batch_reports_bad_pairs_resumes_and_redoes_a_torn_line() {
              {{\"a\": \"x3\", \"b\": \"y3\", \"pose\": {identity}}}\n\
              {{\"a\": \"x4\", \"b\": \"y4\", \"pose\": [[2,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}}\n"
         ),
-    )
-    .unwrap();
+    );
     let calls = std::cell::RefCell::new(Vec::new());
     let align = |p: &relpose::pipeline::batch::PairLine, base: &std::path::Path| {
-        assert_eq!(base, dir.as_path());
+        assert_eq!(base, list.parent().unwrap());
         calls.borrow_mut().push(p.line);
         if p.b == "missing" {
             Err(relpose::Error::io(
@@ -1395,8 +1397,8 @@ fn a_scans_up_is_read_from_its_surfaces_not_from_the_camera() {
 }
 
 /// The identity is a hypothesis like the matcher's answers, scored the same way: with a
-/// matcher that can find nothing (too few keypoints) it is the only answer, and a confident
-/// one for a scan aligned with itself; turned off, nothing is left.
+/// matcher that can find nothing (too few keypoints) and no geometric matches it is the only
+/// answer, and a confident one for a scan aligned with itself; turned off, nothing is left.
 #[test]
 fn the_identity_is_kept_as_a_hypothesis_unless_turned_off() {
     let mut rng = rng("pipeline_identity");
@@ -1408,6 +1410,7 @@ fn the_identity_is_kept_as_a_hypothesis_unless_turned_off() {
     blind.keypoints.random_keypoints = 0;
     let mut al = Aligner::new(Completer::Candle(&net), blind, Compute::Cpu);
     al.options.refine = None;
+    al.options.geometric = None;
     let r = al.align(&a, &a).unwrap();
     assert!(r.steps.iter().all(|s| s.failure.is_some()));
     assert_eq!(r.hypotheses.len(), 1);
@@ -1670,7 +1673,14 @@ fn the_whole_face_choice_file_reads_with_its_calibration() {
     assert_eq!(p.matcher, shipped.matcher);
     assert_eq!(p.descriptors, shipped.descriptors);
     let s = p.selection.expect("a fitted choice");
-    assert_eq!(s.features, EVIDENCE.map(String::from).to_vec());
+    // Fitted before the ups' tilt joined the evidence: it reads the 19 values before it.
+    assert_eq!(
+        s.features,
+        EVIDENCE[..19]
+            .iter()
+            .map(|e| e.to_string())
+            .collect::<Vec<_>>()
+    );
     assert_eq!(s.pairs, 300);
     let c = p.calibration.expect("a calibration of the choice's shares");
     assert!(c.pairs == 300 && c.probability(0.5) > c.probability(0.1));

@@ -334,6 +334,10 @@ struct PipelineArgs {
     /// robustly, beside the steps' matches): the `ours-no-geometric` ablation
     #[arg(long)]
     no_geometric: bool,
+    /// Take no answer from the geometric match alone (the parameters' geometric exit): every
+    /// pair goes through the steps, as fitting the probability and the exit needs
+    #[arg(long)]
+    no_geometric_exit: bool,
     /// The sensor model's pipeline parameters (JSON, as `relpose select --sensor` or
     /// `relpose calibrate --sensor` write them); default: the shipped ones
     #[arg(long, conflicts_with = "one_model")]
@@ -1643,6 +1647,9 @@ impl PipelineParts {
         if let Some(net) = &self.describer {
             a.describer = Some(completer(net, self.gpu.as_ref(), args.device)?);
         }
+        if args.no_geometric_exit {
+            a.geometric_exit = None;
+        }
         if let Some(net) = &self.sensor {
             let params = match &args.sensor_params {
                 Some(p) => relpose::pipeline::PipelineParams::read(p)?,
@@ -1654,6 +1661,9 @@ impl PipelineParts {
             );
             if let Some(d) = args.descriptors {
                 window.descriptors = d;
+            }
+            if args.no_geometric_exit {
+                window.geometric_exit = None;
             }
             a.window = Some(window);
         }
@@ -2689,6 +2699,7 @@ fn main() -> ExitCode {
                 up_tolerance: relpose::pipeline::UP_TOLERANCE_DEG,
                 no_up: false,
                 no_geometric: false,
+                no_geometric_exit: false,
                 sensor_params: None,
                 one_model: true,
                 device: *device,

@@ -279,7 +279,11 @@ pub(crate) fn reliability(path: &Path, methods: &[(String, Vec<PairResult>)]) ->
                 .draw_series(bins.iter().map(|b| {
                     EmptyElement::at((b.0, b.1))
                         + Circle::new((0, 0), 4, c.filled())
-                        + Text::new(format!("{}", b.2), (6, -14), (FONT, 12).into_font().color(&c))
+                        + Text::new(
+                            format!("{}", b.2),
+                            (6, -14),
+                            (FONT, 12).into_font().color(&c),
+                        )
                 }))
                 .map_err(e)?;
         }

@@ -422,11 +422,20 @@ fn rot_digits(v: f64) -> usize {
     if v.abs() < 1.0 { 2 } else { 1 }
 }
 
-/// The table as Markdown (one line per method and bucket).
+/// The table as Markdown (one line per method and bucket); with the top-3 and pool shares
+/// under 10° where any row has them.
 pub fn print_markdown(rows: &[Row]) -> String {
+    let extra = rows
+        .iter()
+        .any(|r| r.top3_lt_10.is_some() || r.pool_lt_10.is_some());
     let mut s = String::from(
-        "| overlap | method | pairs | <3° | <10° | <45° | mean° | median° | <0.1 m | <0.25 m | <0.5 m | mean m | s/pair |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| overlap | method | pairs | <3° | <10° | <45° | mean° | median° | <0.1 m | <0.25 m | <0.5 m | mean m | s/pair |",
     );
+    s += if extra {
+        " top-3 <10° | pool <10° |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
+    } else {
+        "\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
+    };
     // An empty bucket's NaNs show as a dash.
     let f = |v: f64, digits: usize| {
         if v.is_nan() {
@@ -452,6 +461,11 @@ pub fn print_markdown(rows: &[Row]) -> String {
             f(r.trans_mean, 2),
             f(r.seconds_per_pair, 2)
         );
+        if extra {
+            let g = |v: Option<f64>| v.map_or("–".to_string(), |v| f(v, 0));
+            s.pop();
+            s += &format!(" {} | {} |\n", g(r.top3_lt_10), g(r.pool_lt_10));
+        }
     }
     s
 }

@@ -204,6 +204,21 @@ pub(crate) mod tests {
     use crate::geom::Pose;
     use crate::rng::Rng;
 
+    /// A rigid motion: a turn about a random axis by an angle in `angle` (radians) and a
+    /// shift of up to `shift` metres along each axis.
+    pub(crate) fn random_motion(rng: &mut Rng, angle: (f64, f64), shift: f64) -> Pose {
+        let axis = rng.unit_vector();
+        Pose::from_axis_angle(
+            Vector3::new(axis.x as f64, axis.y as f64, axis.z as f64),
+            rng.range(angle.0, angle.1),
+            Vector3::new(
+                rng.range(-shift, shift),
+                rng.range(-shift, shift),
+                rng.range(-shift, shift),
+            ),
+        )
+    }
+
     /// A bumpy surface seen from about 2 m, on a jittered grid.
     pub(crate) fn bumpy_surface(rng: &mut Rng, step: f64) -> Vec<Vector3<f64>> {
         let bumps: Vec<(f64, f64, f64, f64)> = (0..20)
@@ -299,16 +314,7 @@ pub(crate) mod tests {
     fn features_do_not_change_under_a_rigid_motion() {
         let (mut rng, seed) = Rng::fresh();
         let points = bumpy_surface(&mut rng, 0.05);
-        let axis = rng.unit_vector();
-        let motion = Pose::from_axis_angle(
-            Vector3::new(axis.x as f64, axis.y as f64, axis.z as f64),
-            rng.range(0.2, 3.0),
-            Vector3::new(
-                rng.range(-1.0, 1.0),
-                rng.range(-1.0, 1.0),
-                rng.range(-1.0, 1.0),
-            ),
-        );
+        let motion = random_motion(&mut rng, (0.2, 3.0), 1.0);
         let tree = NearestTree::new(&points);
         let normals: Vec<Vector3<f64>> = estimate_normals(&points, &tree, 0.12, 30)
             .into_iter()

@@ -6,8 +6,10 @@
 //! Results are JSON Lines too: the input's fields, `"line"` (the pair's line in the list),
 //! `"estimate"`, `"confidence"`, `"probability"` (the calibrated chance of a rotation error
 //! under 10°, when the model has a calibration), `"seconds"`, `"inliers"` (the refined answer's
-//! inlier share, when refined), and with ground truth `"rot_err"` (degrees) and
-//! `"trans_err"` (metres); with `--candidates`, `"candidates"`: every refined hypothesis's
+//! inlier share, when refined), `"top"` (the best distinct hypotheses with their probabilities),
+//! `"geometric_match"` (the refined geometric match the exit decides on), and with ground truth
+//! `"rot_err"` (degrees), `"trans_err"` (metres) and `"pool_rot_err"` (the least rotation error
+//! among the refined candidates, each top hypothesis's `"rot_err"` too); with `--candidates`, `"candidates"`: every refined hypothesis's
 //! source, pose, evidence and (with ground truth) rotation error, what `relpose select` fits on; or
 //! `"error"` with the message. Each line is appended and flushed as
 //! its pair finishes. Rerun with the same output, finished pairs are skipped: the file is first
@@ -178,12 +180,12 @@ impl Outcome {
     }
 }
 
-/// The results' `"top"`: each hypothesis's pose, source, confidence and probability, with
+/// The results' `"top"`: each hypothesis's `"pose"`, source, confidence and probability, with
 /// ground truth its rotation error (`"rot_err"`).
 fn top_json(top: &[crate::pipeline::Hypothesis], truth: Option<&Pose>) -> Value {
     top.iter()
         .map(|h| {
-            let mut o = serde_json::json!({"estimate": h.pose, "source": h.source,
+            let mut o = serde_json::json!({"pose": h.pose, "source": h.source,
                 "confidence": h.confidence, "probability": h.probability});
             if let Some(t) = truth {
                 o["rot_err"] = rotation_error_deg(&h.pose, t).into();
@@ -219,7 +221,7 @@ fn result_line(
                 o.insert("top".into(), top_json(&r.top, truth));
             }
             if let Some(g) = &r.geometric_match {
-                let mut m = serde_json::json!({"estimate": g.pose, "inliers": g.inliers_after,
+                let mut m = serde_json::json!({"pose": g.pose, "inliers": g.inliers_after,
                     "kept": g.kept});
                 if let Some(t) = truth {
                     m["rot_err"] = rotation_error_deg(&g.pose, t).into();

@@ -12,6 +12,7 @@
 pub mod batch;
 pub mod calibrate;
 pub mod gravity;
+mod linear;
 pub mod pairs;
 pub mod probability;
 pub mod refine;

@@ -82,36 +82,19 @@ impl Probability {
                 "probability: features must be exactly {names:?} (this build's)"
             ));
         }
-        let n = names.len();
-        if self.mean.len() != n || self.scale.len() != n || self.weights.len() != n {
-            return Err(format!(
-                "probability: mean, scale and weights need {n} values each"
-            ));
-        }
-        if self
-            .mean
-            .iter()
-            .chain(&self.weights)
-            .any(|x| !x.is_finite())
-            || !self.bias.is_finite()
-        {
-            return Err("probability: a mean, weight or the bias is not finite".into());
-        }
-        if self.scale.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
-            return Err("probability: every scale must be positive".into());
-        }
-        Ok(())
+        super::linear::check(
+            "probability",
+            names.len(),
+            &self.mean,
+            &self.scale,
+            &self.weights,
+            self.bias,
+        )
     }
 
     /// The chance that a hypothesis with these features is within [`SUCCESS_DEG`].
     pub fn of(&self, x: &[f64]) -> f64 {
-        let z = self.bias
-            + x.iter()
-                .zip(&self.mean)
-                .zip(&self.scale)
-                .zip(&self.weights)
-                .map(|(((x, m), s), w)| w * (x - m) / s)
-                .sum::<f64>();
+        let z = super::linear::score(self.bias, x, &self.mean, &self.scale, &self.weights);
         1.0 / (1.0 + (-z).exp())
     }
 
@@ -135,20 +118,8 @@ impl Probability {
                 samples.len()
             )));
         }
-        let count = samples.len() as f64;
-        let mean: Vec<f64> = (0..n)
-            .map(|j| samples.iter().map(|(x, _)| x[j]).sum::<f64>() / count)
-            .collect();
-        let scale: Vec<f64> = (0..n)
-            .map(|j| {
-                let var = samples
-                    .iter()
-                    .map(|(x, _)| (x[j] - mean[j]).powi(2))
-                    .sum::<f64>()
-                    / count;
-                var.sqrt() + 1e-6
-            })
-            .collect();
+        let rows: Vec<&[f64]> = samples.iter().map(|(x, _)| x.as_slice()).collect();
+        let (mean, scale) = super::linear::mean_and_scale(&rows, n);
         // Standardised, with a leading 1 for the bias.
         let z: Vec<(Vec<f64>, f64)> = samples
             .iter()

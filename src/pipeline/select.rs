@@ -155,36 +155,19 @@ impl Selection {
                 "selection: features must be this build's evidence {EVIDENCE:?}, or its first ones"
             ));
         }
-        if self.mean.len() != n || self.scale.len() != n || self.weights.len() != n {
-            return Err(format!(
-                "selection: mean, scale and weights need {n} values each"
-            ));
-        }
-        if self
-            .mean
-            .iter()
-            .chain(&self.weights)
-            .any(|x| !x.is_finite())
-            || !self.bias.is_finite()
-        {
-            return Err("selection: a mean, weight or the bias is not finite".into());
-        }
-        if self.scale.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
-            return Err("selection: every scale must be positive".into());
-        }
-        Ok(())
+        super::linear::check(
+            "selection",
+            n,
+            &self.mean,
+            &self.scale,
+            &self.weights,
+            self.bias,
+        )
     }
 
     /// The preference for a hypothesis of this evidence (larger is better).
     pub fn logit(&self, evidence: &[f64]) -> f64 {
-        self.bias
-            + evidence
-                .iter()
-                .zip(&self.mean)
-                .zip(&self.scale)
-                .zip(&self.weights)
-                .map(|(((x, m), s), w)| w * (x - m) / s)
-                .sum::<f64>()
+        super::linear::score(self.bias, evidence, &self.mean, &self.scale, &self.weights)
     }
 
     /// Which of these candidates' evidence it prefers: the first of the largest logits, as
@@ -225,16 +208,8 @@ impl Selection {
                 bad.len()
             )));
         }
-        let count = all.len().max(1) as f64;
-        let mean: Vec<f64> = (0..n)
-            .map(|j| all.iter().map(|x| x[j]).sum::<f64>() / count)
-            .collect();
-        let scale: Vec<f64> = (0..n)
-            .map(|j| {
-                let var = all.iter().map(|x| (x[j] - mean[j]).powi(2)).sum::<f64>() / count;
-                var.sqrt() + 1e-6
-            })
-            .collect();
+        let rows: Vec<&[f64]> = all.iter().map(|x| x.as_slice()).collect();
+        let (mean, scale) = super::linear::mean_and_scale(&rows, n);
         if !pairs.iter().flatten().any(|(_, e)| *e < SUCCESS_DEG) {
             return Err(Error::BadInput(format!(
                 "selection needs pairs with a hypothesis under {SUCCESS_DEG}°: none of {}",

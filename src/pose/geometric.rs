@@ -447,6 +447,7 @@ pub fn estimate(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::geom::fpfh::tests::{bumpy_surface, random_motion};
 
     fn random_features(rng: &mut Rng, n: usize) -> Vec<Fpfh> {
         (0..n)
@@ -482,16 +483,7 @@ mod tests {
     #[test]
     fn ransac_finds_the_motion_among_outliers() {
         let (mut rng, seed) = Rng::fresh();
-        let axis = rng.unit_vector();
-        let truth = Pose::from_axis_angle(
-            Vector3::new(axis.x as f64, axis.y as f64, axis.z as f64),
-            rng.range(0.1, 3.0),
-            Vector3::new(
-                rng.range(-1.0, 1.0),
-                rng.range(-1.0, 1.0),
-                rng.range(-1.0, 1.0),
-            ),
-        );
+        let truth = random_motion(&mut rng, (0.1, 3.0), 1.0);
         let n = 400;
         let a: Vec<Vector3<f64>> = (0..n)
             .map(|_| {
@@ -547,18 +539,9 @@ mod tests {
     #[test]
     fn two_views_of_a_bumpy_surface_are_registered() {
         let (mut rng, seed) = Rng::fresh();
-        let surface = crate::geom::fpfh::tests::bumpy_surface(&mut rng, 0.01);
+        let surface = bumpy_surface(&mut rng, 0.01);
         // A sees the left two thirds, B the right two thirds from a camera moved by `truth`.
-        let axis = rng.unit_vector();
-        let truth = Pose::from_axis_angle(
-            Vector3::new(axis.x as f64, axis.y as f64, axis.z as f64),
-            rng.range(0.1, 0.6),
-            Vector3::new(
-                rng.range(-0.3, 0.3),
-                rng.range(-0.3, 0.3),
-                rng.range(-0.3, 0.3),
-            ),
-        );
+        let truth = random_motion(&mut rng, (0.1, 0.6), 0.3);
         let a: Vec<Vector3<f64>> = surface.iter().filter(|p| p.x < 0.33).copied().collect();
         let b: Vec<Vector3<f64>> = surface
             .iter()
