@@ -207,9 +207,13 @@ pub(crate) fn confidence_scatter(
 /// The bins of a reliability figure: predicted probability in tenths.
 const RELIABILITY_BINS: usize = 10;
 
+/// A tenth of predicted probability: the mean prediction in it, the share of right answers
+/// and how many there were.
+type ReliabilityBin = (f64, f64, usize);
+
 /// Per tenth of predicted probability, the mean prediction, the observed share of right
 /// answers (rotation error under 10°) and the count; empty bins left out.
-pub(crate) fn reliability_bins(results: &[PairResult]) -> Vec<(f64, f64, usize)> {
+pub(crate) fn reliability_bins(results: &[PairResult]) -> Vec<ReliabilityBin> {
     let mut bins = vec![(0.0, 0usize, 0usize); RELIABILITY_BINS];
     for r in results {
         let Some(p) = r.probability.filter(|p| p.is_finite()) else {
@@ -230,7 +234,7 @@ pub(crate) fn reliability_bins(results: &[PairResult]) -> Vec<(f64, f64, usize)>
 /// with probabilities, each point labelled with its count: a calibrated method lies on the
 /// diagonal.
 pub(crate) fn reliability(path: &Path, methods: &[(String, Vec<PairResult>)]) -> Result<bool> {
-    let shown: Vec<(usize, &str, Vec<(f64, f64, usize)>)> = methods
+    let shown: Vec<(usize, &str, Vec<ReliabilityBin>)> = methods
         .iter()
         .enumerate()
         .map(|(k, (name, r))| (k, name.as_str(), reliability_bins(r)))
