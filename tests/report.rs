@@ -32,6 +32,9 @@ fn line(method: Option<&str>, r: &PairResult) -> String {
     if let Some(m) = method {
         v["method"] = m.into();
     }
+    if let Some(p) = r.probability {
+        v["probability"] = p.into();
+    }
     v.to_string() + "\n"
 }
 
@@ -189,7 +192,11 @@ fn plot_draws_every_figure_its_inputs_allow() {
     let results = dir.join("results.jsonl");
     let text: String = (0..30)
         .map(|i| {
-            let r = result(i % 3, rng.range(0.0, 180.0), rng.range(0.0, 1.0));
+            let mut r = result(i % 3, rng.range(0.0, 180.0), rng.range(0.0, 1.0));
+            // relpose's lines carry a probability (the reliability figure's), the peer's none.
+            if i % 2 == 0 {
+                r.probability = Some(rng.range(0.0, 1.0));
+            }
             line(Some(if i % 2 == 0 { "ours" } else { "peer" }), &r)
         })
         .collect();
@@ -219,6 +226,7 @@ fn plot_draws_every_figure_its_inputs_allow() {
     for name in [
         "rotation-error.png",
         "confidence.png",
+        "reliability.png",
         "completion-by-angle.png",
     ] {
         let img = png(&out_dir.join(name));

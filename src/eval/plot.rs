@@ -506,3 +506,63 @@ pub fn plot(inputs: &[PathBuf], out: &Path) -> Result<Vec<PathBuf>> {
     }
     Ok(written)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reliability_bins_count_each_tenth() {
+        let (mut rng, seed) = crate::rng::Rng::fresh();
+        let results: Vec<PairResult> = (0..500)
+            .map(|_| {
+                let p = rng.range(0.0, 1.0);
+                PairResult {
+                    bucket: None,
+                    rot_err_deg: if rng.range(0.0, 1.0) < p { 2.0 } else { 50.0 },
+                    trans_err_m: 0.0,
+                    seconds: 0.0,
+                    confidence: 0.0,
+                    probability: (rng.below(10) > 0).then_some(p),
+                    top_rot_err: None,
+                    pool_rot_err: None,
+                }
+            })
+            .collect();
+        let bins = reliability_bins(&results);
+        let with: Vec<&PairResult> = results.iter().filter(|r| r.probability.is_some()).collect();
+        assert_eq!(
+            bins.iter().map(|b| b.2).sum::<usize>(),
+            with.len(),
+            "seed {seed}"
+        );
+        for (mean, share, n) in &bins {
+            let k = (mean * 10.0) as usize;
+            let inside: Vec<&&PairResult> = with
+                .iter()
+                .filter(|r| ((r.probability.unwrap() * 10.0) as usize).min(9) == k)
+                .collect();
+            assert_eq!(inside.len(), *n, "seed {seed}");
+            let right = inside.iter().filter(|r| r.rot_err_deg < 10.0).count();
+            assert!(
+                (share - right as f64 / *n as f64).abs() < 1e-12,
+                "seed {seed}"
+            );
+        }
+        // Drawn from their own chances, the shares follow the predictions.
+        let far = bins
+            .iter()
+            .filter(|b| b.2 >= 30 && (b.0 - b.1).abs() > 0.3)
+            .count();
+        assert_eq!(far, 0, "seed {seed}: {bins:?}");
+        let none: Vec<PairResult> = results
+            .iter()
+            .cloned()
+            .map(|mut r| {
+                r.probability = None;
+                r
+            })
+            .collect();
+        assert!(reliability_bins(&none).is_empty());
+    }
+}
