@@ -430,8 +430,9 @@ enum EvalCommand {
         /// Write every pair's result per method as JSON Lines (as `relpose batch` does)
         #[arg(long)]
         results: Option<PathBuf>,
-        /// Also run the ablations of ours: without the up check (ours-no-up) and the matcher's
-        /// (closed form, IRLS only, spectral only)
+        /// Also run the ablations of ours: without the up check (ours-no-up), without the
+        /// geometric hypotheses (ours-no-geometric) and the matcher's (closed form, IRLS only,
+        /// spectral only)
         #[arg(long)]
         ablations: bool,
         /// Only these methods (comma-separated: ours, ours-nr, ours-nc, identity)
@@ -1842,6 +1843,9 @@ fn align(
             a[0], a[1], a[2], b[0], b[1], b[2], args.up_tolerance
         ),
         None if args.no_up => println!("up check: off"),
+        None if r.steps.is_empty() => {
+            println!("up check: not run (the geometric match was taken without the steps)")
+        }
         None => println!(
             "up check: stood aside (no up read from a scan, or no hypothesis within the tolerance)"
         ),
@@ -1866,8 +1870,8 @@ fn align(
     }
     let t = &r.timings;
     println!(
-        "time: {:.2} s (completion {:.2}, warp {:.2}, matching {:.2}, scoring {:.2}, refinement {:.2})",
-        r.seconds, t.completion, t.warp, t.matching, t.scoring, t.refinement
+        "time: {:.2} s (completion {:.2}, warp {:.2}, matching {:.2}, geometric {:.2}, scoring {:.2}, refinement {:.2})",
+        r.seconds, t.completion, t.warp, t.matching, t.geometric, t.scoring, t.refinement
     );
     if let Some(path) = json {
         relpose::files::write_json(path, &r, "alignment")?;
