@@ -2513,12 +2513,11 @@ fn calibrate_from_evidence(results: &std::path::Path, refit: &RefitArgs) -> Resu
         .map(|(_, ok)| *ok)
         .collect();
     let answers_right = held.iter().filter(|(_, ok)| *ok).count();
+    let sure_right = sure.iter().filter(|ok| **ok).count();
     println!(
-        "out of fold ({folds} folds): {} of {} answers at probability >= 0.5, {} of them right; {} of the {answers_right} right answers among them",
+        "out of fold ({folds} folds): {} of {} answers at probability >= 0.5, {sure_right} of them right; {sure_right} of the {answers_right} right answers among them",
         sure.len(),
         held.len(),
-        sure.iter().filter(|ok| **ok).count(),
-        sure.iter().filter(|ok| **ok).count()
     );
     p.probability = Some(m);
     // The model takes the curve's place.

@@ -618,11 +618,14 @@ impl<'a> Aligner<'a> {
         timings.geometric += t.elapsed().as_secs_f64();
         // The geometric match refined at once: what the exit decides on (measured on every pair,
         // so that the exit's threshold is fitted on exactly this).
-        let geometric_match = match (&o.refine, geometric.first()) {
-            (Some(opts), Some(first)) => {
+        // B's cloud with its search tree, built once for every refinement of the pair.
+        let t = Instant::now();
+        let target = o.refine.as_ref().map(|_| refine::Target::new(clouds.1));
+        timings.refinement += t.elapsed().as_secs_f64();
+        let geometric_match = match (&o.refine, &target, geometric.first()) {
+            (Some(opts), Some(target), Some(first)) => {
                 let t = Instant::now();
-                let r =
-                    refine::refine(clouds.0, &refine::Target::new(clouds.1), &first.pose, opts)?;
+                let r = refine::refine(clouds.0, target, &first.pose, opts)?;
                 timings.refinement += t.elapsed().as_secs_f64();
                 Some(r)
             }
@@ -693,20 +696,18 @@ impl<'a> Aligner<'a> {
                 };
                 timings.warp += t.elapsed().as_secs_f64();
                 let t = Instant::now();
-                let complete =
-                    |scan: &Scan, w: Option<&crate::warp::Warped>, memo: &mut LayerMemo| {
-                        let input = NetInput {
-                            own: Planes::of_scan(scan),
-                            warped: w.map(Planes::of_warped),
-                        };
-                        completer.complete_reusing(&input, Some(memo))
+                let complete = |scan: &Scan, w: Option<&crate::warp::Warped>, memo| {
+                    let input = NetInput {
+                        own: Planes::of_scan(scan),
+                        warped: w.map(Planes::of_warped),
                     };
-                let (memo_a, memo_b) = &mut memos;
-                let (wa, wb) = match &warped {
-                    Some((wa, wb)) => (Some(wa), Some(wb)),
-                    None => (None, None),
+                    completer.complete_reusing(&input, Some(memo))
                 };
-                let (ca, cb) = rayon::join(|| complete(a, wa, memo_a), || complete(b, wb, memo_b));
+                let (memo_a, memo_b) = &mut memos;
+                let (ca, cb) = rayon::join(
+                    || complete(a, warped.as_ref().map(|w| &w.0), memo_a),
+                    || complete(b, warped.as_ref().map(|w| &w.1), memo_b),
+                );
                 let (mut ca, mut cb) = (ca?, cb?);
                 if let Some(d) = &self.describer {
                     ca = describe_completion(d, a, ca)?;
@@ -832,14 +833,12 @@ impl<'a> Aligner<'a> {
         } else {
             distinct(hypotheses, o.distinct_deg, o.hypotheses.max(1))
         };
-        if let (Some(opts), false) = (&o.refine, kept.is_empty()) {
+        if let (Some(opts), Some(target), false) = (&o.refine, &target, kept.is_empty()) {
             let t = Instant::now();
-            let (ca, cb) = clouds;
-            let target = refine::Target::new(cb);
             // Each hypothesis alone, so in parallel with the same answers as one by one.
             use rayon::prelude::*;
             kept.par_iter_mut().try_for_each(|h| -> Result<()> {
-                let mut r = refine::refine(ca, &target, &h.pose, opts)?;
+                let mut r = refine::refine(clouds.0, target, &h.pose, opts)?;
                 // An ICP answer that turns the ups apart is not kept either.
                 r.kept &= up_checked(ups.as_ref(), o.up_tolerance_deg, soft_up, &r.pose).is_some();
                 if r.kept {
