@@ -11,19 +11,23 @@ impl Rng {
         Rng(seed ^ 0x9E37_79B9_7F4A_7C15)
     }
 
-    /// A generator seeded from the clock, for tests that want fresh inputs on every run.
+    /// A test's generator: by default seeded from `name` (the same inputs on every run, so a
+    /// failure is not luck of the draw); `RELPOSE_TEST_SEED=fresh` seeds it from the clock
+    /// (`.ci/fresh-seeds` sweeps that way), `RELPOSE_TEST_SEED=<u64>` replays a printed seed.
     /// The seed is returned so that a failing run can be repeated.
-    pub fn fresh() -> (Self, u64) {
-        let seed = match std::env::var("RELPOSE_TEST_SEED") {
-            // A typo must not quietly replay seed 0.
-            Ok(s) => s
-                .trim()
-                .parse()
-                .unwrap_or_else(|_| panic!("RELPOSE_TEST_SEED={s:?} is not a seed (a u64)")),
-            Err(_) => std::time::SystemTime::now()
+    pub fn for_test(name: &str) -> (Self, u64) {
+        let seed = match std::env::var("RELPOSE_TEST_SEED").as_deref().map(str::trim) {
+            Err(_) => name.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+                (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
+            }),
+            Ok("fresh") => std::time::SystemTime::now()
                 .duration_since(std::time::UNIX_EPOCH)
                 .map(|d| d.as_nanos() as u64)
                 .unwrap_or(1),
+            // A typo must not quietly replay seed 0.
+            Ok(s) => s.parse().unwrap_or_else(|_| {
+                panic!("RELPOSE_TEST_SEED={s:?} is not a seed (a u64) or `fresh`")
+            }),
         };
         (Rng::new(seed), seed)
     }
@@ -33,6 +37,7 @@ impl Rng {
         self.0
     }
 
+    #[cfg(feature = "train")]
     pub(crate) fn from_state(state: u64) -> Self {
         Rng(state)
     }
@@ -112,7 +117,7 @@ mod tests {
     /// The front holds distinct elements, each element as often first as any other.
     #[test]
     fn pick_distinct_draws_distinct_elements_uniformly() {
-        let (mut rng, seed) = super::Rng::fresh();
+        let (mut rng, seed) = super::Rng::for_test(concat!(module_path!(), ":", line!()));
         let mut first = [0usize; 5];
         for _ in 0..20_000 {
             let mut v: Vec<usize> = (0..5).collect();

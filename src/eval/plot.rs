@@ -513,7 +513,7 @@ mod tests {
 
     #[test]
     fn reliability_bins_count_each_tenth() {
-        let (mut rng, seed) = crate::rng::Rng::fresh();
+        let (mut rng, seed) = crate::rng::Rng::for_test(concat!(module_path!(), ":", line!()));
         let results: Vec<PairResult> = (0..500)
             .map(|_| {
                 let p = rng.range(0.0, 1.0);

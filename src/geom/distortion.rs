@@ -189,7 +189,7 @@ mod tests {
             p2: 0.0,
             k3: 0.0,
         };
-        let (mut rng, seed) = crate::rng::Rng::fresh();
+        let (mut rng, seed) = crate::rng::Rng::for_test(concat!(module_path!(), ":", line!()));
         for _ in 0..100 {
             let (x, y) = (rng.range(-1.0, 1.0), rng.range(-1.0, 1.0));
             assert_eq!(none.distort(x, y), (x, y), "seed {seed}");

@@ -252,7 +252,7 @@ pub(crate) mod tests {
 
     #[test]
     fn voxels_average_their_points_in_a_fixed_order() {
-        let (mut rng, seed) = Rng::fresh();
+        let (mut rng, seed) = Rng::for_test(concat!(module_path!(), ":", line!()));
         let mut points: Vec<Vector3<f64>> = (0..500)
             .map(|_| {
                 Vector3::new(
@@ -285,7 +285,7 @@ pub(crate) mod tests {
 
     #[test]
     fn normals_of_a_plane_are_its_normal_facing_the_camera() {
-        let (mut rng, seed) = Rng::fresh();
+        let (mut rng, seed) = Rng::for_test(concat!(module_path!(), ":", line!()));
         let n = rng.unit_vector();
         let n = Vector3::new(n.x as f64, n.y as f64, n.z as f64);
         let centre = Vector3::new(0.0, 0.0, 3.0);
@@ -312,7 +312,7 @@ pub(crate) mod tests {
 
     #[test]
     fn features_do_not_change_under_a_rigid_motion() {
-        let (mut rng, seed) = Rng::fresh();
+        let (mut rng, seed) = Rng::for_test(concat!(module_path!(), ":", line!()));
         let points = bumpy_surface(&mut rng, 0.05);
         let motion = random_motion(&mut rng, (0.2, 3.0), 1.0);
         let tree = NearestTree::new(&points);

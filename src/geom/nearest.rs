@@ -178,7 +178,7 @@ mod tests {
     /// on clustered points (many queries far from all), with duplicates and tiny clouds.
     #[test]
     fn nearest_within_equals_brute_force() {
-        let (mut rng, seed) = crate::rng::Rng::fresh();
+        let (mut rng, seed) = crate::rng::Rng::for_test(concat!(module_path!(), ":", line!()));
         for n in [0usize, 1, 5, 13, 2000] {
             let mut points: Vec<Vector3<f64>> = (0..n)
                 .map(|_| {

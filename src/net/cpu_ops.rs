@@ -1285,7 +1285,7 @@ mod tests {
     /// both signs and large ones.
     #[test]
     fn dispatched_loops_are_the_same_at_every_level() {
-        let (mut rng, seed) = crate::rng::Rng::fresh();
+        let (mut rng, seed) = crate::rng::Rng::for_test(concat!(module_path!(), ":", line!()));
         for n in [1usize, 7, 8, 17, 37, 1000] {
             let x: Vec<f32> = (0..n)
                 .map(|_| rng.range(-4.0, 4.0) as f32 * if rng.below(8) == 0 { 1e3 } else { 1.0 })

@@ -162,7 +162,7 @@ mod tests {
     /// centroid; a pose already level is left as it is.
     #[test]
     fn levelling_is_the_least_turn_onto_the_other_up() {
-        let (mut rng, seed) = Rng::fresh();
+        let (mut rng, seed) = Rng::for_test(concat!(module_path!(), ":", line!()));
         for _ in 0..200 {
             let ups = Ups {
                 a: unit(&mut rng),

@@ -318,7 +318,7 @@ mod tests {
 
     #[test]
     fn the_fit_recovers_which_feature_tells_and_is_calibrated() {
-        let (mut rng, seed) = Rng::fresh();
+        let (mut rng, seed) = Rng::for_test(concat!(module_path!(), ":", line!()));
         let n = feature_names().len();
         // Right with a chance that rises with feature 2 (agreeing), nothing else matters.
         let sample = |rng: &mut Rng| {

@@ -311,7 +311,7 @@ mod tests {
     /// (inclusive), and nothing where no point is that close.
     #[test]
     fn bounded_nearest_equals_brute_force() {
-        let (mut rng, seed) = crate::rng::Rng::fresh();
+        let (mut rng, seed) = crate::rng::Rng::for_test(concat!(module_path!(), ":", line!()));
         let mut cloud = Cloud::default();
         // Clustered points, so that many queries lie far from all of them.
         for _ in 0..2000 {

@@ -514,7 +514,7 @@ mod tests {
     /// sum past the underflow) and the gates select the 0 the whole sum gives.
     #[test]
     fn stopped_sums_change_no_entry() {
-        let (mut rng, seed) = crate::rng::Rng::fresh();
+        let (mut rng, seed) = crate::rng::Rng::for_test(concat!(module_path!(), ":", line!()));
         // Tight g's like the shipped ones: most entries underflow, at every stage.
         let g = Sigmas {
             feat: 0.2,

@@ -457,7 +457,7 @@ mod tests {
 
     #[test]
     fn feature_neighbours_equal_a_scan_of_every_pair() {
-        let (mut rng, seed) = Rng::fresh();
+        let (mut rng, seed) = Rng::for_test(concat!(module_path!(), ":", line!()));
         for (na, nb) in [(1, 1), (7, 300), (600, 257), (300, 5)] {
             let (a, b) = (random_features(&mut rng, na), random_features(&mut rng, nb));
             let (ab, ba) = nearest_features(&a, &b);
@@ -482,7 +482,7 @@ mod tests {
 
     #[test]
     fn ransac_finds_the_motion_among_outliers() {
-        let (mut rng, seed) = Rng::fresh();
+        let (mut rng, seed) = Rng::for_test(concat!(module_path!(), ":", line!()));
         let truth = random_motion(&mut rng, (0.1, 3.0), 1.0);
         let n = 400;
         let a: Vec<Vector3<f64>> = (0..n)
@@ -538,7 +538,7 @@ mod tests {
 
     #[test]
     fn two_views_of_a_bumpy_surface_are_registered() {
-        let (mut rng, seed) = Rng::fresh();
+        let (mut rng, seed) = Rng::for_test(concat!(module_path!(), ":", line!()));
         let surface = bumpy_surface(&mut rng, 0.01);
         // A sees the left two thirds, B the right two thirds from a camera moved by `truth`.
         let truth = random_motion(&mut rng, (0.1, 0.6), 0.3);

@@ -533,7 +533,7 @@ mod tests {
     #[test]
     fn observed_keypoints_top_up_with_distinct_observed_pixels() {
         use crate::geom::cube::{FRONT, pixel_face};
-        let (_, seed) = crate::rng::Rng::fresh();
+        let (_, seed) = crate::rng::Rng::for_test(concat!(module_path!(), ":", line!()));
         let face = |i: usize| pixel_face(i, 16) == FRONT;
         let map = flat_map(face);
         let usable = (0..map.depth.len())
@@ -614,7 +614,7 @@ mod tests {
 
     #[test]
     fn row_at_a_time_blur_is_the_per_pixel_one() {
-        let (mut rng, seed) = crate::rng::Rng::fresh();
+        let (mut rng, seed) = crate::rng::Rng::for_test(concat!(module_path!(), ":", line!()));
         // Images narrower and lower than the widest kernel, so that both borders clamp.
         for (w, h, sigma) in [
             (37usize, 23usize, 1.6f32),
@@ -672,7 +672,7 @@ mod tests {
     /// both signs, sizes with and without interior rows, contrasts that pass few and many.
     #[test]
     fn dog_computed_once_is_the_test_per_read() {
-        let (mut rng, seed) = crate::rng::Rng::fresh();
+        let (mut rng, seed) = crate::rng::Rng::for_test(concat!(module_path!(), ":", line!()));
         for (w, h) in [(40usize, 31usize), (3, 3), (7, 2), (1, 9)] {
             let mut img = rng.vec_f32(w * h, 0.0, 0.2);
             for _ in 0..6 {

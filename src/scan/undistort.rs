@@ -88,7 +88,7 @@ mod tests {
 
     #[test]
     fn undistorting_a_distorted_picture_gives_the_pinhole_picture() {
-        let (mut rng, seed) = crate::rng::Rng::fresh();
+        let (mut rng, seed) = crate::rng::Rng::for_test(concat!(module_path!(), ":", line!()));
         let k = Intrinsics {
             fx: rng.range(480.0, 560.0),
             fy: rng.range(480.0, 560.0),

@@ -20,10 +20,11 @@ pub fn gpu() -> &'static Gpu {
     })
 }
 
-/// A generator with a fresh seed, printed so that a failure can be replayed with
-/// `RELPOSE_TEST_SEED=<seed>`.
+/// The test's generator ([`Rng::for_test`]: seeded from its name unless
+/// `RELPOSE_TEST_SEED=fresh` or a seed is given), its seed printed so that a failure can be
+/// replayed with `RELPOSE_TEST_SEED=<seed>`.
 pub fn rng(test: &str) -> Rng {
-    let (rng, seed) = Rng::fresh();
+    let (rng, seed) = Rng::for_test(test);
     eprintln!("{test}: RELPOSE_TEST_SEED={seed}");
     rng
 }
