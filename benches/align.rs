@@ -12,8 +12,8 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
 
-use relpose::pipeline::{Timings, refine::Cloud, shipped, spec::FRAME_CLOUD_POINTS};
-use relpose::{Compute, Gpu, Scan, scan::load_7scenes};
+use relpose::pipeline::{Timings, refine::Cloud, spec::FRAME_CLOUD_POINTS};
+use relpose::{Aligner, Compute, Gpu, Scan, scan::load_7scenes};
 
 const RUNS: usize = 3;
 
@@ -71,11 +71,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let open3d = run_open3d(root, &sa, &sb);
 
     let gpu = Gpu::new().ok();
-    let models = shipped::Models::load()?;
-    let aligner = models.aligner(gpu.as_ref())?;
-    let compute = aligner.compute;
+    let aligner = Aligner::shipped(gpu.as_ref())?;
+    let compute = aligner.compute();
     let (fa, fb) = (load_7scenes(&sa)?, load_7scenes(&sb)?);
-    let size = aligner.completer.face_size();
+    let size = aligner.face_size();
     println!(
         "the sample pair (frame-000010, frame-000050), {RUNS} runs after a warm-up; matcher on {}",
         match compute {

@@ -4,8 +4,7 @@
 
 use std::path::Path;
 
-use relpose::pipeline::{refine::Cloud, shipped, spec::FRAME_CLOUD_POINTS};
-use relpose::{Compute, Gpu, Scan, scan::load_7scenes};
+use relpose::{Aligner, Gpu, scan::load_7scenes};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     // The host's own device, as any wgpu application creates it.
@@ -19,25 +18,18 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ..Default::default()
     }))?;
 
-    // relpose borrows it: no second device is created.
+    // relpose shares it: no second device is created. The aligner owns what it needs (the
+    // shipped models, a handle on the device), so the host can keep it in its own state.
     let gpu = Gpu::from_device(device.clone(), queue.clone());
-    // The shipped models, aligning as `relpose align` does: the sensor model for sensor windows
-    // (these are Kinect frames), the matcher's kernels on the GPU, or on a CPU adapter
-    // (lavapipe) their Rust twins, which are faster there.
-    let models = shipped::Models::load()?;
-    let aligner = models.aligner(Some(&gpu))?;
+    // As `relpose align` aligns: the sensor model for sensor windows (these are Kinect frames),
+    // the matcher's kernels on the GPU, or on a CPU adapter (lavapipe) their Rust twins, which
+    // are faster there.
+    let aligner = Aligner::shipped(Some(&gpu))?;
 
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/sample");
     let fa = load_7scenes(&root.join("frame-000010"))?;
     let fb = load_7scenes(&root.join("frame-000050"))?;
-    let size = aligner.completer.face_size();
-    let a = Scan::from_frame(&fa, size, Compute::Gpu(&gpu))?;
-    let b = Scan::from_frame(&fb, size, Compute::Gpu(&gpu))?;
-    let (ca, cb) = (
-        Cloud::from_frame(&fa, FRAME_CLOUD_POINTS),
-        Cloud::from_frame(&fb, FRAME_CLOUD_POINTS),
-    );
-    let result = aligner.align_with_clouds(&a, &b, Some((&ca, &cb)))?;
+    let result = aligner.align_frames(&fa, &fb)?;
 
     println!("adapter: {}", gpu.info().name);
     println!("pose of frame-000010's camera frame in frame-000050's (p_B = R p_A + t):");

@@ -20,20 +20,18 @@
 //! #     ..Default::default()
 //! # }))?;
 //! # std::env::set_current_dir(env!("CARGO_MANIFEST_DIR"))?;
-//! use relpose::pipeline::shipped;
 //! let gpu = relpose::Gpu::from_device(device.clone(), queue.clone()); // or relpose::Gpu::new()?
-//! // Both shipped models and their parameters, aligning as `relpose align` does: the sensor model
-//! // for sensor frames, the matcher's kernels on the GPU or, on a CPU adapter (lavapipe), their
-//! // Rust twins. `Aligner::new` builds one from your own model and parameters.
-//! let models = shipped::Models::load()?;
-//! let aligner = models.aligner(Some(&gpu))?;
-//! let frame_a = relpose::scan::load_7scenes("assets/sample/frame-000010".as_ref())?;
-//! let frame_b = relpose::scan::load_7scenes("assets/sample/frame-000050".as_ref())?;
-//! let a = relpose::Scan::from_frame(&frame_a, 64, relpose::Compute::Gpu(&gpu))?;
-//! let b = relpose::Scan::from_frame(&frame_b, 64, relpose::Compute::Gpu(&gpu))?;
-//! let result = aligner.align(&a, &b)?;   // result.pose maps A's camera frame into B's
-//! # assert!(result.pose.r.iter().all(|v| v.is_finite()));
-//! # assert!(result.probability.is_some_and(|p| p > 0.0 && p < 1.0));
+//! // What `relpose align` runs: both shipped models and their parameters (the sensor model for
+//! // sensor frames), the matcher's kernels on the GPU or, on a CPU adapter (lavapipe), their
+//! // Rust twins. It owns all of it: keep it in your own state. `AlignerBuilder` chooses otherwise.
+//! let aligner = relpose::Aligner::shipped(Some(&gpu))?;
+//! let a = relpose::scan::load_7scenes("assets/sample/frame-000010".as_ref())?;
+//! let b = relpose::scan::load_7scenes("assets/sample/frame-000050".as_ref())?;
+//! let result = aligner.align_frames(&a, &b)?; // result.pose maps A's camera frame into B's
+//! // Or by name, as the command line takes them: aligner.align_specs("DIR/frame-000010", "tum=DIR,index=5")
+//! # let truth = relpose::Pose::between_cameras(&a.camera_to_world.unwrap(), &b.camera_to_world.unwrap());
+//! # assert!(relpose::geom::rotation_error_deg(&result.pose, &truth) < 1.0);
+//! # assert!(result.probability.is_some_and(|p| p > 0.5 && p <= 1.0));
 //! # Ok(())
 //! # }
 //! ```
@@ -62,5 +60,5 @@ pub mod warp;
 pub use error::{Error, Result};
 pub use geom::Pose;
 pub use gpu::{Compute, Gpu};
-pub use pipeline::{AlignOptions, Aligner, Alignment};
+pub use pipeline::{AlignOptions, Aligner, AlignerBuilder, Alignment};
 pub use scan::{Frame, Scan};

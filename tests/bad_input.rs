@@ -767,8 +767,10 @@ fn a_problem_found_inside_the_pipeline_names_the_scans() {
     let seen = a.mask.iter().position(|m| *m == 1).unwrap();
     a.color[seen] = [f32::NAN; 3];
     let aligner = Aligner::new(
-        relpose::net::complete::Completer::Candle(&net),
-        relpose::pose::Matcher::default(),
+        relpose::pipeline::Model::new(
+            relpose::net::complete::Completer::candle(&net),
+            relpose::pipeline::PipelineParams::of_matcher(relpose::pose::Matcher::default()),
+        ),
         Compute::Cpu,
     );
     let Err(e) = aligner.align(&a, &b) else {

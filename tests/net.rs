@@ -382,12 +382,12 @@ fn completer_runs_either_path_and_auto_picks_candle_on_a_cpu_adapter() {
         Completer::Candle(_)
     ));
     let inputs = random_inputs(&spec, &mut rng);
-    let a = Completer::Candle(&net).complete_named(&inputs).unwrap();
+    let a = Completer::candle(&net).complete_named(&inputs).unwrap();
     // A missing input is an error on either path, not a panic.
     let mut missing = inputs.clone();
     missing.remove("warp.dm");
-    assert!(Completer::Candle(&net).complete_named(&missing).is_err());
-    let b = Completer::Wgsl(WgslNet::from_candle(gpu(), &net).unwrap())
+    assert!(Completer::candle(&net).complete_named(&missing).is_err());
+    let b = Completer::Wgsl(Box::new(WgslNet::from_candle(gpu(), &net).unwrap()))
         .complete_named(&inputs)
         .unwrap();
     assert!(max_rel(&b.depth, &a.depth) < 1e-4);
@@ -491,7 +491,7 @@ fn shipped_model_loads_and_beats_the_baseline_on_fresh_rooms() {
     let views = evaluation_views(&root, Split::Train, 12).unwrap();
     assert_eq!(views.len(), 12);
     let (model, baseline) = evaluate(
-        &Completer::Candle(&net),
+        &Completer::candle(&net),
         &views,
         relpose::synth::observe::Observation::Full,
         |_| {},
@@ -534,7 +534,7 @@ fn shipped_model_loads_and_beats_the_baseline_on_fresh_rooms() {
     .unwrap();
     use relpose::synth::observe::Observation;
     let run = |net: &CandleNet, o: Observation| {
-        let (m, b) = evaluate(&Completer::Candle(net), &views, o, |_| {}).unwrap();
+        let (m, b) = evaluate(&Completer::candle(net), &views, o, |_| {}).unwrap();
         (m.depth_l1(), b.depth_l1())
     };
     let (window, window_base) = run(&sensor, Observation::Kinect);
@@ -587,8 +587,8 @@ fn confidence_head_on_both_paths_and_in_weight_files() {
         Tensor::from_vec(bias, 1, &Device::Cpu).unwrap(),
     );
     let inputs = random_inputs(&spec, &mut rng);
-    let a = Completer::Candle(&net).complete_named(&inputs).unwrap();
-    let b = Completer::Wgsl(WgslNet::from_candle(gpu(), &net).unwrap())
+    let a = Completer::candle(&net).complete_named(&inputs).unwrap();
+    let b = Completer::Wgsl(Box::new(WgslNet::from_candle(gpu(), &net).unwrap()))
         .complete_named(&inputs)
         .unwrap();
     let (ea, eb) = (a.depth_error.unwrap(), b.depth_error.unwrap());
@@ -626,7 +626,7 @@ fn confidence_head_on_both_paths_and_in_weight_files() {
         .unwrap();
     let old = CandleNet::load(plain.clone(), &old, &Device::Cpu).unwrap();
     assert!(!old.spec.config.confidence);
-    let c = Completer::Candle(&old)
+    let c = Completer::candle(&old)
         .complete_named(&random_inputs(&plain, &mut rng))
         .unwrap();
     assert!(c.depth_error.is_none());
@@ -655,8 +655,8 @@ fn descriptor_skips_on_both_paths_and_in_weight_files() {
         }
         let net = CandleNet::init(spec.clone(), &Device::Cpu, rng.next_u64()).unwrap();
         let inputs = random_inputs(&spec, &mut rng);
-        let a = Completer::Candle(&net).complete_named(&inputs).unwrap();
-        let b = Completer::Wgsl(WgslNet::from_candle(gpu(), &net).unwrap())
+        let a = Completer::candle(&net).complete_named(&inputs).unwrap();
+        let b = Completer::Wgsl(Box::new(WgslNet::from_candle(gpu(), &net).unwrap()))
             .complete_named(&inputs)
             .unwrap();
         assert!(max_rel(&b.descriptor, &a.descriptor) < 1e-4);

@@ -121,7 +121,7 @@ fn a_describer_describes_the_scan_with_its_completion() {
     use relpose::pipeline::describe_completion;
     let mut rng = rng("describe_completion");
     let net = tiny_completer_net(&mut rng);
-    let describer = Completer::Candle(&net);
+    let describer = Completer::candle(&net);
     let s = tiny_net_config().face;
     let (va, _, _) = two_views(&mut rng, s);
     let scan = Scan::from_view(&va, None, "a".into());
@@ -268,6 +268,15 @@ fn tiny_completer_net(rng: &mut Rng) -> CandleNet {
     CandleNet::init(spec, &Device::Cpu, rng.next_u64()).unwrap()
 }
 
+/// `net` on the CPU with `matcher` and nothing else fitted, its kernels where `compute` says.
+fn aligner(net: &CandleNet, matcher: Matcher, compute: Compute) -> Aligner {
+    use relpose::pipeline::{Model, PipelineParams};
+    Aligner::new(
+        Model::new(Completer::candle(net), PipelineParams::of_matcher(matcher)),
+        compute,
+    )
+}
+
 #[test]
 fn the_aligner_runs_every_step_and_returns_distinct_scored_hypotheses() {
     let mut rng = rng("pipeline_aligner");
@@ -278,7 +287,7 @@ fn the_aligner_runs_every_step_and_returns_distinct_scored_hypotheses() {
         Scan::from_view(&vb, None, "b".into()),
     );
     for compute in [Compute::Cpu, Compute::Gpu(gpu())] {
-        let mut al = Aligner::new(Completer::Candle(&net), Matcher::default(), compute);
+        let mut al = aligner(&net, Matcher::default(), compute);
         al.options.keep_maps = true;
         let r = al.align(&a, &b).unwrap();
         assert_eq!(r.steps.len(), 3);
@@ -303,7 +312,7 @@ fn the_aligner_runs_every_step_and_returns_distinct_scored_hypotheses() {
         // The observed agreement as the confidence: the same answer, and its confidence is
         // the agreement of the points it lays on the other scan's observed surfaces over their
         // count (both directions), whatever the margin was.
-        al.confidence = ConfidenceKind::ObservedAgreement;
+        al.model.params.confidence = ConfidenceKind::ObservedAgreement;
         let o = al.align(&a, &b).unwrap();
         assert_eq!(o.pose, r.pose);
         assert_eq!(o.confidence_kind, ConfidenceKind::ObservedAgreement);
@@ -316,7 +325,7 @@ fn the_aligner_runs_every_step_and_returns_distinct_scored_hypotheses() {
             o.confidence
         );
         assert!((0.0..=1.0).contains(&o.confidence));
-        al.confidence = ConfidenceKind::Margin;
+        al.model.params.confidence = ConfidenceKind::Margin;
         // Without completion there is one step and no network time.
         al.options.completion = false;
         let r = al.align(&a, &b).unwrap();
@@ -326,7 +335,7 @@ fn the_aligner_runs_every_step_and_returns_distinct_scored_hypotheses() {
     // A scan at another face size than the network's is an error, not a panic.
     let (v64, _, _) = two_views(&mut rng, 16);
     let small = Scan::from_view(&v64, None, "sixteen".into());
-    let al = Aligner::new(Completer::Candle(&net), Matcher::default(), Compute::Cpu);
+    let al = aligner(&net, Matcher::default(), Compute::Cpu);
     let e = al.align(&small, &b).unwrap_err().to_string();
     assert!(e.contains("sixteen") && e.contains("face size"), "{e}");
     // An up tolerance that is no angle is an error, not a silent switch.
@@ -1367,7 +1376,7 @@ fn degrees_between(x: &Vector3<f64>, y: &Vector3<f64>) -> f64 {
 #[test]
 fn a_scans_up_is_read_from_its_surfaces_not_from_the_camera() {
     use relpose::pipeline::gravity::{coarse_up, refine_up, scan_up};
-    let (mut rng, seed) = Rng::fresh();
+    let (mut rng, seed) = Rng::for_test("pipeline_up_level");
     for tilt in [0.0, 20.0, -30.0] {
         let (v, truth) = tilted_view(&mut rng, 32, tilt);
         let scan = Scan::from_view(&v, None, "tilted".into());
@@ -1408,7 +1417,7 @@ fn the_identity_is_kept_as_a_hypothesis_unless_turned_off() {
     let mut blind = Matcher::default();
     blind.keypoints.max_keypoints = 1;
     blind.keypoints.random_keypoints = 0;
-    let mut al = Aligner::new(Completer::Candle(&net), blind, Compute::Cpu);
+    let mut al = aligner(&net, blind, Compute::Cpu);
     al.options.refine = None;
     al.options.geometric = None;
     let r = al.align(&a, &a).unwrap();
@@ -1537,7 +1546,7 @@ fn sensor_keypoints_come_from_depth_as_well_as_colour() {
 /// network, matcher and descriptors; pairs of whole faces keep the first.
 #[test]
 fn sensor_windows_are_aligned_with_the_window_model() {
-    use relpose::pipeline::{WindowModel, observed_share};
+    use relpose::pipeline::{Model, PipelineParams, Window, observed_share};
     let mut rng = rng("window_model");
     let net = tiny_completer_net(&mut rng);
     let other = tiny_completer_net(&mut rng);
@@ -1560,105 +1569,95 @@ fn sensor_windows_are_aligned_with_the_window_model() {
     let mut blind = Matcher::default();
     blind.keypoints.max_keypoints = 1;
     blind.keypoints.random_keypoints = 0;
-    let mut al = Aligner::new(Completer::Candle(&net), Matcher::default(), Compute::Cpu);
+    let mut al = aligner(&net, Matcher::default(), Compute::Cpu);
     al.options.refine = None;
-    al.window = Some(WindowModel {
-        completer: Completer::Candle(&other),
-        matcher: blind,
-        descriptors: Descriptors::Learned,
-        below_share: 0.8,
-        // A curve of its own, far from the first model's, to tell which one answered.
-        calibration: Some(Calibration {
-            offset: -3.0,
-            slope: 0.1,
-            pairs: 1,
-        }),
-        probability: None,
-        selection: None,
-        confidence: relpose::pipeline::ConfidenceKind::Margin,
-        up_check: relpose::pipeline::UpCheck::Veto,
-        geometric_exit: None,
+    let mut window_params = PipelineParams::of_matcher(blind);
+    window_params.descriptors = Descriptors::Learned;
+    // A curve of its own, far from the first model's, to tell which one answered.
+    window_params.calibration = Some(Calibration {
+        offset: -3.0,
+        slope: 0.1,
+        pairs: 1,
     });
-    al.calibration = Some(Calibration {
+    al.window = Some(Window {
+        model: Model::new(Completer::candle(&other), window_params),
+        below_share: 0.8,
+    });
+    al.model.params.calibration = Some(Calibration {
         offset: 3.0,
         slope: 0.1,
         pairs: 1,
     });
-    let window_model = al.window.as_ref().unwrap();
+    let window_model = &al.window.as_ref().unwrap().model;
     for (a, b, windowed) in [
         (&whole, &whole, false),
         (&window, &whole, true),
         (&whole, &window, true),
     ] {
         let chosen = al.model_for(a, b);
-        let (c, m, d, cal) = (
-            chosen.completer,
-            chosen.matcher,
-            chosen.descriptors,
-            chosen.calibration,
-        );
+        assert_eq!(std::ptr::eq(chosen, window_model), windowed);
+        let expected = if windowed { window_model } else { &al.model };
+        assert_eq!(chosen.params, expected.params);
         assert_eq!(
-            cal,
-            if windowed {
-                window_model.calibration
-            } else {
-                al.calibration
-            }
-        );
-        assert_eq!(std::ptr::eq(c, &window_model.completer), windowed);
-        assert_eq!(std::ptr::eq(m, &window_model.matcher), windowed);
-        assert_eq!(
-            d,
+            chosen.params.descriptors,
             if windowed {
                 Descriptors::Learned
             } else {
-                al.options.descriptors
+                Descriptors::default()
             }
         );
     }
     // The window's matcher is the one that runs: it finds too few keypoints to match.
     let r = al.align(&window, &whole).unwrap();
     assert!(r.steps.iter().all(|s| s.failure.is_some()));
-    let p = window_model.calibration.unwrap().probability(r.confidence);
+    let p = window_model
+        .params
+        .calibration
+        .unwrap()
+        .probability(r.confidence);
     assert_eq!(r.probability, Some(p));
     let r = al.align(&whole, &whole).unwrap();
     assert!(r.steps.iter().all(|s| s.failure.is_none()));
-    let p = al.calibration.unwrap().probability(r.confidence);
+    let p = al
+        .model
+        .params
+        .calibration
+        .unwrap()
+        .probability(r.confidence);
     assert_eq!(r.probability, Some(p));
-    assert!(p > 0.9 && window_model.calibration.unwrap().probability(r.confidence) < 0.1);
+    assert!(
+        p > 0.9
+            && window_model
+                .params
+                .calibration
+                .unwrap()
+                .probability(r.confidence)
+                < 0.1
+    );
 }
 
-/// `shipped::Models::aligner` is the aligner `relpose align` uses by default: the whole-face
-/// model with its own parameters, and the sensor model with the sensor parameters for windows.
+/// `Aligner::shipped` is the aligner `relpose align` uses by default: the whole-face model with
+/// its own parameters, and the sensor model with the sensor parameters for windows.
 #[test]
 fn shipped_models_build_the_default_aligner() {
     use relpose::pipeline::shipped;
-    let models = shipped::Models::load().unwrap();
-    let aligner = models.aligner(Some(gpu())).unwrap();
+    let aligner = Aligner::shipped(Some(gpu())).unwrap();
     let (params, sensor) = (
         shipped::params().unwrap(),
         shipped::sensor_params().unwrap(),
     );
-    assert_eq!(aligner.options.descriptors, params.descriptors);
-    assert_eq!(aligner.completer.face_size(), 64);
+    assert_eq!(aligner.model.params, params);
+    assert_eq!(aligner.face_size(), 64);
     let window = aligner
         .window
         .as_ref()
         .expect("the sensor model for windows");
     assert_eq!(window.below_share, shipped::SENSOR_BELOW_SHARE);
-    assert_eq!(window.descriptors, sensor.descriptors);
-    assert_eq!(
-        format!("{:?}", window.matcher),
-        format!("{:?}", sensor.matcher)
-    );
-    assert_eq!(
-        format!("{:?}", aligner.matcher),
-        format!("{:?}", params.matcher)
-    );
+    assert_eq!(window.model.params, sensor);
     // Both answer by the agreement score: the fitted choice for whole faces is an option
     // (assets/model/README.md, "Choosing among the refined hypotheses").
-    assert!(aligner.selection.is_none() && params.selection.is_none());
-    assert!(window.selection.is_none() && sensor.selection.is_none());
+    assert!(aligner.model.params.selection.is_none() && params.selection.is_none());
+    assert!(window.model.params.selection.is_none() && sensor.selection.is_none());
 }
 
 /// The optional whole-face parameters with a fitted choice read back whole: the shipped
@@ -1868,7 +1867,7 @@ fn a_fitted_selection_chooses_among_the_refined_hypotheses() {
         Scan::from_view(&va, None, "a".into()),
         Scan::from_view(&vb, None, "b".into()),
     );
-    let mut al = Aligner::new(Completer::Candle(&net), Matcher::default(), Compute::Cpu);
+    let mut al = aligner(&net, Matcher::default(), Compute::Cpu);
     // A random network's floor can be anywhere, and the up check would then set most
     // hypotheses aside: this test is about choosing among several.
     al.options.up_tolerance_deg = None;
@@ -1900,7 +1899,7 @@ fn a_fitted_selection_chooses_among_the_refined_hypotheses() {
         }
     };
     for w in [30.0, -30.0] {
-        al.selection = Some(weighing(w));
+        al.model.params.selection = Some(weighing(w));
         let chosen = al.align(&a, &b).unwrap();
         assert!(chosen.selected);
         assert_eq!(chosen.candidates[0].source, chosen.hypotheses[0].source);
@@ -2036,4 +2035,57 @@ fn batch_candidates_are_what_select_reads() {
     let pairs = read_candidates(&first).unwrap();
     assert_eq!(pairs.len(), 1);
     assert_eq!(pairs[0][1].0, vec![1.0; EVIDENCE.len()]);
+}
+
+/// The one entry point holds the answer: the sample pair through the library call (frames, and
+/// scan names), `relpose align` and `relpose batch` is the same pose, within 1° and 2 cm of the
+/// frames' ground truth.
+#[test]
+fn the_sample_pair_is_right_through_the_library_the_cli_and_batch() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/sample");
+    let (pa, pb) = (root.join("frame-000010"), root.join("frame-000050"));
+    let (fa, fb) = (
+        relpose::scan::load_7scenes(&pa).unwrap(),
+        relpose::scan::load_7scenes(&pb).unwrap(),
+    );
+    let truth = Pose::between_cameras(&fa.camera_to_world.unwrap(), &fb.camera_to_world.unwrap());
+    let aligner = Aligner::shipped(Some(gpu())).unwrap();
+    let by_frames = aligner.align_frames(&fa, &fb).unwrap();
+    let by_names = aligner
+        .align_specs(pa.to_str().unwrap(), pb.to_str().unwrap())
+        .unwrap();
+    assert_eq!(by_frames.pose, by_names.pose);
+    let rot = relpose::geom::rotation_error_deg(&by_frames.pose, &truth);
+    let trans = (by_frames.pose.t - truth.t).norm();
+    assert!(rot < 1.0 && trans < 0.02, "{rot}° {trans} m");
+
+    let dir = scratch("entry_point");
+    let json = dir.join("align.json");
+    relpose_ok(&[
+        "align",
+        pa.to_str().unwrap(),
+        pb.to_str().unwrap(),
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    let cli: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let cli: Pose = serde_json::from_value(cli["pose"].clone()).unwrap();
+    assert_eq!(cli, by_frames.pose);
+
+    let list = dir.join("pairs.jsonl");
+    std::fs::write(
+        &list,
+        format!("{}\n", serde_json::json!({"a": pa, "b": pb})),
+    )
+    .unwrap();
+    let out = dir.join("results.jsonl");
+    relpose_ok(&[
+        "batch",
+        list.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let batch: Pose = serde_json::from_value(json_lines(&out)[0]["estimate"].clone()).unwrap();
+    assert_eq!(batch, by_frames.pose);
 }

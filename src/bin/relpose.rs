@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use clap::{Args, Parser, Subcommand, ValueEnum};
+use clap::{Args, Parser, Subcommand};
 use relpose::geom::Intrinsics;
 use relpose::geom::distortion::Distortion;
 use relpose::scan::{FrameSource, TUM_DEFAULT_INTRINSICS, sheet};
@@ -300,10 +300,11 @@ struct PipelineArgs {
     /// Network weights (safetensors from `relpose train`); default: the shipped small model
     #[arg(long)]
     weights: Option<PathBuf>,
-    /// Network configuration of --weights
-    #[arg(long, default_value = "small")]
-    config: String,
-    /// Pipeline parameters (JSON from `relpose tune --pipeline`); default: the shipped ones
+    /// Network configuration of --weights and --describer (default: small)
+    #[arg(long)]
+    config: Option<String>,
+    /// Pipeline parameters (JSON from `relpose tune --pipeline`); default: the shipped ones.
+    /// --weights or --params align every pair with one model
     #[arg(long)]
     params: Option<PathBuf>,
     /// Descriptors to match (default: the parameter file's)
@@ -316,6 +317,9 @@ struct PipelineArgs {
     /// Recurrent steps (1 = no recurrence)
     #[arg(long, default_value_t = 3)]
     steps: usize,
+    /// Hypotheses returned, best first, each more than 10° of rotation from the others
+    #[arg(long, default_value_t = relpose::pipeline::TOP, value_parser = top_count)]
+    top: usize,
     /// Skip the final ICP on the observed points
     #[arg(long)]
     no_refine: bool,
@@ -604,13 +608,7 @@ enum ScanCommand {
     },
 }
 
-#[derive(Clone, Copy, ValueEnum)]
-enum DeviceChoice {
-    /// The GPU if an adapter opens, else the CPU
-    Auto,
-    Gpu,
-    Cpu,
-}
+use relpose::pipeline::build::DeviceChoice;
 
 /// One RGB-D frame: a 7-Scenes-style frame path, `--tum DIR`, or `--color` with `--depth`.
 #[derive(Args)]
@@ -909,7 +907,8 @@ fn describe_ground_truth(
     use relpose::net::complete::Completer;
     use relpose::net::train::ground_truth_input;
     let net = load_net("small", weights)?;
-    let describe = |v| Completer::Candle(&net).complete_named(&ground_truth_input(v)?);
+    let completer = Completer::candle(&net);
+    let describe = |v| completer.complete_named(&ground_truth_input(v)?);
     loaded
         .iter()
         .map(|(_, a, b, _)| Ok((describe(a)?, describe(b)?)))
@@ -935,12 +934,11 @@ fn matcher_for(
 
 /// Weights and data made at different face sizes cannot meet: say which and where.
 fn check_face_sizes(
-    net: &relpose::net::candle::CandleNet,
+    face: u32,
     weights: &std::path::Path,
     data_face: Option<u32>,
     data: &std::path::Path,
 ) -> Result<()> {
-    let face = net.spec.config.face;
     match data_face {
         Some(s) if s != face => Err(Error::BadInput(format!(
             "weights {} complete {face}-pixel faces, but {} has {s}-pixel faces",
@@ -969,20 +967,12 @@ fn load_net_or_shipped(
 }
 
 /// The completion network on the device asked for (`gpu` is what [`open_gpu`] opened for it).
-fn completer<'a>(
-    net: &'a relpose::net::candle::CandleNet,
-    gpu: Option<&'a Gpu>,
+fn completer(
+    net: &relpose::net::candle::CandleNet,
+    gpu: Option<&Gpu>,
     device: DeviceChoice,
-) -> Result<relpose::net::complete::Completer<'a>> {
-    use relpose::net::complete::Completer;
-    match (device, gpu) {
-        (DeviceChoice::Cpu, _) | (DeviceChoice::Auto, None) => Ok(Completer::Candle(net)),
-        (DeviceChoice::Auto, Some(g)) => Completer::auto(net, Some(g)),
-        (DeviceChoice::Gpu, Some(g)) => Ok(Completer::Wgsl(
-            relpose::net::wgsl::WgslNet::from_candle(g, net)?,
-        )),
-        (DeviceChoice::Gpu, None) => Err(Error::Gpu("no GPU adapter opened".into())),
-    }
+) -> Result<relpose::net::complete::Completer> {
+    relpose::pipeline::build::completer(net, gpu, device)
 }
 
 fn eval_descriptors(
@@ -1002,7 +992,12 @@ fn eval_descriptors(
     let set = relpose::synth::pairs::PairSet::read(pairs)?;
     let loaded = relpose::eval::oracle::load_pairs(data, &set, Some(per_bucket))?;
     let chosen = relpose::eval::oracle::select(&set, Some(per_bucket));
-    check_face_sizes(&net, &weights_name, loaded.first().map(|p| p.1.size), data)?;
+    check_face_sizes(
+        net.spec.config.face,
+        &weights_name,
+        loaded.first().map(|p| p.1.size),
+        data,
+    )?;
     let gpu = open_gpu(device)?;
     let completer = completer(&net, gpu.as_ref(), device)?;
     let describer_net = match describer {
@@ -1097,7 +1092,12 @@ fn eval_completion(
     let completer = completer(&net, gpu.as_ref(), device)?;
     eprintln!("completing with {}", completer.describe());
     let loaded = relpose::eval::completion::evaluation_views(data, split, views)?;
-    check_face_sizes(&net, weights, loaded.first().map(|v| v.size), data)?;
+    check_face_sizes(
+        net.spec.config.face,
+        weights,
+        loaded.first().map(|v| v.size),
+        data,
+    )?;
     let bar = progress_bar(loaded.len(), "views");
     let (model, baseline) = evaluate(&completer, &loaded, observe, |i| bar.set_position(i as u64))?;
     bar.finish_and_clear();
@@ -1563,6 +1563,14 @@ struct DescriptorLossArgs {
     descriptor_skips: bool,
 }
 
+/// `--top`: 1 to 12 hypotheses.
+fn top_count(text: &str) -> std::result::Result<usize, String> {
+    match text.parse::<usize>() {
+        Ok(k) if (1..=12).contains(&k) => Ok(k),
+        _ => Err(format!("`{text}`: expected a count from 1 to 12")),
+    }
+}
+
 /// `--up-tolerance`: an angle in (0, 180] degrees.
 fn up_tolerance(text: &str) -> std::result::Result<f64, String> {
     let t: f64 = text.parse().map_err(|e| format!("{e}"))?;
@@ -1572,128 +1580,52 @@ fn up_tolerance(text: &str) -> std::result::Result<f64, String> {
     }
 }
 
-/// The network, the adapter and the parameters an alignment needs, loaded once.
-struct PipelineParts {
-    net: relpose::net::candle::CandleNet,
-    gpu: Option<Gpu>,
-    params: relpose::pipeline::PipelineParams,
-    weights_name: PathBuf,
-    /// The shipped sensor model, for pairs with a sensor window; `None` when --weights,
-    /// --params or --one-model chose one model for every pair.
-    sensor: Option<relpose::net::candle::CandleNet>,
-    /// The --describer network.
-    describer: Option<relpose::net::candle::CandleNet>,
-    describer_name: Option<PathBuf>,
-}
-
 impl PipelineArgs {
-    fn load(&self) -> Result<PipelineParts> {
-        use relpose::pipeline::{PipelineParams, shipped};
-        let (net, weights_name) = load_net_or_shipped(&self.config, &self.weights)?;
-        let mut params = match &self.params {
-            Some(p) => PipelineParams::read(p)?,
-            None => shipped::params()?,
-        };
-        let one_model = self.one_model || self.weights.is_some() || self.params.is_some();
-        let sensor = if one_model {
-            None
-        } else {
-            Some(shipped::sensor_net()?)
-        };
-        if let Some(d) = self.descriptors {
-            params.descriptors = d;
-        }
-        let describer = match &self.describer {
-            Some(w) => Some(load_net(&self.config, w)?),
-            None => None,
-        };
-        Ok(PipelineParts {
-            net,
-            gpu: open_gpu(self.device)?,
-            params,
-            weights_name,
-            sensor,
-            describer,
-            describer_name: self.describer.clone(),
-        })
-    }
-
-    fn options(&self, params: &relpose::pipeline::PipelineParams) -> relpose::AlignOptions {
-        let mut o = relpose::AlignOptions {
+    /// What the flags ask for, as the library's builder.
+    fn builder(&self) -> relpose::pipeline::AlignerBuilder {
+        let mut options = relpose::AlignOptions {
             steps: self.steps,
-            descriptors: params.descriptors,
+            top: self.top,
             ..Default::default()
         };
         if self.no_refine {
-            o.refine = None;
+            options.refine = None;
         }
-        o.identity_hypothesis = !self.no_identity;
+        options.identity_hypothesis = !self.no_identity;
         if self.no_geometric {
-            o.geometric = None;
+            options.geometric = None;
         }
-        o.up_tolerance_deg = (!self.no_up).then_some(self.up_tolerance);
-        o
-    }
-}
-
-impl PipelineParts {
-    fn aligner(&self, args: &PipelineArgs) -> Result<relpose::Aligner<'_>> {
-        let main = completer(&self.net, self.gpu.as_ref(), args.device)?;
-        let compute = match args.device {
-            DeviceChoice::Auto => Compute::preferred(self.gpu.as_ref()),
-            _ => Compute::of(self.gpu.as_ref()),
-        };
-        let mut a = relpose::Aligner::from_params(main, &self.params, compute);
-        a.options = args.options(&self.params);
-        if let Some(net) = &self.describer {
-            a.describer = Some(completer(net, self.gpu.as_ref(), args.device)?);
+        options.up_tolerance_deg = (!self.no_up).then_some(self.up_tolerance);
+        relpose::pipeline::AlignerBuilder {
+            weights: self.weights.clone(),
+            config: self.config.clone(),
+            params: self.params.clone(),
+            sensor_params: self.sensor_params.clone(),
+            one_model: self.one_model,
+            descriptors: self.descriptors,
+            describer: self.describer.clone(),
+            geometric_exit: !self.no_geometric_exit,
+            device: self.device,
+            options,
         }
-        if args.no_geometric_exit {
-            a.geometric_exit = None;
-        }
-        if let Some(net) = &self.sensor {
-            let params = match &args.sensor_params {
-                Some(p) => relpose::pipeline::PipelineParams::read(p)?,
-                None => relpose::pipeline::shipped::sensor_params()?,
-            };
-            let mut window = relpose::pipeline::shipped::window_model_with(
-                completer(net, self.gpu.as_ref(), args.device)?,
-                params,
-            );
-            if let Some(d) = args.descriptors {
-                window.descriptors = d;
-            }
-            if args.no_geometric_exit {
-                window.geometric_exit = None;
-            }
-            a.window = Some(window);
-        }
-        Ok(a)
     }
 
-    fn describe(&self, aligner: &relpose::Aligner) -> String {
-        use relpose::pipeline::shipped;
-        let window = match &aligner.window {
-            Some(_) => format!(
-                "; pairs where a scan sees under {:.0}% of its front face: {}",
-                100.0 * shipped::SENSOR_BELOW_SHARE,
-                shipped::SENSOR_WEIGHTS_NAME
-            ),
-            None => String::new(),
-        };
-        let described = match &self.describer_name {
-            Some(w) => format!("; descriptors by the describer {}", w.display()),
-            None => String::new(),
-        };
-        format!(
-            "completing with {} ({}{window}{described}), matching on {}",
-            aligner.completer.describe(),
-            self.weights_name.display(),
-            match aligner.compute {
-                Compute::Gpu(g) => g.info().name.clone(),
-                Compute::Cpu => "the CPU".to_string(),
+    /// The aligner the flags ask for, said on stderr.
+    fn load(&self) -> Result<relpose::Aligner> {
+        let builder = self.builder();
+        let gpu = open_gpu(self.device)?;
+        let aligner = builder.build(gpu.as_ref())?;
+        eprintln!(
+            "relpose: {} ({}{})",
+            aligner.describe(),
+            builder.weights_name().display(),
+            if builder.is_one_model() && !self.one_model {
+                "; one model for every pair: --weights and --params replace the shipped pair of models"
+            } else {
+                ""
             }
-        )
+        );
+        Ok(aligner)
     }
 }
 
@@ -1723,7 +1655,6 @@ fn align(
     args: &PipelineArgs,
     (json, ply, png): (&Option<PathBuf>, &Option<PathBuf>, &Option<PathBuf>),
 ) -> Result<()> {
-    use relpose::pipeline::spec::ScanSpec;
     if let (Some(ply), Some(png)) = (ply, png) {
         if overlay_path(ply) == *png {
             return Err(Error::BadInput(format!(
@@ -1735,17 +1666,11 @@ fn align(
     for out in [json, ply, png].into_iter().flatten() {
         relpose::files::check_out(out)?;
     }
-    let parts = args.load()?;
-    let mut aligner = parts.aligner(args)?;
+    let mut aligner = args.load()?;
     aligner.options.keep_maps = png.is_some();
-    eprintln!("relpose: {}", parts.describe(&aligner));
-    let size = aligner.completer.face_size();
-    let here = std::path::Path::new("");
-    let compute = aligner.compute;
-    let (sa, sb) = (ScanSpec::parse(a, here)?, ScanSpec::parse(b, here)?);
-    let (la, lb) = ScanSpec::load_pair(&sa, &sb, size, compute)?;
+    let (la, lb) = aligner.load_specs(a, b, std::path::Path::new(""))?;
+    let r = aligner.align_loaded(&la, &lb)?;
     let (ca, cb) = (la.cloud(), lb.cloud());
-    let r = aligner.align_with_clouds(&la.scan, &lb.scan, Some((&ca, &cb)))?;
     let p = r.pose;
     println!("A = {}", la.scan.source.display());
     println!("B = {}", lb.scan.source.display());
@@ -1915,24 +1840,17 @@ fn batch(
     args: &PipelineArgs,
 ) -> Result<ExitCode> {
     use relpose::pipeline::batch::Outcome;
-    use relpose::pipeline::spec::ScanSpec;
     // Read the list first: a bad list fails before the network loads.
     let list = relpose::pipeline::batch::read_pairs(pairs)?;
-    let parts = args.load()?;
-    let aligner = parts.aligner(args)?;
-    eprintln!("relpose: {}", parts.describe(&aligner));
-    let size = aligner.completer.face_size();
-    let compute = aligner.compute;
+    let aligner = args.load()?;
     let bar = progress_bar(0, "pairs");
     let summary = relpose::pipeline::batch::run_pairs(
         pairs,
         &list,
         out,
         |p, base| {
-            let (sa, sb) = (ScanSpec::parse(&p.a, base)?, ScanSpec::parse(&p.b, base)?);
-            let (la, lb) = ScanSpec::load_pair(&sa, &sb, size, compute)?;
-            let (ca, cb) = (la.cloud(), lb.cloud());
-            let r = aligner.align_with_clouds(&la.scan, &lb.scan, Some((&ca, &cb)))?;
+            let (la, lb) = aligner.load_specs(&p.a, &p.b, base)?;
+            let r = aligner.align_loaded(&la, &lb)?;
             Ok(Outcome::of(r, observed_centroid(&la.scan), candidates))
         },
         |done, total| {
@@ -2259,23 +2177,24 @@ fn eval_align(
     let set = relpose::synth::pairs::PairSet::read(pairs)?;
     let loaded = relpose::eval::oracle::load_pairs(data, &set, per_bucket)?;
     let chosen = relpose::eval::oracle::select(&set, per_bucket);
-    let parts = args.load()?;
+    let mut aligner = args.load()?;
     check_face_sizes(
-        &parts.net,
-        &parts.weights_name,
+        aligner.face_size(),
+        &args.builder().weights_name(),
         loaded.first().map(|p| p.1.size),
         data,
     )?;
-    let mut aligner = parts.aligner(args)?;
-    eprintln!("relpose: {}", parts.describe(&aligner));
     eprintln!(
         "relpose: scans observed as {:?} (from the pair list)",
         set.observation
     );
     let scans = pair_scans(&set, &chosen, &loaded)?;
     let base = aligner.options.clone();
-    let base_matcher = aligner.matcher.clone();
-    let base_window_matcher = aligner.window.as_ref().map(|w| w.matcher.clone());
+    let base_matcher = aligner.model.params.matcher.clone();
+    let base_window_matcher = aligner
+        .window
+        .as_ref()
+        .map(|w| w.model.params.matcher.clone());
     let mut all_rows = Vec::new();
     let mut lines = String::new();
     let mut wanted = eval_methods(&base, ablations);
@@ -2288,14 +2207,14 @@ fn eval_align(
     }
     for (name, options, mode) in wanted {
         aligner.options = options;
-        aligner.matcher = base_matcher.clone();
+        aligner.model.params.matcher = base_matcher.clone();
         if let (Some(w), Some(m)) = (&mut aligner.window, &base_window_matcher) {
-            w.matcher = m.clone();
+            w.model.params.matcher = m.clone();
         }
         if let Some(mode) = mode {
-            aligner.matcher.fit.mode = mode;
+            aligner.model.params.matcher.fit.mode = mode;
             if let Some(w) = &mut aligner.window {
-                w.matcher.fit.mode = mode;
+                w.model.params.matcher.fit.mode = mode;
             }
         }
         let bar = progress_bar(scans.len(), &format!("pairs ({name})"));
@@ -2426,9 +2345,7 @@ fn tune_pipeline(
 ) -> Result<()> {
     let set = relpose::synth::pairs::PairSet::read(pairs)?;
     let loaded = relpose::eval::oracle::load_pairs(data, &set, Some(per_bucket))?;
-    let parts = args.load()?;
-    let mut aligner = parts.aligner(args)?;
-    eprintln!("relpose: {}", parts.describe(&aligner));
+    let mut aligner = args.load()?;
     let chosen = relpose::eval::oracle::select(&set, Some(per_bucket));
     let scans: Vec<(Scan, Scan, relpose::Pose)> = pair_scans(&set, &chosen, &loaded)?
         .into_iter()
@@ -2437,14 +2354,10 @@ fn tune_pipeline(
     relpose::pipeline::tune::tune(&mut aligner, &scans, layers, iterations, print_trace)?;
     // A new matcher changes what the confidence means: calibrate again (`relpose calibrate`).
     let params = relpose::pipeline::PipelineParams {
-        descriptors: aligner.options.descriptors,
-        matcher: aligner.matcher.clone(),
         calibration: None,
         probability: None,
         selection: None,
-        confidence: aligner.confidence,
-        up_check: aligner.up_check,
-        geometric_exit: aligner.geometric_exit,
+        ..aligner.model.params.clone()
     };
     relpose::files::write_json(out, &params, "pipeline parameters")?;
     println!("wrote {}", out.display());
@@ -2491,7 +2404,7 @@ fn calibrate_from_evidence(results: &std::path::Path, refit: &RefitArgs) -> Resu
     };
     let mut p = refit.params()?;
     let defaults = relpose::AlignOptions::default();
-    let pairs = read_pair_samples(results, defaults.distinct_deg, defaults.hypotheses)?;
+    let pairs = read_pair_samples(results, relpose::pipeline::DISTINCT_DEG, defaults.top)?;
     let samples: Vec<(Vec<f64>, bool)> = pairs.iter().flatten().cloned().collect();
     let m = Probability::fit(&samples, pairs.len())
         .map_err(|e| relpose::Error::bad_file(results, e.to_string()))?;
@@ -2692,11 +2605,12 @@ fn main() -> ExitCode {
             data,
             &PipelineArgs {
                 weights: weights.clone(),
-                config: "small".into(),
+                config: None,
                 params: start.clone(),
                 descriptors: *descriptors,
                 describer: describer.clone(),
                 steps: 3,
+                top: relpose::pipeline::TOP,
                 no_refine: true,
                 no_identity: false,
                 up_tolerance: relpose::pipeline::UP_TOLERANCE_DEG,

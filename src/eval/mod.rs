@@ -5,6 +5,7 @@ pub mod completion;
 pub mod descriptors;
 pub mod oracle;
 pub mod peers;
+#[cfg(feature = "plot")]
 pub mod plot;
 pub mod table;
 

@@ -20,9 +20,8 @@ use crate::synth::View;
 use crate::synth::dataset::{read_manifest, read_view};
 use crate::synth::pairs::PairSet;
 
-#[derive(
-    Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize,
-)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "kebab-case")]
 /// What the pose module is given in the oracle benchmark.
 pub enum OracleInput {

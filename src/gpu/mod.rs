@@ -113,13 +113,16 @@ impl<'a> Compute<'a> {
 }
 
 /// A wgpu device and queue with relpose's compiled kernels: one opened by relpose, or the caller's own.
+/// Cloning is cheap and shares the device, the queue and the compiled kernels (an owned
+/// [`crate::Aligner`] keeps a clone).
+#[derive(Clone)]
 pub struct Gpu {
     /// The device the kernels run on.
     pub device: wgpu::Device,
     /// Its queue.
     pub queue: wgpu::Queue,
     info: wgpu::AdapterInfo,
-    kernels: Mutex<HashMap<&'static str, Arc<wgpu::ComputePipeline>>>,
+    kernels: Arc<Mutex<HashMap<&'static str, Arc<wgpu::ComputePipeline>>>>,
 }
 
 impl std::fmt::Debug for Gpu {
@@ -194,7 +197,7 @@ impl Gpu {
             device,
             queue,
             info,
-            kernels: Mutex::new(HashMap::new()),
+            kernels: Arc::new(Mutex::new(HashMap::new())),
         })
     }
 
@@ -206,7 +209,7 @@ impl Gpu {
             device,
             queue,
             info,
-            kernels: Mutex::new(HashMap::new()),
+            kernels: Arc::new(Mutex::new(HashMap::new())),
         }
     }
 

@@ -159,7 +159,9 @@ pub(crate) fn optional_parts_of(
     Ok(spec)
 }
 
-/// The network's parameters by name, with the spec that says how to use them.
+/// The network's parameters by name, with the spec that says how to use them. A clone shares
+/// the tensors.
+#[derive(Clone)]
 pub struct CandleNet {
     /// The network's layers and shapes.
     pub spec: ModelSpec,

@@ -3,6 +3,7 @@
 //! in `eval::completion`.
 
 use std::collections::HashMap;
+use std::sync::Arc;
 
 use candle_core::{Device, Tensor};
 
@@ -194,23 +195,28 @@ pub(crate) fn input_planes(prefix: &str, p: &Planes) -> Vec<(String, Vec<f32>)> 
 }
 
 /// Where completion runs: the WGSL kernels on a GPU, or the candle model on the CPU.
-pub enum Completer<'a> {
+pub enum Completer {
     /// WGSL kernels on a GPU.
-    Wgsl(WgslNet<'a>),
-    /// The candle model on the CPU.
-    Candle(&'a CandleNet),
+    Wgsl(Box<WgslNet>),
+    /// The candle model on the CPU (shared: a clone of a [`CandleNet`] shares its tensors).
+    Candle(Arc<CandleNet>),
 }
 
-impl<'a> Completer<'a> {
+impl Completer {
+    /// The candle model on the CPU, sharing `net`'s tensors.
+    pub fn candle(net: &CandleNet) -> Completer {
+        Completer::Candle(Arc::new(net.clone()))
+    }
+
     /// WGSL on a real GPU; candle when there is none or the adapter is a CPU one (lavapipe),
     /// where candle's GEMMs are several times faster than the emulated GPU (`cargo bench
     /// --bench net` measures both).
-    pub fn auto(net: &'a CandleNet, gpu: Option<&'a Gpu>) -> Result<Completer<'a>> {
+    pub fn auto(net: &CandleNet, gpu: Option<&Gpu>) -> Result<Completer> {
         match gpu {
             Some(g) if g.info().device_type != wgpu::DeviceType::Cpu => {
-                Ok(Completer::Wgsl(WgslNet::from_candle(g, net)?))
+                Ok(Completer::Wgsl(Box::new(WgslNet::from_candle(g, net)?)))
             }
-            _ => Ok(Completer::Candle(net)),
+            _ => Ok(Completer::candle(net)),
         }
     }
 

@@ -110,17 +110,8 @@ pub struct TrainOptions {
 /// What a run trains (DESIGN.md §4, the descriptor stage): the paper first trains a descriptor
 /// network on ground-truth complete panoramas with the contrastive loss alone, then pulls the
 /// completion's descriptor head towards it.
-#[derive(
-    Clone,
-    Copy,
-    Debug,
-    Default,
-    PartialEq,
-    Eq,
-    serde::Serialize,
-    serde::Deserialize,
-    clap::ValueEnum,
-)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "kebab-case")]
 pub enum Stage {
     /// The completion network: every loss, on what each sample observes.
@@ -134,17 +125,8 @@ pub enum Stage {
 /// The descriptor loss's hinge on a negative: `relu(margin - d²)` (the original) has no
 /// gradient when descriptors collapse onto one value, which is where it left the shipped model
 /// (its loss sat at the margin); `relu(margin - d)` pushes apart with unit strength at any scale.
-#[derive(
-    Clone,
-    Copy,
-    Debug,
-    Default,
-    PartialEq,
-    Eq,
-    serde::Serialize,
-    serde::Deserialize,
-    clap::ValueEnum,
-)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "kebab-case")]
 pub enum Hinge {
     #[default]
@@ -1174,7 +1156,7 @@ pub fn run(
             }
             for observation in observations {
                 let (model, baseline) = evaluate(
-                    &Completer::Candle(&trainer.net),
+                    &Completer::candle(&trainer.net),
                     &val_views,
                     observation,
                     |_| {},
@@ -1208,7 +1190,7 @@ mod tests {
     #[test]
     fn the_descriptor_term_is_each_hinge_and_the_softmax_written_out() {
         let (dim, n, k) = (5, 7, 3);
-        let (mut rng, seed) = Rng::fresh();
+        let (mut rng, seed) = Rng::for_test(concat!(module_path!(), ":", line!()));
         eprintln!("RELPOSE_TEST_SEED={seed}");
         let mut draw =
             |len: usize| -> Vec<f32> { (0..len).map(|_| (rng.f64() * 2.0 - 1.0) as f32).collect() };

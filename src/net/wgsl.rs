@@ -485,16 +485,16 @@ pub mod ops {
 }
 
 /// The network's parameters on the GPU and the spec to run them by.
-pub struct WgslNet<'a> {
-    gpu: &'a Gpu,
+pub struct WgslNet {
+    gpu: Gpu,
     /// The layers it runs.
     pub spec: ModelSpec,
     params: HashMap<String, GpuBuffer<f32>>,
 }
 
-impl<'a> WgslNet<'a> {
+impl WgslNet {
     /// Uploads a candle model's parameters (transposed-convolution kernels rearranged once).
-    pub fn from_candle(gpu: &'a Gpu, net: &CandleNet) -> Result<WgslNet<'a>> {
+    pub fn from_candle(gpu: &Gpu, net: &CandleNet) -> Result<WgslNet> {
         let mut params = HashMap::new();
         let kinds: HashMap<&str, &Layer> = net
             .spec
@@ -517,15 +517,15 @@ impl<'a> WgslNet<'a> {
             params.insert(name, GpuBuffer::from_slice(gpu, &values)?);
         }
         Ok(WgslNet {
-            gpu,
+            gpu: gpu.clone(),
             spec: net.spec.clone(),
             params,
         })
     }
 
     /// The device it runs on.
-    pub fn gpu(&self) -> &'a Gpu {
-        self.gpu
+    pub fn gpu(&self) -> &Gpu {
+        &self.gpu
     }
 
     fn param(&self, name: &str) -> Result<&GpuBuffer<f32>> {
@@ -537,7 +537,7 @@ impl<'a> WgslNet<'a> {
     /// Runs one sample: inputs by name (channels x s x 4s, row-major), returns the output
     /// channels (out_channels x s x 4s).
     pub fn forward(&self, inputs: &HashMap<String, Vec<f32>>) -> Result<Vec<f32>> {
-        let gpu = self.gpu;
+        let gpu = &self.gpu;
         let (h, w) = (
             self.spec.config.face as usize,
             4 * self.spec.config.face as usize,

@@ -40,19 +40,21 @@ pub fn tune(
     iterations: usize,
     report: impl FnMut(usize, &TuneTrace, &crate::pose::Matcher),
 ) -> Result<Vec<TuneTrace>> {
-    let mut matcher = aligner.matcher.clone();
-    let compute = aligner.compute;
+    let mut matcher = aligner.model.params.matcher.clone();
+    // The kernels' device apart from the aligner, which the fit changes between rounds.
+    let kernels = aligner.kernels.clone();
+    let compute = crate::gpu::Compute::of(kernels.as_ref());
     let traces = fit_layers(
         compute,
         &mut matcher,
         layers,
         iterations,
         |step, fitted| {
-            aligner.matcher = fitted.clone();
+            aligner.model.params.matcher = fitted.clone();
             maps_at_step(aligner, pairs, step)
         },
         report,
     )?;
-    aligner.matcher = matcher;
+    aligner.model.params.matcher = matcher;
     Ok(traces)
 }

@@ -12,7 +12,8 @@ use crate::geom::{HornInput, Pose, fit_rigid};
 use crate::scan::Compute;
 
 /// The matching ablations of the paper's appendix.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "kebab-case")]
 pub enum MatchMode {
     /// One weighted fit of all candidates, weighted by descriptor affinity.

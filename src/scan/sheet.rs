@@ -3,6 +3,7 @@
 
 use image::{Rgb, RgbImage};
 
+#[cfg(feature = "plot")]
 use super::Scan;
 use crate::error::{Error, Result};
 use crate::limits::MAX_PICTURE_SIDE;
@@ -65,9 +66,11 @@ pub fn depth_range(depth: &[f32]) -> (f32, f32) {
 }
 
 /// The font of every label relpose draws (plots, scale bars), embedded: DejaVu Sans.
+#[cfg(feature = "plot")]
 pub(crate) const FONT: &str = "sans-serif";
 
 /// Registers [`FONT`] with plotters once.
+#[cfg(feature = "plot")]
 pub(crate) fn register_font() {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| {
@@ -81,6 +84,7 @@ pub(crate) fn register_font() {
 }
 
 /// A tick spacing of 1, 2 or 5 times a power of ten that gives about `ticks` ticks over `span`.
+#[cfg(feature = "plot")]
 fn nice_step(span: f32, ticks: f32) -> f32 {
     let raw = (span / ticks).max(1e-6);
     let p = 10f32.powf(raw.log10().floor());
@@ -96,6 +100,7 @@ pub const SCALE_BAR_HEIGHT: u32 = 34;
 
 /// `img` with a depth scale bar under it: [`depth_color`]'s ramp from `near` to `far`, ticks
 /// labelled in metres.
+#[cfg(feature = "plot")]
 pub fn with_depth_scale(img: &RgbImage, near: f32, far: f32) -> RgbImage {
     use plotters::prelude::*;
     register_font();
@@ -204,6 +209,7 @@ pub(crate) fn grid(images: &[RgbImage], columns: usize) -> RgbImage {
 }
 
 /// What the system sees of a scan: colour, depth (with its scale), normals and mask.
+#[cfg(feature = "plot")]
 pub fn contact_sheet(scan: &Scan, scale: u32) -> RgbImage {
     let (near, far) = depth_range(&scan.depth);
     let img = stack(

@@ -16,7 +16,8 @@ use crate::rng::Rng;
 use crate::scan::{Frame, Scan, face_pixel};
 
 /// Which observation of a view the network and the matcher get.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "kebab-case")]
 pub enum Observation {
     /// The whole front face, exactly as rendered (the paper's setting).
