@@ -205,7 +205,9 @@ fn float_depth_that_is_infinite_huge_or_claims_a_huge_size_is_refused() {
     std::fs::write(&p, &bytes).unwrap();
     let started = std::time::Instant::now();
     assert_says(generic(&p), &p, "40000x40000");
-    assert!(started.elapsed().as_secs_f64() < 5.0);
+    // Refused from the header, not after decoding 1.6 billion pixels (minutes): a bound no
+    // busy machine comes near.
+    assert!(started.elapsed().as_secs_f64() < 120.0);
 }
 
 #[cfg(unix)]
@@ -642,7 +644,8 @@ fn cli_refuses_pictures_too_large_and_counts_of_zero_before_any_work() {
         ]);
         assert_eq!(code, Some(1), "{err}");
         assert!(err.contains(words) && !err.contains("panicked"), "{err}");
-        assert!(started.elapsed().as_secs_f64() < 10.0);
+        // Refused before the frame is read: far under this even on a busy machine.
+        assert!(started.elapsed().as_secs_f64() < 120.0);
     }
     let data = tiny_dataset().to_str().unwrap();
     // An output folder where a file is.

@@ -2089,3 +2089,64 @@ fn the_sample_pair_is_right_through_the_library_the_cli_and_batch() {
     let batch: Pose = serde_json::from_value(json_lines(&out)[0]["estimate"].clone()).unwrap();
     assert_eq!(batch, by_frames.pose);
 }
+
+/// `eval align` writes batch's results lines and goes on past a pair that fails: the bad
+/// pair's line names its error, the others are scored, and the table's reader counts them as
+/// it counts batch's.
+#[test]
+fn eval_align_reports_a_bad_pair_and_goes_on() {
+    use relpose::eval::align::{IDENTITY, SyntheticPair, methods, run_method};
+    let mut rng = rng("eval_align_bad_pair");
+    let net = tiny_completer_net(&mut rng);
+    let (va, vb, truth) = two_views(&mut rng, 32);
+    let (a, b) = (
+        Scan::from_view(&va, None, "a".into()),
+        Scan::from_view(&vb, None, "b".into()),
+    );
+    let mut blind = b.clone();
+    blind.source = "blind view".into();
+    blind.mask.iter_mut().for_each(|m| *m = 0);
+    let pair = |a: &Scan, b: &Scan| SyntheticPair {
+        bucket: relpose::geom::Bucket::High,
+        a: a.clone(),
+        b: b.clone(),
+        truth,
+        fields: serde_json::Map::new(),
+    };
+    let pairs = [pair(&a, &b), pair(&a, &blind), pair(&b, &a)];
+    let mut al = aligner(&net, Matcher::default(), Compute::Cpu);
+    al.options.steps = 1;
+    let all = methods(&al.options, false);
+    let ours = all.iter().find(|m| m.name == "ours").unwrap();
+    let mut seen = Vec::new();
+    let run = run_method(&mut al, ours, &pairs, |done| seen.push(done)).unwrap();
+    assert_eq!(seen, [1, 2, 3]);
+    assert_eq!((run.failed, run.results.len(), run.lines.len()), (1, 2, 3));
+    let error = run.lines[1]["error"].as_str().unwrap();
+    assert!(
+        error.contains("blind view") && error.contains("no observed pixel"),
+        "{error}"
+    );
+    for k in [0, 2] {
+        let line = &run.lines[k];
+        assert_eq!(line["method"], "ours");
+        assert!(line["estimate"].is_object() && line["top"].is_array());
+        assert!(line["candidates"].is_array());
+        let r = &run.results[k / 2];
+        assert_eq!(line["rot_err"].as_f64(), Some(r.rot_err_deg));
+    }
+    // The options set for the method are put back.
+    assert_eq!(al.options.steps, 1);
+    let text: String = run.lines.iter().map(|l| format!("{l}\n")).collect();
+    let dir = scratch("eval_align_bad_pair");
+    std::fs::write(dir.join("r.jsonl"), &text).unwrap();
+    let read = read_results(&dir.join("r.jsonl")).unwrap();
+    assert_eq!((read.pairs.len(), read.failed), (2, 1));
+    assert_eq!(read.pairs[1].1.rot_err_deg, run.results[1].rot_err_deg);
+    // The identity is scored as the identity, without aligning.
+    let identity = all.iter().find(|m| m.name == IDENTITY).unwrap();
+    let run = run_method(&mut al, identity, &pairs, |_| {}).unwrap();
+    assert_eq!(run.failed, 0);
+    let want = relpose::geom::rotation_error_deg(&Pose::identity(), &truth);
+    assert!(run.results.iter().all(|r| r.rot_err_deg == want));
+}

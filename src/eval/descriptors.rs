@@ -244,3 +244,69 @@ pub fn score_pair(
         t.add(fa, fb, &q);
     }
 }
+
+/// The descriptor kinds `relpose eval descriptors` compares, with their names in the table.
+pub const KINDS: [(&str, crate::pipeline::Descriptors); 3] = [
+    ("plain", crate::pipeline::Descriptors::ColorSemantic),
+    ("learned", crate::pipeline::Descriptors::Learned),
+    ("both", crate::pipeline::Descriptors::Both),
+];
+
+/// What `relpose eval descriptors` measures: for every pair, each view completed alone by
+/// `completer` (its observed pixels kept; a `describer` gives the descriptors of the completed
+/// panorama where given) or, with `ground_truth`, given its whole ground-truth panorama; then
+/// the recall of each of [`KINDS`] over `per_class` queries per class, drawn from `seed` and
+/// the pair's index in its list (`chosen`). `progress(done)` after each pair.
+#[allow(clippy::too_many_arguments)]
+pub fn recall(
+    completer: &crate::net::complete::Completer,
+    describer: Option<&crate::net::complete::Completer>,
+    pairs: &[super::align::SyntheticPair],
+    loaded: &[(crate::geom::Bucket, View, View, crate::geom::Pose)],
+    chosen: &[usize],
+    ground_truth: bool,
+    (per_class, seed): (usize, u64),
+    mut progress: impl FnMut(usize),
+) -> crate::Result<Vec<RecallRow>> {
+    use super::oracle::learned_feature_map;
+    use crate::net::complete::{NetInput, Planes, ground_truth_input};
+    use crate::pipeline::{describe_completion, feature_map};
+    let mut tallies = vec![Tally::default(); KINDS.len()];
+    for (i, (pair, (_, va, vb, _))) in pairs.iter().zip(loaded).enumerate() {
+        let (sa, sb) = (&pair.a, &pair.b);
+        let maps: Vec<_> = if ground_truth {
+            let complete = |v| completer.complete_named(&ground_truth_input(v)?);
+            let (ca, cb) = (complete(va)?, complete(vb)?);
+            KINDS
+                .iter()
+                .map(|&(_, k)| {
+                    (
+                        learned_feature_map(va, &ca, k),
+                        learned_feature_map(vb, &cb, k),
+                    )
+                })
+                .collect()
+        } else {
+            let complete = |s: &Scan| {
+                let c = completer.complete(&NetInput::alone(Planes::of_scan(s)))?;
+                match describer {
+                    Some(d) => describe_completion(d, s, c),
+                    None => Ok(c),
+                }
+            };
+            let (ca, cb) = (complete(sa)?, complete(sb)?);
+            KINDS
+                .iter()
+                .map(|&(_, k)| (feature_map(sa, Some(&ca), k), feature_map(sb, Some(&cb), k)))
+                .collect()
+        };
+        let mut rng = Rng::new(seed ^ (chosen[i] as u64).wrapping_mul(0x9E37_79B9));
+        score_pair((va, vb), (sa, sb), &maps, per_class, &mut rng, &mut tallies);
+        progress(i + 1);
+    }
+    Ok(KINDS
+        .iter()
+        .zip(&tallies)
+        .flat_map(|((name, _), t)| t.rows(name))
+        .collect())
+}

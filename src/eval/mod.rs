@@ -1,6 +1,7 @@
 //! Evaluation (DESIGN.md §6): the paper's table per overlap bucket, and the benchmarks that
 //! fill it.
 
+pub mod align;
 pub mod completion;
 pub mod descriptors;
 pub mod oracle;

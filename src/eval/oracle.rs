@@ -233,3 +233,70 @@ pub fn run_maps(
     }
     Ok(out)
 }
+
+/// Each pair's two views as a descriptor-stage network `net` describes their whole
+/// ground-truth panoramas (on the CPU).
+pub fn describe_ground_truth(
+    net: &crate::net::candle::CandleNet,
+    loaded: &[(Bucket, View, View, crate::geom::Pose)],
+) -> Result<Vec<(Completion, Completion)>> {
+    use crate::net::complete::{Completer, ground_truth_input};
+    let completer = Completer::candle(net);
+    let describe = |v| completer.complete_named(&ground_truth_input(v)?);
+    loaded
+        .iter()
+        .map(|(_, a, b, _)| Ok((describe(a)?, describe(b)?)))
+        .collect()
+}
+
+/// The matcher for an oracle input: the parameter file's, or the reference's with g1 for the
+/// input.
+pub fn matcher_for(input: OracleInput, params: Option<&Path>) -> Result<Matcher> {
+    match params {
+        Some(p) => Ok(crate::pipeline::PipelineParams::read(p)?.matcher),
+        None => {
+            let mut m = Matcher::default();
+            for g in &mut m.consistency.steps {
+                g.feat = input.default_feat_sigma();
+            }
+            Ok(m)
+        }
+    }
+}
+
+/// The matcher that learned descriptors on ground truth are matched with (`eval oracle
+/// --descriptor-net`, and where `tune --descriptor-net` starts): the parameter file's, or the
+/// shipped pipeline's (learned descriptors have no oracle g1 of their own).
+pub fn learned_matcher(params: Option<&Path>) -> Result<Matcher> {
+    match params {
+        Some(p) => Ok(crate::pipeline::PipelineParams::read(p)?.matcher),
+        None => Ok(crate::pipeline::shipped::params()?.matcher),
+    }
+}
+
+/// The maps `relpose tune` fits the matcher on: each pair's oracle maps for `input`, or with
+/// a descriptor-stage network (`described`) its ground-truth cube maps with that network's
+/// descriptors of the kind given.
+pub fn tuning_maps(
+    loaded: &[(Bucket, View, View, crate::geom::Pose)],
+    input: OracleInput,
+    described: Option<(&crate::net::candle::CandleNet, Descriptors)>,
+) -> Result<Vec<(FeatureMap, FeatureMap, crate::geom::Pose)>> {
+    Ok(match described {
+        None => loaded
+            .iter()
+            .map(|(_, a, b, t)| (feature_map(a, input), feature_map(b, input), *t))
+            .collect(),
+        Some((net, kind)) => describe_ground_truth(net, loaded)?
+            .iter()
+            .zip(loaded)
+            .map(|((la, lb), (_, a, b, t))| {
+                (
+                    learned_feature_map(a, la, kind),
+                    learned_feature_map(b, lb, kind),
+                    *t,
+                )
+            })
+            .collect(),
+    })
+}

@@ -320,3 +320,18 @@ impl crate::geom::cube::CubeMap for Completion {
         &self.depth
     }
 }
+
+/// The network's inputs for a view seen whole: every pixel with depth, as rendered.
+pub fn ground_truth_input(view: &crate::synth::View) -> Result<HashMap<String, Vec<f32>>> {
+    let color: Vec<[f32; 3]> = view
+        .color
+        .iter()
+        .map(|c| c.map(|v| v as f32 / 255.0))
+        .collect();
+    NetInput::alone(Planes {
+        color: &color,
+        normal: &view.normal,
+        depth: &view.depth,
+    })
+    .named()
+}

@@ -280,6 +280,23 @@ fn gemm_uninit(
     }
 }
 
+/// A pointer to an output that several threads write, each its own part (gemm's blocks of
+/// `c`), which the borrow checker cannot see; the one way a raw pointer crosses threads here.
+#[derive(Clone, Copy)]
+struct SharedMut<T>(*mut T);
+
+// SAFETY: only the disjoint parts each thread writes are reached through it (see its uses).
+unsafe impl<T> Send for SharedMut<T> {}
+// SAFETY: as for Send: no two threads reach the same element.
+unsafe impl<T> Sync for SharedMut<T> {}
+
+impl<T> SharedMut<T> {
+    /// The pointer (a method, so that closures capture the wrapper, not the bare field).
+    fn get(self) -> *mut T {
+        self.0
+    }
+}
+
 /// [`gemm`] in at most `threads` blocks.
 ///
 /// # Safety
@@ -320,14 +337,14 @@ unsafe fn gemm_raw(
         threads.min(long.div_ceil(16))
     };
     let step = long.div_ceil(blocks).next_multiple_of(16).min(long);
-    let (l, r, c) = (l.as_ptr() as usize, r.as_ptr() as usize, c.0 as usize);
+    let c = SharedMut(c.0);
     let block = |start: usize| {
         let len = step.min(long - start);
         let (rows, cols) = if split_rows { (len, cols) } else { (rows, len) };
-        let (l, r, c) = if split_rows {
-            (l + 4 * start * rsl, r, c + 4 * start * rsc)
+        let (l_at, r_at, c_at) = if split_rows {
+            (start * rsl, 0, start * rsc)
         } else {
-            (l, r + 4 * start * csr, c + 4 * start * csc)
+            (0, start * csr, start * csc)
         };
         // SAFETY: the strides address only elements inside the slices, checked above; a
         // block writes its own rows (or columns) of c; sgemm reads c only when beta is 1.
@@ -337,14 +354,14 @@ unsafe fn gemm_raw(
                 k,
                 cols,
                 1.0,
-                l as *const f32,
+                l.as_ptr().add(l_at),
                 rsl as isize,
                 csl as isize,
-                r as *const f32,
+                r.as_ptr().add(r_at),
                 rsr as isize,
                 csr as isize,
                 beta,
-                c as *mut f32,
+                c.get().add(c_at),
                 rsc as isize,
                 csc as isize,
             );

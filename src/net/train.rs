@@ -310,20 +310,7 @@ impl Sample {
     }
 }
 
-/// The network's inputs for a view seen whole: every pixel with depth, as rendered.
-pub fn ground_truth_input(view: &View) -> Result<HashMap<String, Vec<f32>>> {
-    let color: Vec<[f32; 3]> = view
-        .color
-        .iter()
-        .map(|c| c.map(|v| v as f32 / 255.0))
-        .collect();
-    NetInput::alone(Planes {
-        color: &color,
-        normal: &view.normal,
-        depth: &view.depth,
-    })
-    .named()
-}
+pub use super::complete::ground_truth_input;
 
 /// Descriptor-loss correspondences of one pair: the two samples' batch indices, pixels of A,
 /// their positives in B and random negatives in B.

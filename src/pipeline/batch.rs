@@ -178,83 +178,159 @@ impl Outcome {
             geometric_match: r.geometric_match,
         }
     }
+
+    /// The answer "the scans did not move", with no confidence (the table's identity row).
+    pub fn identity(centroid_a: Vector3<f64>) -> Outcome {
+        Outcome {
+            pose: Pose::identity(),
+            confidence: 0.0,
+            seconds: 0.0,
+            centroid_a,
+            inliers: None,
+            probability: None,
+            candidates: Vec::new(),
+            top: Vec::new(),
+            pool: Vec::new(),
+            geometric_match: None,
+        }
+    }
+
+    /// How it fared against `truth`, as the table counts it (what [`read_results`] reads back
+    /// from its line).
+    pub fn result(&self, bucket: Option<Bucket>, truth: &Pose) -> crate::eval::PairResult {
+        let least = |poses: &mut dyn Iterator<Item = &Pose>| {
+            poses.map(|p| rotation_error_deg(p, truth)).reduce(f64::min)
+        };
+        crate::eval::PairResult {
+            bucket,
+            rot_err_deg: rotation_error_deg(&self.pose, truth),
+            trans_err_m: translation_error(&self.pose, truth, &self.centroid_a),
+            seconds: self.seconds,
+            confidence: self.confidence,
+            probability: self.probability,
+            top_rot_err: least(&mut self.top.iter().map(|h| &h.pose)),
+            pool_rot_err: least(&mut self.pool.iter()),
+        }
+    }
 }
 
-/// The results' `"top"`: each hypothesis's `"pose"`, source, confidence and probability, with
-/// ground truth its rotation error (`"rot_err"`).
-fn top_json(top: &[crate::pipeline::Hypothesis], truth: Option<&Pose>) -> Value {
-    top.iter()
-        .map(|h| {
-            let mut o = serde_json::json!({"pose": h.pose, "source": h.source,
-                "confidence": h.confidence, "probability": h.probability});
-            if let Some(t) = truth {
-                o["rot_err"] = rotation_error_deg(&h.pose, t).into();
-            }
-            o
-        })
-        .collect()
+/// One line of a results file, as `relpose batch` and `relpose eval align` both write it: the
+/// input's own fields, then `"line"` and the answer or the `"error"` (the module's docs list
+/// the fields).
+pub struct ResultLine<'a> {
+    /// The input's fields as given (a pair list's `a`, `b`, `pose`, `id`, `bucket`, ...; eval
+    /// align's `method`, `room`, `overlap`, ...).
+    pub fields: &'a Map<String, Value>,
+    /// The pair's line in its list (its index in eval align's).
+    pub line: usize,
+    /// The answer with the pair's ground truth, or why there is none.
+    pub outcome: std::result::Result<(&'a Outcome, Option<&'a Pose>), String>,
 }
 
-/// The result line of a pair.
-fn result_line(
-    line: usize,
-    fields: &Map<String, Value>,
-    outcome: std::result::Result<(&Outcome, Option<&Pose>), String>,
-) -> Value {
-    let mut o = fields.clone();
-    o.insert("line".into(), line.into());
-    match outcome {
-        Ok((r, truth)) => {
-            o.insert(
-                "estimate".into(),
-                serde_json::to_value(r.pose).unwrap_or(Value::Null),
-            );
-            o.insert("confidence".into(), r.confidence.into());
-            if let Some(share) = r.inliers {
-                o.insert("inliers".into(), share.into());
-            }
-            if let Some(p) = r.probability {
-                o.insert("probability".into(), p.into());
-            }
-            o.insert("seconds".into(), r.seconds.into());
-            if !r.top.is_empty() {
-                o.insert("top".into(), top_json(&r.top, truth));
-            }
-            if let Some(g) = &r.geometric_match {
-                let mut m = serde_json::json!({"pose": g.pose, "inliers": g.inliers_after,
-                    "kept": g.kept});
-                if let Some(t) = truth {
-                    m["rot_err"] = rotation_error_deg(&g.pose, t).into();
-                }
-                o.insert("geometric_match".into(), m);
-            }
-            if !r.candidates.is_empty() {
-                o.insert(
-                    "candidates".into(),
-                    crate::pipeline::select::candidates_json(&r.candidates, truth),
-                );
-            }
-            if let Some(t) = truth {
-                o.insert("rot_err".into(), rotation_error_deg(&r.pose, t).into());
-                if let Some(least) = r
-                    .pool
+/// What a results line says of an answer.
+#[derive(serde::Serialize)]
+struct Answer {
+    estimate: Pose,
+    confidence: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    inliers: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    probability: Option<f64>,
+    seconds: f64,
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    top: Vec<TopHypothesis>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    geometric_match: Option<GeometricMatch>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    candidates: Option<Value>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    rot_err: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pool_rot_err: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    trans_err: Option<f64>,
+}
+
+/// One of the results' `"top"`: a hypothesis's pose, source, confidence and probability, with
+/// ground truth its rotation error.
+#[derive(serde::Serialize)]
+struct TopHypothesis {
+    pose: Pose,
+    source: String,
+    confidence: f64,
+    probability: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    rot_err: Option<f64>,
+}
+
+/// The results' `"geometric_match"`.
+#[derive(serde::Serialize)]
+struct GeometricMatch {
+    pose: Pose,
+    inliers: f64,
+    kept: bool,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    rot_err: Option<f64>,
+}
+
+impl Answer {
+    fn of(r: &Outcome, truth: Option<&Pose>) -> Answer {
+        let err = |p: &Pose| truth.map(|t| rotation_error_deg(p, t));
+        Answer {
+            estimate: r.pose,
+            confidence: r.confidence,
+            inliers: r.inliers,
+            probability: r.probability,
+            seconds: r.seconds,
+            top: r
+                .top
+                .iter()
+                .map(|h| TopHypothesis {
+                    pose: h.pose,
+                    source: h.source.clone(),
+                    confidence: h.confidence,
+                    probability: h.probability,
+                    rot_err: err(&h.pose),
+                })
+                .collect(),
+            geometric_match: r.geometric_match.as_ref().map(|g| GeometricMatch {
+                pose: g.pose,
+                inliers: g.inliers_after,
+                kept: g.kept,
+                rot_err: err(&g.pose),
+            }),
+            candidates: (!r.candidates.is_empty())
+                .then(|| crate::pipeline::select::candidates_json(&r.candidates, truth)),
+            rot_err: err(&r.pose),
+            pool_rot_err: truth.and_then(|t| {
+                r.pool
                     .iter()
                     .map(|p| rotation_error_deg(p, t))
                     .reduce(f64::min)
-                {
-                    o.insert("pool_rot_err".into(), least.into());
-                }
-                o.insert(
-                    "trans_err".into(),
-                    translation_error(&r.pose, t, &r.centroid_a).into(),
-                );
-            }
-        }
-        Err(e) => {
-            o.insert("error".into(), e.into());
+            }),
+            trans_err: truth.map(|t| translation_error(&r.pose, t, &r.centroid_a)),
         }
     }
-    Value::Object(o)
+}
+
+impl ResultLine<'_> {
+    /// The line as JSON: the input's fields, with what the run adds in place of any field of
+    /// the same name.
+    pub fn to_value(&self) -> Value {
+        let mut o = self.fields.clone();
+        o.insert("line".into(), self.line.into());
+        match &self.outcome {
+            Ok((r, truth)) => {
+                if let Ok(Value::Object(answer)) = serde_json::to_value(Answer::of(r, *truth)) {
+                    o.extend(answer);
+                }
+            }
+            Err(e) => {
+                o.insert("error".into(), e.clone().into());
+            }
+        }
+        Value::Object(o)
+    }
 }
 
 /// Keeps the complete, successful lines of an earlier run whose pair still matches the list
@@ -388,11 +464,21 @@ pub fn run_pairs(
             Ok(p) => match align(p, &base) {
                 Ok(r) => {
                     summary.aligned += 1;
-                    result_line(*line, &p.fields, Ok((&r, p.truth.as_ref())))
+                    ResultLine {
+                        fields: &p.fields,
+                        line: *line,
+                        outcome: Ok((&r, p.truth.as_ref())),
+                    }
+                    .to_value()
                 }
                 Err(e) => {
                     summary.failed += 1;
-                    result_line(*line, &p.fields, Err(e.to_string()))
+                    ResultLine {
+                        fields: &p.fields,
+                        line: *line,
+                        outcome: Err(e.to_string()),
+                    }
+                    .to_value()
                 }
             },
         };

@@ -288,6 +288,43 @@ pub fn out_of_fold(pairs: &[PairSamples], folds: usize) -> Result<Vec<(f64, bool
     Ok(out)
 }
 
+/// What `relpose calibrate --from-evidence` fits and reports.
+pub struct EvidenceFit {
+    /// The probability model.
+    pub model: Probability,
+    /// The geometric exit fitted on the same results (`None`: no pair's match would be taken).
+    pub exit: Option<super::GeometricExit>,
+    /// Pairs, and top hypotheses among them, and how many of those were right.
+    pub pairs: usize,
+    /// Top hypotheses fitted on.
+    pub hypotheses: usize,
+    /// Of them, those under [`super::calibrate::SUCCESS_DEG`].
+    pub right: usize,
+    /// Out of fold ([`FOLDS`] folds): each pair's answer's probability and whether it was right.
+    pub held_out: Vec<(f64, bool)>,
+}
+
+/// Folds of the out-of-fold check.
+pub const FOLDS: usize = 5;
+
+/// Fits the probability model and the geometric exit to the results of validation pairs
+/// (`relpose batch --candidates` output), with an out-of-fold check.
+pub fn fit_from_results(results: &std::path::Path) -> Result<EvidenceFit> {
+    let pairs = read_pair_samples(results, super::DISTINCT_DEG, super::TOP)?;
+    let samples: Vec<(Vec<f64>, bool)> = pairs.iter().flatten().cloned().collect();
+    let bad = |e: crate::Error| crate::Error::bad_file(results, e.to_string());
+    let model = Probability::fit(&samples, pairs.len()).map_err(bad)?;
+    let held_out = out_of_fold(&pairs, FOLDS).map_err(bad)?;
+    Ok(EvidenceFit {
+        model,
+        exit: fit_geometric_exit(results)?,
+        pairs: pairs.len(),
+        hypotheses: samples.len(),
+        right: samples.iter().filter(|s| s.1).count(),
+        held_out,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

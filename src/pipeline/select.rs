@@ -325,6 +325,45 @@ pub fn read_candidates(path: &std::path::Path) -> Result<Vec<Vec<Candidate>>> {
     Ok(pairs)
 }
 
+/// What `relpose select` fits and reports: the choice fitted to the candidates of every
+/// results file, and how it does on the pairs it was fitted on.
+pub struct ChoiceFit {
+    /// The fitted choice.
+    pub selection: Selection,
+    /// Pairs with candidates.
+    pub pairs: usize,
+    /// Pairs with a candidate under [`super::calibrate::SUCCESS_DEG`].
+    pub reachable: usize,
+    /// Pairs whose best-scored candidate is right.
+    pub before: usize,
+    /// Pairs whose candidate the choice prefers is right.
+    pub after: usize,
+}
+
+/// Fits the choice to the candidates of `results` (`eval align --results` or `relpose batch
+/// --candidates` output).
+pub fn fit_choice(results: &[std::path::PathBuf]) -> Result<ChoiceFit> {
+    use super::calibrate::SUCCESS_DEG;
+    let mut pairs = Vec::new();
+    for r in results {
+        pairs.extend(read_candidates(r)?);
+    }
+    let selection = Selection::fit(&pairs)?;
+    let right = |h: &[Candidate], k: usize| h.get(k).is_some_and(|c| c.1 < SUCCESS_DEG);
+    let count = |f: &dyn Fn(&[Candidate]) -> bool| pairs.iter().filter(|h| f(h)).count();
+    Ok(ChoiceFit {
+        pairs: pairs.len(),
+        reachable: count(&|h| h.iter().any(|c| c.1 < SUCCESS_DEG)),
+        before: count(&|h| right(h, 0)),
+        after: count(&|h| {
+            selection
+                .preferred(h.iter().map(|c| &c.0[..]))
+                .is_some_and(|k| right(h, k))
+        }),
+        selection,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -58,3 +58,22 @@ pub fn tune(
     aligner.model.params.matcher = matcher;
     Ok(traces)
 }
+
+/// What `relpose tune --pipeline` writes: the whole-face model's parameters with its matcher
+/// fitted by [`tune`] on `pairs`, and without what was fitted to the old matcher's answers
+/// (calibration, probability, choice: fit them again).
+pub fn tune_params(
+    aligner: &mut Aligner,
+    pairs: &[(Scan, Scan, Pose)],
+    layers: usize,
+    iterations: usize,
+    report: impl FnMut(usize, &TuneTrace, &crate::pose::Matcher),
+) -> Result<super::PipelineParams> {
+    tune(aligner, pairs, layers, iterations, report)?;
+    Ok(super::PipelineParams {
+        calibration: None,
+        probability: None,
+        selection: None,
+        ..aligner.model.params.clone()
+    })
+}

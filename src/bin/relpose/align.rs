@@ -1,0 +1,277 @@
+//! `relpose align`, `relpose batch` and `relpose pairs`: aligning scans and making pair lists.
+
+use super::*;
+
+/// Where `align --ply X.ply` draws its clouds: X.png beside it.
+pub(crate) fn overlay_path(ply: &std::path::Path) -> PathBuf {
+    ply.with_extension("png")
+}
+
+pub(crate) fn align(
+    a: &str,
+    b: &str,
+    args: &PipelineArgs,
+    (json, ply, png): (&Option<PathBuf>, &Option<PathBuf>, &Option<PathBuf>),
+) -> Result<()> {
+    if let (Some(ply), Some(png)) = (ply, png) {
+        if overlay_path(ply) == *png {
+            return Err(Error::BadInput(format!(
+                "--png {} is where --ply draws its clouds; name the steps' picture differently",
+                png.display()
+            )));
+        }
+    }
+    for out in [json, ply, png].into_iter().flatten() {
+        relpose::files::check_out(out)?;
+    }
+    let mut aligner = args.load()?;
+    aligner.options.keep_maps = png.is_some();
+    let (la, lb) = aligner.load_specs(a, b, std::path::Path::new(""))?;
+    let r = aligner.align_loaded(&la, &lb)?;
+    let (ca, cb) = (la.cloud(), lb.cloud());
+    let p = r.pose;
+    println!("A = {}", la.scan.source.display());
+    println!("B = {}", lb.scan.source.display());
+    if aligner.window.is_some() {
+        use relpose::pipeline::observed_share;
+        let (sa, sb) = (observed_share(&la.scan), observed_share(&lb.scan));
+        let model = if aligner.uses_window(&la.scan, &lb.scan) {
+            "the sensor model"
+        } else {
+            "the whole-face model"
+        };
+        println!(
+            "A sees {:.0}% of its front face, B {:.0}%: aligned with {model}",
+            100.0 * sa,
+            100.0 * sb
+        );
+    }
+    println!(
+        "The pose maps points of A's camera frame into B's (OpenCV axes: x right, y down, z forward; metres): p_B = R p_A + t"
+    );
+    println!("matrix (4x4, row-major):");
+    for row in p.to_matrix4() {
+        println!("  {}", fmt_row(&row));
+    }
+    let q = p.quaternion();
+    println!(
+        "quaternion (w, x, y, z): {:.6} {:.6} {:.6} {:.6}",
+        q[0], q[1], q[2], q[3]
+    );
+    println!(
+        "translation (m): {:.4} {:.4} {:.4}  (|t| = {:.3} m, rotation {:.2}°)",
+        p.t.x,
+        p.t.y,
+        p.t.z,
+        p.t.norm(),
+        angle_deg(&p)
+    );
+    if r.selected {
+        println!(
+            "confidence: {:.3} (0-1: the chance that this is the right one of the refined hypotheses, by the selection fitted on validation pairs)",
+            r.confidence
+        );
+    } else {
+        let what = match r.confidence_kind {
+            relpose::pipeline::ConfidenceKind::Margin => {
+                "how much better each scan's observed points agree with the other's completion under this pose than under the best distinct alternative"
+            }
+            relpose::pipeline::ConfidenceKind::ObservedAgreement => {
+                "how well each scan's observed points agree with the other's observed surfaces where this pose lays them there"
+            }
+            relpose::pipeline::ConfidenceKind::GeometricInliers => {
+                "the share of A's points with a partner in B within 3 cm: the clouds' geometric match left no doubt, so it was taken without the recurrent steps"
+            }
+        };
+        println!("confidence: {:.3} (0-1: {what})", r.confidence);
+    }
+    if let Some(p) = r.probability {
+        println!("probability of a rotation error under 10°: {p:.2} (fitted on validation pairs)");
+    }
+    for st in &r.steps {
+        println!(
+            "step {}: rotation {:>7.2}°, |t| {:.3} m, matcher confidence {:.3}, score {:.3}, {:.2} s{}",
+            st.step,
+            angle_deg(&st.pose),
+            st.pose.t.norm(),
+            st.confidence,
+            st.score,
+            st.seconds,
+            st.failure
+                .as_ref()
+                .map_or(String::new(), |f| format!(" ({f})"))
+        );
+    }
+    println!(
+        "hypotheses (best first{}):",
+        if r.selected {
+            ", by the fitted selection"
+        } else {
+            ""
+        }
+    );
+    for (k, h) in r.hypotheses.iter().enumerate() {
+        println!(
+            "  {}. agreement {:.3}, rotation {:>7.2}°, |t| {:.3} m ({})",
+            k + 1,
+            h.score,
+            angle_deg(&h.pose),
+            h.pose.t.norm(),
+            h.source
+        );
+    }
+    match &r.ups {
+        Some([a, b]) => println!(
+            "up check: A's up ({:.3}, {:.3}, {:.3}), B's up ({:.3}, {:.3}, {:.3}), each in its camera frame; hypotheses within {}° of them, levelled",
+            a[0], a[1], a[2], b[0], b[1], b[2], args.up_tolerance
+        ),
+        None if args.no_up => println!("up check: off"),
+        None if r.steps.is_empty() => {
+            println!("up check: not run (the geometric match was taken without the steps)")
+        }
+        None => println!(
+            "up check: stood aside (no up read from a scan, or no hypothesis within the tolerance)"
+        ),
+    }
+    if let Some(f) = &r.refinement {
+        println!(
+            "refinement: {} (share of A's points with a partner in B within 3 cm: {:.1}% -> {:.1}%, {} iterations)",
+            if f.kept { "kept" } else { "not kept" },
+            100.0 * f.inliers_before,
+            100.0 * f.inliers_after,
+            f.iterations
+        );
+    }
+    // Camera-to-world (or camera-to-room) poses, where the sources have ground truth.
+    if let (Some(ma), Some(mb)) = (la.scan.camera_to_world, lb.scan.camera_to_world) {
+        let truth = relpose::Pose::between_cameras(&ma, &mb);
+        println!(
+            "ground truth from the scans' poses: rotation error {:.2}°, translation error {:.3} m",
+            relpose::geom::rotation_error_deg(&p, &truth),
+            relpose::geom::translation_error(&p, &truth, &observed_centroid(&la.scan))
+        );
+    }
+    let t = &r.timings;
+    println!(
+        "time: {:.2} s (completion {:.2}, warp {:.2}, matching {:.2}, geometric {:.2}, scoring {:.2}, refinement {:.2})",
+        r.seconds, t.completion, t.warp, t.matching, t.geometric, t.scoring, t.refinement
+    );
+    if let Some(path) = json {
+        relpose::files::write_json(path, &r, "alignment")?;
+        println!("wrote {}", path.display());
+    }
+    if let Some(path) = ply {
+        relpose::pipeline::show::write_ply(path, &ca, &cb, &p)?;
+        println!(
+            "wrote {} ({} points of A in B's frame, tinted orange; {} of B, tinted blue)",
+            path.display(),
+            ca.len(),
+            cb.len()
+        );
+        let views = overlay_path(path);
+        relpose::files::write_png_rgb(
+            &views,
+            &relpose::pipeline::show::overlay_image(&ca, &cb, &p)?,
+        )?;
+        println!(
+            "wrote {} (the same clouds from above and from the front)",
+            views.display()
+        );
+    }
+    if let Some(path) = png {
+        relpose::files::write_png_rgb(path, &relpose::pipeline::show::steps_image(&r, 2)?)?;
+        println!(
+            "wrote {} (per step: A's colour, depth, semantics, then B's)",
+            path.display()
+        );
+    }
+    Ok(())
+}
+
+/// Exit code of a batch in which some pair failed.
+pub(crate) const SOME_PAIRS_FAILED: u8 = 2;
+
+pub(crate) fn batch(
+    pairs: &std::path::Path,
+    out: &std::path::Path,
+    candidates: bool,
+    args: &PipelineArgs,
+) -> Result<ExitCode> {
+    use relpose::pipeline::batch::Outcome;
+    // Read the list first: a bad list fails before the network loads.
+    let list = relpose::pipeline::batch::read_pairs(pairs)?;
+    let aligner = args.load()?;
+    let bar = progress_bar(0, "pairs");
+    let summary = relpose::pipeline::batch::run_pairs(
+        pairs,
+        &list,
+        out,
+        |p, base| {
+            let (la, lb) = aligner.load_specs(&p.a, &p.b, base)?;
+            let r = aligner.align_loaded(&la, &lb)?;
+            Ok(Outcome::of(r, observed_centroid(&la.scan), candidates))
+        },
+        |done, total| {
+            bar.set_length(total as u64);
+            bar.set_position(done as u64);
+        },
+    )?;
+    bar.finish_and_clear();
+    println!(
+        "{} pairs: {} aligned, {} failed, {} done before; wrote {}",
+        summary.pairs,
+        summary.aligned,
+        summary.failed,
+        summary.skipped,
+        out.display()
+    );
+    Ok(if summary.failed > 0 {
+        ExitCode::from(SOME_PAIRS_FAILED)
+    } else {
+        ExitCode::SUCCESS
+    })
+}
+
+/// `relpose pairs`: a batch list of a folder's frame pairs, with a count per bucket.
+pub(crate) fn frame_pairs(
+    dir: &std::path::Path,
+    per_bucket: usize,
+    seed: u64,
+    frames: usize,
+    camera: relpose::pipeline::pairs::TumCamera,
+    out: &std::path::Path,
+) -> Result<()> {
+    use relpose::pipeline::pairs;
+    relpose::files::check_out(out)?;
+    let list_dir = match out.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    pairs::check_nameable(dir, &list_dir)?;
+    let bar = progress_bar(0, "frames read, then compared");
+    let found = pairs::frame_pairs(dir, per_bucket, seed, frames, camera, |done, total| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+    })?;
+    bar.finish_and_clear();
+    let text = pairs::batch_lines(&found.pairs, &list_dir)?;
+    relpose::files::write_bytes_atomic(out, text.as_bytes())?;
+    if found.left_out > 0 {
+        println!(
+            "{} frames left out: no depth image or no ground-truth pose within 20 ms of them",
+            found.left_out
+        );
+    }
+    println!("{} frames", found.frames);
+    for name in relpose::geom::Bucket::ALL {
+        let n = found.pairs.iter().filter(|p| p.bucket == name).count();
+        let note = if n < per_bucket {
+            " (the folder has no more)"
+        } else {
+            ""
+        };
+        println!("{:<10} {n} pairs{note}", name.name());
+    }
+    println!("wrote {}", out.display());
+    Ok(())
+}

@@ -1,0 +1,225 @@
+//! The relpose command line. Poses everywhere map points of scan A's camera frame (OpenCV:
+//! x right, y down, z forward, metres) into scan B's: p_B = R p_A + t.
+
+mod align;
+mod args;
+mod commands;
+mod common;
+mod eval;
+mod evaluate;
+mod fit;
+mod networks;
+mod scans;
+
+use align::*;
+use args::*;
+use clap::{Args, Parser, Subcommand};
+use commands::*;
+use common::*;
+use eval::*;
+use evaluate::*;
+use fit::*;
+use networks::*;
+use relpose::geom::Intrinsics;
+use relpose::geom::distortion::Distortion;
+use relpose::pipeline::build::DeviceChoice;
+use relpose::scan::{FrameSource, TUM_DEFAULT_INTRINSICS, sheet};
+use relpose::{Compute, Error, Gpu, Result, Scan};
+use scans::*;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(
+    name = "relpose",
+    version,
+    about = "Relative pose between two RGB-D scans, even without overlap, via scene completion"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+fn main() -> ExitCode {
+    // Rust ignores SIGPIPE, so `relpose ... | head` panicked on the first write after the
+    // reader left; a command-line tool ends quietly there, as cat and grep do.
+    #[cfg(unix)]
+    // SAFETY: restoring a signal's default disposition before any thread is started.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+    let cli = Cli::parse();
+    relpose::net::keep_freed_memory();
+    let result = match &cli.command {
+        Command::Info => info(),
+        Command::Scan {
+            command:
+                ScanCommand::Show {
+                    frame,
+                    size,
+                    out,
+                    scale,
+                    device,
+                },
+        } => scan_show(frame, *size, out, *scale, *device),
+        Command::Synth { command, generate } => synth(command, generate),
+        Command::Align {
+            a,
+            b,
+            pipeline,
+            json,
+            ply,
+            png,
+        } => align(a, b, pipeline, (json, ply, png)),
+        Command::Batch {
+            pairs,
+            out,
+            candidates,
+            pipeline,
+        } => match batch(pairs, out, *candidates, pipeline) {
+            Ok(code) => return code,
+            Err(e) => Err(e),
+        },
+        Command::Pairs {
+            dir,
+            per_bucket,
+            seed,
+            frames,
+            intrinsics,
+            dist,
+            out,
+        } => frame_pairs(
+            dir,
+            *per_bucket,
+            *seed,
+            *frames,
+            relpose::pipeline::pairs::TumCamera {
+                intrinsics: *intrinsics,
+                distortion: *dist,
+            },
+            out,
+        ),
+        Command::Eval { command } => eval(command),
+        Command::Complete {
+            frame,
+            weights,
+            config,
+            out,
+            scale,
+            device,
+        } => complete(frame, weights, config, out, *scale, *device),
+        Command::Train {
+            data,
+            config,
+            out,
+            steps,
+            pairs_per_batch,
+            seed,
+            checkpoint_every,
+            validate_every,
+            validate_views,
+            lr_drop_at,
+            resume,
+            init,
+            observe,
+            descriptor,
+        } => train(
+            data,
+            config,
+            out,
+            *steps,
+            *pairs_per_batch,
+            *seed,
+            *checkpoint_every,
+            (*validate_every, *validate_views),
+            *lr_drop_at,
+            (*resume, init.clone()),
+            *observe,
+            descriptor,
+        ),
+        Command::Tune {
+            pairs,
+            data,
+            start,
+            per_bucket,
+            iterations,
+            layers,
+            out,
+            device,
+            pipeline: true,
+            weights,
+            descriptors,
+            describer,
+            ..
+        } => tune_pipeline(
+            pairs,
+            data,
+            &PipelineArgs {
+                weights: weights.clone(),
+                config: None,
+                params: start.clone(),
+                descriptors: *descriptors,
+                describer: describer.clone(),
+                steps: 3,
+                top: relpose::pipeline::TOP,
+                no_refine: true,
+                no_identity: false,
+                up_tolerance: relpose::pipeline::UP_TOLERANCE_DEG,
+                no_up: false,
+                no_geometric: false,
+                no_geometric_exit: false,
+                sensor_params: None,
+                one_model: true,
+                device: *device,
+            },
+            *per_bucket,
+            (*iterations, *layers),
+            out,
+        ),
+        Command::Select { results, refit } => select(results, refit),
+        Command::Calibrate {
+            results,
+            from_evidence: true,
+            refit,
+        } => calibrate_from_evidence(results, refit),
+        Command::Calibrate { results, refit, .. } => calibrate(results, refit),
+        Command::Tune {
+            pairs,
+            data,
+            input,
+            start,
+            per_bucket,
+            iterations,
+            layers,
+            out,
+            device,
+            descriptors,
+            descriptor_net,
+            ..
+        } => tune(
+            pairs,
+            data,
+            (
+                *input,
+                descriptor_net.as_ref().map(|w| {
+                    (
+                        w,
+                        descriptors.unwrap_or(relpose::pipeline::Descriptors::Learned),
+                    )
+                }),
+            ),
+            start,
+            *per_bucket,
+            (*iterations, *layers),
+            out,
+            *device,
+        ),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
