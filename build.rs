@@ -43,6 +43,18 @@ fn main() {
         "Every file under `shaders/include/`: (name, WGSL source).",
         &list(&root.join("include")),
     );
+    // A typed handle per kernel: a kernel that does not exist is a compile error, not a
+    // failed dispatch.
+    let mut handles = String::from(
+        "/// A handle per kernel of `shaders/`, by its name in capitals.\npub mod kernel {\n    use super::Kernel;\n",
+    );
+    for (stem, _) in &list(&root) {
+        handles += &format!(
+            "    /// `shaders/{stem}.wgsl`.\n    pub const {}: Kernel = Kernel({stem:?});\n",
+            stem.to_uppercase()
+        );
+    }
+    let code = code + &handles + "}\n";
     let out = Path::new(&env::var("OUT_DIR").unwrap()).join("shaders.rs");
     fs::write(out, code).unwrap();
 }

@@ -48,6 +48,8 @@ pub mod pose;
 pub mod rng;
 
 pub mod files;
+pub mod gemm;
+pub mod kernel_table;
 pub mod limits;
 pub mod par;
 pub mod pipeline;
@@ -55,6 +57,8 @@ pub mod scan;
 mod scratch;
 pub mod simd;
 pub mod synth;
+#[cfg(feature = "train")]
+pub mod train;
 pub mod warp;
 
 pub use error::{Error, Result};

@@ -56,8 +56,8 @@ struct Params {
     t: [f32; 4],
 }
 
-pub(crate) fn layout() -> crate::gpu::kernels::HostLayout {
-    crate::gpu::kernels::host_layout!(
+pub(crate) fn layout() -> crate::gpu::layout::HostLayout {
+    crate::gpu::layout::host_layout!(
         "Params",
         Params {
             points,
@@ -195,17 +195,17 @@ pub fn warp_gpu_into(
     let splat = groups(src.points.len(), 64);
     gpu.run(&[
         Dispatch {
-            kernel: "warp_splat",
+            kernel: crate::gpu::shaders::kernel::WARP_SPLAT,
             buffers: &[&points.buffer, &zbuf.buffer, &winner.buffer, &p0.buffer],
             workgroups: [splat, 1, 1],
         },
         Dispatch {
-            kernel: "warp_splat",
+            kernel: crate::gpu::shaders::kernel::WARP_SPLAT,
             buffers: &[&points.buffer, &zbuf.buffer, &winner.buffer, &p1.buffer],
             workgroups: [splat, 1, 1],
         },
         Dispatch {
-            kernel: "warp_resolve",
+            kernel: crate::gpu::shaders::kernel::WARP_RESOLVE,
             buffers: &[
                 &normals.buffer,
                 &colors.buffer,

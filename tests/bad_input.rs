@@ -11,11 +11,11 @@ use std::sync::OnceLock;
 use candle_core::{DType, Device, Tensor};
 use relpose::net::ModelSpec;
 use relpose::net::candle::CandleNet;
-use relpose::net::train::{TrainOptions, Trainer};
 use relpose::scan::load_7scenes;
 use relpose::synth::Layout;
 use relpose::synth::dataset::{self, parse_manifest, read_manifest, read_view};
 use relpose::synth::pairs::PairSet;
+use relpose::train::{TrainOptions, Trainer};
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))

@@ -337,20 +337,14 @@ fn wgpu_validation_errors_come_back_as_errors() {
     // reduce binds three buffers; binding two is a validation error, not a panic.
     let err = gpu
         .run(&[Dispatch {
-            kernel: "reduce",
+            kernel: relpose::gpu::shaders::kernel::REDUCE,
             buffers: &[&input.buffer, &input.buffer],
             workgroups: [1, 1, 1],
         }])
         .unwrap_err();
     assert!(matches!(err, relpose::Error::Gpu(_)), "{err:?}");
-    let err = gpu
-        .run(&[Dispatch {
-            kernel: "no_such_kernel",
-            buffers: &[],
-            workgroups: [1, 1, 1],
-        }])
-        .unwrap_err();
-    assert!(matches!(err, relpose::Error::Shader { .. }), "{err:?}");
+    // A kernel that does not exist cannot be dispatched: only `shaders::kernel`'s handles
+    // exist (tests/shaders.rs checks that they name the files).
     // The device still works afterwards.
     assert_eq!(reduce(gpu, &input, ReduceOp::Sum).unwrap(), 4.0);
 }

@@ -102,7 +102,11 @@ fn conv_matches_candle_with_circular_width() {
         // The output starts poisoned: every element must be written.
         let input = upload(&x, c, h, w);
         let (ho, wo) = ops::conv_output(&input, k, s, p);
-        kernels_run.insert(relpose::net::wgsl::conv_kernel(o, c * k * k, ho * wo).0);
+        kernels_run.insert(
+            relpose::net::wgsl::conv_kernel(o, c * k * k, ho * wo)
+                .0
+                .name(),
+        );
         let y = GpuTensor {
             data: GpuBuffer::filled(gpu(), o * ho * wo, POISON).unwrap(),
             channels: o,

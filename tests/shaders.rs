@@ -143,7 +143,7 @@ fn wgsl_layout(kernel: &str, name: &str) -> Option<(u32, Vec<Member>)> {
 
 /// What differs between a host struct and the WGSL struct it mirrors: total size, and every
 /// named (not `_` padding) field's offset and size on either side.
-fn layout_problems(kernel: &str, host: &relpose::gpu::kernels::HostLayout) -> Vec<String> {
+fn layout_problems(kernel: &str, host: &relpose::gpu::layout::HostLayout) -> Vec<String> {
     let mut out = Vec::new();
     let Some((size, members)) = wgsl_layout(kernel, host.wgsl) else {
         return vec![format!("{kernel}: no WGSL struct {}", host.wgsl)];
@@ -180,16 +180,16 @@ fn layout_problems(kernel: &str, host: &relpose::gpu::kernels::HostLayout) -> Ve
     out
 }
 
-/// Every kernel is in `gpu::kernels` once, with a twin and a test that exist, a test that
+/// Every kernel is in `kernel_table` once, with a twin and a test that exist, a test that
 /// poisons its outputs and calls the twin, and host structs laid out as naga lays out the WGSL.
 #[test]
 fn every_kernel_has_its_twin_its_test_and_matching_layouts() {
-    let table = relpose::gpu::kernels::kernels();
+    let table = relpose::kernel_table::kernels();
     let names: Vec<&str> = table.iter().map(|k| k.name).collect();
     let embedded: Vec<&str> = shaders::kernel_names().collect();
     assert_eq!(
         names, embedded,
-        "gpu::kernels lists every shader once, in file order"
+        "kernel_table lists every shader once, in file order"
     );
     let mut problems = Vec::new();
     for k in &table {
@@ -225,8 +225,8 @@ fn every_kernel_has_its_twin_its_test_and_matching_layouts() {
 /// The layout check finds what it claims to: a moved field, a missing one, a size mismatch.
 #[test]
 fn the_layout_check_catches_mismatches() {
-    use relpose::gpu::kernels::HostLayout;
-    let good = relpose::gpu::kernels::kernels()
+    use relpose::gpu::layout::HostLayout;
+    let good = relpose::kernel_table::kernels()
         .into_iter()
         .find(|k| k.name == "matmul")
         .unwrap()

@@ -5,11 +5,11 @@
 mod common;
 
 use relpose::eval::completion::{CompletionErrors, nearest_column};
-use relpose::net::train::{TrainOptions, Trainer, make_sample, perturbation};
 use relpose::rng::Rng;
 use relpose::synth::Layout;
 use relpose::synth::dataset;
 use relpose::synth::observe::Observation;
+use relpose::train::{TrainOptions, Trainer, make_sample, perturbation};
 
 fn tiny_options(seed: u64) -> TrainOptions {
     let mut o = TrainOptions::new(common::tiny_net_config());
@@ -24,8 +24,8 @@ fn tiny_options(seed: u64) -> TrainOptions {
 fn run_opts(
     out: std::path::PathBuf,
     init: Option<std::path::PathBuf>,
-) -> relpose::net::train::RunOptions {
-    relpose::net::train::RunOptions {
+) -> relpose::train::RunOptions {
+    relpose::train::RunOptions {
         out,
         resume: false,
         init,
@@ -68,7 +68,7 @@ fn loss_falls_on_a_fixed_seed() {
 /// the loss, and the run differs from the original loss's on the same seed.
 #[test]
 fn descriptor_loss_with_hard_negatives_and_the_distance_hinge_trains() {
-    use relpose::net::train::Hinge;
+    use relpose::train::Hinge;
     let data = tiny_dataset("train_descriptor_loss");
     let mut o = tiny_options(5);
     o.descriptor_weight = 10.0;
@@ -316,7 +316,7 @@ fn train_eval_and_complete_commands() {
 /// checkpoint left in place.
 #[test]
 fn bad_training_options_and_a_diverged_run_are_errors() {
-    use relpose::net::train::{RunOptions, run};
+    use relpose::train::{RunOptions, run};
     let data = tiny_dataset("train_bad_options");
     let out = common::scratch("train_bad_options_out");
     let run_opts = RunOptions {
@@ -394,13 +394,13 @@ fn bad_training_options_and_a_diverged_run_are_errors() {
 /// own depth error, starting from weights without the head. Both terms fall.
 #[test]
 fn descriptor_stage_teacher_pull_and_confidence_head_train() {
-    use relpose::net::train::{Stage, run};
+    use relpose::train::{Stage, run};
     let data = tiny_dataset("train_teacher");
     let dir = common::scratch("train_teacher_out");
     let mut teacher_opts = tiny_options(6);
     teacher_opts.stage = Stage::Descriptor;
     teacher_opts.descriptor_margin = 1.0;
-    teacher_opts.descriptor_hinge = relpose::net::train::Hinge::Distance;
+    teacher_opts.descriptor_hinge = relpose::train::Hinge::Distance;
     let mut t = Trainer::new(teacher_opts.clone(), &data).unwrap();
     let (parts, total) = t.step().unwrap();
     assert_eq!(
@@ -408,7 +408,7 @@ fn descriptor_stage_teacher_pull_and_confidence_head_train() {
         "the descriptor stage's loss is its descriptor term"
     );
     // The descriptor stage sees every pixel with depth, not the observed face.
-    let whole = relpose::net::train::ground_truth_input(
+    let whole = relpose::train::ground_truth_input(
         &dataset::read_view(
             &dataset::list_rooms(&data).unwrap()[0],
             &dataset::read_manifest(&dataset::list_rooms(&data).unwrap()[0]).unwrap(),
@@ -476,7 +476,7 @@ fn descriptor_stage_teacher_pull_and_confidence_head_train() {
 
 #[test]
 fn teacher_and_confidence_options_are_checked() {
-    use relpose::net::train::Stage;
+    use relpose::train::Stage;
     let mut pull_alone = tiny_options(1);
     pull_alone.pull_weight = 1.0;
     let mut headless = tiny_options(1);
@@ -488,7 +488,7 @@ fn teacher_and_confidence_options_are_checked() {
     negative.config.confidence = true;
     negative.confidence_weight = -1.0;
     let mut softmax_alone = tiny_options(1);
-    softmax_alone.descriptor_hinge = relpose::net::train::Hinge::Softmax;
+    softmax_alone.descriptor_hinge = relpose::train::Hinge::Softmax;
     let mut frozen = softmax_alone.clone();
     frozen.hard_negatives = 4;
     frozen.descriptor_temperature = 0.0;
@@ -516,7 +516,7 @@ fn teacher_and_confidence_options_are_checked() {
 /// other parameter comes from the file.
 #[test]
 fn init_into_descriptor_skips_keeps_the_rest() {
-    use relpose::net::train::run;
+    use relpose::train::run;
     let data = tiny_dataset("train_skips");
     let dir = common::scratch("train_skips_out");
     let mut o = tiny_options(3);

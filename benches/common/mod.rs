@@ -30,7 +30,7 @@ pub fn print_roofline(gpu: &Gpu) -> Roofline {
 }
 
 /// Throughput of the same `n x n x n` product on the GPU kernel and on a native CPU GEMM
-/// (`relpose::net::cpu_ops::gemm`: matrixmultiply's kernels on all cores), median of `reps`
+/// (`relpose::gemm::gemm`: matrixmultiply's kernels on all cores), median of `reps`
 /// timed runs after one warm-up each.
 #[derive(Clone, Copy, Debug, serde::Serialize)]
 pub struct Roofline {
@@ -66,7 +66,7 @@ pub fn roofline(gpu: &Gpu, n: usize, reps: usize) -> Result<Roofline> {
     let mut cpu_times = Vec::new();
     for rep in 0..=reps {
         let start = Instant::now();
-        relpose::net::cpu_ops::gemm((n, n, n), &a, false, &b, false, &mut c, false);
+        relpose::gemm::gemm((n, n, n), &a, false, &b, false, &mut c, false);
         if rep > 0 {
             cpu_times.push(start.elapsed().as_secs_f64());
         }

@@ -9,31 +9,7 @@ use serde::Serialize;
 use crate::error::{Error, Result};
 use crate::geom::Bucket;
 
-/// One evaluated pair.
-#[derive(Clone, Debug, Serialize)]
-pub struct PairResult {
-    /// None for a result whose line named no bucket (it counts in "all" only).
-    pub bucket: Option<Bucket>,
-    /// Rotation error of the estimate, degrees.
-    pub rot_err_deg: f64,
-    /// Translation error at scan A's observed centroid, metres.
-    pub trans_err_m: f64,
-    /// Seconds the method took for the pair.
-    pub seconds: f64,
-    /// The method's confidence in its answer, in [0, 1].
-    pub confidence: f64,
-    /// The calibrated chance that the rotation error is under 10°, where the method gives one.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub probability: Option<f64>,
-    /// The least rotation error among the method's best three distinct answers (its top-3),
-    /// where it gives them.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub top_rot_err: Option<f64>,
-    /// The least rotation error among every candidate the answer was chosen from (the pool),
-    /// where the method records them.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub pool_rot_err: Option<f64>,
-}
+pub use crate::pipeline::batch::PairResult;
 
 /// How the pairs whose calibrated probability is at least `threshold` fared, beside the rest:
 /// a line for the table's reader, or `None` when no pair has a probability.

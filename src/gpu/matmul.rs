@@ -15,8 +15,8 @@ struct Params {
     _pad: u32,
 }
 
-pub(crate) fn layout() -> crate::gpu::kernels::HostLayout {
-    crate::gpu::kernels::host_layout!("Params", Params { m, n, k, _pad })
+pub(crate) fn layout() -> crate::gpu::layout::HostLayout {
+    crate::gpu::layout::host_layout!("Params", Params { m, n, k, _pad })
 }
 
 /// Checks that buffers hold `m x k`, `k x n` and `m x n` elements.
@@ -62,7 +62,7 @@ pub(crate) fn record_matmul(
         },
     )?;
     recording.dispatch(Dispatch {
-        kernel: "matmul",
+        kernel: crate::gpu::shaders::kernel::MATMUL,
         buffers: &[&a.buffer, &b.buffer, &c.buffer, &params.buffer],
         workgroups: [
             (n as u32).div_ceil(TILE).max(1),

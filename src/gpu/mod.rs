@@ -3,7 +3,7 @@
 //! out-of-memory errors come back as [`Error::Gpu`] through error scopes, never as panics.
 
 mod buffer;
-pub mod kernels;
+pub mod layout;
 pub mod matmul;
 pub mod reduce;
 pub mod shaders;
@@ -25,7 +25,7 @@ pub struct Recording {
 
 enum Step {
     Dispatch {
-        kernel: &'static str,
+        kernel: shaders::Kernel,
         buffers: Vec<wgpu::Buffer>,
         workgroups: [u32; 3],
     },
@@ -79,8 +79,8 @@ impl Recording {
 /// One kernel launch: the kernel's buffers are bound in order to `@group(0) @binding(0..)`.
 #[derive(Clone, Copy)]
 pub struct Dispatch<'a> {
-    /// The kernel's name (its file under `shaders/`, without `.wgsl`).
-    pub kernel: &'static str,
+    /// The kernel ([`shaders::kernel`]).
+    pub kernel: shaders::Kernel,
     /// Its buffers, bound in order.
     pub buffers: &'a [&'a wgpu::Buffer],
     /// Workgroups along x, y and z.
@@ -236,7 +236,8 @@ impl Gpu {
     }
 
     /// The compiled pipeline of `shaders/NAME.wgsl`, created once per `Gpu`.
-    pub fn kernel(&self, name: &'static str) -> Result<Arc<wgpu::ComputePipeline>> {
+    pub fn kernel(&self, kernel: shaders::Kernel) -> Result<Arc<wgpu::ComputePipeline>> {
+        let name = kernel.name();
         if let Some(k) = self.kernels.lock().unwrap().get(name) {
             return Ok(k.clone());
         }
@@ -289,10 +290,11 @@ impl Gpu {
             {
                 if workgroups.iter().any(|&n| n > limit) {
                     return Err(Error::Gpu(format!(
-                        "kernel {kernel}: {workgroups:?} workgroups exceed the adapter's {limit} per dimension"
+                        "kernel {}: {workgroups:?} workgroups exceed the adapter's {limit} per dimension",
+                        kernel.name()
                     )));
                 }
-                pipelines.push(self.kernel(kernel)?);
+                pipelines.push(self.kernel(*kernel)?);
             }
         }
         self.scoped(|| {
@@ -322,12 +324,12 @@ impl Gpu {
                             })
                             .collect();
                         let group = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
-                            label: Some(kernel),
+                            label: Some(kernel.name()),
                             layout: &layout,
                             entries: &entries,
                         });
                         let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                            label: Some(kernel),
+                            label: Some(kernel.name()),
                             timestamp_writes: None,
                         });
                         pass.set_pipeline(pipeline);

@@ -24,8 +24,8 @@ struct Params {
     _pad: [u32; 2],
 }
 
-pub(crate) fn layout() -> crate::gpu::kernels::HostLayout {
-    crate::gpu::kernels::host_layout!("Params", Params { n, op, _pad })
+pub(crate) fn layout() -> crate::gpu::layout::HostLayout {
+    crate::gpu::layout::host_layout!("Params", Params { n, op, _pad })
 }
 
 fn op_code(op: ReduceOp) -> u32 {
@@ -87,12 +87,12 @@ pub fn reduce_into(
     )?;
     gpu.run(&[
         Dispatch {
-            kernel: "reduce",
+            kernel: crate::gpu::shaders::kernel::REDUCE,
             buffers: &[&input.buffer, &partials.buffer, &p1.buffer],
             workgroups: [groups as u32, 1, 1],
         },
         Dispatch {
-            kernel: "reduce",
+            kernel: crate::gpu::shaders::kernel::REDUCE,
             buffers: &[&partials.buffer, &result.buffer, &p2.buffer],
             workgroups: [1, 1, 1],
         },

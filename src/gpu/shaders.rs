@@ -4,6 +4,17 @@ use crate::error::{Error, Result};
 
 include!(concat!(env!("OUT_DIR"), "/shaders.rs"));
 
+/// One kernel of `shaders/`: only the handles in [`kernel`] exist, one per file.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct Kernel(&'static str);
+
+impl Kernel {
+    /// Its name (the file under `shaders/`, without `.wgsl`).
+    pub fn name(self) -> &'static str {
+        self.0
+    }
+}
+
 /// Names of all kernels (files `shaders/NAME.wgsl`).
 pub fn kernel_names() -> impl Iterator<Item = &'static str> {
     KERNELS.iter().map(|(name, _)| *name)

@@ -6,8 +6,6 @@ pub mod candle;
 pub mod complete;
 pub mod cpu_ops;
 pub mod spec;
-#[cfg(feature = "train")]
-pub mod train;
 pub mod wgsl;
 
 pub use spec::{Layer, LayerKind, ModelSpec, NetConfig};

@@ -80,3 +80,20 @@ pub fn window(completer: Completer, params: PipelineParams) -> Window {
         below_share: SENSOR_BELOW_SHARE,
     }
 }
+
+#[cfg(all(test, feature = "shipped-model"))]
+mod tests {
+    /// A scan keeps only [`crate::scan::SENSOR_KEYPOINTS`]: a shipped matcher that took more
+    /// would silently get fewer on sensor frames than its parameters say.
+    #[test]
+    fn shipped_matchers_take_no_more_sensor_keypoints_than_a_scan_keeps() {
+        for params in [super::params(), super::sensor_params()] {
+            let max = params
+                .expect("shipped parameters")
+                .matcher
+                .keypoints
+                .max_keypoints;
+            assert!(max <= crate::scan::SENSOR_KEYPOINTS, "max_keypoints {max}");
+        }
+    }
+}

@@ -55,9 +55,9 @@ struct Params {
 }
 
 /// The candidates' and the parameters' layouts, which `consistency.wgsl` mirrors.
-pub(crate) fn layouts() -> Vec<crate::gpu::kernels::HostLayout> {
+pub(crate) fn layouts() -> Vec<crate::gpu::layout::HostLayout> {
     vec![
-        crate::gpu::kernels::host_layout!(
+        crate::gpu::layout::host_layout!(
             "Candidate",
             Candidate {
                 p1,
@@ -70,7 +70,7 @@ pub(crate) fn layouts() -> Vec<crate::gpu::kernels::HostLayout> {
                 _pad
             }
         ),
-        crate::gpu::kernels::host_layout!(
+        crate::gpu::layout::host_layout!(
             "Params",
             Params {
                 n,
@@ -376,7 +376,7 @@ pub fn consistency_gpu_into(
         },
     )?;
     gpu.run(&[Dispatch {
-        kernel: "consistency",
+        kernel: crate::gpu::shaders::kernel::CONSISTENCY,
         buffers: &[&c.buffer, &w.buffer, &p.buffer],
         workgroups: [n.div_ceil(16), n.div_ceil(16), 1],
     }])

@@ -9,7 +9,7 @@ use super::spectral::SpectralWeights;
 use super::{Candidate, Matcher, Sigmas};
 use crate::error::{Error, Result};
 use crate::geom::{HornInput, Pose, fit_rigid};
-use crate::scan::Compute;
+use crate::gpu::Compute;
 
 /// The matching ablations of the paper's appendix.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]

@@ -157,7 +157,7 @@ pub fn nearest_features(a: &[Fpfh], b: &[Fpfh]) -> (Vec<u32>, Vec<u32>) {
     for (block, rows) in fa.chunks(BLOCK * FPFH_DIM).enumerate() {
         let m = rows.len() / FPFH_DIM;
         let dots = &mut dots[..m * b.len()];
-        crate::net::cpu_ops::gemm((m, FPFH_DIM, b.len()), rows, false, &fb, true, dots, false);
+        crate::gemm::gemm((m, FPFH_DIM, b.len()), rows, false, &fb, true, dots, false);
         let first = block * BLOCK;
         a_to_b[first..first + m]
             .par_iter_mut()

@@ -22,8 +22,8 @@ pub use spectral::{PowerIteration, SpectralStep};
 use crate::error::{Error, Result};
 use crate::geom::Pose;
 use crate::geom::cube::CubeMap;
+use crate::gpu::Compute;
 use crate::rng::Rng;
-use crate::scan::Compute;
 
 /// What the matcher sees of one scan: an `s x 4s` cube map (completed or not) with a
 /// descriptor per pixel. Pixels with depth 0 are never matched.

@@ -371,21 +371,3 @@ impl crate::geom::cube::CubeMap for crate::scan::Scan {
         &self.depth
     }
 }
-
-#[cfg(test)]
-mod tests {
-    /// A scan keeps only [`super::SENSOR_KEYPOINTS`]: a shipped matcher that took more would
-    /// silently get fewer on sensor frames than its parameters say.
-    #[test]
-    fn shipped_matchers_take_no_more_sensor_keypoints_than_a_scan_keeps() {
-        use crate::pipeline::shipped;
-        for params in [shipped::params(), shipped::sensor_params()] {
-            let max = params
-                .expect("shipped parameters")
-                .matcher
-                .keypoints
-                .max_keypoints;
-            assert!(max <= super::SENSOR_KEYPOINTS, "max_keypoints {max}");
-        }
-    }
-}

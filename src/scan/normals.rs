@@ -21,8 +21,8 @@ struct Params {
     _pad: [u32; 2],
 }
 
-pub(crate) fn layout() -> crate::gpu::kernels::HostLayout {
-    crate::gpu::kernels::host_layout!("Params", Params { size, jump, _pad })
+pub(crate) fn layout() -> crate::gpu::layout::HostLayout {
+    crate::gpu::layout::host_layout!("Params", Params { size, jump, _pad })
 }
 
 fn check(depth: &[f32], size: u32) -> Result<()> {
@@ -66,7 +66,7 @@ pub fn normals_gpu_into(
         },
     )?;
     gpu.run(&[Dispatch {
-        kernel: "normals",
+        kernel: crate::gpu::shaders::kernel::NORMALS,
         buffers: &[&d.buffer, &normal.buffer, &p.buffer],
         workgroups: [(4 * size).div_ceil(8), size.div_ceil(8), 1],
     }])

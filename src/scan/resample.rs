@@ -18,8 +18,8 @@ struct Params {
     cy: f32,
 }
 
-pub(crate) fn layout() -> crate::gpu::kernels::HostLayout {
-    crate::gpu::kernels::host_layout!(
+pub(crate) fn layout() -> crate::gpu::layout::HostLayout {
+    crate::gpu::layout::host_layout!(
         "Params",
         Params {
             width,
@@ -86,7 +86,7 @@ pub fn resample_gpu_into(
     let color_in = GpuBuffer::from_slice(gpu, &packed)?;
     let p = Uniform::new(gpu, &params(frame, size))?;
     gpu.run(&[Dispatch {
-        kernel: "resample_face",
+        kernel: crate::gpu::shaders::kernel::RESAMPLE_FACE,
         buffers: &[
             &depth_in.buffer,
             &color_in.buffer,

@@ -221,16 +221,16 @@ pub(crate) struct DescriptorLossArgs {
     /// still pushes apart descriptors that have collapsed together, or softmax: no hinge, the
     /// cross-entropy of the true partner among itself and all --hard-negatives negatives
     /// (InfoNCE), which ranks it against many pixels at once
-    #[arg(long, value_enum, default_value_t = relpose::net::train::Hinge::Squared)]
-    pub(crate) descriptor_hinge: relpose::net::train::Hinge,
+    #[arg(long, value_enum, default_value_t = relpose::train::Hinge::Squared)]
+    pub(crate) descriptor_hinge: relpose::train::Hinge,
     /// Temperature of the softmax loss on squared descriptor distances (0.01 to 100)
     #[arg(long, default_value_t = 0.25)]
     pub(crate) descriptor_temperature: f64,
     /// What to train: the completion network, or the descriptor network (the same network
     /// given whole ground-truth panoramas, on the descriptor loss alone) that a completion run
     /// can then pull towards with --teacher
-    #[arg(long, value_enum, default_value_t = relpose::net::train::Stage::Completion)]
-    pub(crate) stage: relpose::net::train::Stage,
+    #[arg(long, value_enum, default_value_t = relpose::train::Stage::Completion)]
+    pub(crate) stage: relpose::train::Stage,
     /// Weights of a descriptor-stage network: pull the completion's descriptors towards its
     /// descriptors of the ground-truth panorama
     #[arg(long)]

@@ -60,7 +60,7 @@ pub(crate) fn train(
     observation: relpose::synth::observe::Observation,
     descriptor: &DescriptorLossArgs,
 ) -> Result<()> {
-    use relpose::net::train::{RunEvent, RunOptions, TrainOptions, run};
+    use relpose::train::{RunEvent, RunOptions, TrainOptions, run};
     let mut opts = TrainOptions::new(relpose::net::NetConfig::by_name(config)?);
     opts.descriptor_weight = descriptor.descriptor_weight;
     opts.descriptor_margin = descriptor.descriptor_margin;

@@ -16,6 +16,10 @@
 //! rewritten (atomically) with its complete, successful lines that still match the list, so a
 //! torn last line (a kill in the middle of a write) and failed pairs are done again.
 
+mod line;
+
+pub use line::*;
+
 use std::collections::HashSet;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -29,6 +33,32 @@ use crate::geom::{Pose, rotation_error_deg, translation_error};
 use crate::geom::Bucket;
 pub use crate::limits::MAX_PAIRS;
 use crate::limits::{MAX_LINE_BYTES as MAX_LINE, MAX_LIST_BYTES};
+
+/// One evaluated pair: how an answer fared against the ground truth (what the table counts).
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct PairResult {
+    /// None for a result whose line named no bucket (it counts in "all" only).
+    pub bucket: Option<Bucket>,
+    /// Rotation error of the estimate, degrees.
+    pub rot_err_deg: f64,
+    /// Translation error at scan A's observed centroid, metres.
+    pub trans_err_m: f64,
+    /// Seconds the method took for the pair.
+    pub seconds: f64,
+    /// The method's confidence in its answer, in [0, 1].
+    pub confidence: f64,
+    /// The calibrated chance that the rotation error is under 10°, where the method gives one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub probability: Option<f64>,
+    /// The least rotation error among the method's best three distinct answers (its top-3),
+    /// where it gives them.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub top_rot_err: Option<f64>,
+    /// The least rotation error among every candidate the answer was chosen from (the pool),
+    /// where the method records them.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub pool_rot_err: Option<f64>,
+}
 
 /// One pair of the list.
 #[derive(Clone, Debug)]
@@ -197,11 +227,11 @@ impl Outcome {
 
     /// How it fared against `truth`, as the table counts it (what [`read_results`] reads back
     /// from its line).
-    pub fn result(&self, bucket: Option<Bucket>, truth: &Pose) -> crate::eval::PairResult {
+    pub fn result(&self, bucket: Option<Bucket>, truth: &Pose) -> PairResult {
         let least = |poses: &mut dyn Iterator<Item = &Pose>| {
             poses.map(|p| rotation_error_deg(p, truth)).reduce(f64::min)
         };
-        crate::eval::PairResult {
+        PairResult {
             bucket,
             rot_err_deg: rotation_error_deg(&self.pose, truth),
             trans_err_m: translation_error(&self.pose, truth, &self.centroid_a),
@@ -211,125 +241,6 @@ impl Outcome {
             top_rot_err: least(&mut self.top.iter().map(|h| &h.pose)),
             pool_rot_err: least(&mut self.pool.iter()),
         }
-    }
-}
-
-/// One line of a results file, as `relpose batch` and `relpose eval align` both write it: the
-/// input's own fields, then `"line"` and the answer or the `"error"` (the module's docs list
-/// the fields).
-pub struct ResultLine<'a> {
-    /// The input's fields as given (a pair list's `a`, `b`, `pose`, `id`, `bucket`, ...; eval
-    /// align's `method`, `room`, `overlap`, ...).
-    pub fields: &'a Map<String, Value>,
-    /// The pair's line in its list (its index in eval align's).
-    pub line: usize,
-    /// The answer with the pair's ground truth, or why there is none.
-    pub outcome: std::result::Result<(&'a Outcome, Option<&'a Pose>), String>,
-}
-
-/// What a results line says of an answer.
-#[derive(serde::Serialize)]
-struct Answer {
-    estimate: Pose,
-    confidence: f64,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    inliers: Option<f64>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    probability: Option<f64>,
-    seconds: f64,
-    #[serde(skip_serializing_if = "Vec::is_empty")]
-    top: Vec<TopHypothesis>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    geometric_match: Option<GeometricMatch>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    candidates: Option<Value>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    rot_err: Option<f64>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pool_rot_err: Option<f64>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    trans_err: Option<f64>,
-}
-
-/// One of the results' `"top"`: a hypothesis's pose, source, confidence and probability, with
-/// ground truth its rotation error.
-#[derive(serde::Serialize)]
-struct TopHypothesis {
-    pose: Pose,
-    source: String,
-    confidence: f64,
-    probability: Option<f64>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    rot_err: Option<f64>,
-}
-
-/// The results' `"geometric_match"`.
-#[derive(serde::Serialize)]
-struct GeometricMatch {
-    pose: Pose,
-    inliers: f64,
-    kept: bool,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    rot_err: Option<f64>,
-}
-
-impl Answer {
-    fn of(r: &Outcome, truth: Option<&Pose>) -> Answer {
-        let err = |p: &Pose| truth.map(|t| rotation_error_deg(p, t));
-        Answer {
-            estimate: r.pose,
-            confidence: r.confidence,
-            inliers: r.inliers,
-            probability: r.probability,
-            seconds: r.seconds,
-            top: r
-                .top
-                .iter()
-                .map(|h| TopHypothesis {
-                    pose: h.pose,
-                    source: h.source.clone(),
-                    confidence: h.confidence,
-                    probability: h.probability,
-                    rot_err: err(&h.pose),
-                })
-                .collect(),
-            geometric_match: r.geometric_match.as_ref().map(|g| GeometricMatch {
-                pose: g.pose,
-                inliers: g.inliers_after,
-                kept: g.kept,
-                rot_err: err(&g.pose),
-            }),
-            candidates: (!r.candidates.is_empty())
-                .then(|| crate::pipeline::select::candidates_json(&r.candidates, truth)),
-            rot_err: err(&r.pose),
-            pool_rot_err: truth.and_then(|t| {
-                r.pool
-                    .iter()
-                    .map(|p| rotation_error_deg(p, t))
-                    .reduce(f64::min)
-            }),
-            trans_err: truth.map(|t| translation_error(&r.pose, t, &r.centroid_a)),
-        }
-    }
-}
-
-impl ResultLine<'_> {
-    /// The line as JSON: the input's fields, with what the run adds in place of any field of
-    /// the same name.
-    pub fn to_value(&self) -> Value {
-        let mut o = self.fields.clone();
-        o.insert("line".into(), self.line.into());
-        match &self.outcome {
-            Ok((r, truth)) => {
-                if let Ok(Value::Object(answer)) = serde_json::to_value(Answer::of(r, *truth)) {
-                    o.extend(answer);
-                }
-            }
-            Err(e) => {
-                o.insert("error".into(), e.clone().into());
-            }
-        }
-        Value::Object(o)
     }
 }
 
@@ -498,7 +409,7 @@ pub fn run_pairs(
 /// `None` for `relpose batch`'s lines), and how many lines had no ground truth or an error.
 pub struct Results {
     /// Each scored pair with the method its line names.
-    pub pairs: Vec<(Option<String>, crate::eval::PairResult)>,
+    pub pairs: Vec<(Option<String>, PairResult)>,
     /// Lines without a ground-truth pose.
     pub no_truth: usize,
     /// Lines that record a failure.
@@ -577,7 +488,7 @@ pub(crate) fn parse_results(text: &str, path: &Path) -> Result<Results> {
         };
         out.pairs.push((
             method,
-            crate::eval::PairResult {
+            PairResult {
                 bucket,
                 rot_err_deg: rot,
                 trans_err_m: trans,

@@ -2,38 +2,10 @@
 //! and the host structs it shares with the shader, so that each is found from the kernel's
 //! name. `tests/shaders.rs` checks the table against the files: every shader listed once, each
 //! twin and test present, each test poisoning its outputs, and each host struct laid out
-//! exactly as naga lays out the WGSL struct it mirrors.
+//! exactly as naga lays out the WGSL struct it mirrors. It sits above every module that owns a
+//! kernel (and `gpu/` imports none of them).
 
-/// A `#[repr(C)]` host struct as Rust lays it out, for comparison with its WGSL struct.
-#[derive(Clone, Debug)]
-pub struct HostLayout {
-    /// The struct's name in the kernel's WGSL.
-    pub wgsl: &'static str,
-    /// `size_of` the Rust struct, bytes.
-    pub size: usize,
-    /// Every field: name, byte offset, byte size (names starting with `_` are padding).
-    pub fields: Vec<(&'static str, usize, usize)>,
-}
-
-/// The layout of a host struct, listing every field (the check sums their sizes, so one left
-/// out is noticed).
-macro_rules! host_layout {
-    ($wgsl:literal, $ty:ty { $($field:ident),* $(,)? }) => {{
-        fn field_size<T, F>(_: fn(&T) -> &F) -> usize {
-            std::mem::size_of::<F>()
-        }
-        $crate::gpu::kernels::HostLayout {
-            wgsl: $wgsl,
-            size: std::mem::size_of::<$ty>(),
-            fields: vec![$((
-                stringify!($field),
-                std::mem::offset_of!($ty, $field),
-                field_size(|s: &$ty| &s.$field),
-            )),*],
-        }
-    }};
-}
-pub(crate) use host_layout;
+use crate::gpu::layout::HostLayout;
 
 /// One kernel and what checks it.
 #[derive(Clone, Debug)]
@@ -81,7 +53,7 @@ pub fn kernels() -> Vec<Kernel> {
         ),
         k(
             "blur",
-            ("src/pose/keypoints.rs", "blur_cpu"),
+            ("src/pose/keypoints/mod.rs", "blur_cpu"),
             ("tests/pose.rs", "blur_matches_twin"),
             vec![pose::keypoints::blur_layout()],
         ),
@@ -108,7 +80,7 @@ pub fn kernels() -> Vec<Kernel> {
         gemm("conv_gemm_8x256"),
         k(
             "dog_extrema",
-            ("src/pose/keypoints.rs", "dog_extrema_cpu"),
+            ("src/pose/keypoints/mod.rs", "dog_extrema_cpu"),
             ("tests/pose.rs", "dog_extrema_match_twin_and_find_blobs"),
             vec![pose::keypoints::dog_layout()],
         ),
@@ -120,7 +92,7 @@ pub fn kernels() -> Vec<Kernel> {
         ),
         k(
             "match_descriptors",
-            ("src/pose/matching.rs", "nearest_cpu"),
+            ("src/pose/matching/mod.rs", "nearest_cpu"),
             (
                 "tests/pose.rs",
                 "descriptor_matching_matches_twin_with_exclusions",
@@ -138,7 +110,7 @@ pub fn kernels() -> Vec<Kernel> {
         ),
         k(
             "normalize",
-            ("src/pose/spectral.rs", "normalize_cpu"),
+            ("src/pose/spectral/cpu.rs", "normalize_cpu"),
             ("tests/pose.rs", "matvec_and_normalize_match_twins"),
             vec![pose::spectral::normalize_layout()],
         ),
@@ -162,7 +134,7 @@ pub fn kernels() -> Vec<Kernel> {
             unwritten_check: "closed rooms have no gaps",
             ..k(
                 "render_room",
-                ("src/synth/render.rs", "render_cpu"),
+                ("src/synth/render/cpu.rs", "render_cpu"),
                 (
                     "tests/synth.rs",
                     "gpu_render_matches_ray_cast_twin_on_random_rooms",
@@ -181,7 +153,7 @@ pub fn kernels() -> Vec<Kernel> {
         ),
         k(
             "spectral_matvec",
-            ("src/pose/spectral.rs", "matvec_cpu"),
+            ("src/pose/spectral/cpu.rs", "matvec_cpu"),
             ("tests/pose.rs", "matvec_and_normalize_match_twins"),
             vec![pose::spectral::matvec_layout()],
         ),
