@@ -2150,3 +2150,47 @@ fn eval_align_reports_a_bad_pair_and_goes_on() {
     let want = relpose::geom::rotation_error_deg(&Pose::identity(), &truth);
     assert!(run.results.iter().all(|r| r.rot_err_deg == want));
 }
+
+/// Flags that would do nothing are refused and say why: `--config` without the weights it
+/// describes, the sensor model's parameters where one model aligns every pair; `--top` takes
+/// 1 to 12.
+#[test]
+fn flags_that_would_do_nothing_are_refused() {
+    let pair = [
+        "align",
+        "assets/sample/frame-000010",
+        "assets/sample/frame-000050",
+    ];
+    for (extra, words) in [
+        (&["--config", "small"][..], "--config"),
+        (
+            &[
+                "--params",
+                "assets/model/pipeline-small64.json",
+                "--sensor-params",
+                "assets/model/pipeline-sensor64.json",
+            ][..],
+            "--sensor-params",
+        ),
+        (
+            &[
+                "--one-model",
+                "--sensor-params",
+                "assets/model/pipeline-sensor64.json",
+            ][..],
+            "--sensor-params",
+        ),
+        (&["--top", "0"][..], "--top"),
+        (&["--top", "13"][..], "--top"),
+    ] {
+        let mut args = pair.to_vec();
+        args.extend_from_slice(extra);
+        let out = relpose(&args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{extra:?} was accepted");
+        assert!(
+            err.contains(words) && !err.contains("panicked"),
+            "{extra:?}: {err}"
+        );
+    }
+}

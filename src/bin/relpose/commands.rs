@@ -69,12 +69,17 @@ pub(crate) enum Command {
         #[arg(long, value_enum, default_value_t = DeviceChoice::Auto)]
         device: DeviceChoice,
         /// Tune through the real pipeline (completions by the network of --weights, default the
-        /// shipped one) instead of on --input's oracle maps; writes pipeline parameters
+        /// shipped one) instead of on --input's oracle maps; writes pipeline parameters. It fits
+        /// one model's matcher, as `relpose align --one-model` runs it with these weights and
+        /// --start's parameters (3 steps; what each step sees does not depend on the refinement)
         #[arg(long)]
         pipeline: bool,
         /// Network weights for --pipeline; default: the shipped small model
         #[arg(long)]
         weights: Option<PathBuf>,
+        /// Network configuration of --weights (default: small)
+        #[arg(long, requires = "weights")]
+        config: Option<String>,
         /// Descriptors for --pipeline (default: --start's, or the shipped parameters') or for
         /// --descriptor-net (default: learned)
         #[arg(long, value_enum)]

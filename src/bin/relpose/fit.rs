@@ -146,6 +146,10 @@ pub(crate) fn tune_pipeline(
 ) -> Result<()> {
     let set = relpose::synth::pairs::PairSet::read(pairs)?;
     let mut aligner = args.load()?;
+    eprintln!(
+        "relpose: fitting the matcher of one model for every pair, as `relpose align --one-model` runs it ({} steps)",
+        aligner.options.steps
+    );
     let scans: Vec<(Scan, Scan, relpose::Pose)> =
         relpose::eval::align::synthetic_pairs(&set, data, Some(per_bucket))?
             .into_iter()

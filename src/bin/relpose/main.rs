@@ -148,6 +148,7 @@ fn main() -> ExitCode {
             device,
             pipeline: true,
             weights,
+            config,
             descriptors,
             describer,
             ..
@@ -156,13 +157,13 @@ fn main() -> ExitCode {
             data,
             &PipelineArgs {
                 weights: weights.clone(),
-                config: None,
+                config: config.clone(),
                 params: start.clone(),
                 descriptors: *descriptors,
                 describer: describer.clone(),
                 steps: 3,
                 top: relpose::pipeline::TOP,
-                no_refine: true,
+                no_refine: false,
                 no_identity: false,
                 up_tolerance: relpose::pipeline::UP_TOLERANCE_DEG,
                 no_up: false,
