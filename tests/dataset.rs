@@ -54,7 +54,8 @@ fn same_seed_same_bytes_and_resume_continues_exactly() {
     let mut calls = 0;
     let skipped = dataset::generate(gpu, &a, 2, 16, 7, Layout::Tied, |_, _| calls += 1).unwrap();
     assert_eq!((skipped, calls), (0, 2 * 25));
-    let room = read_manifest(&a.join("room_00000")).unwrap().room;
+    let dir = a.join("room_00000");
+    let room = dataset::room_of(&read_manifest(&dir).unwrap(), &dir).unwrap();
     assert_eq!(room.layout, Layout::Tied);
 }
 
@@ -70,7 +71,7 @@ fn views_read_back_as_rendered() {
         (16, 25, 8.0)
     );
     let renderer = Renderer::new(gpu, 16).unwrap();
-    let mesh = RoomMesh::new(gpu, &m.room).unwrap();
+    let mesh = RoomMesh::new(gpu, &dataset::room_of(&m, dir).unwrap()).unwrap();
     for k in [0, 24] {
         let stored = read_view(dir, &m, k).unwrap();
         let fresh = renderer
@@ -267,4 +268,27 @@ fn synth_commands_generate_pair_and_preview() {
     assert!(String::from_utf8_lossy(&bad.stderr).contains("nowhere"));
     let missing = run(&["synth", "--size", "16"]);
     assert_eq!(missing.status.code(), Some(1));
+}
+
+/// The manifest's room is read (and its numbers checked) by what uses the room, not by what
+/// loads a view: a room without height is refused by `room_of`, naming the file, while its
+/// views still load.
+#[test]
+fn a_manifest_room_without_height_is_refused_where_the_room_is_used() {
+    let gpu = common::gpu();
+    let root = common::scratch("ds_room_check");
+    dataset::generate(gpu, &root, 1, 16, 5, Layout::Independent, |_, _| {}).unwrap();
+    let dir = list_rooms(&root).unwrap()[0].clone();
+    let path = dir.join("manifest.json");
+    let mut v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    v["room"]["height"] = 0.0.into();
+    std::fs::write(&path, v.to_string()).unwrap();
+    let m = read_manifest(&dir).unwrap();
+    assert!(read_view(&dir, &m, 0).is_ok());
+    let e = dataset::room_of(&m, &path).unwrap_err().to_string();
+    assert!(
+        e.contains("manifest.json") && e.contains("no height"),
+        "{e}"
+    );
 }

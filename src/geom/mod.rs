@@ -11,6 +11,7 @@ pub mod fpfh;
 pub(crate) mod horn;
 pub mod metrics;
 pub mod nearest;
+pub mod overlap;
 mod pose;
 
 pub use bucket::Bucket;

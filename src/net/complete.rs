@@ -322,7 +322,7 @@ impl crate::geom::cube::CubeMap for Completion {
 }
 
 /// The network's inputs for a view seen whole: every pixel with depth, as rendered.
-pub fn ground_truth_input(view: &crate::synth::View) -> Result<HashMap<String, Vec<f32>>> {
+pub fn ground_truth_input(view: &crate::scan::view::View) -> Result<HashMap<String, Vec<f32>>> {
     let color: Vec<[f32; 3]> = view
         .color
         .iter()

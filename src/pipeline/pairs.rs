@@ -10,10 +10,10 @@ use serde_json::json;
 use super::refine::Cloud;
 use crate::error::{Error, Result};
 use crate::geom::Pose;
+use crate::geom::overlap::ObservedCloud;
 use crate::geom::{Bucket, Intrinsics};
 use crate::rng::Rng;
 use crate::scan::{FrameSource, TUM_DEFAULT_INTRINSICS, tum_entries};
-use crate::synth::camera::ObservedCloud;
 
 /// Points per frame used for the overlap (an even grid of its valid pixels).
 pub(crate) const OVERLAP_POINTS: usize = 5000;

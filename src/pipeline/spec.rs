@@ -20,8 +20,8 @@ use crate::error::{Error, Result};
 use crate::geom::Intrinsics;
 use crate::geom::distortion::Distortion;
 use crate::gpu::Compute;
+use crate::scan::dataset::{read_manifest, read_view};
 use crate::scan::{Frame, FrameSource, Scan, TUM_DEFAULT_INTRINSICS};
-use crate::synth::dataset::{read_manifest, read_view};
 
 /// Points at most in a frame's refinement cloud (a 640x480 frame has 307,200 pixels).
 pub const FRAME_CLOUD_POINTS: usize = 20_000;

@@ -1,11 +1,13 @@
 //! Scans: a raw pinhole RGB-D [`Frame`] as loaded from disk, and the [`Scan`] the method works
 //! on, a 4-face cube-map panorama (DESIGN.md §3) with the frame resampled into face 1.
 
+pub mod dataset;
 mod load;
 pub(crate) mod normals;
 pub(crate) mod resample;
 pub mod sheet;
 mod undistort;
+pub mod view;
 
 pub use load::{
     FrameSource, TUM_DEFAULT_INTRINSICS, TUM_MAX_DT, TumEntry, decode_depth, load_7scenes,

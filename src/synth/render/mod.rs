@@ -3,9 +3,9 @@
 
 mod cpu;
 
+pub use crate::scan::view::View;
 pub use cpu::*;
 
-use crate::geom::cube::{FRONT, pixel_face};
 use glam::{Mat3, Vec3};
 
 use super::material::material_color;
@@ -17,25 +17,6 @@ use crate::gpu::{Gpu, GpuBuffer, Uniform};
 
 const NEAR: f32 = 0.02;
 const FAR: f32 = 100.0;
-
-/// Everything a camera sees, as `s x 4s` panoramas (row-major).
-#[derive(Clone, Debug, PartialEq)]
-pub struct View {
-    /// Face size s.
-    pub size: u32,
-    /// Colour per pixel.
-    pub color: Vec<[u8; 3]>,
-    /// z-depth along each face's axis; 0 where nothing was hit.
-    pub depth: Vec<f32>,
-    /// Unit normal in the camera frame, facing the camera.
-    pub normal: Vec<[f32; 3]>,
-    /// Room-frame point of the surface seen (the oracle for perfect descriptors).
-    pub surface: Vec<[f32; 3]>,
-    /// Instance id of the object seen; 0 = nothing.
-    pub instance: Vec<u32>,
-    /// Semantic class (from the instance), 255 = nothing.
-    pub semantic: Vec<u8>,
-}
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
