@@ -806,3 +806,102 @@ fn a_reader_that_has_left_ends_the_output_without_a_panic() {
     assert_ne!(out.status.code(), Some(101), "{err}");
     assert!(err.is_empty(), "{err}");
 }
+
+/// Files first, then the terminal (issue 52, "the terminal side"): with stdout's reader gone
+/// before anything is printed, align still writes its files and exits 0, and eval table still
+/// writes its JSON; stdout on a full device is an error message and exit 1, never a panic;
+/// stderr on a full device costs only the messages.
+#[cfg(unix)]
+#[test]
+fn a_closed_or_full_terminal_costs_no_file_and_never_panics() {
+    use std::process::{Command, Stdio};
+    let dir = common::scratch("terminal_side");
+    let bin = env!("CARGO_BIN_EXE_relpose");
+    let (json, ply) = (dir.join("o.json"), dir.join("o.ply"));
+    let closed = |args: &[&str]| {
+        let mut child = Command::new(bin)
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        drop(child.stdout.take()); // the reader leaves before the first line
+        child.wait().unwrap()
+    };
+    let pair = ["assets/sample/frame-000010", "assets/sample/frame-000050"];
+    let status = closed(&[
+        "align",
+        pair[0],
+        pair[1],
+        "--json",
+        json.to_str().unwrap(),
+        "--ply",
+        ply.to_str().unwrap(),
+    ]);
+    assert_eq!(status.code(), Some(0));
+    assert!(json.is_file() && ply.is_file() && dir.join("o.png").is_file());
+    // A results file to tabulate: batch's line for the sample pair.
+    let sample = std::fs::canonicalize("assets/sample").unwrap();
+    let list = dir.join("pairs.jsonl");
+    let truth = "[[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]";
+    std::fs::write(
+        &list,
+        format!(
+            "{{\"a\": \"{}\", \"b\": \"{}\", \"pose\": {truth}}}\n",
+            sample.join("frame-000010").display(),
+            sample.join("frame-000050").display()
+        ),
+    )
+    .unwrap();
+    let results = dir.join("r.jsonl");
+    let status = closed(&[
+        "batch",
+        list.to_str().unwrap(),
+        "--out",
+        results.to_str().unwrap(),
+    ]);
+    assert_eq!(status.code(), Some(0));
+    let table = dir.join("t.json");
+    let status = closed(&[
+        "eval",
+        "table",
+        results.to_str().unwrap(),
+        "--json",
+        table.to_str().unwrap(),
+    ]);
+    assert_eq!(status.code(), Some(0));
+    assert!(table.is_file());
+    // stdout on a full device: said, exit 1, the file written all the same.
+    let full = || {
+        std::fs::OpenOptions::new()
+            .write(true)
+            .open("/dev/full")
+            .unwrap()
+    };
+    let table2 = dir.join("t2.json");
+    let out = Command::new(bin)
+        .args([
+            "eval",
+            "table",
+            results.to_str().unwrap(),
+            "--json",
+            table2.to_str().unwrap(),
+        ])
+        .stdout(full())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("writing to stdout") && !err.contains("panicked"),
+        "{err}"
+    );
+    assert!(table2.is_file());
+    // stderr on a full device: the error is lost, the exit code is not, and nothing panics.
+    let out = Command::new(bin)
+        .args(["align", "no-such-frame", pair[1]])
+        .stderr(full())
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+}

@@ -30,6 +30,38 @@ pub(crate) fn align(
     let r = aligner.align_loaded(&la, &lb)?;
     let (ca, cb) = (la.cloud(), lb.cloud());
     let p = r.pose;
+    // The files first, then the terminal: a reader that leaves early (`| head`) or a full
+    // stdout cannot cost them.
+    let mut written = Vec::new();
+    if let Some(path) = json {
+        relpose::files::write_json(path, &r, "alignment")?;
+        written.push(format!("wrote {}", path.display()));
+    }
+    if let Some(path) = ply {
+        relpose::pipeline::show::write_ply(path, &ca, &cb, &p)?;
+        written.push(format!(
+            "wrote {} ({} points of A in B's frame, tinted orange; {} of B, tinted blue)",
+            path.display(),
+            ca.len(),
+            cb.len()
+        ));
+        let views = overlay_path(path);
+        relpose::files::write_png_rgb(
+            &views,
+            &relpose::pipeline::show::overlay_image(&ca, &cb, &p)?,
+        )?;
+        written.push(format!(
+            "wrote {} (the same clouds from above and from the front)",
+            views.display()
+        ));
+    }
+    if let Some(path) = png {
+        relpose::files::write_png_rgb(path, &relpose::pipeline::show::steps_image(&r, 2)?)?;
+        written.push(format!(
+            "wrote {} (per step: A's colour, depth, semantics, then B's)",
+            path.display()
+        ));
+    }
     println!("A = {}", la.scan.source.display());
     println!("B = {}", lb.scan.source.display());
     if aligner.window.is_some() {
@@ -156,34 +188,8 @@ pub(crate) fn align(
         "time: {:.2} s (completion {:.2}, warp {:.2}, matching {:.2}, geometric {:.2}, scoring {:.2}, refinement {:.2})",
         r.seconds, t.completion, t.warp, t.matching, t.geometric, t.scoring, t.refinement
     );
-    if let Some(path) = json {
-        relpose::files::write_json(path, &r, "alignment")?;
-        println!("wrote {}", path.display());
-    }
-    if let Some(path) = ply {
-        relpose::pipeline::show::write_ply(path, &ca, &cb, &p)?;
-        println!(
-            "wrote {} ({} points of A in B's frame, tinted orange; {} of B, tinted blue)",
-            path.display(),
-            ca.len(),
-            cb.len()
-        );
-        let views = overlay_path(path);
-        relpose::files::write_png_rgb(
-            &views,
-            &relpose::pipeline::show::overlay_image(&ca, &cb, &p)?,
-        )?;
-        println!(
-            "wrote {} (the same clouds from above and from the front)",
-            views.display()
-        );
-    }
-    if let Some(path) = png {
-        relpose::files::write_png_rgb(path, &relpose::pipeline::show::steps_image(&r, 2)?)?;
-        println!(
-            "wrote {} (per step: A's colour, depth, semantics, then B's)",
-            path.display()
-        );
+    for line in written {
+        println!("{line}");
     }
     Ok(())
 }

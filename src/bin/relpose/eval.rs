@@ -311,6 +311,10 @@ pub(crate) fn eval_table(
         .iter()
         .flat_map(|(m, v)| relpose::eval::rows(m, v))
         .collect();
+    // The file first, then the terminal.
+    if let Some(path) = json {
+        relpose::eval::write_json(path, &rows)?;
+    }
     print!("{}", relpose::eval::print_table(&rows));
     for (m, v) in &by_method {
         if let Some(line) = relpose::eval::table::probability_split(v, 0.5) {
@@ -324,7 +328,6 @@ pub(crate) fn eval_table(
         );
     }
     if let Some(path) = json {
-        relpose::eval::write_json(path, &rows)?;
         println!("wrote {}", path.display());
     }
     Ok(())

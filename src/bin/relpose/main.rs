@@ -1,6 +1,10 @@
 //! The relpose command line. Poses everywhere map points of scan A's camera frame (OpenCV:
 //! x right, y down, z forward, metres) into scan B's: p_B = R p_A + t.
 
+// First, so that its println!, print! and eprintln! are the ones every command uses.
+#[macro_use]
+mod terminal;
+
 mod align;
 mod args;
 mod commands;
@@ -41,13 +45,8 @@ struct Cli {
 }
 
 fn main() -> ExitCode {
-    // Rust ignores SIGPIPE, so `relpose ... | head` panicked on the first write after the
-    // reader left; a command-line tool ends quietly there, as cat and grep do.
-    #[cfg(unix)]
-    // SAFETY: restoring a signal's default disposition before any thread is started.
-    unsafe {
-        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
-    }
+    // SIGPIPE stays ignored (Rust's default): a reader that leaves early makes writes to stdout
+    // fail, and `terminal` then stops printing while the work and its files go on.
     let cli = Cli::parse();
     relpose::net::keep_freed_memory();
     let result = match &cli.command {
@@ -77,7 +76,7 @@ fn main() -> ExitCode {
             candidates,
             pipeline,
         } => match batch(pairs, out, *candidates, pipeline) {
-            Ok(code) => return code,
+            Ok(code) => return with_stdout_checked(code),
             Err(e) => Err(e),
         },
         Command::Pairs {
@@ -217,10 +216,21 @@ fn main() -> ExitCode {
         ),
     };
     match result {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(()) => with_stdout_checked(ExitCode::SUCCESS),
         Err(e) => {
             eprintln!("error: {e}");
             ExitCode::FAILURE
         }
+    }
+}
+
+/// `code`, unless stdout could not be written (a full device): then that is said, exit 1.
+fn with_stdout_checked(code: ExitCode) -> ExitCode {
+    match terminal::stdout_failure() {
+        Some(e) => {
+            eprintln!("error: writing to stdout: {e}");
+            ExitCode::FAILURE
+        }
+        None => code,
     }
 }
