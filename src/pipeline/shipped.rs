@@ -3,10 +3,9 @@
 
 use std::path::Path;
 
-use super::{Model, PipelineParams, Window};
+use super::PipelineParams;
 use crate::error::Result;
 use crate::net::candle::CandleNet;
-use crate::net::complete::Completer;
 
 /// The `small` completion network (f16 safetensors).
 #[cfg(feature = "shipped-model")]
@@ -68,17 +67,6 @@ pub fn sensor_net() -> Result<CandleNet> {
 /// The pipeline parameters fitted for the sensor model.
 pub fn sensor_params() -> Result<PipelineParams> {
     PipelineParams::parse(SENSOR_PARAMS, Path::new(SENSOR_PARAMS_NAME))
-}
-
-/// What the shipped pipeline does with sensor windows: `completer` runs the sensor model
-/// ([`sensor_net`]) with `params` (by default [`sensor_params`]) for pairs where a scan
-/// observes less than [`SENSOR_BELOW_SHARE`] of its front face. Set it as
-/// [`super::Aligner::window`].
-pub fn window(completer: Completer, params: PipelineParams) -> Window {
-    Window {
-        model: Model::new(completer, params),
-        below_share: SENSOR_BELOW_SHARE,
-    }
 }
 
 #[cfg(all(test, feature = "shipped-model"))]
