@@ -57,9 +57,22 @@ pub enum Error {
 impl Error {
     /// An I/O failure on `path`.
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        Error::Io {
-            path: path.into(),
-            source,
+        // The two limits a write meets that the system's own words do not name.
+        let limit = match source.raw_os_error() {
+            Some(libc::EFBIG) => Some("the file size limit (ulimit -f) stops the write"),
+            Some(libc::ENOSPC) => Some("the device is full"),
+            Some(libc::EDQUOT) => Some("the disk quota is used up"),
+            _ => None,
+        };
+        match limit {
+            Some(limit) => Error::BadFile {
+                path: path.into(),
+                problem: format!("{limit} ({source})"),
+            },
+            None => Error::Io {
+                path: path.into(),
+                source,
+            },
         }
     }
 

@@ -324,10 +324,7 @@ impl CandleNet {
 
     /// Writes the parameters as safetensors (f32), atomically.
     pub fn save(&self, path: &Path) -> Result<()> {
-        crate::files::write_atomic(path, |tmp| {
-            candle_core::safetensors::save(&self.params, tmp)
-                .map_err(|e| Error::bad_file(path, e.to_string()))
-        })
+        crate::files::write_safetensors(path, &self.params)
     }
 
     /// Writes the parameters as f16 safetensors (half the size; [`CandleNet::load`] reads
@@ -342,10 +339,7 @@ impl CandleNet {
                     .map_err(net_err)
             })
             .collect::<Result<_>>()?;
-        crate::files::write_atomic(path, |tmp| {
-            candle_core::safetensors::save(&half, tmp)
-                .map_err(|e| Error::bad_file(path, e.to_string()))
-        })
+        crate::files::write_safetensors(path, &half)
     }
 
     /// Loads parameters for `spec`, checking every name and shape.

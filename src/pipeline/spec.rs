@@ -172,6 +172,21 @@ impl ScanSpec {
         Ok(ScanSpec::Frame(FrameSource::SevenScenes(path)))
     }
 
+    /// What loading this scan reads, for keeping outputs off it ([`crate::files::Guard`]).
+    pub fn inputs(&self) -> Vec<crate::files::Input> {
+        use crate::files::Input;
+        match self {
+            ScanSpec::Synthetic { room, view } => vec![
+                Input::File(room.join("manifest.json")),
+                Input::Frame {
+                    dir: room.clone(),
+                    stem: view.clone(),
+                },
+            ],
+            ScanSpec::Frame(frame) => frame.inputs(),
+        }
+    }
+
     /// Loads the scans of a pair side by side (decoding a frame's images and resampling it
     /// are mostly one thread's work), with A's problem first where both have one.
     pub fn load_pair(

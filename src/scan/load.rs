@@ -51,6 +51,32 @@ pub enum FrameSource {
 }
 
 impl FrameSource {
+    /// What loading this frame reads, for keeping outputs off it ([`crate::files::Guard`]).
+    pub fn inputs(&self) -> Vec<crate::files::Input> {
+        use crate::files::{FRAME_FILES, Input};
+        match self {
+            FrameSource::SevenScenes(path) => {
+                let name = path
+                    .file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_default();
+                let stem = name.split('.').next().unwrap_or_default().to_string();
+                let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
+                vec![
+                    Input::File(dir.join("camera-intrinsics.txt")),
+                    Input::Frame { dir, stem },
+                ]
+            }
+            FrameSource::Tum { dir, .. } => vec![Input::Folder {
+                dir: dir.clone(),
+                extensions: FRAME_FILES,
+            }],
+            FrameSource::Generic { color, depth, .. } => {
+                vec![Input::File(color.clone()), Input::File(depth.clone())]
+            }
+        }
+    }
+
     /// Reads the frame, checking what it reads.
     /// A distortion is undone ([`Frame::undistorted`]).
     pub fn load(&self) -> Result<Frame> {

@@ -11,7 +11,7 @@ use super::camera::sample_cameras;
 use super::render::{Renderer, RoomMesh, View};
 use super::room::{Layout, Room};
 use crate::error::{Error, Result};
-use crate::files::{ExrPrecision, write_atomic, write_exr, write_json};
+use crate::files::{ExrPrecision, write_exr, write_json};
 use crate::geom::Intrinsics;
 use crate::gpu::Gpu;
 use crate::rng::Rng;
@@ -42,21 +42,13 @@ fn write_view(dir: &Path, name: &str, view: &View) -> Result<()> {
         image::Luma([view.semantic[(y * w + x) as usize]])
     });
     let sem_path = dir.join(format!("{name}.semantic.png"));
-    write_atomic(&sem_path, |tmp| {
-        semantic
-            .save_with_format(tmp, image::ImageFormat::Png)
-            .map_err(|e| Error::bad_file(&sem_path, e.to_string()))
-    })?;
+    crate::files::write_png(&sem_path, &semantic)?;
     // The oracle's instance ids; its surface points are depth and pose, rebuilt on reading.
     let inst_path = dir.join(format!("{name}.instance.png"));
     let instance = ImageBuffer::<Luma<u16>, Vec<u16>>::from_fn(w, h, |x, y| {
         Luma([view.instance[(y * w + x) as usize].min(65535) as u16])
     });
-    write_atomic(&inst_path, |tmp| {
-        instance
-            .save_with_format(tmp, image::ImageFormat::Png)
-            .map_err(|e| Error::bad_file(&inst_path, e.to_string()))
-    })?;
+    crate::files::write_png(&inst_path, &instance)?;
     let (w, h) = (w as usize, h as usize);
     write_exr(
         &dir.join(format!("{name}.depth.exr")),

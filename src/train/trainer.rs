@@ -194,10 +194,7 @@ impl Trainer {
             "meta.step_rng".into(),
             Tensor::from_vec(meta, 3, &self.device).map_err(net_err)?,
         );
-        crate::files::write_atomic(path, |tmp| {
-            candle_core::safetensors::save(&all, tmp)
-                .map_err(|e| Error::bad_file(path, e.to_string()))
-        })
+        crate::files::write_safetensors(path, &all)
     }
 
     /// Continues from a checkpoint written by [`Trainer::save_checkpoint`].

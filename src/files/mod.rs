@@ -1,6 +1,10 @@
 //! File helpers shared by every stage: atomic writes (temp name, then rename, so that nothing
 //! written is ever half-written), images in and out, float EXR channels.
 
+mod guard;
+
+pub use guard::{FRAME_FILES, Guard, Input};
+
 use std::path::{Path, PathBuf};
 
 use exr::prelude::{
@@ -13,32 +17,82 @@ use crate::error::{Error, Result};
 use crate::limits::{MAX_IMAGE_FILE_BYTES, MAX_IMAGE_PIXELS};
 pub use crate::limits::{MAX_IMAGE_SIDE, MIN_IMAGE_SIDE};
 
-/// The temporary sibling of `path` that [`write_atomic`] writes first.
-fn temp_sibling(path: &Path) -> PathBuf {
-    let name = path
+/// An unpredictable number for a temporary file's name: std's per-process random hash keys
+/// over the time and a counter.
+fn unpredictable() -> u64 {
+    use std::hash::{BuildHasher, Hasher};
+    static COUNTER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let mut h = std::collections::hash_map::RandomState::new().build_hasher();
+    h.write_u64(COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed));
+    h.write_u128(
+        std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_nanos())
+            .unwrap_or(0),
+    );
+    h.write_u32(std::process::id());
+    h.finish()
+}
+
+/// Where a write to `path` lands: through a symlink to its target (as the user asked, the link
+/// stays), else `path` itself.
+pub fn write_target(path: &Path) -> Result<PathBuf> {
+    let mut at = path.to_path_buf();
+    for _ in 0..40 {
+        match std::fs::symlink_metadata(&at) {
+            Ok(m) if m.file_type().is_symlink() => {
+                let to = std::fs::read_link(&at).map_err(|e| Error::io(&at, e))?;
+                at = match at.parent() {
+                    Some(dir) if to.is_relative() => dir.join(to),
+                    _ => to,
+                };
+            }
+            _ => return Ok(at),
+        }
+    }
+    Err(Error::bad_file(
+        path,
+        "is a chain of more than 40 symlinks (a loop?)",
+    ))
+}
+
+/// Creates a new temporary file beside `target`: exclusively (an existing file or a planted
+/// symlink under the name is never opened), not following a symlink, under an unpredictable
+/// name, with the permissions of the file it will replace (or the umask's for a new one).
+fn create_temp_beside(target: &Path) -> Result<(PathBuf, std::fs::File)> {
+    use std::os::unix::fs::{OpenOptionsExt, PermissionsExt};
+    let name = target
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default();
-    path.with_file_name(format!(".{name}.tmp{}", std::process::id()))
-}
-
-/// Gives `file` the permissions of a newly created file (the umask's), which writers that use
-/// their own private temporary files (safetensors: 0600) do not.
-fn usual_permissions(file: &Path) -> Result<()> {
-    static USUAL: std::sync::OnceLock<Option<std::fs::Permissions>> = std::sync::OnceLock::new();
-    let usual = USUAL.get_or_init(|| {
-        let probe = file.with_extension("perm-probe");
-        let perms = std::fs::File::create(&probe)
-            .and_then(|f| f.metadata())
-            .map(|m| m.permissions())
-            .ok();
-        let _ = std::fs::remove_file(&probe);
-        perms
-    });
-    match usual {
-        Some(p) => std::fs::set_permissions(file, p.clone()).map_err(|e| Error::io(file, e)),
-        None => Ok(()),
+    let mode = std::fs::metadata(target)
+        .map(|m| m.permissions().mode() & 0o777)
+        .unwrap_or(0o666);
+    let mut last = None;
+    for _ in 0..8 {
+        let tmp = target.with_file_name(format!(".{name}.{:016x}.tmp", unpredictable()));
+        match std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .mode(mode)
+            .custom_flags(libc::O_NOFOLLOW | libc::O_CLOEXEC)
+            .open(&tmp)
+        {
+            Ok(file) => {
+                // The mode given at creation is cut by the umask; a replaced file keeps its own.
+                if mode != 0o666 {
+                    let _ = file.set_permissions(std::fs::Permissions::from_mode(mode));
+                }
+                return Ok((tmp, file));
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => last = Some(e),
+            Err(e) => return Err(Error::io(target, e)),
+        }
     }
+    Err(Error::io(
+        target,
+        last.unwrap_or_else(|| std::io::Error::other("no free temporary name")),
+    ))
 }
 
 /// Makes the output folder `dir` (and its parents); a file in its place is named as such.
@@ -65,17 +119,21 @@ pub fn check_out(path: &Path) -> Result<()> {
     }
 }
 
-/// Calls `write` with a temporary path beside `path`, then renames it into place. On any error
-/// the temporary file is removed and `path` is untouched.
-pub(crate) fn write_atomic(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+/// Calls `write` with a new temporary file beside `path` ([`create_temp_beside`]), then renames
+/// it into place; a symlink at `path` is written through to its target. On any error the
+/// temporary file is removed and `path` is untouched.
+pub(crate) fn write_atomic(
+    path: &Path,
+    write: impl FnOnce(&mut std::fs::File) -> Result<()>,
+) -> Result<()> {
     check_out(path)?;
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+    let target = write_target(path)?;
+    if let Some(dir) = target.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     }
-    let tmp = temp_sibling(path);
-    let result = write(&tmp)
-        .and_then(|()| usual_permissions(&tmp))
-        .and_then(|()| std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e)));
+    let (tmp, mut file) = create_temp_beside(&target)?;
+    let result = write(&mut file)
+        .and_then(|()| std::fs::rename(&tmp, &target).map_err(|e| Error::io(path, e)));
     if result.is_err() {
         let _ = std::fs::remove_file(&tmp);
     }
@@ -84,9 +142,32 @@ pub(crate) fn write_atomic(path: &Path, write: impl FnOnce(&Path) -> Result<()>)
 
 /// Writes `bytes` to `path` atomically (a temporary file, then a rename).
 pub fn write_bytes_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    write_atomic(path, |tmp| {
-        std::fs::write(tmp, bytes).map_err(|e| Error::io(tmp, e))
+    use std::io::Write;
+    write_atomic(path, |file| {
+        file.write_all(bytes).map_err(|e| Error::io(path, e))
     })
+}
+
+/// Writes an image as PNG to `path` atomically (encoded in memory first).
+pub(crate) fn write_png<P>(path: &Path, img: &image::ImageBuffer<P, Vec<P::Subpixel>>) -> Result<()>
+where
+    P: image::Pixel + image::PixelWithColorType,
+    [P::Subpixel]: image::EncodableLayout,
+{
+    let mut bytes = std::io::Cursor::new(Vec::new());
+    img.write_to(&mut bytes, image::ImageFormat::Png)
+        .map_err(|e| Error::bad_file(path, format!("writing PNG: {e}")))?;
+    write_bytes_atomic(path, bytes.get_ref())
+}
+
+/// Writes named tensors as safetensors to `path` atomically (serialised in memory first).
+pub(crate) fn write_safetensors(
+    path: &Path,
+    tensors: &std::collections::HashMap<String, candle_core::Tensor>,
+) -> Result<()> {
+    let bytes = safetensors::serialize(tensors.iter(), None)
+        .map_err(|e| Error::bad_file(path, format!("writing safetensors: {e}")))?;
+    write_bytes_atomic(path, &bytes)
 }
 
 /// A coloured point cloud as binary little-endian PLY (x, y, z float; red, green, blue
@@ -110,10 +191,7 @@ pub fn write_ply(path: &Path, comment: &str, points: &[([f32; 3], [u8; 3])]) -> 
 
 /// Writes an 8-bit RGB image as PNG, atomically.
 pub fn write_png_rgb(path: &Path, img: &image::RgbImage) -> Result<()> {
-    write_atomic(path, |tmp| {
-        img.save_with_format(tmp, image::ImageFormat::Png)
-            .map_err(|e| Error::bad_file(path, format!("writing PNG: {e}")))
-    })
+    write_png(path, img)
 }
 
 /// Writes `value` to `path` as pretty JSON, atomically. Serialising can only fail on a map with
@@ -401,13 +479,13 @@ pub fn write_exr(
         Encoding::SMALL_LOSSLESS,
         AnyChannels::sort(SmallVec::from_vec(list)),
     );
-    write_atomic(path, |tmp| {
-        Image::from_layer(layer)
-            .write()
-            .non_parallel()
-            .to_file(tmp)
-            .map_err(|e| Error::bad_file(path, format!("writing EXR: {e}")))
-    })
+    let mut bytes = std::io::Cursor::new(Vec::new());
+    Image::from_layer(layer)
+        .write()
+        .non_parallel()
+        .to_buffered(&mut bytes)
+        .map_err(|e| Error::bad_file(path, format!("writing EXR: {e}")))?;
+    write_bytes_atomic(path, bytes.get_ref())
 }
 
 /// Reads a text file of at most `max_bytes`, refusing anything that is not a regular file (a
