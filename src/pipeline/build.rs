@@ -83,6 +83,35 @@ impl Default for AlignerBuilder {
 }
 
 impl AlignerBuilder {
+    /// A hash of everything here that changes answers (the model files' bytes, the options;
+    /// not the device, nor whether maps are kept): a batch's `"options_hash"`, so that a rerun
+    /// with other options or another model aligns its pairs again. The shipped models count by
+    /// relpose's version.
+    pub fn options_hash(&self) -> Result<String> {
+        let file = |path: &Option<PathBuf>| -> Result<Vec<u8>> {
+            match path {
+                Some(p) => crate::files::read_bytes_limited(p, crate::limits::MAX_WEIGHTS_BYTES),
+                None => Ok(format!("shipped {}", env!("CARGO_PKG_VERSION")).into_bytes()),
+            }
+        };
+        let options = AlignOptions {
+            keep_maps: false,
+            ..self.options.clone()
+        };
+        let switches = format!(
+            "{:?} {:?} {} {} {:?}",
+            self.config, self.descriptors, self.one_model, self.geometric_exit, options
+        );
+        Ok(crate::pipeline::batch::stable_hash(&[
+            b"relpose batch answers 1",
+            &file(&self.weights)?,
+            &file(&self.params)?,
+            &file(&self.sensor_params)?,
+            &file(&self.describer)?,
+            switches.as_bytes(),
+        ]))
+    }
+
     /// Whether one model aligns every pair: asked for, or implied by other weights or
     /// parameters (the shipped sensor model was fitted beside the shipped whole-face one).
     pub fn is_one_model(&self) -> bool {

@@ -11,17 +11,16 @@
 //! `"rot_err"` (degrees), `"trans_err"` (metres) and `"pool_rot_err"` (the least rotation error
 //! among the refined candidates, each top hypothesis's `"rot_err"` too); with `--candidates`, `"candidates"`: every refined hypothesis's
 //! source, pose, evidence and (with ground truth) rotation error, what `relpose select` fits on; or
-//! `"error"` with the message. Each line is appended and flushed as
-//! its pair finishes. Rerun with the same output, finished pairs are skipped: the file is first
-//! rewritten (atomically) with its complete, successful lines that still match the list, so a
-//! torn last line (a kill in the middle of a write) and failed pairs are done again.
+//! `"error"` with the message; and `"input_hash"` (the hash of the list line) and
+//! `"options_hash"` (of the model and options), by which a rerun knows its finished pairs.
+//! Lines are only ever appended, one run writing a file at a time ([`run`]).
 
 mod line;
+mod run;
 
 pub use line::*;
+pub use run::*;
 
-use std::collections::HashSet;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use nalgebra::Vector3;
@@ -83,8 +82,26 @@ pub fn pose_from_json(v: &Value) -> std::result::Result<Pose, String> {
     };
     let m: [[f64; 4]; 4] = serde_json::from_value(m.clone())
         .map_err(|e| format!("pose is not a 4x4 list of numbers: {e}"))?;
-    Pose::from_matrix4(&m).map_err(|e| e.to_string())
+    let pose = Pose::from_matrix4(&m).map_err(|e| e.to_string())?;
+    // A quaternion beside the matrix (as relpose writes poses) must say the same rotation.
+    if let Some(q) = v.get("quaternion_wxyz") {
+        let q: [f64; 4] = serde_json::from_value(q.clone())
+            .map_err(|e| format!("pose's quaternion_wxyz is not 4 numbers: {e}"))?;
+        let of_q = Pose::from_quaternion(q, [0.0; 3])
+            .map_err(|e| format!("pose's quaternion_wxyz: {e}"))?;
+        let apart = rotation_error_deg(&Pose::new(pose.r, Vector3::zeros()), &of_q);
+        if apart.is_nan() || apart > QUATERNION_TOLERANCE_DEG {
+            return Err(format!(
+                "pose's quaternion_wxyz {q:?} is {apart:.3}° from its matrix's rotation (at most \
+                 {QUATERNION_TOLERANCE_DEG}°): one of them is wrong"
+            ));
+        }
+    }
+    Ok(pose)
 }
+
+/// How far (degrees) a pose's `quaternion_wxyz` may turn from its matrix.
+pub const QUATERNION_TOLERANCE_DEG: f64 = 0.05;
 
 /// Parses one list line; `Err` carries the problem (the batch reports it for that pair).
 fn parse_line(line: usize, text: &str) -> std::result::Result<PairLine, String> {
@@ -244,169 +261,11 @@ impl Outcome {
     }
 }
 
-/// Keeps the complete, successful lines of an earlier run whose pair still matches the list
-/// (same line, same a and b), rewrites the file with just those (atomically), and returns
-/// their line numbers.
-pub fn resume(out: &Path, pairs: &PairList) -> Result<HashSet<usize>> {
-    let mut done = HashSet::new();
-    match std::fs::metadata(out) {
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(done),
-        Err(e) => return Err(Error::io(out, e)),
-        Ok(_) => {}
-    }
-    // Refuses what is not a regular file, and a file too large to be results.
-    let bytes = crate::files::read_bytes_limited(out, MAX_LIST_BYTES)?;
-    let text = String::from_utf8_lossy(&bytes);
-    // A torn last line (a run stopped while writing) is dropped; any other line must be a
-    // result line, or this is someone else's file and rewriting it would destroy it.
-    let complete = match text.rfind('\n') {
-        Some(end) => &text[..end],
-        None => "",
-    };
-    let mut kept = String::new();
-    for (k, l) in complete.lines().enumerate() {
-        let o = match serde_json::from_str::<Value>(l) {
-            Ok(Value::Object(o)) if o.contains_key("line") => o,
-            _ if l.trim().is_empty() => continue,
-            _ => {
-                return Err(Error::bad_file(
-                    out,
-                    format!(
-                        "line {} is not a relpose result; --out names an existing file that \
-                         is not a results file (delete it or name another)",
-                        k + 1
-                    ),
-                ));
-            }
-        };
-        if o.contains_key("error") {
-            continue;
-        }
-        let Some(line) = o.get("line").and_then(Value::as_u64).map(|v| v as usize) else {
-            continue;
-        };
-        let same = pairs.iter().any(|(k, p)| {
-            *k == line
-                && p.as_ref().is_ok_and(|p| {
-                    o.get("a").and_then(Value::as_str) == Some(p.a.as_str())
-                        && o.get("b").and_then(Value::as_str) == Some(p.b.as_str())
-                })
-        });
-        if same && o.contains_key("estimate") && done.insert(line) {
-            kept.push_str(l);
-            kept.push('\n');
-        }
-    }
-    if kept.len() != bytes.len() {
-        crate::files::write_bytes_atomic(out, kept.as_bytes())?;
-    }
-    Ok(done)
-}
-
-/// How a batch went.
-#[derive(Clone, Debug, Default)]
-pub struct Summary {
-    /// Pairs in the list.
-    pub pairs: usize,
-    /// Finished in an earlier run.
-    pub skipped: usize,
-    /// Aligned in this run.
-    pub aligned: usize,
-    /// Failed (reported in the results file, the batch going on).
-    pub failed: usize,
-}
-
-/// Aligns every pair of `list` not yet in `out` with `align` (given the pair and the list's
-/// folder), appending one result line per pair; `progress(done, total)` after each.
-pub fn run(
-    list: &Path,
-    out: &Path,
-    align: impl FnMut(&PairLine, &Path) -> Result<Outcome>,
-    progress: impl FnMut(usize, usize),
-) -> Result<Summary> {
-    run_pairs(list, &read_pairs(list)?, out, align, progress)
-}
-
-/// [`run`] on the pairs already read from `list`.
-pub fn run_pairs(
-    list: &Path,
-    pairs: &PairList,
-    out: &Path,
-    mut align: impl FnMut(&PairLine, &Path) -> Result<Outcome>,
-    mut progress: impl FnMut(usize, usize),
-) -> Result<Summary> {
-    let base: PathBuf = list.parent().map(Path::to_path_buf).unwrap_or_default();
-    if let (Ok(l), Ok(o)) = (list.canonicalize(), out.canonicalize())
-        && l == o
-    {
-        return Err(Error::bad_file(
-            out,
-            "is the pair list itself; results go to another file",
-        ));
-    }
-    let done = resume(out, pairs)?;
-    let mut file = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(out)
-        .map_err(|e| Error::io(out, e))?;
-    let mut summary = Summary {
-        pairs: pairs.len(),
-        skipped: done.len(),
-        ..Summary::default()
-    };
-    let mut finished = done.len();
-    progress(finished, pairs.len());
-    for (line, pair) in pairs {
-        if done.contains(line) {
-            continue;
-        }
-        let value = match pair {
-            Err(problem) => {
-                summary.failed += 1;
-                let mut o = Map::new();
-                o.insert("line".into(), (*line).into());
-                o.insert(
-                    "error".into(),
-                    format!("{}: line {line}: {problem}", list.display()).into(),
-                );
-                Value::Object(o)
-            }
-            Ok(p) => match align(p, &base) {
-                Ok(r) => {
-                    summary.aligned += 1;
-                    ResultLine {
-                        fields: &p.fields,
-                        line: *line,
-                        outcome: Ok((&r, p.truth.as_ref())),
-                    }
-                    .to_value()
-                }
-                Err(e) => {
-                    summary.failed += 1;
-                    ResultLine {
-                        fields: &p.fields,
-                        line: *line,
-                        outcome: Err(e.to_string()),
-                    }
-                    .to_value()
-                }
-            },
-        };
-        let mut text = serde_json::to_string(&value).map_err(|e| Error::BadInput(e.to_string()))?;
-        text.push('\n');
-        file.write_all(text.as_bytes())
-            .and_then(|_| file.flush())
-            .map_err(|e| Error::io(out, e))?;
-        finished += 1;
-        progress(finished, pairs.len());
-    }
-    Ok(summary)
-}
-
 /// A results file's evaluated pairs (lines with `rot_err` and `trans_err`), each with the
 /// method its line names (`"method"`, as `eval align --results` and the peers' scripts write;
 /// `None` for `relpose batch`'s lines), and how many lines had no ground truth or an error.
+/// Where lines share an `"input_hash"` (and method), as a rerun with other options leaves
+/// them, the last one counts and the earlier ones are superseded.
 pub struct Results {
     /// Each scored pair with the method its line names.
     pub pairs: Vec<(Option<String>, PairResult)>,
@@ -414,6 +273,8 @@ pub struct Results {
     pub no_truth: usize,
     /// Lines that record a failure.
     pub failed: usize,
+    /// Lines of a pair that a later line answers again (left out).
+    pub superseded: usize,
 }
 
 /// The least rotation error among a result line's `"top"` hypotheses (the top-3 the
@@ -429,50 +290,77 @@ fn top_rot_err(v: &Value) -> Option<f64> {
         .reduce(f64::min)
 }
 
-/// Reads a results file (see [`Results`]).
+/// Reads a results file (see [`Results`]), streamed.
 pub fn read_results(path: &Path) -> Result<Results> {
-    parse_results(
-        &crate::files::read_text_limited(path, MAX_LIST_BYTES)?,
-        path,
-    )
+    read_results_files(&[path])
+}
+
+/// Several results files as one (the shards of a batch, say), streamed in order: a pair
+/// answered in more than one counts once, by its last line.
+pub fn read_results_files(paths: &[&Path]) -> Result<Results> {
+    use std::io::{BufRead, Read};
+    let mut reading = Reading::default();
+    for path in paths {
+        crate::files::check_regular_file(path, u64::MAX)?;
+        let file = std::fs::File::open(path).map_err(|e| Error::io(*path, e))?;
+        let mut reader = std::io::BufReader::new(file);
+        let mut buf = Vec::new();
+        for number in 1.. {
+            buf.clear();
+            let n = (&mut reader)
+                .take(RESULT_LINE_BYTES as u64 + 1)
+                .read_until(b'\n', &mut buf)
+                .map_err(|e| Error::io(*path, e))?;
+            if n == 0 {
+                break;
+            }
+            if n > RESULT_LINE_BYTES {
+                return Err(Error::bad_file(
+                    *path,
+                    format!("line {number} is longer than {RESULT_LINE_BYTES} bytes"),
+                ));
+            }
+            reading.line(&String::from_utf8_lossy(&buf), number, path)?;
+        }
+    }
+    Ok(reading.finish())
 }
 
 /// [`read_results`] on a file's text, for readers that have it already; `path` names it in
 /// messages.
 pub(crate) fn parse_results(text: &str, path: &Path) -> Result<Results> {
-    let mut out = Results {
-        pairs: Vec::new(),
-        no_truth: 0,
-        failed: 0,
-    };
+    let mut reading = Reading::default();
     for (k, l) in text.lines().enumerate() {
+        reading.line(l, k + 1, path)?;
+    }
+    Ok(reading.finish())
+}
+
+/// Longest results line read (one with `--candidates` holds every refined candidate).
+pub const RESULT_LINE_BYTES: usize = 16 << 20;
+
+/// What each line read so far says; `latest` keeps, per pair, which one counts.
+#[derive(Default)]
+struct Reading {
+    lines: Vec<Option<Read>>,
+    latest: std::collections::HashMap<(Option<String>, String), usize>,
+    superseded: usize,
+}
+
+/// One line's part in [`Results`].
+enum Read {
+    Scored(Option<String>, PairResult),
+    NoTruth,
+    Failed,
+}
+
+impl Reading {
+    fn line(&mut self, l: &str, number: usize, path: &Path) -> Result<()> {
         if l.trim().is_empty() {
-            continue;
+            return Ok(());
         }
         let v: Value = serde_json::from_str(l)
-            .map_err(|e| Error::bad_file(path, format!("line {}: not JSON: {e}", k + 1)))?;
-        if v.get("error").is_some() {
-            out.failed += 1;
-            continue;
-        }
-        let num = |key: &str| v.get(key).and_then(Value::as_f64);
-        let (Some(rot), Some(trans)) = (num("rot_err"), num("trans_err")) else {
-            out.no_truth += 1;
-            continue;
-        };
-        if !((0.0..=180.0).contains(&rot) && trans >= 0.0) {
-            return Err(Error::bad_file(
-                path,
-                format!(
-                    "line {}: rot_err {rot} and trans_err {trans} are not errors (0-180°, >= 0 m)",
-                    k + 1
-                ),
-            ));
-        }
-        let bucket = v
-            .get("bucket")
-            .and_then(Value::as_str)
-            .and_then(Bucket::parse);
+            .map_err(|e| Error::bad_file(path, format!("line {number}: not JSON: {e}")))?;
         let method = match v.get("method") {
             None | Some(Value::Null) => None,
             Some(Value::String(m)) if !m.trim().is_empty() && m.len() <= 64 => Some(m.clone()),
@@ -480,25 +368,72 @@ pub(crate) fn parse_results(text: &str, path: &Path) -> Result<Results> {
                 return Err(Error::bad_file(
                     path,
                     format!(
-                        "line {}: \"method\" is {other}; expected a name of 1-64 characters",
-                        k + 1
+                        "line {number}: \"method\" is {other}; expected a name of 1-64 characters"
                     ),
                 ));
             }
         };
-        out.pairs.push((
-            method,
-            PairResult {
-                bucket,
-                rot_err_deg: rot,
-                trans_err_m: trans,
-                seconds: num("seconds").unwrap_or(0.0),
-                confidence: num("confidence").unwrap_or(0.0),
-                probability: num("probability"),
-                top_rot_err: top_rot_err(&v),
-                pool_rot_err: num("pool_rot_err"),
-            },
-        ));
+        if let Some(key) = v.get("input_hash").and_then(Value::as_str) {
+            let index = self.lines.len();
+            if let Some(old) = self.latest.insert((method.clone(), key.to_string()), index) {
+                self.lines[old] = None;
+                self.superseded += 1;
+            }
+        }
+        let read = if v.get("error").is_some() {
+            Read::Failed
+        } else {
+            let num = |key: &str| v.get(key).and_then(Value::as_f64);
+            match (num("rot_err"), num("trans_err")) {
+                (Some(rot), Some(trans)) => {
+                    if !((0.0..=180.0).contains(&rot) && trans >= 0.0) {
+                        return Err(Error::bad_file(
+                            path,
+                            format!(
+                                "line {number}: rot_err {rot} and trans_err {trans} are not \
+                                 errors (0-180°, >= 0 m)"
+                            ),
+                        ));
+                    }
+                    let bucket = v
+                        .get("bucket")
+                        .and_then(Value::as_str)
+                        .and_then(Bucket::parse);
+                    Read::Scored(
+                        method,
+                        PairResult {
+                            bucket,
+                            rot_err_deg: rot,
+                            trans_err_m: trans,
+                            seconds: num("seconds").unwrap_or(0.0),
+                            confidence: num("confidence").unwrap_or(0.0),
+                            probability: num("probability"),
+                            top_rot_err: top_rot_err(&v),
+                            pool_rot_err: num("pool_rot_err"),
+                        },
+                    )
+                }
+                _ => Read::NoTruth,
+            }
+        };
+        self.lines.push(Some(read));
+        Ok(())
     }
-    Ok(out)
+
+    fn finish(self) -> Results {
+        let mut out = Results {
+            pairs: Vec::new(),
+            no_truth: 0,
+            failed: 0,
+            superseded: self.superseded,
+        };
+        for read in self.lines.into_iter().flatten() {
+            match read {
+                Read::Scored(m, r) => out.pairs.push((m, r)),
+                Read::NoTruth => out.no_truth += 1,
+                Read::Failed => out.failed += 1,
+            }
+        }
+        out
+    }
 }
