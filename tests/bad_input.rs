@@ -554,11 +554,12 @@ fn pair_lists_that_are_empty_or_inconsistent_are_refused() {
     let never =
         |_: &PairLine, _: &Path| -> relpose::Result<Outcome> { panic!("nothing may be aligned") };
     let before = std::fs::read(&batch).unwrap();
-    let r = relpose::pipeline::batch::run(&batch, &batch, never, |_, _| {});
-    assert_says(r, &batch, "pair list itself");
+    let options = relpose::pipeline::batch::BatchOptions::default();
+    let r = relpose::pipeline::batch::run(&batch, &batch, &options, never, |_| {}, |_, _| {});
+    assert_says(r, &batch, "would overwrite the pair list");
     let notes = dir.join("notes.txt");
     std::fs::write(&notes, "my notes\nmore notes\n").unwrap();
-    let r = relpose::pipeline::batch::run(&batch, &notes, never, |_, _| {});
+    let r = relpose::pipeline::batch::run(&batch, &notes, &options, never, |_| {}, |_, _| {});
     assert_says(r, &notes, "not a results file");
     assert_eq!(std::fs::read(&batch).unwrap(), before);
     assert_eq!(

@@ -11,7 +11,7 @@ use relpose::geom::cube::CubeMap;
 use relpose::net::ModelSpec;
 use relpose::net::candle::CandleNet;
 use relpose::net::complete::{Completer, Completion};
-use relpose::pipeline::batch::{Outcome, read_results, run};
+use relpose::pipeline::batch::{self, Outcome, read_results};
 use relpose::pipeline::calibrate::Calibration;
 use relpose::pipeline::refine::{Cloud, Refinement, Target, refine};
 use relpose::pipeline::spec::ScanSpec;
@@ -423,6 +423,23 @@ fn fake_outcome(seed: u64) -> Outcome {
 const IDENTITY: &str = "[[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]";
 
 /// A fresh folder with a pair list of `text`: the list's path and where its results go.
+/// A batch with the default options and no notes, as these tests run it.
+fn run(
+    list: &std::path::Path,
+    out: &std::path::Path,
+    align: impl FnMut(&batch::PairLine, &std::path::Path) -> relpose::Result<Outcome>,
+    progress: impl FnMut(usize, usize),
+) -> relpose::Result<batch::Summary> {
+    batch::run(
+        list,
+        out,
+        &batch::BatchOptions::default(),
+        align,
+        |_| {},
+        progress,
+    )
+}
+
 fn batch_files(name: &str, text: &str) -> (std::path::PathBuf, std::path::PathBuf) {
     let dir = scratch(name);
     let list = dir.join("pairs.jsonl");
@@ -556,13 +573,16 @@ fn batch_reports_bad_pairs_resumes_and_redoes_a_torn_line() {
     assert_eq!((r.pairs.len(), r.no_truth, r.failed), (2, 0, 3));
     assert_eq!(r.pairs[0].1.bucket, Some(relpose::geom::Bucket::High));
     assert_eq!(r.pairs[0].0, None, "batch lines name no method");
-    // Rerun: finished pairs are skipped, failed ones tried again.
+    // Rerun: finished pairs are skipped, failed ones tried again and appended; the table
+    // counts each pair once, by its last line.
     calls.borrow_mut().clear();
     let s = run(&list, &out, align, |_, _| {}).unwrap();
     assert_eq!((s.skipped, s.aligned, s.failed), (2, 0, 3));
     assert_eq!(*calls.borrow(), vec![3]);
-    assert_eq!(json_lines(&out).len(), 5);
-    // A torn last line (killed mid-write) is dropped and its pair done again.
+    assert_eq!(json_lines(&out).len(), 8, "appended, never rewritten");
+    let r = read_results(&out).unwrap();
+    assert_eq!((r.pairs.len(), r.failed, r.superseded), (2, 3, 3));
+    // A torn last line (killed mid-write) is cut off in place and its pair done again.
     let mut text = std::fs::read_to_string(&out).unwrap();
     let keep: Vec<&str> = text.lines().filter(|l| !l.contains("error")).collect();
     let torn = &keep[1][..keep[1].len() / 2];
@@ -785,7 +805,7 @@ fn align_command_on_the_sample_pair_prints_the_pose_and_writes_its_files() {
     ]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
-        !out.status.success() && err.contains("--ply draws"),
+        !out.status.success() && err.contains("--ply's picture") && err.contains("same file"),
         "{err}"
     );
     // An up tolerance that is no angle is refused before anything runs.

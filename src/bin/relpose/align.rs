@@ -13,17 +13,20 @@ pub(crate) fn align(
     args: &PipelineArgs,
     (json, ply, png): (&Option<PathBuf>, &Option<PathBuf>, &Option<PathBuf>),
 ) -> Result<()> {
-    if let (Some(ply), Some(png)) = (ply, png) {
-        if overlay_path(ply) == *png {
-            return Err(Error::BadInput(format!(
-                "--png {} is where --ply draws its clouds; name the steps' picture differently",
-                png.display()
-            )));
+    let overlay = ply.as_deref().map(overlay_path);
+    let mut guard = args.guard();
+    for (name, spec) in [("scan A", a), ("scan B", b)] {
+        let spec = relpose::pipeline::spec::ScanSpec::parse(spec, std::path::Path::new(""))?;
+        for input in spec.inputs() {
+            guard = guard.input(name, input);
         }
     }
-    for out in [json, ply, png].into_iter().flatten() {
-        relpose::files::check_out(out)?;
-    }
+    guard
+        .output("--json", json.as_deref())
+        .output("--ply", ply.as_deref())
+        .output("--ply's picture of the clouds", overlay.as_deref())
+        .output("--png", png.as_deref())
+        .check()?;
     let mut aligner = args.load()?;
     aligner.options.keep_maps = png.is_some();
     let (la, lb) = aligner.load_specs(a, b, std::path::Path::new(""))?;
@@ -200,22 +203,48 @@ pub(crate) const SOME_PAIRS_FAILED: u8 = 2;
 pub(crate) fn batch(
     pairs: &std::path::Path,
     out: &std::path::Path,
+    shard: Option<relpose::pipeline::batch::Shard>,
     candidates: bool,
     args: &PipelineArgs,
 ) -> Result<ExitCode> {
-    use relpose::pipeline::batch::Outcome;
-    // Read the list first: a bad list fails before the network loads.
-    let list = relpose::pipeline::batch::read_pairs(pairs)?;
-    let aligner = args.load()?;
+    use relpose::pipeline::batch::{BatchOptions, Outcome};
+    let out = match shard {
+        Some(s) => s.out_path(out),
+        None => out.to_path_buf(),
+    };
+    args.guard()
+        .file("the pair list", Some(pairs))
+        .output("--out", Some(&out))
+        .check()?;
+    let builder = args.builder();
+    let options = BatchOptions {
+        // What changes answers: the models, the options, and whether candidates are recorded.
+        options_hash: relpose::pipeline::batch::stable_hash(&[
+            builder.options_hash()?.as_bytes(),
+            &[candidates as u8],
+        ]),
+        shard,
+    };
+    let mut aligner = None;
     let bar = progress_bar(0, "pairs");
-    let summary = relpose::pipeline::batch::run_pairs(
+    let summary = relpose::pipeline::batch::run(
         pairs,
-        &list,
-        out,
+        &out,
+        &options,
         |p, base| {
+            // Loaded on the first pair to align: a list with nothing left to do needs no model.
+            let aligner = match &mut aligner {
+                Some(a) => a,
+                None => aligner.insert(args.load()?),
+            };
             let (la, lb) = aligner.load_specs(&p.a, &p.b, base)?;
             let r = aligner.align_loaded(&la, &lb)?;
             Ok(Outcome::of(r, observed_centroid(&la.scan), candidates))
+        },
+        |s| {
+            for note in &s.notes {
+                bar.suspend(|| eprintln!("relpose: {note}"));
+            }
         },
         |done, total| {
             bar.set_length(total as u64);
@@ -224,8 +253,12 @@ pub(crate) fn batch(
     )?;
     bar.finish_and_clear();
     println!(
-        "{} pairs: {} aligned, {} failed, {} done before; wrote {}",
+        "{} pairs{}: {} aligned, {} failed, {} done before; wrote {}",
         summary.pairs,
+        match shard {
+            Some(s) => format!(" (shard {}/{})", s.index, s.count),
+            None => String::new(),
+        },
         summary.aligned,
         summary.failed,
         summary.skipped,
@@ -248,7 +281,16 @@ pub(crate) fn frame_pairs(
     out: &std::path::Path,
 ) -> Result<()> {
     use relpose::pipeline::pairs;
-    relpose::files::check_out(out)?;
+    relpose::files::Guard::new()
+        .input(
+            "the folder's frames",
+            relpose::files::Input::Folder {
+                dir: dir.to_path_buf(),
+                extensions: relpose::files::FRAME_FILES,
+            },
+        )
+        .output("--out", Some(out))
+        .check()?;
     let list_dir = match out.parent() {
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => PathBuf::from("."),

@@ -18,6 +18,15 @@ pub(crate) struct RefitArgs {
 }
 
 impl RefitArgs {
+    /// Refuses an `--out` that lands on the results read or on `--params`.
+    pub(crate) fn check_out(&self, results: &[&std::path::Path]) -> Result<()> {
+        let mut guard = relpose::files::Guard::new().file("--params", self.params.as_deref());
+        for r in results {
+            guard = guard.file("the results", Some(r));
+        }
+        guard.output("--out", Some(&self.out)).check()
+    }
+
     /// The file given, or the shipped sensor or whole-face parameters.
     pub(crate) fn params(&self) -> Result<relpose::pipeline::PipelineParams> {
         use relpose::pipeline::{PipelineParams, shipped};
@@ -265,7 +274,23 @@ pub(crate) fn up_tolerance(text: &str) -> std::result::Result<f64, String> {
     }
 }
 
+/// `--shard K/N`.
+pub(crate) fn parse_shard(
+    text: &str,
+) -> std::result::Result<relpose::pipeline::batch::Shard, String> {
+    relpose::pipeline::batch::Shard::parse(text)
+}
+
 impl PipelineArgs {
+    /// The model files the flags name, as inputs no output may overwrite.
+    pub(crate) fn guard(&self) -> relpose::files::Guard {
+        relpose::files::Guard::new()
+            .file("--weights", self.weights.as_deref())
+            .file("--params", self.params.as_deref())
+            .file("--sensor-params", self.sensor_params.as_deref())
+            .file("--describer", self.describer.as_deref())
+    }
+
     /// What the flags ask for, as the library's builder.
     pub(crate) fn builder(&self) -> relpose::pipeline::AlignerBuilder {
         let mut options = relpose::AlignOptions {

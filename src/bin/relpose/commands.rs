@@ -185,9 +185,15 @@ pub(crate) enum Command {
     Batch {
         /// The pair list
         pairs: PathBuf,
-        /// Results (appended per pair; finished pairs are skipped on a rerun)
+        /// Results (appended per pair; finished pairs are skipped on a rerun, and one run at a
+        /// time writes a file: a second is refused)
         #[arg(long)]
         out: PathBuf,
+        /// Only every N-th pair from the K-th (0-based, in the list's order), as one task of a
+        /// job array; its results go to OUT with `.shard-K-of-N` before the extension, and
+        /// `eval table` reads the shards' files together
+        #[arg(long, value_parser = parse_shard)]
+        shard: Option<relpose::pipeline::batch::Shard>,
         /// Also write each pair's refined candidates with their evidence (and rotation errors,
         /// with ground truth), for `relpose select`
         #[arg(long)]

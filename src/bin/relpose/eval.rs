@@ -8,8 +8,10 @@ pub(crate) enum EvalCommand {
     /// name a "method", as `eval align --results` and the peers' scripts write, are tabled
     /// per method)
     Table {
-        /// Results (JSON Lines from `relpose batch`)
-        results: PathBuf,
+        /// Results (JSON Lines from `relpose batch`); several (the shards of one batch, say)
+        /// are read as one, a pair answered in more than one counting once, by its last line
+        #[arg(required = true)]
+        results: Vec<PathBuf>,
         /// Method name in the table for lines that name none
         #[arg(long, default_value = "ours")]
         method: String,
@@ -291,15 +293,17 @@ pub(crate) fn eval(command: &EvalCommand) -> Result<()> {
     }
 }
 
-pub(crate) fn eval_table(
-    results: &std::path::Path,
-    method: &str,
-    json: &Option<PathBuf>,
-) -> Result<()> {
-    let r = relpose::pipeline::batch::read_results(results)?;
+pub(crate) fn eval_table(results: &[PathBuf], method: &str, json: &Option<PathBuf>) -> Result<()> {
+    let mut guard = relpose::files::Guard::new();
+    for (k, path) in results.iter().enumerate() {
+        guard = guard.file(format!("results file {}", k + 1), Some(path));
+    }
+    guard.output("--json", json.as_deref()).check()?;
+    let paths: Vec<&std::path::Path> = results.iter().map(PathBuf::as_path).collect();
+    let r = relpose::pipeline::batch::read_results_files(&paths)?;
     if r.pairs.is_empty() {
         return Err(Error::bad_file(
-            results,
+            &results[0],
             format!(
                 "no result carries ground truth (rot_err, trans_err); {} without, {} failed",
                 r.no_truth, r.failed
@@ -327,6 +331,13 @@ pub(crate) fn eval_table(
             r.no_truth, r.failed
         );
     }
+    if r.superseded > 0 {
+        println!(
+            "{} earlier lines of pairs answered again later (a rerun with other options) left out: \
+             each pair counts once, by its last line",
+            r.superseded
+        );
+    }
     if let Some(path) = json {
         println!("wrote {}", path.display());
     }
@@ -339,6 +350,11 @@ pub(crate) fn eval_merge(
     summary: bool,
     json: &Option<PathBuf>,
 ) -> Result<()> {
+    let mut guard = relpose::files::Guard::new();
+    for (k, path) in files.iter().enumerate() {
+        guard = guard.file(format!("file {}", k + 1), Some(path));
+    }
+    guard.output("--json", json.as_deref()).check()?;
     let mut tables = Vec::new();
     for f in files {
         // A results file's lines without a method are named after the file.
@@ -346,6 +362,10 @@ pub(crate) fn eval_merge(
         tables.push((f.clone(), relpose::eval::read_rows(f, &method)?));
     }
     let (rows, notes) = relpose::eval::merge(&tables);
+    // The file first, then the terminal.
+    if let Some(path) = json {
+        relpose::eval::write_json(path, &rows)?;
+    }
     if summary {
         print!("{}", relpose::eval::print_summary_markdown(&rows));
     } else if markdown {
@@ -357,7 +377,6 @@ pub(crate) fn eval_merge(
         eprintln!("relpose: {n}");
     }
     if let Some(path) = json {
-        relpose::eval::write_json(path, &rows)?;
         eprintln!("wrote {}", path.display());
     }
     Ok(())

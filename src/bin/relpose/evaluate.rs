@@ -105,6 +105,11 @@ pub(crate) fn eval_align(
     args: &PipelineArgs,
 ) -> Result<()> {
     use relpose::eval::align::{self as eval, IDENTITY};
+    args.guard()
+        .file("the pair list", Some(pairs))
+        .output("--json", json.as_deref())
+        .output("--results", results.as_deref())
+        .check()?;
     let set = relpose::synth::pairs::PairSet::read(pairs)?;
     let scans = eval::synthetic_pairs(&set, data, per_bucket)?;
     let mut aligner = args.load()?;

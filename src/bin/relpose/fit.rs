@@ -16,6 +16,11 @@ pub(crate) fn tune(
     out: &std::path::Path,
     device: DeviceChoice,
 ) -> Result<()> {
+    relpose::files::Guard::new()
+        .file("the pair list", Some(pairs))
+        .file("--start", start.as_deref())
+        .output("--out", Some(out))
+        .check()?;
     let set = relpose::synth::pairs::PairSet::read(pairs)?;
     let loaded = relpose::eval::oracle::load_pairs(data, &set, Some(per_bucket))?;
     let gpu = open_gpu(device)?;
@@ -171,6 +176,7 @@ pub(crate) fn tune_pipeline(
 /// `relpose calibrate`: the calibration fitted to the results' (confidence, right answer)
 /// pairs, written into the parameters that gave them.
 pub(crate) fn calibrate(results: &std::path::Path, refit: &RefitArgs) -> Result<()> {
+    refit.check_out(&[results])?;
     use relpose::pipeline::calibrate::{Calibration, SUCCESS_DEG};
     let mut p = refit.params()?;
     let out = &refit.out;
@@ -202,6 +208,7 @@ pub(crate) fn calibrate(results: &std::path::Path, refit: &RefitArgs) -> Result<
 /// the results' pairs, written into the parameters that gave them, with an out-of-fold check
 /// of what it says of the answers.
 pub(crate) fn calibrate_from_evidence(results: &std::path::Path, refit: &RefitArgs) -> Result<()> {
+    refit.check_out(&[results])?;
     use relpose::pipeline::calibrate::SUCCESS_DEG;
     use relpose::pipeline::probability::{FOLDS, feature_names, fit_from_results};
     let mut p = refit.params()?;
@@ -246,6 +253,7 @@ pub(crate) fn calibrate_from_evidence(results: &std::path::Path, refit: &RefitAr
 /// written into the parameters that gave them, without their calibration (the confidence
 /// becomes the selection's share).
 pub(crate) fn select(results: &[PathBuf], refit: &RefitArgs) -> Result<()> {
+    refit.check_out(&results.iter().map(PathBuf::as_path).collect::<Vec<_>>())?;
     use relpose::pipeline::calibrate::SUCCESS_DEG;
     use relpose::pipeline::select::{EVIDENCE, fit_choice};
     let mut p = refit.params()?;

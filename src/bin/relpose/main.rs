@@ -13,6 +13,7 @@ mod eval;
 mod evaluate;
 mod fit;
 mod networks;
+mod process;
 mod scans;
 
 use align::*;
@@ -33,6 +34,9 @@ use scans::*;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+#[global_allocator]
+static ALLOCATOR: process::Reporting = process::Reporting;
+
 #[derive(Parser)]
 #[command(
     name = "relpose",
@@ -47,7 +51,8 @@ struct Cli {
 fn main() -> ExitCode {
     // SIGPIPE stays ignored (Rust's default): a reader that leaves early makes writes to stdout
     // fail, and `terminal` then stops printing while the work and its files go on.
-    let cli = Cli::parse();
+    process::set_up();
+    let cli: Cli = process::parse();
     relpose::net::keep_freed_memory();
     let result = match &cli.command {
         Command::Info => info(),
@@ -73,9 +78,10 @@ fn main() -> ExitCode {
         Command::Batch {
             pairs,
             out,
+            shard,
             candidates,
             pipeline,
-        } => match batch(pairs, out, *candidates, pipeline) {
+        } => match batch(pairs, out, *shard, *candidates, pipeline) {
             Ok(code) => return with_stdout_checked(code),
             Err(e) => Err(e),
         },

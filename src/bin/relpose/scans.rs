@@ -45,11 +45,16 @@ pub(crate) fn scan_show(
     device: DeviceChoice,
 ) -> Result<()> {
     relpose::scan::check_face_size(size)?;
-    relpose::files::check_out(out)?;
+    let source = frame.source()?;
+    let mut guard = relpose::files::Guard::new();
+    for input in source.inputs() {
+        guard = guard.input("the frame", input);
+    }
+    guard.output("--out", Some(out)).check()?;
     let scale = scale.unwrap_or((1024 / (4 * size)).max(1));
     let (w, h) = sheet::stack_sides(size, 4, scale);
     sheet::check_picture(w, h + sheet::SCALE_BAR_HEIGHT as u64)?;
-    let frame = frame.source()?.load()?;
+    let frame = source.load()?;
     let gpu = open_gpu(device)?;
     let compute = gpu.as_ref().map_or(Compute::Cpu, Compute::Gpu);
     let scan = Scan::from_frame(&frame, size, compute)?;
@@ -121,7 +126,16 @@ pub(crate) fn synth(command: &Option<SynthCommand>, generate: &SynthGenerate) ->
             observe,
             out,
         }) => {
-            relpose::files::check_out(out)?;
+            relpose::files::Guard::new()
+                .input(
+                    "the dataset",
+                    relpose::files::Input::Folder {
+                        dir: dir.clone(),
+                        extensions: &["png", "exr", "json", "txt"],
+                    },
+                )
+                .output("--out", Some(out))
+                .check()?;
             let bar = progress_bar(0, "rooms");
             let set =
                 pairs::sample_pairs(dir, *per_bucket, *split, *seed, *observe, |done, total| {
@@ -151,7 +165,16 @@ pub(crate) fn synth(command: &Option<SynthCommand>, generate: &SynthGenerate) ->
             views,
             scale,
         }) => {
-            relpose::files::check_out(out)?;
+            relpose::files::Guard::new()
+                .input(
+                    "the dataset",
+                    relpose::files::Input::Folder {
+                        dir: dir.clone(),
+                        extensions: &["png", "exr", "json", "txt"],
+                    },
+                )
+                .output("--out", Some(out))
+                .check()?;
             relpose::files::write_png_rgb(out, &preview::preview(dir, *views, *scale)?)?;
             println!(
                 "wrote {} (per view, top to bottom: colour, depth, normal, semantic)",
