@@ -294,6 +294,38 @@ fn shards_split_a_list_into_files_of_their_own() {
     let r =
         batch::read_results_files(&paths.iter().map(PathBuf::as_path).collect::<Vec<_>>()).unwrap();
     assert_eq!(r.pairs.len(), 7);
+    // The table reads the shards' files as one.
+    let table = relpose(
+        &["eval", "table"]
+            .into_iter()
+            .chain(paths.iter().map(|p| p.to_str().unwrap()))
+            .collect::<Vec<_>>(),
+    );
+    assert!(table.status.success(), "{}", stderr_of(&table));
+    assert!(
+        String::from_utf8_lossy(&table.stdout).contains(" 7 "),
+        "{}",
+        String::from_utf8_lossy(&table.stdout)
+    );
+    // The command line: each shard into its own file beside --out.
+    let list = sample_list(&dir, 2);
+    let cli_out = dir.join("cli.jsonl");
+    for k in 0..2 {
+        let shard = format!("{k}/2");
+        let run = relpose(&[
+            "batch",
+            list.to_str().unwrap(),
+            "--out",
+            cli_out.to_str().unwrap(),
+            "--shard",
+            &shard,
+        ]);
+        assert!(run.status.success(), "{}", stderr_of(&run));
+        let got = json_lines(&dir.join(format!("cli.shard-{k}-of-2.jsonl")));
+        assert_eq!(got.len(), 1);
+        assert_eq!(got[0]["id"], format!("pair-{k}"));
+    }
+    assert!(!cli_out.exists());
     for bad in ["3/3", "1", "a/2", "0/0", "-1/2"] {
         assert!(Shard::parse(bad).is_err(), "{bad}");
     }
@@ -640,4 +672,29 @@ fn the_options_hash_follows_what_changes_answers() {
     assert_ne!(steps.options_hash().unwrap(), h);
     assert_eq!(device.options_hash().unwrap(), h);
     assert_eq!(maps.options_hash().unwrap(), h);
+}
+
+/// `relpose align ... --json --ply | head -n 1`: the reader leaves after the first line, the
+/// files are all written, and align ends quietly with exit 0.
+#[test]
+fn head_n_1_costs_no_file() {
+    let dir = scratch("head_n_1");
+    let (json, ply) = (dir.join("o.json"), dir.join("o.ply"));
+    for _ in 0..3 {
+        let out = bash(&format!(
+            "\"$RELPOSE\" align assets/sample/frame-000010 assets/sample/frame-000050 --json {} \
+             --ply {} | head -n 1; echo \"status ${{PIPESTATUS[0]}}\"",
+            json.display(),
+            ply.display()
+        ));
+        let text = String::from_utf8_lossy(&out.stdout);
+        let err = stderr_of(&out);
+        assert!(text.ends_with("status 0\n"), "{text}{err}");
+        assert_eq!(text.lines().count(), 2, "{text}");
+        assert!(!err.contains("panicked") && !err.contains("error"), "{err}");
+        assert!(json.is_file() && ply.is_file() && dir.join("o.png").is_file());
+        for f in [&json, &ply] {
+            std::fs::remove_file(f).unwrap();
+        }
+    }
 }

@@ -333,8 +333,8 @@ pub(crate) fn eval_table(results: &[PathBuf], method: &str, json: &Option<PathBu
     }
     if r.superseded > 0 {
         println!(
-            "{} earlier lines of pairs answered again later (a rerun with other options) left out: \
-             each pair counts once, by its last line",
+            "{} lines of pairs that a later line answers again (a rerun with other options, or \
+             the same pair in several files) left out: each pair counts once, by its last line",
             r.superseded
         );
     }

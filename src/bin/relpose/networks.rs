@@ -11,6 +11,12 @@ pub(crate) fn eval_descriptors(
     device: DeviceChoice,
 ) -> Result<()> {
     use relpose::eval::descriptors::print_recall;
+    relpose::files::Guard::new()
+        .file("the pair list", Some(pairs))
+        .file("--weights", weights.as_deref())
+        .file("--describer", describer.as_deref())
+        .output("--json", json.as_deref())
+        .check()?;
     let (net, weights_name) = load_net_or_shipped(config, weights)?;
     let set = relpose::synth::pairs::PairSet::read(pairs)?;
     let loaded = relpose::eval::oracle::load_pairs(data, &set, Some(per_bucket))?;
@@ -78,6 +84,10 @@ pub(crate) fn eval_completion(
     device: DeviceChoice,
 ) -> Result<()> {
     use relpose::eval::completion::{ANGLE_BINS, evaluate};
+    relpose::files::Guard::new()
+        .file("--weights", Some(weights))
+        .output("--json", json.as_deref())
+        .check()?;
     let net = load_net(config, weights)?;
     let gpu = open_gpu(device)?;
     let completer = completer(&net, gpu.as_ref(), device)?;
@@ -151,13 +161,18 @@ pub(crate) fn complete(
     device: DeviceChoice,
 ) -> Result<()> {
     use relpose::net::complete::{NetInput, Planes};
-    relpose::files::check_out(out)?;
+    let source = frame.source()?;
+    let mut guard = relpose::files::Guard::new().file("--weights", Some(weights));
+    for input in source.inputs() {
+        guard = guard.input("the frame", input);
+    }
+    guard.output("--out", Some(out)).check()?;
     let net = load_net(config, weights)?;
     let (w, h) = sheet::stack_sides(net.spec.config.face, 5, scale);
     sheet::check_picture(w, h + sheet::SCALE_BAR_HEIGHT as u64)?;
     let gpu = open_gpu(device)?;
     let completer = completer(&net, gpu.as_ref(), device)?;
-    let frame = frame.source()?.load()?;
+    let frame = source.load()?;
     let scan = Scan::from_frame(&frame, net.spec.config.face, Compute::Cpu)?;
     let c = completer.complete(&NetInput::alone(Planes::of_scan(&scan)))?;
     let (near, far) = sheet::depth_range(&c.depth);
@@ -196,6 +211,12 @@ pub(crate) fn eval_oracle(
 ) -> Result<()> {
     use relpose::eval::oracle::{OracleInput, learned_feature_map, load_pairs, run, run_maps};
     use relpose::pipeline::Descriptors;
+    relpose::files::Guard::new()
+        .file("the pair list", Some(pairs))
+        .file("--params", params.as_deref())
+        .file("--descriptor-net", descriptor_net)
+        .output("--json", json.as_deref())
+        .check()?;
     let mut known: Vec<&str> = OracleInput::ALL.iter().map(|i| i.name()).collect();
     if descriptor_net.is_some() {
         known.extend(["learned-complete", "both-complete"]);

@@ -80,9 +80,9 @@ pub struct BatchOptions {
 #[derive(Default)]
 struct Earlier {
     /// Finished pairs with the current options, by input hash (how many of each).
-    finished: HashMap<String, u32>,
+    finished: HashMap<u64, u32>,
     /// Finished with other options (or by a relpose that recorded none), by input hash.
-    other_options: HashMap<String, u32>,
+    other_options: HashMap<u64, u32>,
     /// Results lines in the file (failures included).
     lines: usize,
     /// Whether a torn last line was cut off.
@@ -214,13 +214,18 @@ fn read_earlier(file: &mut std::fs::File, out: &Path, options_hash: &str) -> Res
             Ok(v) => {
                 earlier.lines += 1;
                 if v.error.is_none() && v.estimate.is_some() {
-                    let key = v.input_hash.unwrap_or_default();
-                    let map = if v.options_hash.as_deref() == Some(options_hash) && !key.is_empty()
-                    {
-                        &mut earlier.finished
-                    } else {
-                        &mut earlier.other_options
+                    // As a number: a few bytes a pair, for millions of them.
+                    let key = v
+                        .input_hash
+                        .as_deref()
+                        .and_then(|h| u64::from_str_radix(h, 16).ok());
+                    let map = match key {
+                        Some(_) if v.options_hash.as_deref() == Some(options_hash) => {
+                            &mut earlier.finished
+                        }
+                        _ => &mut earlier.other_options,
                     };
+                    let key = key.unwrap_or(u64::MAX);
                     *map.entry(key).or_default() += 1;
                 }
                 if !complete {
@@ -353,8 +358,8 @@ pub fn run(
             continue;
         }
         summary.pairs += 1;
-        let key = stable_hash(&[text.as_bytes()]);
-        let take = |map: &mut HashMap<String, u32>| match map.get_mut(&key) {
+        let key = u64::from_str_radix(&stable_hash(&[text.as_bytes()]), 16).unwrap_or(u64::MAX);
+        let take = |map: &mut HashMap<u64, u32>| match map.get_mut(&key) {
             Some(n) if *n > 0 => {
                 *n -= 1;
                 true
