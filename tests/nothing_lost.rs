@@ -352,118 +352,43 @@ fn outputs_that_would_overwrite_inputs_are_refused_before_any_work() {
     let d = |name: &str| dir.join(name).to_str().unwrap().to_string();
     let (a, b) = (d("frame-000010"), d("frame-000050"));
     let before = snapshot(&dir);
+    // align A B with these outputs, and the other commands whole.
+    let align = |outputs: &[(&str, &str)]| -> Vec<String> {
+        let mut args = vec!["align".to_string(), a.clone(), b.clone()];
+        for (flag, name) in outputs {
+            args.extend([flag.to_string(), d(name)]);
+        }
+        args
+    };
+    let words = |args: &[&str]| args.iter().map(|s| s.to_string()).collect::<Vec<String>>();
+    let r = d("r.jsonl");
     let cases: Vec<(Vec<String>, &str)> = vec![
+        (align(&[("--png", "frame-000010.depth.png")]), "scan A"),
+        (align(&[("--json", "frame-000050.pose.txt")]), "scan B"),
+        (align(&[("--json", "camera-intrinsics.txt")]), "scan A"),
+        (align(&[("--ply", "frame-000050.color.jpg")]), "scan B"),
+        (align(&[("--json", "linked.txt")]), "scan B"),
+        (align(&[("--png", "link.png")]), "scan A"),
         (
-            vec![
-                "align".into(),
-                a.clone(),
-                b.clone(),
-                "--png".into(),
-                d("frame-000010.depth.png"),
-            ],
-            "scan A",
-        ),
-        (
-            vec![
-                "align".into(),
-                a.clone(),
-                b.clone(),
-                "--json".into(),
-                d("frame-000050.pose.txt"),
-            ],
-            "scan B",
-        ),
-        (
-            vec![
-                "align".into(),
-                a.clone(),
-                b.clone(),
-                "--json".into(),
-                d("camera-intrinsics.txt"),
-            ],
-            "scan A",
-        ),
-        (
-            vec![
-                "align".into(),
-                a.clone(),
-                b.clone(),
-                "--ply".into(),
-                d("frame-000050.color.jpg"),
-            ],
-            "scan B",
-        ),
-        (
-            vec![
-                "align".into(),
-                a.clone(),
-                b.clone(),
-                "--json".into(),
-                d("linked.txt"),
-            ],
-            "scan B",
-        ),
-        (
-            vec![
-                "align".into(),
-                a.clone(),
-                b.clone(),
-                "--png".into(),
-                d("link.png"),
-            ],
-            "scan A",
-        ),
-        (
-            vec![
-                "align".into(),
-                a.clone(),
-                b.clone(),
-                "--json".into(),
-                d("o.ply"),
-                "--ply".into(),
-                d("o.ply"),
-            ],
+            align(&[("--json", "o.ply"), ("--ply", "o.ply")]),
             "same file",
         ),
         (
-            vec![
-                "align".into(),
-                a.clone(),
-                b.clone(),
-                "--ply".into(),
-                d("o.ply"),
-                "--png".into(),
-                d("o.png"),
-            ],
+            align(&[("--ply", "o.ply"), ("--png", "o.png")]),
             "same file",
         ),
+        (words(&["eval", "table", &r, "--json", &r]), "results file"),
         (
-            vec![
-                "eval".into(),
-                "table".into(),
-                d("r.jsonl"),
-                "--json".into(),
-                d("r.jsonl"),
-            ],
-            "results file",
-        ),
-        (
-            vec![
-                "pairs".into(),
-                dir.to_str().unwrap().into(),
-                "--out".into(),
-                d("frame-000010.pose.txt"),
-            ],
+            words(&[
+                "pairs",
+                dir.to_str().unwrap(),
+                "--out",
+                &d("frame-000010.pose.txt"),
+            ]),
             "frames",
         ),
         (
-            vec![
-                "scan".into(),
-                "show".into(),
-                a.clone(),
-                "--out".into(),
-                d("frame-000010.depth.png"),
-            ],
+            words(&["scan", "show", &a, "--out", &d("frame-000010.depth.png")]),
             "the frame",
         ),
     ];

@@ -126,16 +126,7 @@ pub(crate) fn synth(command: &Option<SynthCommand>, generate: &SynthGenerate) ->
             observe,
             out,
         }) => {
-            relpose::files::Guard::new()
-                .input(
-                    "the dataset",
-                    relpose::files::Input::Folder {
-                        dir: dir.clone(),
-                        extensions: &["png", "exr", "json", "txt"],
-                    },
-                )
-                .output("--out", Some(out))
-                .check()?;
+            check_dataset_out(dir, out)?;
             let bar = progress_bar(0, "rooms");
             let set =
                 pairs::sample_pairs(dir, *per_bucket, *split, *seed, *observe, |done, total| {
@@ -165,16 +156,7 @@ pub(crate) fn synth(command: &Option<SynthCommand>, generate: &SynthGenerate) ->
             views,
             scale,
         }) => {
-            relpose::files::Guard::new()
-                .input(
-                    "the dataset",
-                    relpose::files::Input::Folder {
-                        dir: dir.clone(),
-                        extensions: &["png", "exr", "json", "txt"],
-                    },
-                )
-                .output("--out", Some(out))
-                .check()?;
+            check_dataset_out(dir, out)?;
             relpose::files::write_png_rgb(out, &preview::preview(dir, *views, *scale)?)?;
             println!(
                 "wrote {} (per view, top to bottom: colour, depth, normal, semantic)",
@@ -183,4 +165,18 @@ pub(crate) fn synth(command: &Option<SynthCommand>, generate: &SynthGenerate) ->
             Ok(())
         }
     }
+}
+
+/// Refuses an `--out` among a synthetic dataset's own files.
+fn check_dataset_out(dir: &std::path::Path, out: &std::path::Path) -> Result<()> {
+    relpose::files::Guard::new()
+        .input(
+            "the dataset",
+            relpose::files::Input::Folder {
+                dir: dir.to_path_buf(),
+                extensions: &["png", "exr", "json", "txt"],
+            },
+        )
+        .output("--out", Some(out))
+        .check()
 }
