@@ -328,7 +328,7 @@ fn jpeg_is_whole(bytes: &[u8]) -> bool {
 }
 
 /// Checks an image's sides and pixel count against the limits (relpose::limits).
-pub(crate) fn check_dimensions(path: &Path, w: u32, h: u32) -> Result<()> {
+pub fn check_dimensions(path: &Path, w: u32, h: u32) -> Result<()> {
     if !(MIN_IMAGE_SIDE..=MAX_IMAGE_SIDE).contains(&w)
         || !(MIN_IMAGE_SIDE..=MAX_IMAGE_SIDE).contains(&h)
     {

@@ -88,6 +88,12 @@ impl AlignerBuilder {
     /// with other options or another model aligns its pairs again. The shipped models count by
     /// relpose's version.
     pub fn options_hash(&self) -> Result<String> {
+        self.batch_options_hash(false)
+    }
+
+    /// [`AlignerBuilder::options_hash`] of a batch that records every pair's refined
+    /// candidates too (`relpose batch --candidates`): its lines hold more, so they differ.
+    pub fn batch_options_hash(&self, candidates: bool) -> Result<String> {
         let file = |path: &Option<PathBuf>| -> Result<Vec<u8>> {
             match path {
                 Some(p) => crate::files::read_bytes_limited(p, crate::limits::MAX_WEIGHTS_BYTES),
@@ -109,6 +115,7 @@ impl AlignerBuilder {
             &file(&self.sensor_params)?,
             &file(&self.describer)?,
             switches.as_bytes(),
+            &[candidates as u8],
         ]))
     }
 

@@ -158,6 +158,21 @@ impl Aligner {
         ScanSpec::load_pair(&sa, &sb, self.face_size(), self.compute())
     }
 
+    /// Aligns a pair of a batch list as `relpose batch` does: its scans named relative to
+    /// `base` (the list's folder), the answer with what the results line records
+    /// (`candidates`: every refined candidate too).
+    pub fn align_pair(
+        &self,
+        pair: &batch::PairLine,
+        base: &Path,
+        candidates: bool,
+    ) -> Result<batch::Outcome> {
+        let (la, lb) = self.load_specs(&pair.a, &pair.b, base)?;
+        let r = self.align_loaded(&la, &lb)?;
+        let centroid = crate::geom::metrics::centroid(&la.scan.observed_points());
+        Ok(batch::Outcome::of(r, centroid, candidates))
+    }
+
     /// Aligns two loaded scans, refined on their frames' full-resolution clouds (a synthetic
     /// view's observed pixels).
     pub fn align_loaded(&self, a: &Loaded, b: &Loaded) -> Result<Alignment> {

@@ -207,7 +207,7 @@ pub(crate) fn batch(
     candidates: bool,
     args: &PipelineArgs,
 ) -> Result<ExitCode> {
-    use relpose::pipeline::batch::{BatchOptions, Outcome};
+    use relpose::pipeline::batch::BatchOptions;
     let out = match shard {
         Some(s) => s.out_path(out),
         None => out.to_path_buf(),
@@ -218,11 +218,7 @@ pub(crate) fn batch(
         .check()?;
     let builder = args.builder();
     let options = BatchOptions {
-        // What changes answers: the models, the options, and whether candidates are recorded.
-        options_hash: relpose::pipeline::batch::stable_hash(&[
-            builder.options_hash()?.as_bytes(),
-            &[candidates as u8],
-        ]),
+        options_hash: builder.batch_options_hash(candidates)?,
         shard,
     };
     let mut aligner = None;
@@ -237,9 +233,7 @@ pub(crate) fn batch(
                 Some(a) => a,
                 None => aligner.insert(args.load()?),
             };
-            let (la, lb) = aligner.load_specs(&p.a, &p.b, base)?;
-            let r = aligner.align_loaded(&la, &lb)?;
-            Ok(Outcome::of(r, observed_centroid(&la.scan), candidates))
+            aligner.align_pair(p, base, candidates)
         },
         |s| {
             for note in &s.notes {

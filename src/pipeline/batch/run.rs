@@ -409,56 +409,69 @@ pub fn run(
         if k >= count || !takes(k) || done[k] {
             continue;
         }
-        let input_hash = stable_hash(&[text.as_bytes()]);
-        let parsed = if text.is_empty() {
-            Err(format!("line longer than {MAX_LINE} bytes"))
+        let (value, aligned) = result_line(&text, number, list, &options.options_hash, |p| {
+            align(p, &base)
+        });
+        if aligned {
+            summary.aligned += 1;
         } else {
-            parse_line(number, &text)
-        };
-        let mut value = match &parsed {
-            Err(problem) => {
-                summary.failed += 1;
-                // The line's own fields where it has them (its id above all).
-                let mut o = match serde_json::from_str::<Value>(&text) {
-                    Ok(Value::Object(o)) => o,
-                    _ => Map::new(),
-                };
-                o.insert("line".into(), number.into());
-                o.insert(
-                    "error".into(),
-                    format!("{}: line {number}: {problem}", list.display()).into(),
-                );
-                Value::Object(o)
-            }
-            Ok(p) => {
-                let outcome = align(p, &base);
-                let outcome = match &outcome {
-                    Ok(r) => {
-                        summary.aligned += 1;
-                        Ok((r, p.truth.as_ref()))
-                    }
-                    Err(e) => {
-                        summary.failed += 1;
-                        Err(e.to_string())
-                    }
-                };
-                ResultLine {
-                    fields: &p.fields,
-                    line: number,
-                    outcome,
-                }
-                .to_value()
-            }
-        };
-        if let Value::Object(o) = &mut value {
-            o.insert("input_hash".into(), input_hash.into());
-            o.insert("options_hash".into(), options.options_hash.clone().into());
+            summary.failed += 1;
         }
         append_line(&mut file, out, &value)?;
         finished += 1;
         progress(finished, summary.pairs);
     }
     Ok(summary)
+}
+
+/// The results line of the list line `text` (its 1-based `number` in `list`, which names it
+/// in messages), as `relpose batch` writes it: the line parsed and aligned with `align`, or the
+/// problem of a line that does not parse or of a pair that fails, with the line's own fields
+/// (its `id` above all), its `"input_hash"` and `options_hash`; and whether it was aligned.
+/// An empty `text` stands for a line too long to read.
+pub fn result_line(
+    text: &str,
+    number: usize,
+    list: &Path,
+    options_hash: &str,
+    align: impl FnOnce(&PairLine) -> Result<Outcome>,
+) -> (Value, bool) {
+    let parsed = if text.is_empty() {
+        Err(format!("line longer than {MAX_LINE} bytes"))
+    } else {
+        parse_line(number, text)
+    };
+    let (mut value, aligned) = match &parsed {
+        Err(problem) => {
+            let mut o = match serde_json::from_str::<Value>(text) {
+                Ok(Value::Object(o)) => o,
+                _ => Map::new(),
+            };
+            o.insert("line".into(), number.into());
+            o.insert(
+                "error".into(),
+                format!("{}: line {number}: {problem}", list.display()).into(),
+            );
+            (Value::Object(o), false)
+        }
+        Ok(p) => {
+            let outcome = align(p);
+            let line = ResultLine {
+                fields: &p.fields,
+                line: number,
+                outcome: match &outcome {
+                    Ok(r) => Ok((r, p.truth.as_ref())),
+                    Err(e) => Err(e.to_string()),
+                },
+            };
+            (line.to_value(), outcome.is_ok())
+        }
+    };
+    if let Value::Object(o) = &mut value {
+        o.insert("input_hash".into(), stable_hash(&[text.as_bytes()]).into());
+        o.insert("options_hash".into(), options_hash.into());
+    }
+    (value, aligned)
 }
 
 /// Appends one results line in a single write; a failed write (a full device, a file size
