@@ -356,7 +356,10 @@ fn outputs_that_would_overwrite_inputs_are_refused_before_any_work() {
     let align = |outputs: &[(&str, &str)]| -> Vec<String> {
         let mut args = vec!["align".to_string(), a.clone(), b.clone()];
         for (flag, name) in outputs {
-            args.extend([flag.to_string(), d(name)]);
+            args.push(flag.to_string());
+            if !name.is_empty() {
+                args.push(d(name));
+            }
         }
         args
     };
@@ -374,7 +377,7 @@ fn outputs_that_would_overwrite_inputs_are_refused_before_any_work() {
             "same file",
         ),
         (
-            align(&[("--ply", "o.ply"), ("--png", "o.png")]),
+            align(&[("--ply", "o.ply"), ("--ply-png", ""), ("--png", "o.png")]),
             "same file",
         ),
         (words(&["eval", "table", &r, "--json", &r]), "results file"),
@@ -599,7 +602,7 @@ fn the_options_hash_follows_what_changes_answers() {
     assert_eq!(maps.options_hash().unwrap(), h);
 }
 
-/// `relpose align ... --json --ply | head -n 1`: the reader leaves after the first line, the
+/// `relpose align ... --json --ply --ply-png | head -n 1`: the reader leaves after the first line, the
 /// files are all written, and align ends quietly with exit 0.
 #[test]
 fn head_n_1_costs_no_file() {
@@ -608,7 +611,7 @@ fn head_n_1_costs_no_file() {
     for _ in 0..3 {
         let out = bash(&format!(
             "\"$RELPOSE\" align assets/sample/frame-000010 assets/sample/frame-000050 --json {} \
-             --ply {} | head -n 1; echo \"status ${{PIPESTATUS[0]}}\"",
+             --ply {} --ply-png | head -n 1; echo \"status ${{PIPESTATUS[0]}}\"",
             json.display(),
             ply.display()
         ));

@@ -60,6 +60,8 @@ enum Source {
 #[pyclass(frozen, module = "relpose._relpose")]
 struct Frame {
     source: Source,
+    /// The frame as the caller named it (the scan name, or `name=`), for `to_dict()`'s `a`, `b`.
+    name: String,
 }
 
 /// Checks that `k` is a pinhole camera matrix: `[[fx, s, cx], [0, fy, cy], [0, 0, 1]]`, finite,
@@ -130,7 +132,7 @@ impl Frame {
                 .map(|c| [c[0], c[1], c[2]])
                 .collect(),
             camera_to_world: None,
-            source: PathBuf::from(name.unwrap_or_else(|| "frame from arrays".into())),
+            source: PathBuf::from(name.as_deref().unwrap_or("frame from arrays")),
         };
         if let Some(i) = frame.depth.iter().position(|d| !d.is_finite()) {
             return Err(value_error(format!(
@@ -148,6 +150,7 @@ impl Frame {
             None => frame,
         };
         Ok(Frame {
+            name: frame.source.display().to_string(),
             source: Source::Real(frame),
         })
     }
@@ -160,12 +163,15 @@ impl Frame {
     #[pyo3(signature = (spec, base=None))]
     fn load(py: Python<'_>, spec: &str, base: Option<PathBuf>) -> PyResult<Frame> {
         let base = base.unwrap_or_default();
-        let spec = ScanSpec::parse(spec, &base).map_err(py_err)?;
-        let source = match spec {
+        let parsed = ScanSpec::parse(spec, &base).map_err(py_err)?;
+        let source = match parsed {
             ScanSpec::Frame(f) => Source::Real(py.detach(|| f.load()).map_err(py_err)?),
             synthetic => Source::Synthetic(synthetic),
         };
-        Ok(Frame { source })
+        Ok(Frame {
+            source,
+            name: spec.to_string(),
+        })
     }
 
     /// Pixels across (None for a synthetic view).
@@ -286,13 +292,21 @@ struct Alignment {
 }
 
 impl Alignment {
-    fn of(r: &relpose::pipeline::Alignment) -> PyResult<Alignment> {
+    /// The answer with `align --json`'s text: the frames' names and, where both carry a pose,
+    /// the ground truth and the errors against it.
+    fn of(
+        r: &relpose::pipeline::Alignment,
+        names: [&str; 2],
+        truth: Option<&relpose::pipeline::report::TruthErrors>,
+    ) -> PyResult<Alignment> {
+        let value = relpose::pipeline::report::alignment_json(r, names, truth);
         Ok(Alignment {
             pose: r.pose,
             confidence: r.confidence,
             probability: r.probability,
             hypotheses: r.hypotheses.clone(),
-            json: serde_json::to_string(r).map_err(|e| PyRuntimeError::new_err(e.to_string()))?,
+            json: serde_json::to_string(&value)
+                .map_err(|e| PyRuntimeError::new_err(e.to_string()))?,
         })
     }
 
@@ -424,10 +438,13 @@ impl Aligner {
                     }
                 };
                 let (la, lb) = rayon_join(|| load(a), || load(b));
-                self.aligner.align_loaded(&la?, &lb?)
+                let (la, lb) = (la?, lb?);
+                let r = self.aligner.align_loaded(&la, &lb)?;
+                let truth = relpose::pipeline::report::TruthErrors::of(&r.pose, &la.scan, &lb.scan);
+                Ok((r, truth))
             })
             .map_err(py_err)?;
-        Alignment::of(&r)
+        Alignment::of(&r.0, [&a.name, &b.name], r.1.as_ref())
     }
 
     /// The results line `relpose batch` writes for one line of a pair list (JSON text): the

@@ -15,7 +15,7 @@ import pytest
 import relpose
 
 
-def cli_pose(relpose_bin, root, tmp_path, a, b):
+def cli_json(relpose_bin, root, tmp_path, a, b):
     out = tmp_path / "cli.json"
     subprocess.run(
         [relpose_bin, "align", a, b, "--json", str(out)],
@@ -23,7 +23,7 @@ def cli_pose(relpose_bin, root, tmp_path, a, b):
         check=True,
         capture_output=True,
     )
-    return np.array(json.loads(out.read_text())["pose"]["matrix"])
+    return json.loads(out.read_text())
 
 
 def test_readme_example_aligns_the_sample_pair_as_the_command_line_does(
@@ -35,11 +35,16 @@ def test_readme_example_aligns_the_sample_pair_as_the_command_line_does(
     scope = {}
     exec(compile(example, "README.md", "exec"), scope)
     got = scope["result"].pose
-    want = cli_pose(
+    cli = cli_json(
         relpose_bin, root, tmp_path, "assets/sample/frame-000010", "assets/sample/frame-000050"
     )
     assert got.shape == (4, 4) and got.dtype == np.float64
-    np.testing.assert_allclose(got, want, atol=1e-9)
+    np.testing.assert_allclose(got, np.array(cli["pose"]["matrix"]), atol=1e-9)
+    # to_dict() is what align --json writes, key for key, the ground truth's errors included.
+    d = scope["result"].to_dict()
+    assert list(d) == list(cli)
+    assert (d["a"], d["b"]) == (cli["a"], cli["b"])
+    assert abs(d["ground_truth"]["rot_err"] - cli["ground_truth"]["rot_err"]) < 1e-9
 
 
 def test_an_alignment_carries_what_align_json_writes(aligner, sample):

@@ -25,6 +25,7 @@ mod model;
 pub mod pairs;
 pub mod probability;
 pub mod refine;
+pub mod report;
 mod run;
 pub mod select;
 pub mod shipped;

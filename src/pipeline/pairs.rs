@@ -53,6 +53,8 @@ pub struct FolderPairs {
     pub pairs: Vec<FramePair>,
     /// Frames the pairs were drawn among.
     pub frames: usize,
+    /// Usable frames in the folder, of which `frames` were taken evenly spaced.
+    pub available: usize,
     /// TUM frames left out because depth.txt has no depth image or groundtruth.txt no pose
     /// within 20 ms of them.
     pub left_out: usize,
@@ -122,7 +124,7 @@ fn folder_frames(
     dir: &Path,
     max_frames: usize,
     camera: TumCamera,
-) -> Result<(Vec<FrameRef>, usize)> {
+) -> Result<(Vec<FrameRef>, usize, usize)> {
     if !(2..=crate::limits::MAX_PAIR_FRAMES).contains(&max_frames) {
         return Err(Error::BadInput(format!(
             "{max_frames} frames wanted; a pair needs 2, and at most {} are compared",
@@ -170,7 +172,7 @@ fn folder_frames(
                 }
             })
             .collect();
-        return Ok((refs, entries.len() - usable.len()));
+        return Ok((refs, entries.len() - usable.len(), usable.len()));
     }
     if camera.intrinsics.is_some() || camera.distortion.is_some() {
         return Err(Error::bad_file(
@@ -190,7 +192,7 @@ fn folder_frames(
             source: FrameSource::SevenScenes(stems[k].clone()),
         })
         .collect();
-    Ok((refs, 0))
+    Ok((refs, 0, stems.len()))
 }
 
 /// Up to `per_bucket` pairs per overlap bucket among up to `max_frames` frames of the folder
@@ -206,7 +208,7 @@ pub fn frame_pairs(
     camera: TumCamera,
     mut progress: impl FnMut(usize, usize),
 ) -> Result<FolderPairs> {
-    let (refs, left_out) = folder_frames(dir, max_frames, camera)?;
+    let (refs, left_out, available) = folder_frames(dir, max_frames, camera)?;
     let mut frames = Vec::new();
     for (k, r) in refs.iter().enumerate() {
         let frame = r.source.load()?;
@@ -259,6 +261,7 @@ pub fn frame_pairs(
     Ok(FolderPairs {
         pairs: all,
         frames: frames.len(),
+        available,
         left_out,
     })
 }

@@ -169,6 +169,24 @@ impl ScanSpec {
                 });
             }
         }
+        let name = path
+            .file_name()
+            .map(|n| n.to_string_lossy().to_lowercase())
+            .unwrap_or_default();
+        let frame_file = [".color.jpg", ".color.png", ".depth.png", ".pose.txt"]
+            .iter()
+            .any(|suffix| name.ends_with(suffix));
+        let image = [".png", ".jpg", ".jpeg", ".exr"]
+            .iter()
+            .any(|ext| name.ends_with(ext));
+        if image && !frame_file {
+            return Err(Error::BadInput(format!(
+                "scan `{text}` is an image, not a scan; name one of: a 7-Scenes frame \
+                 (DIR/frame-000010, beside its .color.jpg, .depth.png and \
+                 camera-intrinsics.txt), a TUM frame (tum=DIR,index=N), or a colour + depth \
+                 pair (color={text},depth=DEPTH.png,intrinsics=fx:fy:cx:cy,scale=1000)"
+            )));
+        }
         Ok(ScanSpec::Frame(FrameSource::SevenScenes(path)))
     }
 

@@ -85,6 +85,32 @@ impl Frame {
         Ok(())
     }
 
+    /// A warning when the median depth reading is implausible for a room (over 10 m or under
+    /// 0.2 m), with the scale factor that would make it typical (2.5 m): the usual cause is a
+    /// wrong depth scale (TUM's 5000 per metre read as 1000, say).
+    pub fn depth_warning(&self) -> Option<String> {
+        let mut readings: Vec<f32> = self.depth.iter().copied().filter(|d| *d > 0.0).collect();
+        if readings.is_empty() {
+            return None;
+        }
+        let mid = readings.len() / 2;
+        let median = *readings.select_nth_unstable_by(mid, f32::total_cmp).1 as f64;
+        if (0.2..=10.0).contains(&median) {
+            return None;
+        }
+        let factor = median / 2.5;
+        let change = if factor > 1.0 {
+            format!("a depth scale {factor:.0} times as large")
+        } else {
+            format!("a depth scale {:.0} times smaller", 1.0 / factor)
+        };
+        Some(format!(
+            "the median depth is {median:.2} m, implausible for a room (0.2 to 10 m): is the \
+             depth scale right? With {change} (`scale=` in a colour + depth scan name) it \
+             would be 2.5 m"
+        ))
+    }
+
     /// Pixel (u, v) back-projected into the camera frame (OpenCV axes, metres), if it has a
     /// reading.
     pub(crate) fn camera_point(&self, u: usize, v: usize) -> Option<nalgebra::Vector3<f64>> {

@@ -2,18 +2,34 @@
 
 use super::*;
 
-/// Where `align --ply X.ply` draws its clouds: X.png beside it.
+/// Where `align --ply X.ply --ply-png` draws its clouds: X.png beside it.
 pub(crate) fn overlay_path(ply: &std::path::Path) -> PathBuf {
     ply.with_extension("png")
+}
+
+/// `relpose align`'s output files.
+pub(crate) struct AlignOutputs<'a> {
+    pub(crate) json: &'a Option<PathBuf>,
+    pub(crate) ply: &'a Option<PathBuf>,
+    /// Also draw the PLY's clouds as a picture beside it.
+    pub(crate) ply_png: bool,
+    pub(crate) png: &'a Option<PathBuf>,
 }
 
 pub(crate) fn align(
     a: &str,
     b: &str,
     args: &PipelineArgs,
-    (json, ply, png): (&Option<PathBuf>, &Option<PathBuf>, &Option<PathBuf>),
+    outputs: AlignOutputs,
+    verbose: bool,
 ) -> Result<()> {
-    let overlay = ply.as_deref().map(overlay_path);
+    let AlignOutputs {
+        json,
+        ply,
+        ply_png,
+        png,
+    } = outputs;
+    let overlay = ply.as_deref().filter(|_| ply_png).map(overlay_path);
     let mut guard = args.guard();
     for (name, spec) in [("scan A", a), ("scan B", b)] {
         let spec = relpose::pipeline::spec::ScanSpec::parse(spec, std::path::Path::new(""))?;
@@ -24,20 +40,27 @@ pub(crate) fn align(
     guard
         .output("--json", json.as_deref())
         .output("--ply", ply.as_deref())
-        .output("--ply's picture of the clouds", overlay.as_deref())
+        .output("--ply-png's picture of the clouds", overlay.as_deref())
         .output("--png", png.as_deref())
         .check()?;
     let mut aligner = args.load()?;
     aligner.options.keep_maps = png.is_some();
     let (la, lb) = aligner.load_specs(a, b, std::path::Path::new(""))?;
+    for (name, loaded) in [(a, &la), (b, &lb)] {
+        if let Some(warning) = loaded.frame.as_ref().and_then(|f| f.depth_warning()) {
+            eprintln!("relpose: warning: {name}: {warning}");
+        }
+    }
     let r = aligner.align_loaded(&la, &lb)?;
     let (ca, cb) = (la.cloud(), lb.cloud());
     let p = r.pose;
+    let truth = relpose::pipeline::report::TruthErrors::of(&p, &la.scan, &lb.scan);
     // The files first, then the terminal: a reader that leaves early (`| head`) or a full
     // stdout cannot cost them.
     let mut written = Vec::new();
     if let Some(path) = json {
-        relpose::files::write_json(path, &r, "alignment")?;
+        let value = relpose::pipeline::report::alignment_json(&r, [a, b], truth.as_ref());
+        relpose::files::write_json(path, &value, "alignment")?;
         written.push(format!("wrote {}", path.display()));
     }
     if let Some(path) = ply {
@@ -48,9 +71,10 @@ pub(crate) fn align(
             ca.len(),
             cb.len()
         ));
-        let views = overlay_path(path);
+    }
+    if let Some(views) = &overlay {
         relpose::files::write_png_rgb(
-            &views,
+            views,
             &relpose::pipeline::show::overlay_image(&ca, &cb, &p)?,
         )?;
         written.push(format!(
@@ -65,9 +89,9 @@ pub(crate) fn align(
             path.display()
         ));
     }
-    println!("A = {}", la.scan.source.display());
-    println!("B = {}", lb.scan.source.display());
-    if aligner.window.is_some() {
+    println!("A = {a}");
+    println!("B = {b}");
+    if verbose && aligner.window.is_some() {
         use relpose::pipeline::observed_share;
         let (sa, sb) = (observed_share(&la.scan), observed_share(&lb.scan));
         let model = if aligner.uses_window(&la.scan, &lb.scan) {
@@ -81,33 +105,55 @@ pub(crate) fn align(
             100.0 * sb
         );
     }
-    println!(
-        "The pose maps points of A's camera frame into B's (OpenCV axes: x right, y down, z forward; metres): p_B = R p_A + t"
-    );
-    println!("matrix (4x4, row-major):");
+    println!("pose A -> B (p_B = R p_A + t; OpenCV camera axes, metres):");
     for row in p.to_matrix4() {
         println!("  {}", fmt_row(&row));
     }
+    println!(
+        "rotation {:.2}°, translation {:.3} m",
+        angle_deg(&p),
+        p.t.norm()
+    );
+    match r.probability {
+        Some(pr) => println!(
+            "confidence {:.3}, probability {pr:.2} that the rotation is right within 10°",
+            r.confidence
+        ),
+        None => println!(
+            "confidence {:.3} (no calibration for this model)",
+            r.confidence
+        ),
+    }
+    if let Some(t) = &truth {
+        println!(
+            "ground truth (the scans' poses): rotation error {:.2}°, translation error {:.3} m",
+            t.rot_err, t.trans_err
+        );
+    }
+    if verbose {
+        print_details(&r, args);
+    }
+    println!("time {:.2} s", r.seconds);
+    for line in written {
+        println!("{line}");
+    }
+    Ok(())
+}
+
+/// What `align --verbose` adds: the pose's other forms, what the confidence measures, each
+/// step, the hypotheses, the up check, the refinement and the time per stage.
+fn print_details(r: &relpose::pipeline::Alignment, args: &PipelineArgs) {
+    let p = r.pose;
     let q = p.quaternion();
     println!(
         "quaternion (w, x, y, z): {:.6} {:.6} {:.6} {:.6}",
         q[0], q[1], q[2], q[3]
     );
-    println!(
-        "translation (m): {:.4} {:.4} {:.4}  (|t| = {:.3} m, rotation {:.2}°)",
-        p.t.x,
-        p.t.y,
-        p.t.z,
-        p.t.norm(),
-        angle_deg(&p)
-    );
-    if r.selected {
-        println!(
-            "confidence: {:.3} (0-1: the chance that this is the right one of the refined hypotheses, by the selection fitted on validation pairs)",
-            r.confidence
-        );
+    println!("translation (m): {:.4} {:.4} {:.4}", p.t.x, p.t.y, p.t.z);
+    let what = if r.selected {
+        "the chance that this is the right one of the refined hypotheses, by the selection fitted on validation pairs"
     } else {
-        let what = match r.confidence_kind {
+        match r.confidence_kind {
             relpose::pipeline::ConfidenceKind::Margin => {
                 "how much better each scan's observed points agree with the other's completion under this pose than under the best distinct alternative"
             }
@@ -117,11 +163,11 @@ pub(crate) fn align(
             relpose::pipeline::ConfidenceKind::GeometricInliers => {
                 "the share of A's points with a partner in B within 3 cm: the clouds' geometric match left no doubt, so it was taken without the recurrent steps"
             }
-        };
-        println!("confidence: {:.3} (0-1: {what})", r.confidence);
-    }
-    if let Some(p) = r.probability {
-        println!("probability of a rotation error under 10°: {p:.2} (fitted on validation pairs)");
+        }
+    };
+    println!("confidence: {what}");
+    if r.probability.is_some() {
+        println!("probability: fitted on validation pairs for the model that aligned the pair");
     }
     for st in &r.steps {
         println!(
@@ -177,24 +223,11 @@ pub(crate) fn align(
             f.iterations
         );
     }
-    // Camera-to-world (or camera-to-room) poses, where the sources have ground truth.
-    if let (Some(ma), Some(mb)) = (la.scan.camera_to_world, lb.scan.camera_to_world) {
-        let truth = relpose::Pose::between_cameras(&ma, &mb);
-        println!(
-            "ground truth from the scans' poses: rotation error {:.2}°, translation error {:.3} m",
-            relpose::geom::rotation_error_deg(&p, &truth),
-            relpose::geom::translation_error(&p, &truth, &observed_centroid(&la.scan))
-        );
-    }
     let t = &r.timings;
     println!(
-        "time: {:.2} s (completion {:.2}, warp {:.2}, matching {:.2}, geometric {:.2}, scoring {:.2}, refinement {:.2})",
-        r.seconds, t.completion, t.warp, t.matching, t.geometric, t.scoring, t.refinement
+        "time by stage: completion {:.2}, warp {:.2}, matching {:.2}, geometric {:.2}, scoring {:.2}, refinement {:.2} s",
+        t.completion, t.warp, t.matching, t.geometric, t.scoring, t.refinement
     );
-    for line in written {
-        println!("{line}");
-    }
-    Ok(())
 }
 
 /// Exit code of a batch in which some pair failed.
@@ -304,7 +337,16 @@ pub(crate) fn frame_pairs(
             found.left_out
         );
     }
-    println!("{} frames", found.frames);
+    if found.frames < found.available {
+        println!(
+            "{} of the folder's {} frames, evenly spaced (--frames {frames}; up to {} compare more)",
+            found.frames,
+            found.available,
+            relpose::limits::MAX_PAIR_FRAMES
+        );
+    } else {
+        println!("{} frames", found.frames);
+    }
     for name in relpose::geom::Bucket::ALL {
         let n = found.pairs.iter().filter(|p| p.bucket == name).count();
         let note = if n < per_bucket {

@@ -122,12 +122,14 @@ pub(crate) struct PipelineArgs {
     pub(crate) device: DeviceChoice,
 }
 
-/// One RGB-D frame: a 7-Scenes-style frame path, `--tum DIR`, or `--color` with `--depth`.
+/// One RGB-D frame, named as `align` names scans (a 7-Scenes frame, `tum=DIR,index=N`,
+/// `color=C,depth=D,intrinsics=fx:fy:cx:cy`), or with the flags below.
 #[derive(Args)]
 pub(crate) struct FrameArgs {
-    /// 7-Scenes-style frame: DIR/frame-NNNNNN or any of its files (.color.jpg, .depth.png,
-    /// .pose.txt); camera-intrinsics.txt must be in DIR
-    pub(crate) frame: Option<PathBuf>,
+    /// The frame, in any scan form `align` takes: DIR/frame-NNNNNN (or one of its files),
+    /// `tum=DIR[,index=N][,intrinsics=fx:fy:cx:cy][,dist=...]`, or
+    /// `color=C.png,depth=D.png,intrinsics=fx:fy:cx:cy[,scale=1000][,dist=...]`
+    pub(crate) frame: Option<String>,
     /// TUM RGB-D sequence folder (rgb.txt, depth.txt, optional groundtruth.txt)
     #[arg(long, conflicts_with_all = ["frame", "color"])]
     pub(crate) tum: Option<PathBuf>,
@@ -192,10 +194,19 @@ impl FrameArgs {
                 distortion: self.dist,
             });
         }
+        use relpose::pipeline::spec::ScanSpec;
         match &self.frame {
-            Some(f) => Ok(FrameSource::SevenScenes(f.clone())),
+            Some(f) => match ScanSpec::parse(f, std::path::Path::new(""))? {
+                ScanSpec::Frame(source) => Ok(source),
+                ScanSpec::Synthetic { .. } => Err(Error::BadInput(format!(
+                    "`{f}` is a synthetic view, not a frame; `relpose synth preview` shows a \
+                     dataset's views"
+                ))),
+            },
             None => Err(Error::BadInput(
-                "no frame given: pass a 7-Scenes frame path, --tum DIR, or --color/--depth/--intrinsics".into(),
+                "no frame given: name one as `align` does (DIR/frame-000010, tum=DIR,index=N, \
+                 color=C.png,depth=D.png,intrinsics=fx:fy:cx:cy)"
+                    .into(),
             )),
         }
     }

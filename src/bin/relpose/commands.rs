@@ -168,16 +168,23 @@ pub(crate) enum Command {
         b: String,
         #[command(flatten)]
         pipeline: PipelineArgs,
-        /// Write the answer as JSON (pose as in pair files, confidence, hypotheses, steps, seconds)
+        /// Write the answer as JSON (everything printed, and more: README lists the keys)
         #[arg(long)]
         json: Option<PathBuf>,
-        /// Write both scans' observed points in B's frame (A tinted orange, B blue) as PLY, and
-        /// the same clouds drawn from above and from the front beside it (X.ply -> X.png)
+        /// Write both scans' observed points in B's frame (A tinted orange, B blue) as PLY
         #[arg(long)]
         ply: Option<PathBuf>,
+        /// With --ply, also draw those clouds from above and from the front as a picture beside
+        /// it (X.ply -> X.png)
+        #[arg(long, requires = "ply")]
+        ply_png: bool,
         /// Write each step's completed panoramas of A and B (colour, depth, semantics) as PNG
         #[arg(long)]
         png: Option<PathBuf>,
+        /// Also print what the confidence measures, each step, the hypotheses, the up check,
+        /// the refinement and the time per stage
+        #[arg(long, short)]
+        verbose: bool,
     },
     /// Align every pair of a JSON Lines list ({"a": SCAN, "b": SCAN, "pose": ..., "id": ...,
     /// "bucket": ...}, paths relative to the list) into a JSON Lines results file; rerun with the

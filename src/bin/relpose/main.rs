@@ -73,8 +73,21 @@ fn main() -> ExitCode {
             pipeline,
             json,
             ply,
+            ply_png,
             png,
-        } => align(a, b, pipeline, (json, ply, png)),
+            verbose,
+        } => align(
+            a,
+            b,
+            pipeline,
+            AlignOutputs {
+                json,
+                ply,
+                ply_png: *ply_png,
+                png,
+            },
+            *verbose,
+        ),
         Command::Batch {
             pairs,
             out,

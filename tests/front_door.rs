@@ -1,0 +1,163 @@
+//! What a new user meets first (issue 51): one scan syntax everywhere, output a person reads,
+//! `--json` carrying everything the text shows, and the README's key list being the JSON's.
+
+mod common;
+
+use common::{relpose, scratch};
+
+fn text(out: &std::process::Output) -> (String, String) {
+    (
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+const A: &str = "assets/sample/frame-000010";
+const B: &str = "assets/sample/frame-000050";
+
+/// By default: the frames as named, the pose, confidence and probability, the ground-truth
+/// error and the time, and nothing of the steps; `--verbose` adds them. `--json` has the
+/// ground-truth errors too, and exactly the keys README lists.
+#[test]
+fn align_prints_the_answer_and_its_json_holds_everything() {
+    let dir = scratch("front_align");
+    let json = dir.join("a.json");
+    let out = relpose(&["align", A, B, "--json", json.to_str().unwrap()]);
+    let (stdout, stderr) = text(&out);
+    assert!(out.status.success(), "{stderr}");
+    let lines: Vec<&str> = stdout.lines().collect();
+    assert_eq!(lines[0], format!("A = {A}"));
+    assert_eq!(lines[1], format!("B = {B}"));
+    for words in [
+        "pose A -> B",
+        "confidence 0.",
+        "probability",
+        "rotation error",
+        "time ",
+    ] {
+        assert!(stdout.contains(words), "`{words}` missing:\n{stdout}");
+    }
+    assert!(
+        !stdout.contains("step 0") && !stdout.contains("hypotheses"),
+        "{stdout}"
+    );
+    assert!(lines.len() <= 12, "{} lines:\n{stdout}", lines.len());
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let sorted = |keys: &[&str]| {
+        let mut k: Vec<String> = keys.iter().map(|s| s.to_string()).collect();
+        k.sort();
+        k
+    };
+    let keys: Vec<&str> = v.as_object().unwrap().keys().map(String::as_str).collect();
+    assert_eq!(sorted(&keys), sorted(relpose::pipeline::report::JSON_KEYS));
+    assert_eq!(v["a"], A);
+    let printed: f64 = stdout
+        .split("rotation error ")
+        .nth(1)
+        .and_then(|s| s.split('°').next())
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!((v["ground_truth"]["rot_err"].as_f64().unwrap() - printed).abs() < 0.01);
+    assert_eq!(readme_json_keys(), relpose::pipeline::report::JSON_KEYS);
+    let verbose = relpose(&["align", A, B, "--verbose"]);
+    let (stdout, _) = text(&verbose);
+    for words in ["quaternion", "hypotheses", "up check", "time by stage"] {
+        assert!(
+            stdout.contains(words),
+            "`{words}` missing from --verbose:\n{stdout}"
+        );
+    }
+}
+
+/// The top-level keys README's "`--json` keys:" sentence names (backticked, outside
+/// parentheses), in its order.
+fn readme_json_keys() -> Vec<String> {
+    let readme = std::fs::read_to_string("README.md").unwrap();
+    let start = readme
+        .find("`--json` keys:")
+        .expect("README lists --json's keys")
+        + 14;
+    let end = start + readme[start..].find(".\n").unwrap();
+    let mut keys = Vec::new();
+    let (mut depth, mut inside, mut word) = (0, false, String::new());
+    for c in readme[start..end].chars() {
+        match c {
+            '(' if !inside => depth += 1,
+            ')' if !inside => depth -= 1,
+            '`' => {
+                if inside && depth == 0 {
+                    keys.push(std::mem::take(&mut word));
+                }
+                word.clear();
+                inside = !inside;
+            }
+            c if inside => word.push(c),
+            _ => {}
+        }
+    }
+    keys
+}
+
+/// `--ply` writes the PLY only; `--ply-png` adds the picture beside it.
+#[test]
+fn ply_writes_only_the_ply_unless_the_picture_is_asked_for() {
+    let dir = scratch("front_ply");
+    let ply = dir.join("o.ply");
+    let out = relpose(&[
+        "align",
+        A,
+        B,
+        "--ply",
+        ply.to_str().unwrap(),
+        "--png",
+        dir.join("o.png").to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", text(&out).1);
+    assert!(
+        ply.is_file() && dir.join("o.png").is_file(),
+        "--png o.png beside --ply o.ply is the steps"
+    );
+    std::fs::remove_file(dir.join("o.png")).unwrap();
+    let out = relpose(&["align", A, B, "--ply", ply.to_str().unwrap(), "--ply-png"]);
+    assert!(out.status.success(), "{}", text(&out).1);
+    assert!(dir.join("o.png").is_file());
+}
+
+/// One scan syntax: `scan show` takes the forms `align` takes; a bare image is answered with
+/// the forms that would work; a depth scale ten times too small is warned about with the
+/// factor.
+#[test]
+fn every_command_takes_one_scan_syntax_and_says_what_would_work() {
+    let dir = scratch("front_syntax");
+    let generic =
+        format!("color={A}.color.jpg,depth={A}.depth.png,intrinsics=585:585:320:240,scale=1000");
+    let out = relpose(&[
+        "scan",
+        "show",
+        &generic,
+        "--out",
+        dir.join("s.png").to_str().unwrap(),
+        "--device",
+        "cpu",
+    ]);
+    assert!(out.status.success(), "{}", text(&out).1);
+    let out = relpose(&["align", &format!("{A}.jpg"), B]);
+    let (_, err) = text(&out);
+    assert!(!out.status.success() && err.contains("not a scan"), "{err}");
+    let out = relpose(&["align", "rgb/X.png", "depth/Y.png"]);
+    let (_, err) = text(&out);
+    assert!(
+        err.contains("is an image, not a scan") && err.contains("color=rgb/X.png"),
+        "{err}"
+    );
+    // Millimetres read at 100 units a metre: ten times too far.
+    let far = generic.replace("scale=1000", "scale=100");
+    let out = relpose(&["align", &far, B]);
+    let (_, err) = text(&out);
+    assert!(
+        err.contains("median depth") && err.contains("times as large"),
+        "{err}"
+    );
+}
