@@ -161,3 +161,44 @@ fn every_command_takes_one_scan_syntax_and_says_what_would_work() {
         "{err}"
     );
 }
+
+/// `eval table` puts "the scans did not move" beside the method, on the same pairs, so a user
+/// sees on their own frames whether it beats doing nothing.
+#[test]
+fn the_table_shows_the_identity_on_the_same_pairs() {
+    let dir = scratch("front_identity");
+    let sample = std::fs::canonicalize("assets/sample").unwrap();
+    let a = relpose::scan::load_7scenes(&sample.join("frame-000010")).unwrap();
+    let b = relpose::scan::load_7scenes(&sample.join("frame-000050")).unwrap();
+    let truth =
+        relpose::Pose::between_cameras(&a.camera_to_world.unwrap(), &b.camera_to_world.unwrap());
+    let list = dir.join("pairs.jsonl");
+    std::fs::write(
+        &list,
+        format!(
+            "{}\n",
+            serde_json::json!({"a": sample.join("frame-000010"), "b": sample.join("frame-000050"),
+                "pose": truth, "bucket": "[0.5,1]"})
+        ),
+    )
+    .unwrap();
+    let results = dir.join("r.jsonl");
+    let out = relpose(&[
+        "batch",
+        list.to_str().unwrap(),
+        "--out",
+        results.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", text(&out).1);
+    let table = relpose(&["eval", "table", results.to_str().unwrap()]);
+    let (stdout, stderr) = text(&table);
+    assert!(table.status.success(), "{stderr}");
+    let identity: Vec<&str> = stdout
+        .lines()
+        .filter(|l| l.starts_with("identity"))
+        .collect();
+    assert_eq!(identity.len(), 4, "{stdout}");
+    // The identity is as far off as the pair's own rotation (4.3°): under 10°, not under 3°.
+    let all = identity.iter().find(|l| l.contains(" all ")).unwrap();
+    assert!(all.contains("  0.0  100.0"), "{all}");
+}

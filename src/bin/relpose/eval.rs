@@ -310,7 +310,11 @@ pub(crate) fn eval_table(results: &[PathBuf], method: &str, json: &Option<PathBu
             ),
         ));
     }
-    let by_method = relpose::eval::by_method(r.pairs, method);
+    let mut by_method = relpose::eval::by_method(r.pairs, method);
+    // Doing nothing, on the same pairs: what the method has to beat on the user's own frames.
+    if !r.identity.is_empty() && !by_method.iter().any(|(m, _)| m == "identity") {
+        by_method.push(("identity".into(), r.identity));
+    }
     let rows: Vec<_> = by_method
         .iter()
         .flat_map(|(m, v)| relpose::eval::rows(m, v))

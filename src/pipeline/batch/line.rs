@@ -37,6 +37,9 @@ pub(super) struct Answer {
     pub(super) pool_rot_err: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub(super) trans_err: Option<f64>,
+    /// A's observed centroid (camera frame), where translation errors are measured: with it
+    /// the table scores the identity ("the scans did not move") on the same pairs.
+    pub(super) centroid_a: [f64; 3],
 }
 
 /// One of the results' `"top"`: a hypothesis's pose, source, confidence and probability, with
@@ -97,6 +100,7 @@ impl Answer {
                     .reduce(f64::min)
             }),
             trans_err: truth.map(|t| translation_error(&r.pose, t, &r.centroid_a)),
+            centroid_a: r.centroid_a.into(),
         }
     }
 }

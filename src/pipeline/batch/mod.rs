@@ -275,6 +275,10 @@ pub struct Results {
     pub failed: usize,
     /// Lines of a pair that a later line answers again (left out).
     pub superseded: usize,
+    /// "The scans did not move" scored on the same pairs, for the lines that name no method
+    /// and carry their ground truth and A's centroid (`relpose batch`'s): the baseline a user
+    /// compares with on their own frames.
+    pub identity: Vec<PairResult>,
 }
 
 /// The least rotation error among a result line's `"top"` hypotheses (the top-3 the
@@ -336,6 +340,17 @@ pub(crate) fn parse_results(text: &str, path: &Path) -> Result<Results> {
     Ok(reading.finish())
 }
 
+/// The identity's result on a results line's pair, where the line names no method (`own`)
+/// and carries its ground truth (`pose`) and A's centroid (`centroid_a`).
+fn identity_result(v: &Value, own: bool, bucket: Option<Bucket>) -> Option<PairResult> {
+    if !own {
+        return None;
+    }
+    let truth = pose_from_json(v.get("pose")?).ok()?;
+    let c: [f64; 3] = serde_json::from_value(v.get("centroid_a")?.clone()).ok()?;
+    Some(Outcome::identity(Vector3::from(c)).result(bucket, &truth))
+}
+
 /// Longest results line read (one with `--candidates` holds every refined candidate).
 pub const RESULT_LINE_BYTES: usize = 16 << 20;
 
@@ -349,7 +364,8 @@ struct Reading {
 
 /// One line's part in [`Results`].
 enum Read {
-    Scored(Option<String>, PairResult),
+    /// A scored line, with the identity's result on the same pair where it can be scored.
+    Scored(Option<String>, PairResult, Option<PairResult>),
     NoTruth,
     Failed,
 }
@@ -399,6 +415,7 @@ impl Reading {
                         .get("bucket")
                         .and_then(Value::as_str)
                         .and_then(Bucket::parse);
+                    let identity = identity_result(&v, method.is_none(), bucket);
                     Read::Scored(
                         method,
                         PairResult {
@@ -411,6 +428,7 @@ impl Reading {
                             top_rot_err: top_rot_err(&v),
                             pool_rot_err: num("pool_rot_err"),
                         },
+                        identity,
                     )
                 }
                 _ => Read::NoTruth,
@@ -426,10 +444,14 @@ impl Reading {
             no_truth: 0,
             failed: 0,
             superseded: self.superseded,
+            identity: Vec::new(),
         };
         for read in self.lines.into_iter().flatten() {
             match read {
-                Read::Scored(m, r) => out.pairs.push((m, r)),
+                Read::Scored(m, r, identity) => {
+                    out.pairs.push((m, r));
+                    out.identity.extend(identity);
+                }
                 Read::NoTruth => out.no_truth += 1,
                 Read::Failed => out.failed += 1,
             }
