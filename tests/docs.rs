@@ -34,3 +34,62 @@ fn readme_example_is_the_crate_doc_test() {
     let example: Vec<String> = readme[start..end].lines().map(String::from).collect();
     assert_eq!(example, doc_example());
 }
+
+/// Every relative link in the README, the changelog, docs/ and the assets' notes resolves to a
+/// file or folder of the repository (the pages were split; nothing may point into the void).
+#[test]
+fn every_relative_link_in_the_docs_resolves() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut pages = vec![root.join("README.md"), root.join("CHANGELOG.md")];
+    let mut dirs = vec![root.join("docs"), root.join("assets"), root.join("benches")];
+    while let Some(dir) = dirs.pop() {
+        for e in std::fs::read_dir(&dir).unwrap().flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                dirs.push(p);
+            } else if p.extension().is_some_and(|x| x == "md") {
+                pages.push(p);
+            }
+        }
+    }
+    let mut broken = Vec::new();
+    for page in &pages {
+        let text = std::fs::read_to_string(page).unwrap();
+        for part in text.split("](").skip(1) {
+            let Some(target) = part.split(')').next() else {
+                continue;
+            };
+            let path = target.split('#').next().unwrap_or_default();
+            if path.is_empty()
+                || path.contains("://")
+                || path.starts_with("mailto:")
+                || path.contains(' ')
+            {
+                continue;
+            }
+            if !page.parent().unwrap().join(path).exists() {
+                broken.push(format!(
+                    "{}: {target}",
+                    page.strip_prefix(root).unwrap().display()
+                ));
+            }
+        }
+    }
+    assert!(
+        broken.is_empty(),
+        "links that resolve to nothing:\n{}",
+        broken.join("\n")
+    );
+}
+
+/// The README stays a five-minute read: the rest lives in docs/.
+#[test]
+fn the_readme_is_at_most_250_lines() {
+    let readme =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/README.md")).unwrap();
+    let lines = readme.lines().count();
+    assert!(
+        lines <= 250,
+        "README.md has {lines} lines; move detail to docs/"
+    );
+}

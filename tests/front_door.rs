@@ -17,7 +17,7 @@ const B: &str = "assets/sample/frame-000050";
 
 /// By default: the frames as named, the pose, confidence and probability, the ground-truth
 /// error and the time, and nothing of the steps; `--verbose` adds them. `--json` has the
-/// ground-truth errors too, and exactly the keys README lists.
+/// ground-truth errors too, and exactly the keys docs/aligning.md lists.
 #[test]
 fn align_prints_the_answer_and_its_json_holds_everything() {
     let dir = scratch("front_align");
