@@ -838,6 +838,7 @@ fn a_closed_or_full_terminal_costs_no_file_and_never_panics() {
         json.to_str().unwrap(),
         "--ply",
         ply.to_str().unwrap(),
+        "--ply-png",
     ]);
     assert_eq!(status.code(), Some(0));
     assert!(json.is_file() && ply.is_file() && dir.join("o.png").is_file());

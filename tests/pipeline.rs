@@ -705,8 +705,10 @@ fn align_command_on_the_sample_pair_prints_the_pose_and_writes_its_files() {
         json.to_str().unwrap(),
         "--ply",
         ply.to_str().unwrap(),
+        "--ply-png",
         "--png",
         png.to_str().unwrap(),
+        "--verbose",
     ]);
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(
@@ -715,8 +717,7 @@ fn align_command_on_the_sample_pair_prints_the_pose_and_writes_its_files() {
         String::from_utf8_lossy(&out.stderr)
     );
     for words in [
-        "into B's",
-        "matrix",
+        "pose A -> B",
         "quaternion",
         "confidence",
         "step 2",
@@ -780,8 +781,18 @@ fn align_command_on_the_sample_pair_prints_the_pose_and_writes_its_files() {
     assert!(count > 1000, "{header}");
     // x, y, z as f32 and three colour bytes per point.
     assert_eq!(ply_bytes.len() - header_end, 15 * count);
-    let img = image::open(&png).unwrap();
-    assert_eq!(img.width(), 2 * 4 * 64 + 8);
+    // The steps picture: a label column (150 px) beside the panoramas (4 faces of 64 px,
+    // twice), its rows and colours named in words: light text pixels in the column.
+    let img = image::open(&png).unwrap().to_rgb8();
+    assert_eq!(img.width(), 150 + 2 * 4 * 64 + 8);
+    let text_pixels = (0..img.height())
+        .flat_map(|y| (0..150).map(move |x| (x, y)))
+        .filter(|&(x, y)| img.get_pixel(x, y).0.iter().all(|c| *c > 180))
+        .count();
+    assert!(
+        text_pixels > 500,
+        "no labels: {text_pixels} light pixels in the label column"
+    );
     // --ply draws the clouds beside it: from above and from the front.
     let views = image::open(dir.join("a.png")).unwrap().to_rgb8();
     assert_eq!(views.width() % 2, 0);
@@ -800,12 +811,13 @@ fn align_command_on_the_sample_pair_prints_the_pose_and_writes_its_files() {
         "assets/sample/frame-000050",
         "--ply",
         ply.to_str().unwrap(),
+        "--ply-png",
         "--png",
         dir.join("a.png").to_str().unwrap(),
     ]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
-        !out.status.success() && err.contains("--ply's picture") && err.contains("same file"),
+        !out.status.success() && err.contains("--ply-png's picture") && err.contains("same file"),
         "{err}"
     );
     // An up tolerance that is no angle is refused before anything runs.

@@ -70,11 +70,98 @@ pub fn steps_image(alignment: &Alignment, scale: u32) -> Result<image::RgbImage>
             )
         })
         .collect();
-    Ok(with_depth_scale(
-        &crate::scan::sheet::grid(&images, 1),
-        near,
-        far,
-    ))
+    let grid = crate::scan::sheet::grid(&images, 1);
+    let labelled = label_steps(&grid, maps.len(), size, scale);
+    Ok(with_depth_scale(&labelled, near, far))
+}
+
+/// Width of the steps picture's label column, pixels.
+const LABEL_WIDTH: u32 = 150;
+/// Height of its header (the faces' names) and of each line of its legend, pixels.
+const LINE: u32 = 22;
+
+/// The steps picture with what a reader needs to read it: a column naming each row (the step,
+/// the scan, the channel), a header naming the four faces, and a legend of the colours (A and
+/// B, depth, the semantic classes with their names).
+fn label_steps(grid: &image::RgbImage, steps: usize, size: u32, scale: u32) -> image::RgbImage {
+    use crate::scan::sheet::{BACKGROUND, CLASSES, GAP};
+    use plotters::prelude::{
+        BitMapBackend, Color, IntoDrawingArea, IntoFont, RGBColor, Rectangle, TextStyle,
+    };
+    let legend_lines = 4;
+    let (w, h) = (
+        LABEL_WIDTH + grid.width(),
+        LINE + grid.height() + legend_lines * LINE + GAP,
+    );
+    let mut out = image::RgbImage::from_pixel(w, h, BACKGROUND);
+    image::imageops::overlay(&mut out, grid, LABEL_WIDTH as i64, LINE as i64);
+    crate::scan::sheet::register_font();
+    {
+        let root = BitMapBackend::with_buffer(&mut out, (w, h)).into_drawing_area();
+        let text = TextStyle::from((crate::scan::sheet::FONT, 13).into_font())
+            .color(&RGBColor(230, 230, 230));
+        // The header: each face's name over its quarter of the panoramas.
+        let face = 4 * size * scale / 4;
+        for (k, name) in ["left", "front (observed)", "right", "back"]
+            .iter()
+            .enumerate()
+        {
+            let x = (LABEL_WIDTH + GAP + k as u32 * face + 4) as i32;
+            let _ = root.draw_text(name, &text, (x, 4));
+        }
+        // The rows: grid() puts each step's stack of six panoramas under the one before.
+        let row = (size + GAP) * scale;
+        let step_height = 6 * size * scale + 5 * GAP * scale + 2 * GAP;
+        let names = [
+            "A colour",
+            "A depth",
+            "A classes",
+            "B colour",
+            "B depth",
+            "B classes",
+        ];
+        for step in 0..steps {
+            let top = LINE + step as u32 * step_height + GAP;
+            for (k, name) in names.iter().enumerate() {
+                let y = (top + k as u32 * row + size * scale / 2 - 8) as i32;
+                let label = if k == 0 {
+                    format!("step {step}: {name}")
+                } else {
+                    name.to_string()
+                };
+                let _ = root.draw_text(&label, &text, (6, y));
+            }
+        }
+        // The legend: what the colours mean.
+        let y0 = (LINE + grid.height() + GAP) as i32;
+        for (k, line) in [
+            "each row: a 360° panorama (four faces) of a scan after that step's completion",
+            "depth: near yellow to far blue (the scale below); classes:",
+        ]
+        .iter()
+        .enumerate()
+        {
+            let _ = root.draw_text(line, &text, (6, y0 + k as i32 * LINE as i32));
+        }
+        let mut x = 6;
+        let mut y = y0 + 2 * LINE as i32;
+        for (class, name) in CLASSES.iter().enumerate() {
+            let width = 18 + 8 * name.len() as i32;
+            if x + width > w as i32 {
+                x = 6;
+                y += LINE as i32;
+            }
+            let [r, g, b] = crate::scan::sheet::semantic_color(class as u8);
+            let _ = root.draw(&Rectangle::new(
+                [(x, y + 2), (x + 12, y + 14)],
+                RGBColor(r, g, b).filled(),
+            ));
+            let _ = root.draw_text(name, &text, (x + 16, y));
+            x += width + 8;
+        }
+        let _ = root.present();
+    }
+    out
 }
 
 /// Side of each view of [`overlay_image`], pixels.

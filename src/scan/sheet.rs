@@ -8,8 +8,8 @@ use super::Scan;
 use crate::error::{Error, Result};
 use crate::limits::MAX_PICTURE_SIDE;
 
-const GAP: u32 = 4;
-const BACKGROUND: Rgb<u8> = Rgb([48, 48, 48]);
+pub(crate) const GAP: u32 = 4;
+pub(crate) const BACKGROUND: Rgb<u8> = Rgb([48, 48, 48]);
 
 /// Depth to a colour ramp (near = yellow, far = blue); unknown (<= 0) = black.
 pub fn depth_color(d: f32, near: f32, far: f32) -> [u8; 3] {
@@ -29,6 +29,25 @@ pub fn normal_color(n: [f32; 3]) -> [u8; 3] {
         n.map(|c| ((c * 0.5 + 0.5) * 255.0).round() as u8)
     }
 }
+
+/// The 15 semantic classes of DESIGN.md §3, in order.
+pub const CLASSES: [&str; 15] = [
+    "ceiling",
+    "wall",
+    "floor",
+    "window",
+    "bed",
+    "door",
+    "cabinet",
+    "chair",
+    "sofa",
+    "television",
+    "table",
+    "object",
+    "computer",
+    "lamp",
+    "curtain",
+];
 
 /// One distinct colour per semantic class (DESIGN.md §3 order); 255 (unknown) = black.
 pub fn semantic_color(class: u8) -> [u8; 3] {

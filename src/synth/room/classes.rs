@@ -1,23 +1,8 @@
 //! The 15 semantic classes of DESIGN.md §3: names, and constants for the class indices.
 
-/// The 15 semantic classes of DESIGN.md §3, in order.
-pub const CLASSES: [&str; 15] = [
-    "ceiling",
-    "wall",
-    "floor",
-    "window",
-    "bed",
-    "door",
-    "cabinet",
-    "chair",
-    "sofa",
-    "television",
-    "table",
-    "object",
-    "computer",
-    "lamp",
-    "curtain",
-];
+/// The 15 semantic classes of DESIGN.md §3, in order (kept beside their colours, in
+/// `scan::sheet`, which the pictures name them by).
+pub use crate::scan::sheet::CLASSES;
 
 /// Class indices that code refers to by name.
 pub mod class {
