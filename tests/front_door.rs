@@ -71,13 +71,13 @@ fn align_prints_the_answer_and_its_json_holds_everything() {
     }
 }
 
-/// The top-level keys README's "`--json` keys:" sentence names (backticked, outside
+/// The top-level keys docs/aligning.md's "`--json` keys:" sentence names (backticked, outside
 /// parentheses), in its order.
 fn readme_json_keys() -> Vec<String> {
-    let readme = std::fs::read_to_string("README.md").unwrap();
+    let readme = std::fs::read_to_string("docs/aligning.md").unwrap();
     let start = readme
         .find("`--json` keys:")
-        .expect("README lists --json's keys")
+        .expect("docs/aligning.md lists --json's keys")
         + 14;
     let end = start + readme[start..].find(".\n").unwrap();
     let mut keys = Vec::new();
@@ -201,4 +201,54 @@ fn the_table_shows_the_identity_on_the_same_pairs() {
     // The identity is as far off as the pair's own rotation (4.3°): under 10°, not under 3°.
     let all = identity.iter().find(|l| l.contains(" all ")).unwrap();
     assert!(all.contains("  0.0  100.0"), "{all}");
+}
+
+/// A batch with nothing left to do loads no model and says nothing of one; the old comma
+/// separator of --intrinsics still works, with a note.
+#[test]
+fn a_finished_batch_prints_no_banner_and_old_intrinsics_get_a_note() {
+    let dir = scratch("front_banner");
+    let sample = std::fs::canonicalize("assets/sample").unwrap();
+    let list = dir.join("pairs.jsonl");
+    std::fs::write(
+        &list,
+        format!(
+            "{}\n",
+            serde_json::json!({"a": sample.join("frame-000010"), "b": sample.join("frame-000050")})
+        ),
+    )
+    .unwrap();
+    let results = dir.join("r.jsonl");
+    let args = [
+        "batch",
+        list.to_str().unwrap(),
+        "--out",
+        results.to_str().unwrap(),
+    ];
+    let first = relpose(&args);
+    assert!(first.status.success(), "{}", text(&first).1);
+    assert!(
+        text(&first).1.contains("relpose: completing"),
+        "{}",
+        text(&first).1
+    );
+    let again = relpose(&args);
+    let (stdout, stderr) = text(&again);
+    assert!(again.status.success(), "{stderr}");
+    assert!(!stderr.contains("completing"), "{stderr}");
+    assert!(stdout.contains("1 done before"), "{stdout}");
+    let tum = dir.join("tum");
+    let out = relpose(&[
+        "pairs",
+        tum.to_str().unwrap(),
+        "--intrinsics",
+        "525,525,319.5,239.5",
+        "--out",
+        dir.join("p.jsonl").to_str().unwrap(),
+    ]);
+    assert!(
+        text(&out).1.contains("write fx:fy:cx:cy"),
+        "{}",
+        text(&out).1
+    );
 }

@@ -157,8 +157,15 @@ pub(crate) fn parse_distortion(s: &str) -> std::result::Result<Distortion, Strin
     Distortion::parse(s)
 }
 
-/// fx:fy:cx:cy, as scan specs write them (commas, the old separator here, are read too).
+/// fx:fy:cx:cy, as scan specs write them (commas, the old separator here, are read too, with
+/// a note).
 pub(crate) fn parse_intrinsics(s: &str) -> std::result::Result<Intrinsics, String> {
+    if s.contains(',') {
+        eprintln!(
+            "relpose: note: intrinsics `{s}`: write fx:fy:cx:cy, as scan names do (commas, the \
+             old separator of --intrinsics, will go)"
+        );
+    }
     let v: Vec<f64> = s
         .split([':', ','])
         .map(|w| {
