@@ -93,3 +93,49 @@ fn the_readme_is_at_most_250_lines() {
         "README.md has {lines} lines; move detail to docs/"
     );
 }
+
+/// README's quick start, followed literally: its `cargo run --release -- align ...` line runs
+/// (with the binary this test builds) and prints what README shows, line for line up to the
+/// numbers that vary (the time).
+#[test]
+fn the_readme_quick_start_runs_and_prints_what_it_shows() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let readme = std::fs::read_to_string(root.join("README.md")).unwrap();
+    let start = readme
+        .find("## Install and first run")
+        .expect("README has its first run");
+    let section = &readme[start..];
+    let command = section
+        .lines()
+        .find(|l| l.starts_with("cargo run --release -- "))
+        .expect("a cargo run line");
+    let args: Vec<&str> = command["cargo run --release -- ".len()..]
+        .split('#')
+        .next()
+        .unwrap()
+        .split_whitespace()
+        .collect();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_relpose"))
+        .args(&args)
+        .current_dir(root)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let got = String::from_utf8_lossy(&out.stdout);
+    // The output block right after the commands.
+    let block = section.split("```\n").nth(2).expect("the shown output");
+    let shown: Vec<&str> = block.lines().collect();
+    let printed: Vec<&str> = got.lines().collect();
+    assert_eq!(printed.len(), shown.len(), "{got}");
+    for (p, s) in printed.iter().zip(&shown) {
+        if s.starts_with("time ") {
+            assert!(p.starts_with("time "), "{p}");
+        } else {
+            assert_eq!(p, s);
+        }
+    }
+}

@@ -55,6 +55,8 @@ pub struct FolderPairs {
     pub frames: usize,
     /// Usable frames in the folder, of which `frames` were taken evenly spaced.
     pub available: usize,
+    /// Pairs of the compared frames in each bucket (Bucket::ALL order), before the draw.
+    pub compared: [usize; 3],
     /// TUM frames left out because depth.txt has no depth image or groundtruth.txt no pose
     /// within 20 ms of them.
     pub left_out: usize,
@@ -262,6 +264,7 @@ pub fn frame_pairs(
         pairs: all,
         frames: frames.len(),
         available,
+        compared: counts,
         left_out,
     })
 }

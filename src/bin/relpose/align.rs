@@ -349,12 +349,13 @@ pub(crate) fn frame_pairs(
     }
     for name in relpose::geom::Bucket::ALL {
         let n = found.pairs.iter().filter(|p| p.bucket == name).count();
+        let of = found.compared[name.index()];
         let note = if n < per_bucket {
             " (the folder has no more)"
         } else {
             ""
         };
-        println!("{:<10} {n} pairs{note}", name.name());
+        println!("{:<10} {n} pairs, drawn from {of}{note}", name.name());
     }
     println!("wrote {}", out.display());
     Ok(())
