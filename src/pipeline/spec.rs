@@ -173,7 +173,7 @@ impl ScanSpec {
             .file_name()
             .map(|n| n.to_string_lossy().to_lowercase())
             .unwrap_or_default();
-        let frame_file = [".color.jpg", ".color.png", ".depth.png", ".pose.txt"]
+        let frame_file = crate::scan::SEVEN_SCENES_FILES
             .iter()
             .any(|suffix| name.ends_with(suffix));
         let image = [".png", ".jpg", ".jpeg", ".exr"]

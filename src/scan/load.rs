@@ -312,6 +312,9 @@ pub fn load_generic(
     assemble(color, depth, intrinsics, None, depth_scale, None)
 }
 
+/// The suffixes of a 7-Scenes frame's files after its stem (`frame-000010` + one of them).
+pub const SEVEN_SCENES_FILES: [&str; 4] = [".color.jpg", ".color.png", ".depth.png", ".pose.txt"];
+
 /// A frame of a 7-Scenes-style folder: `frame-NNNNNN.color.{jpg,png}`, `frame-NNNNNN.depth.png`
 /// (16-bit, millimetres), optional `frame-NNNNNN.pose.txt` (4x4 camera-to-world, row-major),
 /// and `camera-intrinsics.txt` (3x3 K) in the same folder. `path` is the frame's prefix or any
@@ -321,7 +324,7 @@ pub fn load_7scenes(path: &Path) -> Result<Frame> {
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default();
-    let stem = [".color.jpg", ".color.png", ".depth.png", ".pose.txt"]
+    let stem = SEVEN_SCENES_FILES
         .iter()
         .find_map(|suffix| name.strip_suffix(suffix))
         .unwrap_or(&name)

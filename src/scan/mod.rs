@@ -10,8 +10,8 @@ mod undistort;
 pub mod view;
 
 pub use load::{
-    FrameSource, TUM_DEFAULT_INTRINSICS, TUM_MAX_DT, TumEntry, decode_depth, load_7scenes,
-    load_generic, load_tum, tum_entries,
+    FrameSource, SEVEN_SCENES_FILES, TUM_DEFAULT_INTRINSICS, TUM_MAX_DT, TumEntry, decode_depth,
+    load_7scenes, load_generic, load_tum, tum_entries,
 };
 pub use normals::{depth_jump, normals_cpu, normals_gpu, normals_gpu_into};
 pub use resample::{resample_cpu, resample_gpu, resample_gpu_into, taps_for};
