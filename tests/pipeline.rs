@@ -648,7 +648,14 @@ fn the_sample_pair_is_taken_from_its_geometric_match() {
         Pose::between_cameras(&camera(pair[0]), &camera(pair[1]))
     };
     for extra in [&[][..], &["--no-geometric"][..]] {
-        let mut args = vec!["align", pair[0], pair[1], "--json", json.to_str().unwrap()];
+        let mut args = vec![
+            "align",
+            pair[0],
+            pair[1],
+            "--json",
+            json.to_str().unwrap(),
+            "--verbose",
+        ];
         args.extend_from_slice(extra);
         let out = relpose_ok(&args);
         let stdout = String::from_utf8_lossy(&out.stdout);
