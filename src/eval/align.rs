@@ -169,7 +169,7 @@ pub fn run_method(
         failed: 0,
     };
     for (i, pair) in pairs.iter().enumerate() {
-        let centroid = crate::geom::metrics::centroid(&pair.a.observed_points());
+        let centroid = pair.a.observed_centroid();
         let outcome = if method.name == IDENTITY {
             Ok(Outcome::identity(centroid))
         } else {

@@ -121,7 +121,7 @@ impl Ups {
         Some(Ups {
             a: scan_up(a, ca)?,
             b: scan_up(b, cb)?,
-            centroid_a: crate::geom::metrics::centroid(&a.observed_points()),
+            centroid_a: a.observed_centroid(),
         })
     }
 

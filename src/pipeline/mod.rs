@@ -170,8 +170,11 @@ impl Aligner {
     ) -> Result<batch::Outcome> {
         let (la, lb) = self.load_specs(&pair.a, &pair.b, base)?;
         let r = self.align_loaded(&la, &lb)?;
-        let centroid = crate::geom::metrics::centroid(&la.scan.observed_points());
-        Ok(batch::Outcome::of(r, centroid, candidates))
+        Ok(batch::Outcome::of(
+            r,
+            la.scan.observed_centroid(),
+            candidates,
+        ))
     }
 
     /// Aligns two loaded scans, refined on their frames' full-resolution clouds (a synthetic

@@ -24,7 +24,7 @@ impl TruthErrors {
     pub fn of(answer: &Pose, a: &Scan, b: &Scan) -> Option<TruthErrors> {
         let (ma, mb) = (a.camera_to_world?, b.camera_to_world?);
         let truth = Pose::between_cameras(&ma, &mb);
-        let centroid = crate::geom::metrics::centroid(&a.observed_points());
+        let centroid = a.observed_centroid();
         Some(TruthErrors {
             pose: truth,
             rot_err: rotation_error_deg(answer, &truth),

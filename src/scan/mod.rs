@@ -388,6 +388,12 @@ impl Scan {
         use crate::geom::cube::CubeMap;
         self.points_where(|i| self.mask[i] == 1)
     }
+
+    /// The centroid of the observed points (camera frame): where translation errors are
+    /// measured.
+    pub fn observed_centroid(&self) -> nalgebra::Vector3<f64> {
+        crate::geom::metrics::centroid(&self.observed_points())
+    }
 }
 
 impl crate::geom::cube::CubeMap for crate::scan::Scan {

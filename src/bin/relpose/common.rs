@@ -82,7 +82,3 @@ pub(crate) fn fmt_row(v: &[f64]) -> String {
 pub(crate) fn angle_deg(p: &relpose::Pose) -> f64 {
     relpose::geom::rotation_error_deg(p, &relpose::Pose::identity())
 }
-
-pub(crate) fn observed_centroid(scan: &Scan) -> nalgebra::Vector3<f64> {
-    relpose::geom::metrics::centroid(&scan.observed_points())
-}

@@ -31,7 +31,7 @@ pub(crate) fn eval_export(
                 for (name, scan) in [(&na, &a), (&nb, &b)] {
                     known
                         .entry(name.clone())
-                        .or_insert_with(|| (scan_points(scan), observed_centroid(scan)));
+                        .or_insert_with(|| (scan_points(scan), scan.observed_centroid()));
                 }
                 pairs.push(ExportPair {
                     id: i.into(),
@@ -80,7 +80,7 @@ pub(crate) fn eval_export(
                 Some(f) => frame_points(f),
                 None => scan_points(&loaded.scan),
             };
-            Ok((points, observed_centroid(&loaded.scan)))
+            Ok((points, loaded.scan.observed_centroid()))
         },
         |i| bar.set_position(i as u64),
     )?;

@@ -11,6 +11,11 @@ use super::*;
 /// A stable 64-bit hash (FNV-1a) of `bytes`, as 16 hex digits: a pair line's `"input_hash"`,
 /// an aligner's `"options_hash"`. Stable across runs, builds and machines.
 pub fn stable_hash(parts: &[&[u8]]) -> String {
+    format!("{:016x}", stable_hash_u64(parts))
+}
+
+/// [`stable_hash`] as the number its hex digits write (what resume keys finished pairs by).
+fn stable_hash_u64(parts: &[&[u8]]) -> u64 {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
     for part in parts {
         for b in part.iter().chain(&[0xffu8]) {
@@ -18,7 +23,7 @@ pub fn stable_hash(parts: &[&[u8]]) -> String {
             h = h.wrapping_mul(0x0000_0100_0000_01b3);
         }
     }
-    format!("{h:016x}")
+    h
 }
 
 /// Which share of a list a run takes: every `count`-th pair from the `index`-th (0-based), the
@@ -358,7 +363,7 @@ pub fn run(
             continue;
         }
         summary.pairs += 1;
-        let key = u64::from_str_radix(&stable_hash(&[text.as_bytes()]), 16).unwrap_or(u64::MAX);
+        let key = stable_hash_u64(&[text.as_bytes()]);
         let take = |map: &mut HashMap<u64, u32>| match map.get_mut(&key) {
             Some(n) if *n > 0 => {
                 *n -= 1;
