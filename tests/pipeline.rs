@@ -412,6 +412,7 @@ fn fake_outcome(seed: u64) -> Outcome {
         centroid_a: Vector3::new(0.0, 0.0, 2.0),
         inliers: Some(0.25),
         probability: Some(0.75),
+        fallback: false,
         candidates: Vec::new(),
         top: Vec::new(),
         pool: Vec::new(),
@@ -698,6 +699,124 @@ fn the_sample_pair_is_taken_from_its_geometric_match() {
             );
         }
     }
+}
+
+/// `--fallback` with parameters whose fallback takes every answer below a probability of 1:
+/// the pose is the identity, `fallback` true, the probability the fallback's, while the best
+/// hypothesis (within 1° of the truth) stays first in the top-k and is the answer without the
+/// flag. A batch records it, and `calibrate --fallback` fits on that best hypothesis, not on
+/// the identity the estimate became: falling back helps nowhere there, so it fits none.
+#[test]
+fn the_fallback_answers_the_identity_and_keeps_the_hypotheses() {
+    let dir = scratch("fallback");
+    let mut params = relpose::pipeline::shipped::sensor_params().unwrap();
+    let fallback = relpose::pipeline::Fallback {
+        below: 1.0,
+        probability: 0.125,
+        pairs: 3,
+    };
+    params.fallback = Some(fallback);
+    let p = dir.join("sensor.json");
+    std::fs::write(&p, serde_json::to_string(&params).unwrap()).unwrap();
+    let json = dir.join("a.json");
+    let pair = ["assets/sample/frame-000010", "assets/sample/frame-000050"];
+    let common = [
+        "align",
+        pair[0],
+        pair[1],
+        "--no-geometric-exit",
+        "--sensor-params",
+        p.to_str().unwrap(),
+        "--json",
+        json.to_str().unwrap(),
+    ];
+    let read = || -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap()
+    };
+    let pose_of = |v: &serde_json::Value| {
+        let m: [[f64; 4]; 4] = serde_json::from_value(v["matrix"].clone()).unwrap();
+        Pose::from_matrix4(&m).unwrap()
+    };
+    let out = relpose_ok(&[&common[..], &["--fallback"]].concat());
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let v = read();
+    assert_eq!(v["fallback"], true, "{stdout}");
+    assert_eq!(
+        pose_of(&v["pose"]).to_matrix4(),
+        Pose::identity().to_matrix4()
+    );
+    assert_eq!(v["probability"].as_f64(), Some(fallback.probability));
+    assert_eq!(v["confidence"].as_f64(), Some(0.0));
+    assert!(v["refinement"].is_null());
+    assert!(
+        stdout.contains("no hypothesis is probably right"),
+        "{stdout}"
+    );
+    let truth_err = v["ground_truth"]["rot_err"].as_f64().unwrap();
+    let best = pose_of(&v["hypotheses"][0]["pose"]);
+    let truth = pose_of(&v["ground_truth"]["pose"]);
+    assert!(relpose::geom::rotation_error_deg(&best, &truth) < 1.0);
+    assert!(
+        (truth_err - relpose::geom::rotation_error_deg(&Pose::identity(), &truth)).abs() < 1e-9
+    );
+    assert!(v["hypotheses"][0]["probability"].as_f64().unwrap() < 1.0);
+    // Without the flag the best hypothesis is the answer.
+    relpose_ok(&common);
+    let w = read();
+    assert_eq!(w["fallback"], false);
+    assert!(relpose::geom::rotation_error_deg(&pose_of(&w["pose"]), &best) < 1e-3);
+    // A batch line says so; the fit reads its top hypothesis.
+    let list = dir.join("pairs.jsonl");
+    let matrix = serde_json::to_string(&truth.to_matrix4()).unwrap();
+    let sample = std::fs::canonicalize("assets/sample").unwrap();
+    let abs = |p: &str| {
+        sample
+            .join(&p["assets/sample/".len()..])
+            .display()
+            .to_string()
+    };
+    std::fs::write(
+        &list,
+        format!(
+            "{{\"a\": \"{}\", \"b\": \"{}\", \"pose\": {matrix}}}\n",
+            abs(pair[0]),
+            abs(pair[1])
+        ),
+    )
+    .unwrap();
+    let results = dir.join("results.jsonl");
+    relpose_ok(&[
+        "batch",
+        list.to_str().unwrap(),
+        "--out",
+        results.to_str().unwrap(),
+        "--no-geometric-exit",
+        "--sensor-params",
+        p.to_str().unwrap(),
+        "--fallback",
+    ]);
+    let line = &json_lines(&results)[0];
+    assert_eq!(line["fallback"], true, "{line}");
+    assert_eq!(
+        pose_of(&line["estimate"]).to_matrix4(),
+        Pose::identity().to_matrix4()
+    );
+    assert!(line["top"][0]["rot_err"].as_f64().unwrap() < 1.0, "{line}");
+    let fitted = dir.join("fitted.json");
+    let out = relpose_ok(&[
+        "calibrate",
+        "--fallback",
+        results.to_str().unwrap(),
+        "--params",
+        p.to_str().unwrap(),
+        "--out",
+        fitted.to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("fallback: none"), "{stdout}");
+    let refit = relpose::pipeline::PipelineParams::read(&fitted).unwrap();
+    assert_eq!(refit.fallback, None);
+    assert_eq!(refit.probability, params.probability);
 }
 
 #[test]
@@ -1861,6 +1980,13 @@ fn shipped_parameters_are_calibrated() {
         exit.inliers > 0.5 && exit.inliers <= 1.0 && exit.probability > 0.9,
         "{exit:?}"
     );
+    // The fallback is fitted too (and off unless asked for).
+    let f = sensor.fallback.expect("the sensor model's fallback");
+    assert!(
+        f.below > 0.0 && f.below < 0.5 && f.pairs > 0 && f.probability < 0.1,
+        "{f:?}"
+    );
+    assert!(!relpose::pipeline::AlignOptions::default().fallback);
     assert_eq!(sensor.up_check, relpose::pipeline::UpCheck::Veto);
 }
 

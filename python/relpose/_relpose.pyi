@@ -57,8 +57,11 @@ class Alignment:
     def probability(self) -> Optional[float]:
         """The calibrated chance that the rotation error is under 10°."""
     @property
+    def fallback(self) -> bool:
+        """True where no hypothesis was probably right and the pose is the identity."""
+    @property
     def hypotheses(self) -> list[Hypothesis]:
-        """The best distinct hypotheses, the answer first."""
+        """The best distinct hypotheses, the answer first (unless it fell back)."""
     @property
     def steps(self) -> list[dict[str, Any]]:
         """Each recurrent step's answer."""

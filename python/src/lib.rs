@@ -286,6 +286,9 @@ struct Alignment {
     confidence: f64,
     #[pyo3(get)]
     probability: Option<f64>,
+    /// Whether no hypothesis was probably right, so the pose is the identity.
+    #[pyo3(get)]
+    fallback: bool,
     hypotheses: Vec<relpose::pipeline::Hypothesis>,
     /// `align --json`'s text.
     json: String,
@@ -304,6 +307,7 @@ impl Alignment {
             pose: r.pose,
             confidence: r.confidence,
             probability: r.probability,
+            fallback: r.fallback,
             hypotheses: r.hypotheses.clone(),
             json: serde_json::to_string(&value)
                 .map_err(|e| PyRuntimeError::new_err(e.to_string()))?,
@@ -325,7 +329,7 @@ impl Alignment {
         pose_array(py, &self.pose)
     }
 
-    /// The best distinct hypotheses, the answer first.
+    /// The best distinct hypotheses, the answer first (unless it fell back to the identity).
     #[getter]
     fn hypotheses(&self) -> Vec<Hypothesis> {
         self.hypotheses

@@ -32,6 +32,10 @@ pub struct AlignOptions {
     /// With each scan's up read from it (`gravity`), hypotheses that turn A's up more than
     /// this (degrees) from B's are set aside and the rest are levelled onto it; `None` = off.
     pub up_tolerance_deg: Option<f64>,
+    /// Answer the identity where no hypothesis is probably right, as the model's fitted
+    /// [`super::Fallback`] says; off by default (always the best hypothesis): on the real test
+    /// frames it replaced right answers whose probability was under 0.05 (docs/results.md).
+    pub fallback: bool,
 }
 
 /// The shipped tolerance of the up check (degrees; chosen on val pairs, assets/model/README.md).
@@ -54,6 +58,7 @@ impl Default for AlignOptions {
             geometric: Some(GeometricParams::default()),
             keep_maps: false,
             up_tolerance_deg: Some(UP_TOLERANCE_DEG),
+            fallback: false,
         }
     }
 }
@@ -171,8 +176,12 @@ pub struct Alignment {
     /// confidence through the calibration fitted on validation pairs for the model that
     /// aligned the pair; `None` when that model has none.
     pub probability: Option<f64>,
-    /// Distinct hypotheses, best first (the first is `pose`).
+    /// Distinct hypotheses, best first (the first is `pose`, unless the answer fell back).
     pub hypotheses: Vec<Hypothesis>,
+    /// Whether no hypothesis was probably right, so the answer is the identity (the model's
+    /// [`super::Fallback`]): `probability` is then the identity's, fitted on validation
+    /// pairs, `confidence` 0, and `hypotheses` are still the best by their probabilities.
+    pub fallback: bool,
     /// Whether a fitted [`super::select::Selection`] ordered them (else the agreement score did).
     pub selected: bool,
     /// What `confidence` measures, without a fitted selection.

@@ -17,6 +17,7 @@ mod alignment;
 pub mod batch;
 pub mod build;
 pub mod calibrate;
+pub mod fallback;
 mod features;
 pub mod gravity;
 mod hypotheses;
@@ -47,7 +48,7 @@ pub(crate) use features::{PLAIN_DIM, join_descriptors, push_plain};
 pub use features::{describe_completion, feature_map};
 pub(crate) use hypotheses::distinct_in_order;
 pub use model::{
-    ConfidenceKind, Descriptors, GeometricExit, Model, PipelineParams, UpCheck, Window,
+    ConfidenceKind, Descriptors, Fallback, GeometricExit, Model, PipelineParams, UpCheck, Window,
 };
 
 use crate::error::{Error, Result};

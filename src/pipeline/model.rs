@@ -79,6 +79,42 @@ impl GeometricExit {
     }
 }
 
+/// Where no hypothesis is probably right, the answer is the identity ("the scans did not
+/// move"): for two frames of one sequence, which is what most users bring, a wrong hypothesis
+/// lies on average farther from the truth than the identity does (on tum-rpy-val without
+/// overlap 94° against 58°). Fitted on validation pairs (`relpose calibrate --fallback`): the
+/// threshold on the best hypothesis's probability that gives the least mean rotation error.
+/// The hypotheses stay in the answer's top-k, with their own probabilities. It applies only
+/// where [`super::AlignOptions::fallback`] asks for it (`--fallback`).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Fallback {
+    /// The answer is the identity where the best hypothesis's probability is below this.
+    pub below: f64,
+    /// The chance that the identity is then within [`calibrate::SUCCESS_DEG`]: the record of
+    /// the validation pairs that fell back, (right + 1) / (fell back + 2).
+    pub probability: f64,
+    /// Validation pairs that fell back (for the record).
+    pub pairs: usize,
+}
+
+impl Fallback {
+    fn check(&self) -> std::result::Result<(), String> {
+        for (name, v) in [("below", self.below), ("probability", self.probability)] {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(format!("fallback: {name} {v} must be in [0, 1]"));
+            }
+        }
+        Ok(())
+    }
+
+    /// Whether an answer whose best hypothesis has this probability (`None`: no hypothesis,
+    /// or none with a probability) falls back to the identity.
+    pub fn applies(&self, best: Option<f64>) -> bool {
+        best.is_none_or(|p| p < self.below)
+    }
+}
+
 impl ConfidenceKind {
     fn is_margin(&self) -> bool {
         *self == ConfidenceKind::Margin
@@ -147,6 +183,10 @@ pub struct PipelineParams {
     /// pairs); files without it never do.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub geometric_exit: Option<GeometricExit>,
+    /// The identity where no hypothesis is probably right (fitted on validation pairs);
+    /// files without it always answer the best hypothesis.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fallback: Option<Fallback>,
 }
 
 impl PipelineParams {
@@ -163,6 +203,7 @@ impl PipelineParams {
             confidence: ConfidenceKind::Margin,
             up_check: UpCheck::Veto,
             geometric_exit: None,
+            fallback: None,
         }
     }
 
@@ -201,6 +242,9 @@ impl PipelineParams {
         }
         if let Some(g) = &p.geometric_exit {
             g.check().map_err(|e| Error::bad_file(path, e))?;
+        }
+        if let Some(f) = &p.fallback {
+            f.check().map_err(|e| Error::bad_file(path, e))?;
         }
         Ok(p)
     }

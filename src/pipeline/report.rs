@@ -42,6 +42,7 @@ pub const JSON_KEYS: &[&str] = &[
     "confidence",
     "probability",
     "hypotheses",
+    "fallback",
     "selected",
     "confidence_kind",
     "steps",

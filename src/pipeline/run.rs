@@ -161,6 +161,7 @@ impl<'r> Run<'r> {
             probability: h.probability,
             refinement: Some(r.clone()),
             hypotheses: vec![h.clone()],
+            fallback: false,
             selected: false,
             confidence_kind: ConfidenceKind::GeometricInliers,
             candidates: vec![h],
@@ -436,14 +437,29 @@ impl<'r> Run<'r> {
         let (pose, confidence) = kept
             .first()
             .map_or((Pose::identity(), 0.0), |h| (h.pose, h.confidence));
+        let mut probability = match kept.first() {
+            Some(h) => h.probability,
+            None => calibration.map(|c| c.probability(0.0)),
+        };
+        let mut refinement = kept.first().and_then(|h| h.refinement.clone());
+        // No hypothesis probably right: the identity is the answer, the hypotheses stay.
+        let fallback = self.model.params.fallback.filter(|f| {
+            self.options.fallback && f.applies(kept.first().and_then(|h| h.probability))
+        });
+        let (pose, confidence) = match fallback {
+            Some(f) => {
+                probability = Some(f.probability);
+                refinement = None;
+                (Pose::identity(), 0.0)
+            }
+            None => (pose, confidence),
+        };
         Ok(Alignment {
             pose,
             confidence,
-            probability: match kept.first() {
-                Some(h) => h.probability,
-                None => calibration.map(|c| c.probability(0.0)),
-            },
-            refinement: kept.first().and_then(|h| h.refinement.clone()),
+            probability,
+            refinement,
+            fallback: fallback.is_some(),
             hypotheses: kept,
             selected: chosen_share.is_some(),
             confidence_kind: kind,

@@ -124,6 +124,15 @@ pub(crate) fn align(
             r.confidence
         ),
     }
+    if r.fallback {
+        let best = r.hypotheses.first();
+        println!(
+            "no hypothesis is probably right (the best, {:.1}° of rotation, has probability {}): the answer is the identity (--fallback); without it, that hypothesis",
+            best.map_or(0.0, |h| angle_deg(&h.pose)),
+            best.and_then(|h| h.probability)
+                .map_or("none".to_string(), |p| format!("{p:.2}"))
+        );
+    }
     if let Some(t) = &truth {
         println!(
             "ground truth (the scans' poses): rotation error {:.2}°, translation error {:.3} m",

@@ -91,6 +91,11 @@ pub(crate) struct PipelineArgs {
     /// Do not keep "the scans did not move" (the identity) as a hypothesis
     #[arg(long)]
     pub(crate) no_identity: bool,
+    /// Answer the identity where no hypothesis is probably right (the parameters' fitted
+    /// fallback: the best hypothesis's probability under its threshold), as a pose graph over
+    /// one sequence may prefer; the hypotheses stay in the top-k
+    #[arg(long)]
+    pub(crate) fallback: bool,
     /// The up check's tolerance, degrees: with each scan's up read from its completion and
     /// observed surfaces, hypotheses that turn A's up further than this from B's are set aside
     /// and the rest are levelled onto it
@@ -320,6 +325,7 @@ impl PipelineArgs {
             options.refine = None;
         }
         options.identity_hypothesis = !self.no_identity;
+        options.fallback = self.fallback;
         if self.no_geometric {
             options.geometric = None;
         }

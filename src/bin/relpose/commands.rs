@@ -28,6 +28,11 @@ pub(crate) enum Command {
         /// geometric match is taken without the steps
         #[arg(long)]
         from_evidence: bool,
+        /// Fit the identity fallback instead: the threshold on the best hypothesis's
+        /// probability below which answering the identity gives the least mean rotation
+        /// error (results of `relpose batch` with these parameters, their probabilities)
+        #[arg(long, conflicts_with = "from_evidence")]
+        fallback: bool,
         #[command(flatten)]
         refit: RefitArgs,
     },

@@ -249,6 +249,35 @@ pub(crate) fn calibrate_from_evidence(results: &std::path::Path, refit: &RefitAr
     Ok(())
 }
 
+/// `relpose calibrate --fallback`: the identity fallback fitted to the results' pairs (their
+/// best hypotheses' probabilities, as these parameters gave them), written into the
+/// parameters with everything else as it was.
+pub(crate) fn calibrate_fallback(results: &std::path::Path, refit: &RefitArgs) -> Result<()> {
+    refit.check_out(&[results])?;
+    use relpose::pipeline::calibrate::SUCCESS_DEG;
+    let mut p = refit.params()?;
+    let samples = relpose::pipeline::fallback::read_samples(results)?;
+    let fit = relpose::pipeline::fallback::fit(&samples)
+        .map_err(|e| relpose::Error::bad_file(results, e.to_string()))?;
+    println!(
+        "{} pairs: mean rotation error {:.1}° answering the best hypothesis everywhere",
+        fit.pairs, fit.mean_best
+    );
+    match &fit.fallback {
+        Some(f) => println!(
+            "fallback: the identity where the best hypothesis's probability is under {:.2}: mean {:.1}°; {} pairs fall back, {} of whose best hypotheses were under {SUCCESS_DEG}°; the identity's probability then {:.3}",
+            f.below, fit.mean_fitted, f.pairs, fit.right_lost, f.probability
+        ),
+        None => {
+            println!("fallback: none (the identity would raise the mean error at every threshold)")
+        }
+    }
+    p.fallback = fit.fallback;
+    relpose::files::write_json(&refit.out, &p, "pipeline parameters")?;
+    println!("wrote {}", refit.out.display());
+    Ok(())
+}
+
 /// `relpose select`: the choice among refined hypotheses fitted to the results' candidates,
 /// written into the parameters that gave them, without their calibration (the confidence
 /// becomes the selection's share).

@@ -183,6 +183,7 @@ fn main() -> ExitCode {
                 top: relpose::pipeline::TOP,
                 no_refine: false,
                 no_identity: false,
+                fallback: false,
                 up_tolerance: relpose::pipeline::UP_TOLERANCE_DEG,
                 no_up: false,
                 no_geometric: false,
@@ -200,7 +201,14 @@ fn main() -> ExitCode {
             results,
             from_evidence: true,
             refit,
+            ..
         } => calibrate_from_evidence(results, refit),
+        Command::Calibrate {
+            results,
+            fallback: true,
+            refit,
+            ..
+        } => calibrate_fallback(results, refit),
         Command::Calibrate { results, refit, .. } => calibrate(results, refit),
         Command::Tune {
             pairs,

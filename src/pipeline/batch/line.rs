@@ -24,6 +24,8 @@ pub(super) struct Answer {
     pub(super) inliers: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub(super) probability: Option<f64>,
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub(super) fallback: bool,
     pub(super) seconds: f64,
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub(super) top: Vec<TopHypothesis>,
@@ -72,6 +74,7 @@ impl Answer {
             confidence: r.confidence,
             inliers: r.inliers,
             probability: r.probability,
+            fallback: r.fallback,
             seconds: r.seconds,
             top: r
                 .top

@@ -5,7 +5,8 @@
 //!
 //! Results are JSON Lines too: the input's fields, `"line"` (the pair's line in the list),
 //! `"estimate"`, `"confidence"`, `"probability"` (the calibrated chance of a rotation error
-//! under 10°, when the model has a calibration), `"seconds"`, `"inliers"` (the refined answer's
+//! under 10°, when the model has a calibration), `"fallback": true` where no hypothesis was
+//! probably right and the estimate is the identity, `"seconds"`, `"inliers"` (the refined answer's
 //! inlier share, when refined), `"top"` (the best distinct hypotheses with their probabilities),
 //! `"geometric_match"` (the refined geometric match the exit decides on), and with ground truth
 //! `"rot_err"` (degrees), `"trans_err"` (metres) and `"pool_rot_err"` (the least rotation error
@@ -191,6 +192,9 @@ pub struct Outcome {
     pub inliers: Option<f64>,
     /// The calibrated chance that the rotation error is under 10° (`Alignment::probability`).
     pub probability: Option<f64>,
+    /// Whether no hypothesis was probably right and the answer is the identity
+    /// (`Alignment::fallback`): the results' `"fallback": true`.
+    pub fallback: bool,
     /// The refined candidates to record (`Alignment::candidates`); empty records none.
     pub candidates: Vec<crate::pipeline::Hypothesis>,
     /// The best distinct hypotheses with their probabilities (`Alignment::hypotheses`), the
@@ -219,6 +223,7 @@ impl Outcome {
             centroid_a,
             inliers: r.refinement.as_ref().map(|f| f.inliers_after),
             probability: r.probability,
+            fallback: r.fallback,
             pool: r.candidates.iter().map(|h| h.pose).collect(),
             candidates: if candidates { r.candidates } else { Vec::new() },
             top: r.hypotheses,
@@ -235,6 +240,7 @@ impl Outcome {
             centroid_a,
             inliers: None,
             probability: None,
+            fallback: false,
             candidates: Vec::new(),
             top: Vec::new(),
             pool: Vec::new(),
