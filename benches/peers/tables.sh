@@ -35,10 +35,14 @@ for set in real tum; do
     $python benches/peers/peers.py "$out/$set/export" --out "$out/$set/peers.jsonl"
 done
 "$relpose" batch "$out/real/pairs.jsonl" --no-geometric --out "$out/real/ours-no-geometric.jsonl"
+for set in real tum; do
+    "$relpose" batch "$out/$set/pairs.jsonl" --fallback --out "$out/$set/ours-fallback.jsonl"
+done
 
 for set in synth real tum; do
     ours=("$out/$set/ours.jsonl")
     [ -e "$out/$set/ours-no-geometric.jsonl" ] && ours+=("$out/$set/ours-no-geometric.jsonl")
+    [ -e "$out/$set/ours-fallback.jsonl" ] && ours+=("$out/$set/ours-fallback.jsonl")
     "$relpose" eval merge "${ours[@]}" "$out/$set/peers.jsonl" \
         --json "$out/$set/merged.json" --markdown > "$out/$set/merged.md"
     "$relpose" eval merge "${ours[@]}" "$out/$set/peers.jsonl" \
