@@ -1,5 +1,6 @@
-//! One full alignment of the two shipped sample frames, by stage, beside Open3D's RANSAC
-//! tutorial pipeline on the same two frames, in one run. `cargo bench --bench align`.
+//! One full alignment of real pairs, by stage, beside Open3D's RANSAC tutorial pipeline on the
+//! same frames, in one run: the shipped sample pair, and two 7scenes-dev pairs that go through
+//! the recurrent steps where that folder is at hand. `cargo bench --bench align`.
 //!
 //! relpose runs as `relpose align` does on this machine: the shipped models, the matcher's
 //! kernels on the GPU unless the adapter is a CPU one (then their Rust twins), refinement on
@@ -61,28 +62,76 @@ fn run_open3d(root: &Path, a: &Path, b: &Path) -> Result<f64, String> {
         .ok_or_else(|| format!("no time in open3d_pair.py's output:\n{text}"))
 }
 
+/// Pairs timed: the shipped sample pair (95% overlap, which the geometric exit takes), and
+/// where `../shared/data/7scenes-dev` is at hand two of its pairs that go through the steps
+/// (14% and 1.5% overlap), so that the ratio is not only the exit's.
+const PAIRS: [(&str, &str, &str); 3] = [
+    ("assets/sample", "frame-000010", "frame-000050"),
+    ("../shared/data/7scenes-dev", "frame-000250", "frame-000410"),
+    ("../shared/data/7scenes-dev", "frame-000050", "frame-000410"),
+];
+
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     relpose::net::keep_freed_memory();
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let (sa, sb) = (
-        root.join("assets/sample/frame-000010"),
-        root.join("assets/sample/frame-000050"),
-    );
-    let open3d = run_open3d(root, &sa, &sb);
-
+    let pairs: Vec<(PathBuf, PathBuf)> = PAIRS
+        .iter()
+        .map(|(dir, a, b)| (root.join(dir).join(a), root.join(dir).join(b)))
+        .filter(|(a, b)| {
+            let there = |p: &Path| p.with_extension("depth.png").exists();
+            there(a) && there(b)
+        })
+        .collect();
+    // The peer first: a peer run after relpose's timings was slower (idle thread pools).
+    let open3d: Vec<Result<f64, String>> =
+        pairs.iter().map(|(a, b)| run_open3d(root, a, b)).collect();
     let gpu = Gpu::new().ok();
     let aligner = Aligner::shipped(gpu.as_ref())?;
+    let mut ratios = Vec::new();
+    for ((sa, sb), open3d) in pairs.iter().zip(open3d) {
+        let total = bench_pair(&aligner, sa, sb)?;
+        match open3d {
+            Err(why) => println!("Open3D peer skipped: {why}"),
+            Ok(o) => {
+                println!("  Open3D RANSAC tutorial pipeline: {o:.3} s per pair (median)");
+                println!("relpose/Open3D per pair: {:.2}x", total / o);
+                ratios.push(total / o);
+            }
+        }
+    }
+    if !ratios.is_empty() {
+        println!(
+            "relpose/Open3D over the {} pairs: {:?}",
+            ratios.len(),
+            ratios
+                .iter()
+                .map(|r| (r * 100.0).round() / 100.0)
+                .collect::<Vec<_>>()
+        );
+    }
+    Ok(())
+}
+
+/// One pair timed `RUNS` times after a warm-up, printed by stage; its median seconds.
+fn bench_pair(aligner: &Aligner, sa: &Path, sb: &Path) -> Result<f64, Box<dyn std::error::Error>> {
     let compute = aligner.compute();
-    let (fa, fb) = (load_7scenes(&sa)?, load_7scenes(&sb)?);
+    let (fa, fb) = (load_7scenes(sa)?, load_7scenes(sb)?);
     let size = aligner.face_size();
+    let name = |p: &Path| {
+        p.file_name()
+            .map_or(String::new(), |n| n.to_string_lossy().into())
+    };
     println!(
-        "the sample pair (frame-000010, frame-000050), {RUNS} runs after a warm-up; matcher on {}",
+        "{} and {} ({}), {RUNS} runs after a warm-up; matcher on {}",
+        name(sa),
+        name(sb),
+        sa.parent()
+            .map_or(String::new(), |p| p.display().to_string()),
         match compute {
             Compute::Cpu => "the CPU".to_string(),
             Compute::Gpu(g) => g.info().name.clone(),
         }
     );
-
     // (total, resampling with the sensor keypoints, refinement clouds, the aligner's stages)
     let mut runs: Vec<(f64, f64, f64, Timings)> = Vec::new();
     let mut error = f64::NAN;
@@ -111,6 +160,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         if run > 0 {
             runs.push((resample + clouds + align, resample, clouds, result.timings));
         }
+        if run == RUNS && result.steps.is_empty() {
+            println!("  (taken by the geometric exit: no recurrent steps)");
+        }
     }
     runs.sort_by(|x, y| x.0.total_cmp(&y.0));
     let (total, resample, clouds, t) = runs[runs.len() / 2].clone();
@@ -127,12 +179,5 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .map(|r| (r.0 * 1000.0).round() / 1000.0)
             .collect::<Vec<_>>()
     );
-    match open3d {
-        Err(why) => println!("Open3D peer skipped: {why}"),
-        Ok(o) => {
-            println!("  Open3D RANSAC tutorial pipeline: {o:.3} s per pair (median)");
-            println!("relpose/Open3D per pair: {:.1}x", total / o);
-        }
-    }
-    Ok(())
+    Ok(total)
 }

@@ -16,6 +16,9 @@ pub struct NearestTree {
     index: Vec<u32>,
     /// Per inner node: the split axis and value.
     splits: Vec<(u8, f64)>,
+    /// Per node (inner and leaf): the least and greatest coordinates of its points, so a
+    /// search skips a node whose points all lie beyond its bound.
+    boxes: Vec<([f64; 3], [f64; 3])>,
 }
 
 /// Where the node whose range is `lo..hi` splits: its left child takes `lo..mid`, its right
@@ -61,11 +64,68 @@ impl NearestTree {
             stack.push((2 * node + 1, lo, mid));
             stack.push((2 * node + 2, mid, hi));
         }
+        let points: Vec<[f64; 3]> = order.iter().map(|(p, _)| *p).collect();
+        // Every node's box, children before parents (a node's range is its children's).
+        let mut boxes = Vec::new();
+        let mut todo = vec![(0usize, 0usize, points.len())];
+        let mut nodes = Vec::new();
+        while let Some((node, lo, hi)) = todo.pop() {
+            nodes.push((node, lo, hi));
+            if hi - lo > LEAF {
+                let mid = middle(lo, hi);
+                todo.push((2 * node + 1, lo, mid));
+                todo.push((2 * node + 2, mid, hi));
+            }
+        }
+        for &(node, lo, hi) in nodes.iter().rev() {
+            if boxes.len() <= node {
+                boxes.resize(node + 1, ([0.0; 3], [0.0; 3]));
+            }
+            boxes[node] = if hi - lo <= LEAF {
+                let (mut mn, mut mx) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+                for p in &points[lo..hi] {
+                    for k in 0..3 {
+                        mn[k] = mn[k].min(p[k]);
+                        mx[k] = mx[k].max(p[k]);
+                    }
+                }
+                (mn, mx)
+            } else {
+                let (l, r) = (boxes[2 * node + 1], boxes[2 * node + 2]);
+                (
+                    std::array::from_fn(|k| l.0[k].min(r.0[k])),
+                    std::array::from_fn(|k| l.1[k].max(r.1[k])),
+                )
+            };
+        }
         NearestTree {
-            points: order.iter().map(|(p, _)| *p).collect(),
+            points,
             index: order.iter().map(|(_, k)| *k).collect(),
             splits,
+            boxes,
         }
+    }
+
+    /// A lower bound on the squared distance from `q` to every point of `node`: per axis how
+    /// far `q` lies outside the node's box, squared and summed x, y, z in order as a point's
+    /// squared distance is. Each axis's gap is at most that axis's difference to any point
+    /// inside (rounding keeps the order), so the bound is never above a point's own squared
+    /// distance and a search that skips nodes beyond its bound skips no point within it.
+    #[inline(always)]
+    fn box_gap(&self, node: usize, q: &[f64; 3]) -> f64 {
+        let (mn, mx) = &self.boxes[node];
+        let mut d2 = 0.0;
+        for k in 0..3 {
+            let g = if q[k] < mn[k] {
+                mn[k] - q[k]
+            } else if q[k] > mx[k] {
+                q[k] - mx[k]
+            } else {
+                0.0
+            };
+            d2 += g * g;
+        }
+        d2
     }
 
     /// The nearest point to `q` with a squared distance at most `max_d2` (inclusive): its index
@@ -121,8 +181,8 @@ impl NearestTree {
         out.truncate(max_count);
     }
 
-    /// The walk both searches share: the near side of each split first, skipping nodes whose
-    /// side lies beyond the bound. `visit(k, d2, bound)` sees each point of a visited leaf (tree
+    /// The walk the searches share: the near side of each split first, skipping nodes whose
+    /// box lies beyond the bound ([`NearestTree::box_gap`]). `visit(k, d2, bound)` sees each point of a visited leaf (tree
     /// order `k`, squared distance `d2`), may lower the bound, and returns true to stop.
     #[inline(always)]
     fn walk(
@@ -133,10 +193,13 @@ impl NearestTree {
     ) {
         let q = [q.x, q.y, q.z];
         let mut bound = max_d2;
-        // (node, lo, hi, the squared distance from q to the node's side of its parent's split).
+        if self.points.is_empty() {
+            return;
+        }
+        // (node, lo, hi, a lower bound on the squared distance from q to the node's points).
         let mut stack: [(usize, usize, usize, f64); 64] = [(0, 0, 0, 0.0); 64];
         let mut top = 1;
-        stack[0] = (0, 0, self.points.len(), 0.0);
+        stack[0] = (0, 0, self.points.len(), self.box_gap(0, &q));
         while top > 0 {
             top -= 1;
             let (node, lo, hi, gap) = stack[top];
@@ -163,8 +226,8 @@ impl NearestTree {
             };
             // The far side first on the stack, so that the near side is searched first. A tree
             // of u32::MAX points is 29 levels deep, one far side per level: 64 slots suffice.
-            stack[top] = (far.0, far.1, far.2, diff * diff);
-            stack[top + 1] = (near.0, near.1, near.2, 0.0);
+            stack[top] = (far.0, far.1, far.2, self.box_gap(far.0, &q));
+            stack[top + 1] = (near.0, near.1, near.2, self.box_gap(near.0, &q));
             top += 2;
         }
     }
