@@ -7,7 +7,7 @@
 //! the frames' full-resolution points. The peer is `benches/peers/open3d_pair.py`, run with
 //! the Python of `RELPOSE_PEERS_PYTHON`, else `peers-env/bin/python` (benches/peers/README.md
 //! makes it, with `peers-lib/` for Open3D's libusb); without either it is skipped with a
-//! message. It runs first: a peer run after relpose's timings was slower (idle thread pools).
+//! message. Each pair's peer runs just before relpose on the same pair.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -16,7 +16,7 @@ use std::time::Instant;
 use relpose::pipeline::{Timings, refine::Cloud, spec::FRAME_CLOUD_POINTS};
 use relpose::{Aligner, Compute, Gpu, Scan, scan::load_7scenes};
 
-const RUNS: usize = 3;
+const RUNS: usize = 5;
 
 /// Open3D's median seconds per pair over `RUNS` runs, or why it was skipped.
 fn run_open3d(root: &Path, a: &Path, b: &Path) -> Result<f64, String> {
@@ -82,13 +82,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             there(a) && there(b)
         })
         .collect();
-    // The peer first: a peer run after relpose's timings was slower (idle thread pools).
-    let open3d: Vec<Result<f64, String>> =
-        pairs.iter().map(|(a, b)| run_open3d(root, a, b)).collect();
     let gpu = Gpu::new().ok();
     let aligner = Aligner::shipped(gpu.as_ref())?;
     let mut ratios = Vec::new();
-    for ((sa, sb), open3d) in pairs.iter().zip(open3d) {
+    for (sa, sb) in &pairs {
+        // Each pair's peer just before relpose on it, so that both see the machine alike (it
+        // is shared and drifts); after a pause, since a peer run right after relpose's was
+        // slower (its idle thread pool still spinning).
+        std::thread::sleep(std::time::Duration::from_millis(500));
+        let open3d = run_open3d(root, sa, sb);
         let total = bench_pair(&aligner, sa, sb)?;
         match open3d {
             Err(why) => println!("Open3D peer skipped: {why}"),

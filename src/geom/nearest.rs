@@ -116,13 +116,8 @@ impl NearestTree {
         let (mn, mx) = &self.boxes[node];
         let mut d2 = 0.0;
         for k in 0..3 {
-            let g = if q[k] < mn[k] {
-                mn[k] - q[k]
-            } else if q[k] > mx[k] {
-                q[k] - mx[k]
-            } else {
-                0.0
-            };
+            // Without branches: at most one of the two differences is positive.
+            let g = (mn[k] - q[k]).max(q[k] - mx[k]).max(0.0);
             d2 += g * g;
         }
         d2
