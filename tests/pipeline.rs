@@ -1881,6 +1881,26 @@ fn calibrate_fits_results_into_parameters() {
         p.matcher,
         relpose::pipeline::shipped::params().unwrap().matcher
     );
+    // A fallback fitted on the earlier probabilities is left out, and that is said.
+    let mut with_fallback = p.clone();
+    with_fallback.fallback = Some(relpose::pipeline::Fallback {
+        below: 0.2,
+        probability: 0.05,
+        pairs: 9,
+    });
+    let given = dir.join("given.json");
+    std::fs::write(&given, serde_json::to_string(&with_fallback).unwrap()).unwrap();
+    let again = dir.join("again.json");
+    let said = relpose_ok(&[
+        "calibrate",
+        results.to_str().unwrap(),
+        "--params",
+        given.to_str().unwrap(),
+        "--out",
+        again.to_str().unwrap(),
+    ]);
+    assert!(String::from_utf8_lossy(&said.stdout).contains("fallback, fitted on the earlier"));
+    assert_eq!(PipelineParams::read(&again).unwrap().fallback, None);
 
     // A line without ground truth is an error that names the file.
     std::fs::write(&results, "{\"method\": \"ours\", \"confidence\": 0.2}\n").unwrap();

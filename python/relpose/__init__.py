@@ -167,16 +167,26 @@ class Aligner:
 
     device: "auto" (the GPU if one opens; on a CPU adapter such as lavapipe the network runs
     on candle), "gpu" or "cpu". weights: safetensors from `relpose train`; params: pipeline
-    parameters (JSON); either aligns every pair with one model.
+    parameters (JSON); either aligns every pair with one model. fallback: answer the identity
+    where no hypothesis is probably right (`relpose align --fallback`; off by default).
     """
 
-    def __init__(self, device: str = "auto", weights: Optional[str] = None, params: Optional[str] = None) -> None:
+    def __init__(
+        self,
+        device: str = "auto",
+        weights: Optional[str] = None,
+        params: Optional[str] = None,
+        fallback: bool = False,
+    ) -> None:
         if device not in ("auto", "gpu", "cpu"):
             raise ValueError(f'device: {device!r}; expected "auto", "gpu" or "cpu"')
+        if not isinstance(fallback, bool):
+            raise ValueError(f"fallback: {fallback!r}; expected True or False")
         self._aligner = _relpose.Aligner(
             device,
             None if weights is None else str(weights),
             None if params is None else str(params),
+            fallback,
         )
 
     def align(self, a: Frame, b: Frame) -> Alignment:

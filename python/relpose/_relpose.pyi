@@ -73,7 +73,11 @@ class Alignment:
 
 class Aligner:
     def __init__(
-        self, device: str = "auto", weights: Optional[str] = None, params: Optional[str] = None
+        self,
+        device: str = "auto",
+        weights: Optional[str] = None,
+        params: Optional[str] = None,
+        fallback: bool = False,
     ) -> None: ...
     def align(self, a: Frame, b: Frame) -> Alignment: ...
     def align_line(self, text: str, base: str, line: int = 1, list: str = "pairs.jsonl") -> str: ...

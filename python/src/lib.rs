@@ -383,13 +383,15 @@ impl Aligner {
     /// `device`: "auto" (the GPU if one opens; on a CPU adapter such as lavapipe the network
     /// runs on candle), "gpu" or "cpu". `weights`: a safetensors file from `relpose train`,
     /// `params`: pipeline parameters (JSON); either aligns every pair with one model.
+    /// `fallback`: the identity where no hypothesis is probably right (`align --fallback`).
     #[new]
-    #[pyo3(signature = (device="auto", weights=None, params=None))]
+    #[pyo3(signature = (device="auto", weights=None, params=None, fallback=false))]
     fn new(
         py: Python<'_>,
         device: &str,
         weights: Option<PathBuf>,
         params: Option<PathBuf>,
+        fallback: bool,
     ) -> PyResult<Aligner> {
         let device = match device {
             "auto" => DeviceChoice::Auto,
@@ -401,12 +403,13 @@ impl Aligner {
                 )));
             }
         };
-        let builder = AlignerBuilder {
+        let mut builder = AlignerBuilder {
             weights,
             params,
             device,
             ..AlignerBuilder::default()
         };
+        builder.options.fallback = fallback;
         py.detach(|| {
             let gpu = match device {
                 DeviceChoice::Cpu => None,

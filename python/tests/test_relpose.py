@@ -57,6 +57,7 @@ def test_an_alignment_carries_what_align_json_writes(aligner, sample):
     assert r.hypotheses and np.allclose(r.hypotheses[0].pose, r.pose)
     assert all(0.0 <= (h.probability or 0.0) <= 1.0 for h in r.hypotheses)
     assert isinstance(r.steps, list) and isinstance(r.timings, dict)
+    assert r.fallback is False and d["fallback"] is False
     # The frames' own ground truth: within 1° and 2 cm, as the Rust tests hold it.
     a, b = sample
     truth = np.linalg.inv(b.camera_to_world) @ a.camera_to_world
@@ -154,6 +155,8 @@ def test_bad_names_and_arguments_are_errors_naming_them(aligner, sample, tmp_pat
         aligner.align(sample[0], "frame-000050")
     with pytest.raises(ValueError, match="device"):
         relpose.Aligner(device="tpu")
+    with pytest.raises(ValueError, match="fallback"):
+        relpose.Aligner(fallback="yes")
     with pytest.raises(FileNotFoundError, match="nothing.safetensors"):
         relpose.Aligner(weights=str(tmp_path / "nothing.safetensors"))
 
@@ -201,3 +204,12 @@ def test_open3d_images_are_taken_where_open3d_is_installed(sample):
     f = relpose.Frame.from_open3d(rgbd, intrinsic)
     assert (f.width, f.height) == (a.width, a.height)
     np.testing.assert_allclose(f.depth, a.depth, atol=1e-6)
+
+
+def test_the_fallback_is_asked_for_and_keeps_a_probably_right_answer(aligner, sample):
+    # The sample pair's answer is probably right (0.96): asking for the fallback keeps it.
+    plain = aligner.align(*sample)
+    asked = relpose.Aligner(fallback=True).align(*sample)
+    assert asked.fallback is False
+    np.testing.assert_allclose(asked.pose, plain.pose, atol=1e-12)
+    assert asked.probability == plain.probability

@@ -199,6 +199,7 @@ pub(crate) fn calibrate(results: &std::path::Path, refit: &RefitArgs) -> Result<
     p.calibration = Some(c);
     // The curve is what gives the probabilities now, not an earlier evidence model.
     p.probability = None;
+    drop_fallback(&mut p);
     relpose::files::write_json(out, &p, "pipeline parameters")?;
     println!("wrote {}", out.display());
     Ok(())
@@ -236,6 +237,7 @@ pub(crate) fn calibrate_from_evidence(results: &std::path::Path, refit: &RefitAr
     p.probability = Some(fit.model);
     // The model takes the curve's place.
     p.calibration = None;
+    drop_fallback(&mut p);
     p.geometric_exit = fit.exit;
     match &p.geometric_exit {
         Some(g) => println!(
@@ -247,6 +249,16 @@ pub(crate) fn calibrate_from_evidence(results: &std::path::Path, refit: &RefitAr
     relpose::files::write_json(&refit.out, &p, "pipeline parameters")?;
     println!("wrote {}", refit.out.display());
     Ok(())
+}
+
+/// A fallback's threshold is on the probabilities it was fitted with: new ones leave it out,
+/// and say so.
+fn drop_fallback(p: &mut relpose::pipeline::PipelineParams) {
+    if p.fallback.take().is_some() {
+        println!(
+            "the identity fallback, fitted on the earlier probabilities, is left out: fit it again on these parameters' results (relpose calibrate --fallback)"
+        );
+    }
 }
 
 /// `relpose calibrate --fallback`: the identity fallback fitted to the results' pairs (their
