@@ -9,15 +9,21 @@ joins a running cluster (`ray start --head` on one machine, `ray start --address
 on the others), where every machine has relpose installed (`pip install ./python`) and sees
 the list's scans at the same paths. Results are written in the order pairs finish, each line
 flushed as it arrives; `relpose eval table results.jsonl` reads them.
+
+As `relpose batch`: one run writes a results file at a time (an exclusive lock, which batch
+honours too), a rerun on the same file skips the pairs finished with the same models and
+options (by the lines' "input_hash" and "options_hash") and aligns the rest, and a torn last
+line (a run stopped mid-write) is cut off.
 """
 
 from __future__ import annotations
 
 import argparse
+import fcntl
 import json
 import os
 import sys
-from typing import Iterator, Optional, Tuple
+from typing import Iterator, Optional, Set, Tuple
 
 import ray
 from ray.util import ActorPool
@@ -35,6 +41,9 @@ class Worker:
     def align(self, text: str, base: str, line: int, list_name: str) -> str:
         return self.aligner.align_line(text, base, line, list_name)
 
+    def options_hash(self) -> str:
+        return self.aligner.options_hash
+
 
 def pair_lines(path: str) -> Iterator[Tuple[int, str]]:
     """The list's pair lines with their 1-based numbers, blank lines and # comments skipped,
@@ -46,6 +55,33 @@ def pair_lines(path: str) -> Iterator[Tuple[int, str]]:
                 yield number, t
 
 
+def finished(out, options_hash: str) -> Set[str]:
+    """The "input_hash" of every pair `out` (opened for reading and appending, locked) holds
+    an answer for under `options_hash`; a torn last line is cut off, and a line that is not
+    a result is an error (someone else's file)."""
+    out.seek(0)
+    done: Set[str] = set()
+    at = 0
+    for number, raw in enumerate(iter(out.readline, ""), start=1):
+        try:
+            v = json.loads(raw)
+        except json.JSONDecodeError:
+            if not raw.endswith("\n") and raw.lstrip().startswith("{"):
+                out.truncate(at)  # torn by a run stopped mid-write
+                break
+            if raw.strip():
+                raise ValueError(f"{out.name}: line {number} is not a relpose result")
+            v = None
+        if isinstance(v, dict) and "error" not in v and "estimate" in v:
+            if v.get("options_hash") == options_hash and "input_hash" in v:
+                done.add(v["input_hash"])
+        at += len(raw.encode("utf-8"))
+        if not raw.endswith("\n") and v is not None:
+            out.write("\n")  # whole but for its newline
+    out.seek(0, os.SEEK_END)
+    return done
+
+
 def run(
     list_path: str,
     out_path: str,
@@ -53,18 +89,39 @@ def run(
     address: Optional[str] = None,
     device: str = "auto",
 ) -> Tuple[int, int]:
-    """Aligns every pair of `list_path` into `out_path` over `workers` Ray actors; returns
-    (aligned, failed)."""
+    """Aligns every pair of `list_path` not yet finished in `out_path` over `workers` Ray
+    actors; returns (aligned, failed)."""
+    import relpose
+
     if not ray.is_initialized():
         ray.init(address=address, include_dashboard=False, log_to_driver=False)
     base = os.path.dirname(os.path.abspath(list_path))
-    pool = ActorPool([Worker.remote(device) for _ in range(workers)])
+    actors = [Worker.remote(device) for _ in range(workers)]
+    # The workers' models and options, as their lines will record them.
+    options_hash = ray.get(actors[0].options_hash.remote())
     aligned = failed = 0
-    with open(out_path, "a", encoding="utf-8") as out:
-        lines = pair_lines(list_path)
+    with open(out_path, "a+", encoding="utf-8") as out:
+        try:
+            fcntl.flock(out, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise RuntimeError(
+                f"{out_path}: is being written by another run; one run writes a results file at a time"
+            ) from None
+        done = finished(out, options_hash)
+        skipped = [0]
+
+        def unfinished() -> Iterator[Tuple[int, str]]:
+            for number, text in pair_lines(list_path):
+                if relpose.line_hash(text) in done:
+                    skipped[0] += 1
+                else:
+                    yield number, text
+
+        todo = unfinished()
+        pool = ActorPool(actors)
         # A bounded number in flight: the list is streamed, not submitted whole.
         in_flight = 0
-        for number, text in lines:
+        for number, text in todo:
             pool.submit(lambda w, v: w.align.remote(v[1], base, v[0], list_path), (number, text))
             in_flight += 1
             if in_flight >= 4 * workers:
@@ -72,6 +129,8 @@ def run(
                 in_flight -= 1
         while pool.has_next():
             aligned, failed = _write(pool.get_next_unordered(), out, aligned, failed)
+    if skipped[0]:
+        print(f"relpose: {skipped[0]} pairs were finished before: skipped", file=sys.stderr)
     return aligned, failed
 
 

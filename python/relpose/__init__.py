@@ -20,9 +20,9 @@ from typing import Any, Optional, Sequence
 import numpy as np
 
 from . import _relpose
-from ._relpose import Alignment, Hypothesis
+from ._relpose import Alignment, Hypothesis, line_hash
 
-__all__ = ["Aligner", "Frame", "Alignment", "Hypothesis", "__version__"]
+__all__ = ["Aligner", "Frame", "Alignment", "Hypothesis", "line_hash", "__version__"]
 __version__ = _relpose.__version__
 
 
@@ -206,6 +206,12 @@ class Aligner:
     def describe(self) -> str:
         """The models and where they run, in words."""
         return self._aligner.describe()
+
+    @property
+    def options_hash(self) -> str:
+        """What `relpose batch` records of the models and options ("options_hash"): a rerun
+        skips the pairs finished with the same."""
+        return self._aligner.options_hash
 
     def __repr__(self) -> str:
         return repr(self._aligner)

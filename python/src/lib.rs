@@ -483,6 +483,13 @@ impl Aligner {
         self.aligner.describe()
     }
 
+    /// What `relpose batch` records of the models and options (`"options_hash"`): a rerun
+    /// skips the pairs finished with the same.
+    #[getter]
+    fn options_hash(&self) -> String {
+        self.options_hash.clone()
+    }
+
     fn __repr__(&self) -> String {
         format!("Aligner({})", self.aligner.describe())
     }
@@ -497,8 +504,16 @@ fn rayon_join<A: Send, B: Send>(
     rayon::join(a, b)
 }
 
+/// What `relpose batch` records of a pair list's line (`"input_hash"`): the hash of its text,
+/// trimmed.
+#[pyfunction]
+fn line_hash(text: &str) -> String {
+    relpose::pipeline::batch::stable_hash(&[text.trim().as_bytes()])
+}
+
 #[pymodule]
 fn _relpose(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(line_hash, m)?)?;
     m.add_class::<Aligner>()?;
     m.add_class::<Frame>()?;
     m.add_class::<Alignment>()?;

@@ -65,6 +65,26 @@ def test_ray_example_writes_what_relpose_batch_writes(relpose_bin, root, tmp_pat
         np.testing.assert_allclose(
             np.array(g["estimate"]["matrix"]), np.array(w["estimate"]["matrix"]), atol=1e-9
         )
+    # A rerun skips the finished pairs, tries the failed ones again and cuts a torn line off;
+    # while the file is locked (as relpose batch locks it) a second run is refused.
+    before = ray_out.read_text()
+    with open(ray_out, "a") as f:
+        f.write('{"a": "x", "estim')
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        assert ray_batch.run(str(pairs), str(ray_out), workers=2) == (0, 2)
+        import fcntl
+
+        with open(ray_out, "a") as held:
+            fcntl.flock(held, fcntl.LOCK_EX)
+            with pytest.raises(RuntimeError, match="another run"):
+                ray_batch.run(str(pairs), str(ray_out), workers=1)
+    finally:
+        ray.shutdown()
+    after = ray_out.read_text()
+    assert after.startswith(before)
+    assert all(isinstance(json.loads(l), dict) for l in after.splitlines())  # nothing torn
+    assert len(after.splitlines()) == len(before.splitlines()) + 2
     # The table reads the Ray run's results as it reads batch's.
     table = subprocess.run([relpose_bin, "eval", "table", str(ray_out)], capture_output=True, text=True)
     # No ground truth in this list: the table says so rather than inventing rows.
