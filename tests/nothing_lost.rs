@@ -349,6 +349,12 @@ fn outputs_that_would_overwrite_inputs_are_refused_before_any_work() {
     .unwrap();
     std::fs::hard_link(dir.join("frame-000050.pose.txt"), dir.join("linked.txt")).unwrap();
     std::os::unix::fs::symlink(dir.join("frame-000010.depth.png"), dir.join("link.png")).unwrap();
+    std::fs::write(
+        dir.join("pairs.jsonl"),
+        "{\"a\": \"frame-000010\", \"b\": \"frame-000050\"}\n",
+    )
+    .unwrap();
+    std::fs::write(dir.join("weights.safetensors"), b"earlier weights").unwrap();
     let d = |name: &str| dir.join(name).to_str().unwrap().to_string();
     let (a, b) = (d("frame-000010"), d("frame-000050"));
     let before = snapshot(&dir);
@@ -393,6 +399,31 @@ fn outputs_that_would_overwrite_inputs_are_refused_before_any_work() {
         (
             words(&["scan", "show", &a, "--out", &d("frame-000010.depth.png")]),
             "the frame",
+        ),
+        // Folders of outputs: export's pairs.jsonl, and a training run's weights.
+        (
+            words(&[
+                "eval",
+                "export",
+                &d("pairs.jsonl"),
+                "--out",
+                dir.to_str().unwrap(),
+            ]),
+            "the pair list",
+        ),
+        (
+            words(&[
+                "train",
+                "--data",
+                dir.to_str().unwrap(),
+                "--init",
+                &d("weights.safetensors"),
+                "--out",
+                dir.to_str().unwrap(),
+                "--steps",
+                "1",
+            ]),
+            "--init",
         ),
     ];
     for (args, words) in cases {

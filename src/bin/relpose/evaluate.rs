@@ -12,6 +12,11 @@ pub(crate) fn eval_export(
     use relpose::eval::peers::{ExportPair, export, frame_points, scan_points};
     use std::collections::HashMap;
     relpose::scan::check_face_size(size)?;
+    // OUT/pairs.jsonl is written whole at the end: never over the list it is made from.
+    relpose::files::Guard::new()
+        .file("the pair list", Some(list))
+        .output("--out's pairs.jsonl", Some(&out.join("pairs.jsonl")))
+        .check()?;
     let mut known: HashMap<String, (Vec<relpose::eval::peers::Point>, nalgebra::Vector3<f64>)> =
         HashMap::new();
     let mut pairs = Vec::new();

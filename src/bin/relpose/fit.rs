@@ -66,6 +66,33 @@ pub(crate) fn train(
     descriptor: &DescriptorLossArgs,
 ) -> Result<()> {
     use relpose::train::{RunEvent, RunOptions, TrainOptions, run};
+    // The run's files in OUT stay clear of what it reads (a resumed run's checkpoint is both,
+    // on purpose): `--init OUT/weights.safetensors` would be overwritten at the end.
+    let mut guard = relpose::files::Guard::new()
+        .file("--init", init.as_deref())
+        .file("--teacher", descriptor.teacher.as_deref())
+        .input(
+            "the dataset",
+            relpose::files::Input::Folder {
+                dir: data.to_path_buf(),
+                extensions: &["png", "exr", "json", "txt"],
+            },
+        );
+    for name in [
+        "weights.safetensors",
+        "weights-f16.safetensors",
+        "options.json",
+        "train.log",
+    ] {
+        guard = guard.output(format!("--out's {name}"), Some(&out.join(name)));
+    }
+    if !resume {
+        guard = guard.output(
+            "--out's checkpoint.safetensors",
+            Some(&out.join("checkpoint.safetensors")),
+        );
+    }
+    guard.check()?;
     let mut opts = TrainOptions::new(relpose::net::NetConfig::by_name(config)?);
     opts.descriptor_weight = descriptor.descriptor_weight;
     opts.descriptor_margin = descriptor.descriptor_margin;
