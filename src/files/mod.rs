@@ -237,6 +237,20 @@ pub fn present(path: &Path) -> bool {
     std::fs::symlink_metadata(path).is_ok()
 }
 
+/// One line of `reader` into `buf` (cleared first), reading at most `cap` bytes and its
+/// newline: the bytes read, 0 at the end; more than `cap` means a longer line, whose rest is
+/// still to be read. Streamed readers of lists and results take their lines through this, so
+/// an endless line costs `cap` bytes, not the file.
+pub(crate) fn read_line_capped(
+    reader: &mut impl std::io::BufRead,
+    cap: usize,
+    buf: &mut Vec<u8>,
+) -> std::io::Result<usize> {
+    use std::io::{BufRead, Read};
+    buf.clear();
+    reader.take(cap as u64 + 1).read_until(b'\n', buf)
+}
+
 /// Checks that `path` is a regular file of at most `max_bytes` and returns its size. Anything
 /// else is refused before it is opened: a FIFO would block forever, a device never end.
 pub(crate) fn check_regular_file(path: &Path, max_bytes: u64) -> Result<u64> {

@@ -308,7 +308,6 @@ pub fn read_results(path: &Path) -> Result<Results> {
 /// Several results files as one (the shards of a batch, say), streamed in order: a pair
 /// answered in more than one counts once, by its last line.
 pub fn read_results_files(paths: &[&Path]) -> Result<Results> {
-    use std::io::{BufRead, Read};
     let mut reading = Reading::default();
     for path in paths {
         crate::files::check_regular_file(path, u64::MAX)?;
@@ -316,10 +315,7 @@ pub fn read_results_files(paths: &[&Path]) -> Result<Results> {
         let mut reader = std::io::BufReader::new(file);
         let mut buf = Vec::new();
         for number in 1.. {
-            buf.clear();
-            let n = (&mut reader)
-                .take(RESULT_LINE_BYTES as u64 + 1)
-                .read_until(b'\n', &mut buf)
+            let n = crate::files::read_line_capped(&mut reader, RESULT_LINE_BYTES, &mut buf)
                 .map_err(|e| Error::io(*path, e))?;
             if n == 0 {
                 break;

@@ -190,10 +190,7 @@ fn read_earlier(file: &mut std::fs::File, out: &Path, options_hash: &str) -> Res
     let mut buf = Vec::new();
     let (mut at, mut number) = (0u64, 0usize);
     loop {
-        buf.clear();
-        let n = (&mut reader)
-            .take(RESULT_LINE_BYTES as u64 + 1)
-            .read_until(b'\n', &mut buf)
+        let n = crate::files::read_line_capped(&mut reader, RESULT_LINE_BYTES, &mut buf)
             .map_err(|e| Error::io(out, e))?;
         if n == 0 {
             break;
@@ -265,11 +262,7 @@ fn pair_lines(list: &Path) -> Result<impl Iterator<Item = Result<(usize, String)
     let mut buf = Vec::new();
     Ok(std::iter::from_fn(move || {
         loop {
-            buf.clear();
-            let n = match (&mut reader)
-                .take(MAX_LINE as u64 + 1)
-                .read_until(b'\n', &mut buf)
-            {
+            let n = match crate::files::read_line_capped(&mut reader, MAX_LINE, &mut buf) {
                 Ok(n) => n,
                 Err(e) => return Some(Err(Error::io(&list, e))),
             };
