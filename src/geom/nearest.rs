@@ -1,5 +1,5 @@
 //! The nearest point within a bound, for the ICP: a static k-d tree whose query allocates
-//! nothing and shrinks its bound as it finds points (kiddo's `nearest_n_within` keeps a heap
+//! nothing, skips nodes by the box of their points and shrinks its bound as it finds points (kiddo's `nearest_n_within` keeps a heap
 //! and returns a vector for every query, which was most of the ICP's time).
 
 use nalgebra::Vector3;
@@ -177,8 +177,9 @@ impl NearestTree {
     }
 
     /// The walk the searches share: the near side of each split first, skipping nodes whose
-    /// box lies beyond the bound ([`NearestTree::box_gap`]). `visit(k, d2, bound)` sees each point of a visited leaf (tree
-    /// order `k`, squared distance `d2`), may lower the bound, and returns true to stop.
+    /// box lies beyond the bound ([`NearestTree::box_gap`]). `visit(k, d2, bound)` sees each
+    /// point of a visited leaf (tree order `k`, squared distance `d2`), may lower the bound,
+    /// and returns true to stop.
     #[inline(always)]
     fn walk(
         &self,
