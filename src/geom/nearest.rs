@@ -1,6 +1,7 @@
 //! The nearest point within a bound, for the ICP: a static k-d tree whose query allocates
-//! nothing, skips nodes by the box of their points and shrinks its bound as it finds points (kiddo's `nearest_n_within` keeps a heap
-//! and returns a vector for every query, which was most of the ICP's time).
+//! nothing, skips nodes by the box of their points and shrinks its bound as it finds points
+//! (kiddo's `nearest_n_within` keeps a heap and returns a vector for every query, which was
+//! most of the ICP's time).
 
 use nalgebra::Vector3;
 
