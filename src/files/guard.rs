@@ -32,6 +32,17 @@ pub enum Input {
 /// The extensions of the files a folder of frames holds (images, pose and camera text, EXR).
 pub const FRAME_FILES: &[&str] = &["png", "jpg", "jpeg", "txt", "exr"];
 
+impl Input {
+    /// A synthetic dataset (`relpose synth`'s folder): its images, EXR depth, view JSON and
+    /// text, here and below.
+    pub fn dataset(dir: &Path) -> Input {
+        Input::Folder {
+            dir: dir.to_path_buf(),
+            extensions: &["png", "exr", "json", "txt"],
+        }
+    }
+}
+
 /// What one command reads and writes, checked before its work ([`Guard::check`]).
 #[derive(Default)]
 pub struct Guard {

@@ -52,12 +52,13 @@ pub fn fit(samples: &[FallbackSample]) -> Result<FallbackFit> {
             "fallback: a pair with errors or a probability out of range: {s:?}"
         )));
     }
-    let mean_at = |below: f64| {
-        let f = Fallback {
-            below,
-            probability: 0.0,
-            pairs: 0,
-        };
+    // A threshold's fallback, its record left for the one fitted.
+    let at = |below: f64| Fallback {
+        below,
+        probability: 0.0,
+        pairs: 0,
+    };
+    let mean_at = |f: &Fallback| {
         samples
             .iter()
             .map(|s| {
@@ -74,7 +75,7 @@ pub fn fit(samples: &[FallbackSample]) -> Result<FallbackFit> {
     let (mut below, mut least) = (0.0, mean_best);
     for k in 1..=STEPS {
         let t = k as f64 / STEPS as f64;
-        let m = mean_at(t);
+        let m = mean_at(&at(t));
         if m < least - 1e-9 {
             (below, least) = (t, m);
         }
@@ -90,8 +91,11 @@ pub fn fit(samples: &[FallbackSample]) -> Result<FallbackFit> {
             right_lost: 0,
         });
     }
-    let applies = |s: &&FallbackSample| s.best_probability.is_none_or(|p| p < below);
-    let fell: Vec<&FallbackSample> = samples.iter().filter(applies).collect();
+    let chosen = at(below);
+    let fell: Vec<&FallbackSample> = samples
+        .iter()
+        .filter(|s| chosen.applies(s.best_probability))
+        .collect();
     let identity_right = fell
         .iter()
         .filter(|s| s.identity_error < SUCCESS_DEG)

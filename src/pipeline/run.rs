@@ -434,25 +434,22 @@ impl<'r> Run<'r> {
         .collect();
         set_probabilities(&mut kept, &pool, &self.model.params);
         let calibration = self.model.params.calibration;
-        let (pose, confidence) = kept
-            .first()
-            .map_or((Pose::identity(), 0.0), |h| (h.pose, h.confidence));
-        let mut probability = match kept.first() {
-            Some(h) => h.probability,
-            None => calibration.map(|c| c.probability(0.0)),
-        };
-        let mut refinement = kept.first().and_then(|h| h.refinement.clone());
+        let best = kept.first();
         // No hypothesis probably right: the identity is the answer, the hypotheses stay.
-        let fallback = self.model.params.fallback.filter(|f| {
-            self.options.fallback && f.applies(kept.first().and_then(|h| h.probability))
-        });
-        let (pose, confidence) = match fallback {
-            Some(f) => {
-                probability = Some(f.probability);
-                refinement = None;
-                (Pose::identity(), 0.0)
-            }
-            None => (pose, confidence),
+        let fallback = self
+            .model
+            .params
+            .fallback
+            .filter(|f| self.options.fallback && f.applies(best.and_then(|h| h.probability)));
+        let (pose, confidence, probability, refinement) = match (fallback, best) {
+            (Some(f), _) => (Pose::identity(), 0.0, Some(f.probability), None),
+            (None, Some(h)) => (h.pose, h.confidence, h.probability, h.refinement.clone()),
+            (None, None) => (
+                Pose::identity(),
+                0.0,
+                calibration.map(|c| c.probability(0.0)),
+                None,
+            ),
         };
         Ok(Alignment {
             pose,

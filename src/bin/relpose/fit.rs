@@ -71,13 +71,7 @@ pub(crate) fn train(
     let mut guard = relpose::files::Guard::new()
         .file("--init", init.as_deref())
         .file("--teacher", descriptor.teacher.as_deref())
-        .input(
-            "the dataset",
-            relpose::files::Input::Folder {
-                dir: data.to_path_buf(),
-                extensions: &["png", "exr", "json", "txt"],
-            },
-        );
+        .input("the dataset", relpose::files::Input::dataset(data));
     for name in [
         "weights.safetensors",
         "weights-f16.safetensors",

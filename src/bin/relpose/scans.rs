@@ -170,13 +170,7 @@ pub(crate) fn synth(command: &Option<SynthCommand>, generate: &SynthGenerate) ->
 /// Refuses an `--out` among a synthetic dataset's own files.
 fn check_dataset_out(dir: &std::path::Path, out: &std::path::Path) -> Result<()> {
     relpose::files::Guard::new()
-        .input(
-            "the dataset",
-            relpose::files::Input::Folder {
-                dir: dir.to_path_buf(),
-                extensions: &["png", "exr", "json", "txt"],
-            },
-        )
+        .input("the dataset", relpose::files::Input::dataset(dir))
         .output("--out", Some(out))
         .check()
 }
