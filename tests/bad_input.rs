@@ -41,8 +41,9 @@ fn assert_says<T>(result: relpose::Result<T>, file: &Path, words: &str) {
     );
 }
 
-/// A copy of the shipped sample frame 10 in its own folder; returns the frame's prefix.
-fn sample_copy(name: &str) -> PathBuf {
+/// A copy of the shipped sample frame 10 in its own folder; returns the folder (removed when
+/// it goes) and the frame's prefix.
+fn sample_copy(name: &str) -> (common::Scratch, PathBuf) {
     let dir = common::scratch(name);
     for suffix in ["color.jpg", "depth.png", "pose.txt"] {
         std::fs::copy(
@@ -56,7 +57,8 @@ fn sample_copy(name: &str) -> PathBuf {
         dir.join("camera-intrinsics.txt"),
     )
     .unwrap();
-    dir.join("frame-000010")
+    let frame = dir.join("frame-000010");
+    (dir, frame)
 }
 
 fn sibling(frame: &Path, suffix: &str) -> PathBuf {
@@ -71,7 +73,7 @@ fn write_depth16(path: &Path, w: u32, h: u32, value: u16) {
 
 #[test]
 fn torn_and_implausible_frames_are_refused_naming_the_file() {
-    let frame = sample_copy("bad_frames");
+    let (_dir, frame) = sample_copy("bad_frames");
     let k = frame.with_file_name("camera-intrinsics.txt");
     let color = sibling(&frame, ".color.jpg");
     let depth = sibling(&frame, ".depth.png");
@@ -213,7 +215,7 @@ fn float_depth_that_is_infinite_huge_or_claims_a_huge_size_is_refused() {
 #[cfg(unix)]
 #[test]
 fn fifos_links_that_loop_and_device_nodes_are_neither_read_nor_replaced() {
-    let frame = sample_copy("bad_special");
+    let (_dir, frame) = sample_copy("bad_special");
     let depth = sibling(&frame, ".depth.png");
     std::fs::remove_file(&depth).unwrap();
     let fifo = |p: &Path| {
@@ -324,12 +326,12 @@ fn tiny_dataset() -> &'static Path {
             |_, _| {},
         )
         .unwrap();
-        root
+        root.keep()
     })
 }
 
 /// A copy of the tiny dataset that a test may spoil.
-fn dataset_copy(name: &str) -> PathBuf {
+fn dataset_copy(name: &str) -> common::Scratch {
     let copy = common::scratch(name);
     let ok = std::process::Command::new("cp")
         .arg("-r")

@@ -441,11 +441,16 @@ fn run(
     )
 }
 
-fn batch_files(name: &str, text: &str) -> (std::path::PathBuf, std::path::PathBuf) {
+/// A folder (removed when it goes) holding the pair list `text`, the list and the results' path.
+fn batch_files(
+    name: &str,
+    text: &str,
+) -> (common::Scratch, std::path::PathBuf, std::path::PathBuf) {
     let dir = scratch(name);
     let list = dir.join("pairs.jsonl");
     std::fs::write(&list, text).unwrap();
-    (list, dir.join("results.jsonl"))
+    let out = dir.join("results.jsonl");
+    (dir, list, out)
 }
 
 /// Results carry the top hypotheses with their probabilities and (with ground truth) their
@@ -454,7 +459,7 @@ fn batch_files(name: &str, text: &str) -> (std::path::PathBuf, std::path::PathBu
 #[test]
 fn batch_results_carry_the_top_and_the_pool_and_the_table_counts_them() {
     use relpose::pipeline::Hypothesis;
-    let (list, out) = batch_files(
+    let (_dir, list, out) = batch_files(
         "batch_top",
         &format!(
             "{{\"a\": \"x1\", \"b\": \"y1\", \"pose\": {IDENTITY}, \"bucket\": \"[0.5,1]\"}}\n\
@@ -522,7 +527,7 @@ fn batch_results_carry_the_top_and_the_pool_and_the_table_counts_them() {
 #[test]
 fn batch_reports_bad_pairs_resumes_and_redoes_a_torn_line() {
     let identity = IDENTITY;
-    let (list, out) = batch_files(
+    let (_dir, list, out) = batch_files(
         "batch_resume",
         &format!(
             "{{\"a\": \"x1\", \"b\": \"y1\", \"id\": \"one\", \"bucket\": \"[0.5,1]\", \"pose\": {{\"matrix\": {identity}}}}}\n\

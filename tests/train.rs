@@ -34,7 +34,7 @@ fn run_opts(
     }
 }
 
-fn tiny_dataset(name: &str) -> std::path::PathBuf {
+fn tiny_dataset(name: &str) -> common::Scratch {
     let root = common::scratch(name);
     // Enough rooms that the train split is not empty (80% of rooms land there).
     dataset::generate(

@@ -41,12 +41,53 @@ pub fn assert_close(what: &str, got: &[f32], want: &[f32], atol: f32, rtol: f32)
     }
 }
 
-/// A scratch folder under the system temp dir, emptied first.
-pub fn scratch(name: &str) -> std::path::PathBuf {
+/// A scratch folder under the system temp dir, emptied first ([`scratch`]): removed when the
+/// test that made it passes, kept (for a look at what it wrote) when it fails.
+pub struct Scratch(std::path::PathBuf);
+
+impl std::ops::Deref for Scratch {
+    type Target = std::path::PathBuf;
+    fn deref(&self) -> &std::path::PathBuf {
+        &self.0
+    }
+}
+
+impl AsRef<std::path::Path> for Scratch {
+    fn as_ref(&self) -> &std::path::Path {
+        &self.0
+    }
+}
+
+impl AsRef<std::ffi::OsStr> for Scratch {
+    fn as_ref(&self) -> &std::ffi::OsStr {
+        self.0.as_os_str()
+    }
+}
+
+impl Scratch {
+    /// The folder, kept after the test: for one that several tests share from a static.
+    pub fn keep(self) -> std::path::PathBuf {
+        let dir = self.0.clone();
+        std::mem::forget(self);
+        dir
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        if !std::thread::panicking() {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+}
+
+/// A scratch folder under the system temp dir, emptied first; a whole test run's left a few
+/// hundred MB in /tmp before they went with their tests.
+pub fn scratch(name: &str) -> Scratch {
     let dir = std::env::temp_dir().join(format!("relpose-test-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
-    dir
+    Scratch(dir)
 }
 
 /// A JSON Lines file (results, pair lists) as one value per line.
