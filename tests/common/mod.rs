@@ -81,8 +81,8 @@ impl Drop for Scratch {
     }
 }
 
-/// A scratch folder under the system temp dir, emptied first; a whole test run's left a few
-/// hundred MB in /tmp before they went with their tests.
+/// A scratch folder under the system temp dir, emptied first, gone when its test passes (a
+/// run of the suite left about 90 of them, a few hundred MB, before they went).
 pub fn scratch(name: &str) -> Scratch {
     let dir = std::env::temp_dir().join(format!("relpose-test-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
