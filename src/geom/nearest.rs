@@ -36,13 +36,12 @@ impl NearestTree {
             .enumerate()
             .map(|(k, p)| ([p.x, p.y, p.z], k as u32))
             .collect();
-        // Inner nodes of a tree whose leaves hold at most LEAF points, numbered breadth-first.
+        // Inner nodes of a tree whose leaves hold at most LEAF points, numbered breadth-first,
+        // and every node's box (a node's points stay in its range as its children split it).
         let mut splits = Vec::new();
+        let mut boxes = Vec::new();
         let mut stack = vec![(0usize, 0usize, order.len())];
         while let Some((node, lo, hi)) = stack.pop() {
-            if hi - lo <= LEAF {
-                continue;
-            }
             let range = &mut order[lo..hi];
             // Each axis's extent once (a comparison of two axes would measure both again).
             let (mut mn, mut mx) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
@@ -51,6 +50,13 @@ impl NearestTree {
                     mn[k] = mn[k].min(p[k]);
                     mx[k] = mx[k].max(p[k]);
                 }
+            }
+            if boxes.len() <= node {
+                boxes.resize(node + 1, ([0.0; 3], [0.0; 3]));
+            }
+            boxes[node] = (mn, mx);
+            if hi - lo <= LEAF {
+                continue;
             }
             let extent = [0, 1, 2].map(|k| mx[k] - mn[k]);
             let axis = (0..3)
@@ -66,39 +72,6 @@ impl NearestTree {
             stack.push((2 * node + 2, mid, hi));
         }
         let points: Vec<[f64; 3]> = order.iter().map(|(p, _)| *p).collect();
-        // Every node's box, children before parents (a node's range is its children's).
-        let mut boxes = Vec::new();
-        let mut todo = vec![(0usize, 0usize, points.len())];
-        let mut nodes = Vec::new();
-        while let Some((node, lo, hi)) = todo.pop() {
-            nodes.push((node, lo, hi));
-            if hi - lo > LEAF {
-                let mid = middle(lo, hi);
-                todo.push((2 * node + 1, lo, mid));
-                todo.push((2 * node + 2, mid, hi));
-            }
-        }
-        for &(node, lo, hi) in nodes.iter().rev() {
-            if boxes.len() <= node {
-                boxes.resize(node + 1, ([0.0; 3], [0.0; 3]));
-            }
-            boxes[node] = if hi - lo <= LEAF {
-                let (mut mn, mut mx) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
-                for p in &points[lo..hi] {
-                    for k in 0..3 {
-                        mn[k] = mn[k].min(p[k]);
-                        mx[k] = mx[k].max(p[k]);
-                    }
-                }
-                (mn, mx)
-            } else {
-                let (l, r) = (boxes[2 * node + 1], boxes[2 * node + 2]);
-                (
-                    std::array::from_fn(|k| l.0[k].min(r.0[k])),
-                    std::array::from_fn(|k| l.1[k].max(r.1[k])),
-                )
-            };
-        }
         NearestTree {
             points,
             index: order.iter().map(|(_, k)| *k).collect(),
