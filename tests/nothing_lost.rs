@@ -657,3 +657,54 @@ fn head_n_1_costs_no_file() {
         }
     }
 }
+
+/// The results file other writers (the Python package's cluster runs) share with batch: a
+/// second open is refused while one is held (a `WouldBlock` I/O error naming the holder),
+/// answers count once each and only under their own options, failures count none, a torn
+/// line is cut off, and what one writes the other resumes.
+#[test]
+fn a_results_file_is_shared_with_batch_on_its_terms() {
+    use batch::ResultsFile;
+    let dir = scratch("results_file");
+    let (list, out) = (dir.join("pairs.jsonl"), dir.join("r.jsonl"));
+    let (a, b) = (pair(0, IDENTITY), pair(1, IDENTITY));
+    std::fs::write(&list, format!("{a}{b}{a}")).unwrap();
+    {
+        let mut file = ResultsFile::open(&out, "h").unwrap();
+        assert!(!file.torn() && !file.take_finished(&a));
+        let refused = ResultsFile::open(&out, "h").err().expect("a second writer");
+        match &refused {
+            relpose::Error::Io { source, .. } => {
+                assert_eq!(source.kind(), std::io::ErrorKind::WouldBlock, "{refused}")
+            }
+            other => panic!("{other}"),
+        }
+        assert!(refused.to_string().contains("being written by another run"));
+        for (k, text) in [(1, &a), (2, &b)] {
+            let (value, _) = batch::result_line(text.trim(), k, &list, "h", |p| match p.line {
+                1 => Ok(fake(1)),
+                _ => Err(relpose::Error::BadInput("no such frame".into())),
+            });
+            file.append(&value).unwrap();
+        }
+    }
+    // Batch takes the one answer, aligns the failed pair again and the second copy of the first.
+    let (s, calls) = fake_run(&list, &out, &with_hash("h"));
+    assert_eq!((s.skipped, calls), (1, vec![2, 3]));
+    std::fs::write(
+        &out,
+        std::fs::read_to_string(&out).unwrap() + "{\"line\": 9, \"esti",
+    )
+    .unwrap();
+    let mut file = ResultsFile::open(&out, "h").unwrap();
+    assert!(file.torn());
+    assert!(file.take_finished(&a) && file.take_finished(&format!("  {}", a.trim())));
+    assert!(!file.take_finished(&a) && file.take_finished(&b) && !file.take_finished(&b));
+    assert_eq!(file.untaken(), 0);
+    drop(file);
+    let mut other = ResultsFile::open(&out, "other options").unwrap();
+    assert!(!other.torn() && !other.take_finished(&a));
+    assert!(other.take_other_options(&a) && other.take_other_options(&a));
+    assert_eq!(other.untaken(), 1);
+    assert_eq!(json_lines(&out).len(), 4);
+}

@@ -152,12 +152,16 @@ fn open_locked(out: &Path) -> Result<std::fs::File> {
     }
     let e = std::io::Error::last_os_error();
     match e.raw_os_error() {
-        Some(libc::EWOULDBLOCK) => Err(Error::bad_file(
+        // An I/O condition (the file would block), as Python's BlockingIOError says it.
+        Some(libc::EWOULDBLOCK) => Err(Error::io(
             out,
-            format!(
-                "is being written by another run ({}); one run writes a results file at a \
-                 time: wait for it, or give this one another --out (or --shard K/N)",
-                lock_holder(&file).unwrap_or_else(|| "a process that holds its lock".into())
+            std::io::Error::new(
+                std::io::ErrorKind::WouldBlock,
+                format!(
+                    "is being written by another run ({}); one run writes a results file at a \
+                     time: wait for it, or give this one another --out (or --shard K/N)",
+                    lock_holder(&file).unwrap_or_else(|| "a process that holds its lock".into())
+                ),
             ),
         )),
         _ => Err(Error::io(out, e)),
@@ -249,6 +253,73 @@ fn read_earlier(file: &mut std::fs::File, out: &Path, options_hash: &str) -> Res
         at += n as u64;
     }
     Ok(earlier)
+}
+
+/// A results file as `relpose batch` writes it: opened for appending (created if missing) and
+/// locked for this run alone, a second run refused naming the holder; the results already in
+/// it read (every line must be one, a torn last line cut off); whole lines appended. Batch
+/// runs write through it, and so do the Python package's cluster runs, so that both resume
+/// each other's files.
+pub struct ResultsFile {
+    file: std::fs::File,
+    path: PathBuf,
+    earlier: Earlier,
+}
+
+impl ResultsFile {
+    /// Opens and locks `out`, reading the results in it under `options_hash` (the options of
+    /// the lines this run will write).
+    pub fn open(out: &Path, options_hash: &str) -> Result<ResultsFile> {
+        let mut file = open_locked(out)?;
+        let earlier = read_earlier(&mut file, out, options_hash)?;
+        Ok(ResultsFile {
+            file,
+            path: out.to_path_buf(),
+            earlier,
+        })
+    }
+
+    /// Whether the pair list's line `text` (trimmed, as [`stable_hash`] of it is recorded as
+    /// `"input_hash"`) has an answer in the file under this run's options. Each answer counts
+    /// once: a list that names a pair twice has it aligned twice.
+    pub fn take_finished(&mut self, text: &str) -> bool {
+        take(&mut self.earlier.finished, text)
+    }
+
+    /// Whether `text` has an answer under other options (or from a relpose that recorded
+    /// none), counted once likewise: such pairs are aligned again.
+    pub fn take_other_options(&mut self, text: &str) -> bool {
+        take(&mut self.earlier.other_options, text)
+    }
+
+    /// Answers in the file not yet taken by [`ResultsFile::take_finished`] or
+    /// [`ResultsFile::take_other_options`]: after a whole list, those of no pair of it.
+    pub fn untaken(&self) -> u32 {
+        let (f, o) = (&self.earlier.finished, &self.earlier.other_options);
+        f.values().chain(o.values()).sum()
+    }
+
+    /// Whether opening cut off a torn last line (a run stopped while writing it).
+    pub fn torn(&self) -> bool {
+        self.earlier.torn
+    }
+
+    /// Appends one results line in a single write; a failed write is cut back off, so that
+    /// the file holds whole lines only.
+    pub fn append(&mut self, value: &Value) -> Result<()> {
+        append_line(&mut self.file, &self.path, value)
+    }
+}
+
+/// Takes one count of the line `text`'s hash from `map`, if it has one.
+fn take(map: &mut HashMap<u64, u32>, text: &str) -> bool {
+    match map.get_mut(&stable_hash_u64(&[text.trim().as_bytes()])) {
+        Some(n) if *n > 0 => {
+            *n -= 1;
+            true
+        }
+        _ => false,
+    }
 }
 
 /// The pair lines of a list, streamed: each with its 1-based line number and its trimmed text,
@@ -345,8 +416,7 @@ pub fn run(
     if count == 0 {
         return Err(Error::bad_file(list, "lists no pairs"));
     }
-    let mut file = open_locked(out)?;
-    let mut earlier = read_earlier(&mut file, out, &options.options_hash)?;
+    let mut results = ResultsFile::open(out, &options.options_hash)?;
     let mut done = vec![false; count];
     let mut summary = Summary::default();
     let mut redo = 0usize;
@@ -356,28 +426,16 @@ pub fn run(
             continue;
         }
         summary.pairs += 1;
-        let key = stable_hash_u64(&[text.as_bytes()]);
-        let take = |map: &mut HashMap<u64, u32>| match map.get_mut(&key) {
-            Some(n) if *n > 0 => {
-                *n -= 1;
-                true
-            }
-            _ => false,
-        };
-        if take(&mut earlier.finished) {
+        if results.take_finished(&text) {
             done[k] = true;
             summary.skipped += 1;
-        } else if take(&mut earlier.other_options) {
+        } else if results.take_other_options(&text) {
             redo += 1;
         }
     }
-    let strangers: u32 = earlier
-        .finished
-        .values()
-        .chain(earlier.other_options.values())
-        .sum();
+    let strangers = results.untaken();
     let name = out.display();
-    if earlier.torn {
+    if results.torn() {
         summary
             .notes
             .push(format!("{name}: cut off a torn last line (a run stopped while writing it); its pair is aligned again"));
@@ -415,7 +473,7 @@ pub fn run(
         } else {
             summary.failed += 1;
         }
-        append_line(&mut file, out, &value)?;
+        results.append(&value)?;
         finished += 1;
         progress(finished, summary.pairs);
     }
