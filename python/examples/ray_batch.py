@@ -10,20 +10,20 @@ on the others), where every machine has relpose installed (`pip install ./python
 the list's scans at the same paths. Results are written in the order pairs finish, each line
 flushed as it arrives; `relpose eval table results.jsonl` reads them.
 
-As `relpose batch`: one run writes a results file at a time (an exclusive lock, which batch
-honours too), a rerun on the same file skips the pairs finished with the same models and
-options (by the lines' "input_hash" and "options_hash") and aligns the rest, and a torn last
-line (a run stopped mid-write) is cut off.
+The results file is written through `relpose.ResultsFile`, the code `relpose batch` writes
+with: one run writes a file at a time (an exclusive lock; another run, Ray or batch, raises
+BlockingIOError naming the holder), a rerun on the same file skips the pairs finished with the
+same models and options (by the lines' "input_hash" and "options_hash") and aligns the rest,
+a torn last line (a run stopped mid-write) is cut off, and every line is written whole.
 """
 
 from __future__ import annotations
 
 import argparse
-import fcntl
 import json
 import os
 import sys
-from typing import Iterator, Optional, Set, Tuple
+from typing import Iterator, Optional, Tuple
 
 import ray
 from ray.util import ActorPool
@@ -55,33 +55,6 @@ def pair_lines(path: str) -> Iterator[Tuple[int, str]]:
                 yield number, t
 
 
-def finished(out, options_hash: str) -> Set[str]:
-    """The "input_hash" of every pair `out` (opened for reading and appending, locked) holds
-    an answer for under `options_hash`; a torn last line is cut off, and a line that is not
-    a result is an error (someone else's file)."""
-    out.seek(0)
-    done: Set[str] = set()
-    at = 0
-    for number, raw in enumerate(iter(out.readline, ""), start=1):
-        try:
-            v = json.loads(raw)
-        except json.JSONDecodeError:
-            if not raw.endswith("\n") and raw.lstrip().startswith("{"):
-                out.truncate(at)  # torn by a run stopped mid-write
-                break
-            if raw.strip():
-                raise ValueError(f"{out.name}: line {number} is not a relpose result")
-            v = None
-        if isinstance(v, dict) and "error" not in v and "estimate" in v:
-            if v.get("options_hash") == options_hash and "input_hash" in v:
-                done.add(v["input_hash"])
-        at += len(raw.encode("utf-8"))
-        if not raw.endswith("\n") and v is not None:
-            out.write("\n")  # whole but for its newline
-    out.seek(0, os.SEEK_END)
-    return done
-
-
 def run(
     list_path: str,
     out_path: str,
@@ -100,28 +73,20 @@ def run(
     # The workers' models and options, as their lines will record them.
     options_hash = ray.get(actors[0].options_hash.remote())
     aligned = failed = 0
-    with open(out_path, "a+", encoding="utf-8") as out:
-        try:
-            fcntl.flock(out, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise RuntimeError(
-                f"{out_path}: is being written by another run; one run writes a results file at a time"
-            ) from None
-        done = finished(out, options_hash)
+    with relpose.ResultsFile(out_path, options_hash) as out:
         skipped = [0]
 
         def unfinished() -> Iterator[Tuple[int, str]]:
             for number, text in pair_lines(list_path):
-                if relpose.line_hash(text) in done:
+                if out.finished(text):
                     skipped[0] += 1
                 else:
                     yield number, text
 
-        todo = unfinished()
         pool = ActorPool(actors)
         # A bounded number in flight: the list is streamed, not submitted whole.
         in_flight = 0
-        for number, text in todo:
+        for number, text in unfinished():
             pool.submit(lambda w, v: w.align.remote(v[1], base, v[0], list_path), (number, text))
             in_flight += 1
             if in_flight >= 4 * workers:
@@ -135,8 +100,7 @@ def run(
 
 
 def _write(result: str, out, aligned: int, failed: int) -> Tuple[int, int]:
-    out.write(result + "\n")
-    out.flush()
+    out.append(result)
     line = json.loads(result)
     if "error" in line:
         print(f"relpose: {line['error']}", file=sys.stderr)

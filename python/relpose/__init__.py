@@ -20,9 +20,17 @@ from typing import Any, Optional, Sequence
 import numpy as np
 
 from . import _relpose
-from ._relpose import Alignment, Hypothesis, line_hash
+from ._relpose import Alignment, Hypothesis, ResultsFile, line_hash
 
-__all__ = ["Aligner", "Frame", "Alignment", "Hypothesis", "line_hash", "__version__"]
+__all__ = [
+    "Aligner",
+    "Frame",
+    "Alignment",
+    "Hypothesis",
+    "ResultsFile",
+    "line_hash",
+    "__version__",
+]
 __version__ = _relpose.__version__
 
 

@@ -85,5 +85,23 @@ class Aligner:
     @property
     def options_hash(self) -> str: ...
 
+class ResultsFile:
+    """A results file written as `relpose batch` writes one: locked for one run (another
+    run's open raises BlockingIOError), the earlier results read (a torn last line cut off),
+    whole lines appended."""
+    def __init__(self, path: str, options_hash: str) -> None: ...
+    def finished(self, text: str) -> bool:
+        """Whether the pair list's line `text` has an answer under these options (each answer
+        counts once)."""
+    def append(self, line: str) -> None:
+        """Appends one results line (JSON text, as Aligner.align_line returns it)."""
+    @property
+    def torn(self) -> bool:
+        """Whether opening cut off a torn last line."""
+    def close(self) -> None:
+        """Releases the lock (also at the end of a with block)."""
+    def __enter__(self) -> "ResultsFile": ...
+    def __exit__(self, *args: Any) -> None: ...
+
 def line_hash(text: str) -> str:
     """What `relpose batch` records of a pair list's line ("input_hash")."""

@@ -7,20 +7,26 @@ use std::path::{Path, PathBuf};
 
 use numpy::ndarray::Array2;
 use numpy::{PyArray2, PyReadonlyArray2, PyReadonlyArray3};
-use pyo3::exceptions::{PyFileNotFoundError, PyOSError, PyRuntimeError, PyValueError};
+use pyo3::exceptions::{
+    PyBlockingIOError, PyFileNotFoundError, PyOSError, PyRuntimeError, PyValueError,
+};
 use pyo3::prelude::*;
 use relpose::pipeline::AlignerBuilder;
 use relpose::pipeline::build::DeviceChoice;
 use relpose::pipeline::spec::{Loaded, ScanSpec};
 
 /// A relpose error as the Python exception a caller expects: a missing file is
-/// `FileNotFoundError`, other I/O `OSError`, bad input `ValueError`, the rest `RuntimeError`.
+/// `FileNotFoundError`, a results file another run holds `BlockingIOError`, other I/O
+/// `OSError`, bad input `ValueError`, the rest `RuntimeError`.
 fn py_err(e: relpose::Error) -> PyErr {
     use relpose::Error;
     let text = e.to_string();
     match &e {
         Error::Io { source, .. } if source.kind() == std::io::ErrorKind::NotFound => {
             PyFileNotFoundError::new_err(text)
+        }
+        Error::Io { source, .. } if source.kind() == std::io::ErrorKind::WouldBlock => {
+            PyBlockingIOError::new_err(text)
         }
         Error::Io { .. } => PyOSError::new_err(text),
         Error::BadFile { .. } | Error::BadInput(_) | Error::Degenerate(_) => {
@@ -495,6 +501,90 @@ impl Aligner {
     }
 }
 
+/// A results file written as `relpose batch` writes one (its lock, its resume, whole lines
+/// only), for runs that align a pair list elsewhere (a Ray cluster) and write here.
+#[pyclass(module = "relpose._relpose")]
+struct ResultsFile {
+    /// `None` once closed (the lock released).
+    file: Option<relpose::pipeline::batch::ResultsFile>,
+    path: PathBuf,
+}
+
+impl ResultsFile {
+    fn open_file(&mut self) -> PyResult<&mut relpose::pipeline::batch::ResultsFile> {
+        self.file.as_mut().ok_or_else(|| {
+            value_error(format!(
+                "{}: the results file is closed",
+                self.path.display()
+            ))
+        })
+    }
+}
+
+#[pymethods]
+impl ResultsFile {
+    /// Opens `path` for appending (created if missing) and locks it for this run alone; the
+    /// results already in it are read under `options_hash` (a torn last line cut off).
+    #[new]
+    fn new(py: Python<'_>, path: PathBuf, options_hash: &str) -> PyResult<ResultsFile> {
+        let file = py
+            .detach(|| relpose::pipeline::batch::ResultsFile::open(&path, options_hash))
+            .map_err(py_err)?;
+        Ok(ResultsFile {
+            file: Some(file),
+            path,
+        })
+    }
+
+    /// Whether the pair list's line `text` was finished before with these options (each
+    /// earlier answer counts once, as in `relpose batch`).
+    fn finished(&mut self, text: &str) -> PyResult<bool> {
+        Ok(self.open_file()?.take_finished(text))
+    }
+
+    /// Appends one results line (JSON text of an object, as `Aligner.align_line` returns it)
+    /// in a single write.
+    fn append(&mut self, line: &str) -> PyResult<()> {
+        let value: serde_json::Value = match serde_json::from_str(line) {
+            Ok(v @ serde_json::Value::Object(_)) => v,
+            _ => return Err(value_error(format!("not a results line: {line:.80}"))),
+        };
+        self.open_file()?.append(&value).map_err(py_err)
+    }
+
+    /// Whether opening cut off a torn last line (a run stopped while writing it).
+    #[getter]
+    fn torn(&self) -> bool {
+        self.file.as_ref().is_some_and(|f| f.torn())
+    }
+
+    /// Closes the file, releasing its lock (also at the end of a `with` block).
+    fn close(&mut self) {
+        self.file = None;
+    }
+
+    fn __enter__(slf: Py<Self>) -> Py<Self> {
+        slf
+    }
+
+    #[pyo3(signature = (*_args))]
+    fn __exit__(&mut self, _args: &Bound<'_, pyo3::types::PyTuple>) {
+        self.close();
+    }
+
+    fn __repr__(&self) -> String {
+        let state = if self.file.is_some() {
+            "open"
+        } else {
+            "closed"
+        };
+        format!(
+            "ResultsFile({:?}, {state})",
+            self.path.display().to_string()
+        )
+    }
+}
+
 /// Both closures side by side on rayon's pool (decoding and resampling are mostly one
 /// thread's work each).
 fn rayon_join<A: Send, B: Send>(
@@ -518,6 +608,7 @@ fn _relpose(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Frame>()?;
     m.add_class::<Alignment>()?;
     m.add_class::<Hypothesis>()?;
+    m.add_class::<ResultsFile>()?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

@@ -77,7 +77,7 @@ def test_ray_example_writes_what_relpose_batch_writes(relpose_bin, root, tmp_pat
 
         with open(ray_out, "a") as held:
             fcntl.flock(held, fcntl.LOCK_EX)
-            with pytest.raises(RuntimeError, match="another run"):
+            with pytest.raises(BlockingIOError, match="another run"):
                 ray_batch.run(str(pairs), str(ray_out), workers=1)
     finally:
         ray.shutdown()

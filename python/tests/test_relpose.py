@@ -213,3 +213,46 @@ def test_the_fallback_is_asked_for_and_keeps_a_probably_right_answer(aligner, sa
     assert asked.fallback is False
     np.testing.assert_allclose(asked.pose, plain.pose, atol=1e-12)
     assert asked.probability == plain.probability
+
+
+def test_a_results_file_resumes_and_locks_as_relpose_batch_does(aligner, relpose_bin, root, tmp_path):
+    sample = root / "assets/sample"
+    line = json.dumps({"a": str(sample / "frame-000010"), "b": str(sample / "frame-000050")})
+    broken = json.dumps({"a": str(sample / "frame-000010"), "b": "no-such-frame"})
+    pairs = tmp_path / "pairs.jsonl"
+    pairs.write_text(f"{line}\n{broken}\n{line}\n")  # the first pair twice: aligned twice
+    out = tmp_path / "results.jsonl"
+    with relpose.ResultsFile(str(out), aligner.options_hash) as results:
+        assert not results.torn and not results.finished(line)
+        results.append(aligner.align_line(line, str(tmp_path), 1, str(pairs)))
+        results.append(aligner.align_line(broken, str(tmp_path), 2, str(pairs)))
+        with pytest.raises(ValueError, match="not a results line"):
+            results.append("[1, 2]")
+        # While it is open no other run writes the file: relpose batch is refused.
+        held = subprocess.run([relpose_bin, "batch", str(pairs), "--out", str(out)], capture_output=True, text=True)
+        assert held.returncode == 1 and "being written by another run" in held.stderr
+        with pytest.raises(BlockingIOError, match="another run"):
+            relpose.ResultsFile(str(out), aligner.options_hash)
+    with pytest.raises(ValueError, match="closed"):
+        results.append("{}")
+    # relpose batch takes the Python run's answer and aligns the rest: the failed pair again
+    # and the second copy of the first.
+    done = subprocess.run([relpose_bin, "batch", str(pairs), "--out", str(out)], capture_output=True, text=True)
+    assert done.returncode == 2, done.stderr
+    assert len(out.read_text().splitlines()) == 4
+    # And back: each earlier answer counts once, a failure none, other options none.
+    with open(out, "a") as f:
+        f.write('{"line": 9, "estim')
+    with relpose.ResultsFile(str(out), aligner.options_hash) as results:
+        assert results.torn
+        assert results.finished(line) and results.finished(f"  {line} ")
+        assert not results.finished(line) and not results.finished(broken)
+    with relpose.ResultsFile(str(out), "another-options") as results:
+        assert not results.torn and not results.finished(line)
+    assert len(out.read_text().splitlines()) == 4
+    # Someone else's file is refused, untouched.
+    other = tmp_path / "notes.txt"
+    other.write_text("shopping list\n")
+    with pytest.raises(ValueError, match="not a relpose result"):
+        relpose.ResultsFile(str(other), aligner.options_hash)
+    assert other.read_text() == "shopping list\n"
