@@ -618,6 +618,26 @@ fn matcher_parameters_out_of_range_are_refused() {
     }
 }
 
+/// A parameter file's recurrent steps are a whole number from 1 to 16.
+#[test]
+fn parameter_files_with_steps_out_of_range_are_refused() {
+    use relpose::pipeline::PipelineParams;
+    let path = root().join("assets/model/pipeline-sensor64.json");
+    let text = std::fs::read_to_string(&path).unwrap();
+    assert_eq!(PipelineParams::parse(&text, &path).unwrap().steps, Some(2));
+    let too_many = "\"steps\": 17";
+    for (to, words) in [
+        ("\"steps\": 0", "steps: 0 recurrent steps"),
+        (too_many, "recurrent steps; expected 1 to 16"),
+        ("\"steps\": 2.5", "`steps`: invalid type"),
+        ("\"steps\": -1", "`steps`"),
+    ] {
+        let r = PipelineParams::parse(&text.replace("\"steps\": 2", to), &path);
+        assert!(r.is_err(), "{to} was accepted");
+        assert_says(r, &path, words);
+    }
+}
+
 #[test]
 fn cli_refuses_pictures_too_large_and_counts_of_zero_before_any_work() {
     let sample = root().join("assets/sample/frame-000010");

@@ -623,7 +623,7 @@ fn the_options_hash_follows_what_changes_answers() {
     let base = AlignerBuilder::default();
     let h = base.options_hash().unwrap();
     let mut steps = base.clone();
-    steps.options.steps = 1;
+    steps.options.steps = Some(1);
     let mut device = base.clone();
     device.device = relpose::pipeline::build::DeviceChoice::Cpu;
     let mut maps = base.clone();

@@ -277,6 +277,41 @@ fn aligner(net: &CandleNet, matcher: Matcher, compute: Compute) -> Aligner {
     )
 }
 
+/// A model runs the recurrent steps its parameters were fitted with (the method's 3 where they
+/// say none) unless the alignment asks for others; the steps a longer run shares with a shorter
+/// one are the same, since a step depends only on those before it. Steps out of range are an
+/// error, not a silent clamp.
+#[test]
+fn a_model_runs_its_fitted_steps_unless_asked_for_others() {
+    let mut rng = rng("pipeline_model_steps");
+    let net = tiny_completer_net(&mut rng);
+    let (va, vb, _) = two_views(&mut rng, 32);
+    let (a, b) = (
+        Scan::from_view(&va, None, "a".into()),
+        Scan::from_view(&vb, None, "b".into()),
+    );
+    let mut al = aligner(&net, Matcher::default(), Compute::Cpu);
+    assert_eq!(al.options.steps, None);
+    assert_eq!(al.model.steps(), relpose::pipeline::STEPS);
+    assert_eq!(al.align(&a, &b).unwrap().steps.len(), 3);
+    al.model.params.steps = Some(2);
+    let two = al.align(&a, &b).unwrap();
+    assert_eq!(two.steps.len(), 2);
+    al.options.steps = Some(3);
+    let three = al.align(&a, &b).unwrap();
+    assert_eq!(three.steps.len(), 3);
+    for (x, y) in two.steps.iter().zip(&three.steps) {
+        assert_eq!((x.pose, x.confidence), (y.pose, y.confidence));
+    }
+    al.options.steps = Some(1);
+    assert_eq!(al.align(&a, &b).unwrap().steps.len(), 1);
+    for bad in [0, 17] {
+        al.options.steps = Some(bad);
+        let e = al.align(&a, &b).unwrap_err().to_string();
+        assert!(e.contains(&format!("{bad} recurrent steps")), "{e}");
+    }
+}
+
 #[test]
 fn the_aligner_runs_every_step_and_returns_distinct_scored_hypotheses() {
     let mut rng = rng("pipeline_aligner");
@@ -697,7 +732,10 @@ fn the_sample_pair_is_taken_from_its_geometric_match() {
             );
         } else {
             assert_eq!(v["confidence_kind"], "margin");
-            assert_eq!(v["steps"].as_array().unwrap().len(), 3);
+            // The sensor model's steps (fitted on real validation frames), not the method's 3.
+            let steps = relpose::pipeline::shipped::sensor_params().unwrap().steps;
+            assert_eq!(steps, Some(2));
+            assert_eq!(v["steps"].as_array().unwrap().len(), 2);
             assert!(
                 top.iter()
                     .all(|h| !h["source"].as_str().unwrap().contains("geometric"))
@@ -2305,7 +2343,7 @@ fn eval_align_reports_a_bad_pair_and_goes_on() {
     };
     let pairs = [pair(&a, &b), pair(&a, &blind), pair(&b, &a)];
     let mut al = aligner(&net, Matcher::default(), Compute::Cpu);
-    al.options.steps = 1;
+    al.options.steps = Some(1);
     let all = methods(&al.options, false);
     let ours = all.iter().find(|m| m.name == "ours").unwrap();
     let mut seen = Vec::new();
@@ -2326,7 +2364,7 @@ fn eval_align_reports_a_bad_pair_and_goes_on() {
         assert_eq!(line["rot_err"].as_f64(), Some(r.rot_err_deg));
     }
     // The options set for the method are put back.
-    assert_eq!(al.options.steps, 1);
+    assert_eq!(al.options.steps, Some(1));
     let text: String = run.lines.iter().map(|l| format!("{l}\n")).collect();
     let dir = scratch("eval_align_bad_pair");
     std::fs::write(dir.join("r.jsonl"), &text).unwrap();

@@ -43,7 +43,7 @@ pub fn methods(base: &AlignOptions, ablations: bool) -> Vec<Method> {
     };
     let mut v = vec![
         with("ours", &|_| {}),
-        with("ours-nr", &|o| o.steps = 1),
+        with("ours-nr", &|o| o.steps = Some(1)),
         with("ours-nc", &|o| o.completion = false),
     ];
     if ablations {

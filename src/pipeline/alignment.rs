@@ -12,8 +12,9 @@ use crate::pose::geometric::GeometricParams;
 /// What the alignment does beyond the models' parameters.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct AlignOptions {
-    /// Recurrent steps (1 = step 0 only, "ours-nr").
-    pub steps: usize,
+    /// Recurrent steps (1 = step 0 only, "ours-nr"); `None` = the aligning model's
+    /// ([`super::Model::steps`]: its parameters' `steps`, else the method's [`STEPS`]).
+    pub steps: Option<usize>,
     /// Complete the scans; false matches the observed faces only ("ours-nc").
     pub completion: bool,
     /// Keep the identity (the scans did not move) as a hypothesis, scored and refined like
@@ -44,13 +45,15 @@ pub const UP_TOLERANCE_DEG: f64 = 20.0;
 pub const DISTINCT_DEG: f64 = 10.0;
 /// The matcher's modes kept per step (and of the observed faces' match).
 pub const MODES: usize = 2;
+/// The method's recurrent steps (DESIGN.md §4): a model's unless its parameters fit another.
+pub const STEPS: usize = 3;
 /// Hypotheses returned by default.
 pub const TOP: usize = 3;
 
 impl Default for AlignOptions {
     fn default() -> Self {
         AlignOptions {
-            steps: 3,
+            steps: None,
             completion: true,
             identity_hypothesis: true,
             top: TOP,

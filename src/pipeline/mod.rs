@@ -40,8 +40,8 @@ use std::time::Instant;
 
 pub use agreement::{agreement, observed_agreement};
 pub use alignment::{
-    AlignOptions, Alignment, DISTINCT_DEG, Hypothesis, MODES, StepMaps, StepResult, TOP, Timings,
-    UP_TOLERANCE_DEG,
+    AlignOptions, Alignment, DISTINCT_DEG, Hypothesis, MODES, STEPS, StepMaps, StepResult, TOP,
+    Timings, UP_TOLERANCE_DEG,
 };
 pub use build::AlignerBuilder;
 pub(crate) use features::{PLAIN_DIM, join_descriptors, push_plain};
@@ -253,12 +253,8 @@ impl Aligner {
     /// What must hold before aligning `a` with `b` under `model`.
     fn check(&self, model: &Model, a: &Scan, b: &Scan) -> Result<()> {
         model.params.matcher.validate()?;
-        let steps = self.options.steps;
-        if steps == 0 || steps > crate::limits::MAX_STEPS {
-            return Err(Error::BadInput(format!(
-                "{steps} recurrent steps; expected 1 to {}",
-                crate::limits::MAX_STEPS
-            )));
+        if let Some(problem) = self.options.steps.and_then(model::steps_problem) {
+            return Err(Error::BadInput(problem));
         }
         if let Some(p) = self
             .options

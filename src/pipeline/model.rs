@@ -187,6 +187,11 @@ pub struct PipelineParams {
     /// files without it always answer the best hypothesis.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fallback: Option<Fallback>,
+    /// Recurrent steps this model runs unless an alignment asks for others (fitted on
+    /// validation pairs: where a further step changes no answer that counts, it is only
+    /// time); files without it run the method's [`super::STEPS`].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub steps: Option<usize>,
 }
 
 impl PipelineParams {
@@ -204,6 +209,7 @@ impl PipelineParams {
             up_check: UpCheck::Veto,
             geometric_exit: None,
             fallback: None,
+            steps: None,
         }
     }
 
@@ -246,6 +252,9 @@ impl PipelineParams {
         if let Some(f) = &p.fallback {
             f.check().map_err(|e| Error::bad_file(path, e))?;
         }
+        if let Some(problem) = p.steps.and_then(steps_problem) {
+            return Err(Error::bad_file(path, format!("steps: {problem}")));
+        }
         Ok(p)
     }
 }
@@ -276,6 +285,21 @@ impl Model {
     pub fn face_size(&self) -> u32 {
         self.completer.face_size()
     }
+
+    /// The recurrent steps it runs unless an alignment asks for others.
+    pub fn steps(&self) -> usize {
+        self.params.steps.unwrap_or(super::STEPS)
+    }
+}
+
+/// What is wrong with `steps` recurrent steps, if anything.
+pub(super) fn steps_problem(steps: usize) -> Option<String> {
+    (steps == 0 || steps > crate::limits::MAX_STEPS).then(|| {
+        format!(
+            "{steps} recurrent steps; expected 1 to {}",
+            crate::limits::MAX_STEPS
+        )
+    })
 }
 
 /// The model for sensor windows: a model trained on whole faces completes a Kinect frame's

@@ -17,7 +17,7 @@ pub(crate) fn maps_at_step(
     step: usize,
 ) -> Result<Vec<(FeatureMap, FeatureMap, Pose)>> {
     let saved = aligner.options.clone();
-    aligner.options.steps = step + 1;
+    aligner.options.steps = Some(step + 1);
     aligner.options.keep_maps = true;
     aligner.options.refine = None;
     let maps = pairs

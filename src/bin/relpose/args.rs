@@ -79,9 +79,10 @@ pub(crate) struct PipelineArgs {
     /// each completed panorama in place of the completion's own descriptor channels
     #[arg(long)]
     pub(crate) describer: Option<PathBuf>,
-    /// Recurrent steps (1 = no recurrence)
-    #[arg(long, default_value_t = 3)]
-    pub(crate) steps: usize,
+    /// Recurrent steps (1 = no recurrence); default: the aligning model's (the method's 3;
+    /// the sensor model, which aligns real frames, 2: fitted on tum-rpy-val)
+    #[arg(long)]
+    pub(crate) steps: Option<usize>,
     /// Hypotheses returned, best first, each more than 10° of rotation from the others
     #[arg(long, default_value_t = relpose::pipeline::TOP, value_parser = top_count)]
     pub(crate) top: usize,

@@ -179,7 +179,7 @@ fn main() -> ExitCode {
                 params: start.clone(),
                 descriptors: *descriptors,
                 describer: describer.clone(),
-                steps: 3,
+                steps: None,
                 top: relpose::pipeline::TOP,
                 no_refine: false,
                 no_identity: false,
