@@ -1,6 +1,7 @@
 //! The recurrent alignment (DESIGN.md §1 and §4, "Recurrent steps"): complete each scan,
 //! match the completions, warp each scan into the other's cube map by the current pose,
-//! complete again with both, match again; 3 steps in all, then a robust ICP on the clouds.
+//! complete again with both, match again; 3 steps in all (a model's parameters may fit fewer:
+//! the sensor model runs 2, [`Model::steps`]), then a robust ICP on the clouds.
 //!
 //! Every step's matcher answers (two modes each, see `crate::pose::estimate_modes`), a
 //! match of the observed faces alone, the clouds' geometric matches and the identity are kept

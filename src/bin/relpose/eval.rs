@@ -64,7 +64,7 @@ pub(crate) enum EvalCommand {
         #[arg(long)]
         out: PathBuf,
     },
-    /// The whole pipeline on synthetic pairs: ours (3 steps + refinement), ours-nr (step 0
+    /// The whole pipeline on synthetic pairs: ours (the model's steps + refinement), ours-nr (step 0
     /// only), ours-nc (observed faces only, no completion), identity
     Align {
         /// Pairs from `relpose synth pairs`
