@@ -889,12 +889,14 @@ fn align_command_on_the_sample_pair_prints_the_pose_and_writes_its_files() {
         "pose A -> B",
         "quaternion",
         "confidence",
-        "step 2",
+        "step 1",
         "up check: A's up",
         "ground truth",
     ] {
         assert!(stdout.contains(words), "`{words}` missing:\n{stdout}");
     }
+    // The sensor model's two recurrent steps (its parameters' `steps`), not the method's 3.
+    assert!(!stdout.contains("step 2"), "{stdout}");
     let v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     for key in ["pose", "confidence", "hypotheses", "steps", "seconds"] {
