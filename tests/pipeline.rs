@@ -268,6 +268,16 @@ fn tiny_completer_net(rng: &mut Rng) -> CandleNet {
     CandleNet::init(spec, &Device::Cpu, rng.next_u64()).unwrap()
 }
 
+/// A tiny random completion network and two 32-pixel views of one room as the scans "a" and
+/// "b", with the pose between them: what the aligner's tests run on.
+fn tiny_net_and_pair(rng: &mut Rng) -> (CandleNet, Scan, Scan, Pose) {
+    let net = tiny_completer_net(rng);
+    let (va, vb, truth) = two_views(rng, 32);
+    let a = Scan::from_view(&va, None, "a".into());
+    let b = Scan::from_view(&vb, None, "b".into());
+    (net, a, b, truth)
+}
+
 /// `net` on the CPU with `matcher` and nothing else fitted, its kernels where `compute` says.
 fn aligner(net: &CandleNet, matcher: Matcher, compute: Compute) -> Aligner {
     use relpose::pipeline::{Model, PipelineParams};
@@ -284,12 +294,7 @@ fn aligner(net: &CandleNet, matcher: Matcher, compute: Compute) -> Aligner {
 #[test]
 fn a_model_runs_its_fitted_steps_unless_asked_for_others() {
     let mut rng = rng("pipeline_model_steps");
-    let net = tiny_completer_net(&mut rng);
-    let (va, vb, _) = two_views(&mut rng, 32);
-    let (a, b) = (
-        Scan::from_view(&va, None, "a".into()),
-        Scan::from_view(&vb, None, "b".into()),
-    );
+    let (net, a, b, _) = tiny_net_and_pair(&mut rng);
     let mut al = aligner(&net, Matcher::default(), Compute::Cpu);
     assert_eq!(al.options.steps, None);
     assert_eq!(al.model.steps(), relpose::pipeline::STEPS);
@@ -315,12 +320,7 @@ fn a_model_runs_its_fitted_steps_unless_asked_for_others() {
 #[test]
 fn the_aligner_runs_every_step_and_returns_distinct_scored_hypotheses() {
     let mut rng = rng("pipeline_aligner");
-    let net = tiny_completer_net(&mut rng);
-    let (va, vb, truth) = two_views(&mut rng, 32);
-    let (a, b) = (
-        Scan::from_view(&va, None, "a".into()),
-        Scan::from_view(&vb, None, "b".into()),
-    );
+    let (net, a, b, truth) = tiny_net_and_pair(&mut rng);
     for compute in [Compute::Cpu, Compute::Gpu(gpu())] {
         let mut al = aligner(&net, Matcher::default(), compute);
         al.options.keep_maps = true;
@@ -2091,12 +2091,7 @@ fn probability_split_counts_each_side() {
 fn a_fitted_selection_chooses_among_the_refined_hypotheses() {
     use relpose::pipeline::select::{EVIDENCE, Selection};
     let mut rng = rng("pipeline_selection");
-    let net = tiny_completer_net(&mut rng);
-    let (va, vb, _) = two_views(&mut rng, 32);
-    let (a, b) = (
-        Scan::from_view(&va, None, "a".into()),
-        Scan::from_view(&vb, None, "b".into()),
-    );
+    let (net, a, b, _) = tiny_net_and_pair(&mut rng);
     let mut al = aligner(&net, Matcher::default(), Compute::Cpu);
     // A random network's floor can be anywhere, and the up check would then set most
     // hypotheses aside: this test is about choosing among several.
@@ -2327,12 +2322,7 @@ fn the_sample_pair_is_right_through_the_library_the_cli_and_batch() {
 fn eval_align_reports_a_bad_pair_and_goes_on() {
     use relpose::eval::align::{IDENTITY, SyntheticPair, methods, run_method};
     let mut rng = rng("eval_align_bad_pair");
-    let net = tiny_completer_net(&mut rng);
-    let (va, vb, truth) = two_views(&mut rng, 32);
-    let (a, b) = (
-        Scan::from_view(&va, None, "a".into()),
-        Scan::from_view(&vb, None, "b".into()),
-    );
+    let (net, a, b, truth) = tiny_net_and_pair(&mut rng);
     let mut blind = b.clone();
     blind.source = "blind view".into();
     blind.mask.iter_mut().for_each(|m| *m = 0);
