@@ -314,6 +314,11 @@ fn a_model_runs_its_fitted_steps_unless_asked_for_others() {
         al.options.steps = Some(bad);
         let e = al.align(&a, &b).unwrap_err().to_string();
         assert!(e.contains(&format!("{bad} recurrent steps")), "{e}");
+        // The same from parameters made in code, which no file check has seen.
+        al.options.steps = None;
+        al.model.params.steps = Some(bad);
+        let e = al.align(&a, &b).unwrap_err().to_string();
+        assert!(e.contains(&format!("{bad} recurrent steps")), "{e}");
     }
 }
 

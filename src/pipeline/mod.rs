@@ -254,7 +254,10 @@ impl Aligner {
     /// What must hold before aligning `a` with `b` under `model`.
     fn check(&self, model: &Model, a: &Scan, b: &Scan) -> Result<()> {
         model.params.matcher.validate()?;
-        if let Some(problem) = self.options.steps.and_then(model::steps_problem) {
+        // The model's own steps too: parameters built in code are not read through a file's
+        // checks.
+        let steps = self.options.steps.unwrap_or(model.steps());
+        if let Some(problem) = model::steps_problem(steps) {
             return Err(Error::BadInput(problem));
         }
         if let Some(p) = self
