@@ -66,6 +66,13 @@ impl Default for AlignOptions {
     }
 }
 
+impl AlignOptions {
+    /// The recurrent steps an alignment by `model` runs: these options' own, else the model's.
+    pub fn steps_for(&self, model: &super::Model) -> usize {
+        self.steps.unwrap_or(model.steps())
+    }
+}
+
 /// A candidate answer with its agreement score.
 #[derive(Clone, Debug, Serialize)]
 pub struct Hypothesis {

@@ -256,8 +256,7 @@ impl Aligner {
         model.params.matcher.validate()?;
         // The model's own steps too: parameters built in code are not read through a file's
         // checks.
-        let steps = self.options.steps.unwrap_or(model.steps());
-        if let Some(problem) = model::steps_problem(steps) {
+        if let Some(problem) = model::steps_problem(self.options.steps_for(model)) {
             return Err(Error::BadInput(problem));
         }
         if let Some(p) = self

@@ -95,7 +95,7 @@ impl<'r> Run<'r> {
     /// Recurrent steps to run (one without completion: nothing changes between steps).
     pub fn step_count(&self) -> usize {
         if self.options.completion {
-            self.options.steps.unwrap_or(self.model.steps())
+            self.options.steps_for(self.model)
         } else {
             1
         }

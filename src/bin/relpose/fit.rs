@@ -174,7 +174,7 @@ pub(crate) fn tune_pipeline(
     let mut aligner = args.load()?;
     eprintln!(
         "relpose: fitting the matcher of one model for every pair, as `relpose align --one-model` runs it ({} steps)",
-        aligner.options.steps.unwrap_or(aligner.model.steps())
+        aligner.options.steps_for(&aligner.model)
     );
     let scans: Vec<(Scan, Scan, relpose::Pose)> =
         relpose::eval::align::synthetic_pairs(&set, data, Some(per_bucket))?
