@@ -86,6 +86,7 @@ pub fn estimate_normals(
 /// is closer to the line between them: the twist of the second normal about the line
 /// (-π..π), its tilt across the frame (-1..1) and the tilt of the line against the first
 /// normal (-1..1). `None` for coincident points or a normal along the line.
+#[inline(always)]
 fn pair_angles(
     p1: &Vector3<f64>,
     n1: &Vector3<f64>,
@@ -117,11 +118,13 @@ fn pair_angles(
 }
 
 /// The bin of a value in `lo..hi` (the last bin takes `hi`).
+#[inline(always)]
 fn bin(x: f64, lo: f64, hi: f64) -> usize {
     (((x - lo) / (hi - lo) * BINS as f64).floor().max(0.0) as usize).min(BINS - 1)
 }
 
 /// Each histogram of `h` scaled to sum to 100 (left alone where it is empty).
+#[inline(always)]
 fn normalise(h: &mut [f64; FPFH_DIM]) {
     for part in h.chunks_exact_mut(BINS) {
         let sum: f64 = part.iter().sum();
@@ -162,40 +165,59 @@ pub fn fpfh(
         .par_iter()
         .enumerate()
         .with_min_len(64)
-        .map(|(i, near)| {
-            let mut h = [0.0; FPFH_DIM];
-            for &(k, _) in near {
-                if let Some([twist, tilt, line]) =
-                    pair_angles(&points[i], &normals[i], &points[k], &normals[k])
-                {
-                    h[bin(twist, -std::f64::consts::PI, std::f64::consts::PI)] += 1.0;
-                    h[BINS + bin(tilt, -1.0, 1.0)] += 1.0;
-                    h[2 * BINS + bin(line, -1.0, 1.0)] += 1.0;
-                }
-            }
-            normalise(&mut h);
-            h
-        })
+        .map(|(i, near)| spfh_of(points, normals, i, near))
         .collect();
     neighbours
         .par_iter()
         .enumerate()
         .with_min_len(64)
-        .map(|(i, near)| {
-            let mut h = [0.0; FPFH_DIM];
-            for &(k, dist) in near {
-                for (v, s) in h.iter_mut().zip(&spfh[k]) {
-                    *v += s / dist;
-                }
-            }
-            normalise(&mut h);
-            let mut out = [0f32; FPFH_DIM];
-            for ((o, v), s) in out.iter_mut().zip(&h).zip(&spfh[i]) {
-                *o = (v + s) as f32;
-            }
-            out
-        })
+        .map(|(i, near)| feature_of(&spfh, i, near))
         .collect()
+}
+
+crate::simd::simd_dispatch! {
+    /// Point `i`'s own histogram of the pair angles with its neighbours `near`, scaled.
+    /// (Compiled for AVX-512 and AVX2 too, so that the bins' floors are instructions rather
+    /// than calls: `crate::simd`.)
+    fn spfh_of(
+        points: &[Vector3<f64>],
+        normals: &[Vector3<f64>],
+        i: usize,
+        near: &[(usize, f64)],
+    ) -> [f64; FPFH_DIM] {
+        let mut h = [0.0; FPFH_DIM];
+        for &(k, _) in near {
+            if let Some([twist, tilt, line]) =
+                pair_angles(&points[i], &normals[i], &points[k], &normals[k])
+            {
+                h[bin(twist, -std::f64::consts::PI, std::f64::consts::PI)] += 1.0;
+                h[BINS + bin(tilt, -1.0, 1.0)] += 1.0;
+                h[2 * BINS + bin(line, -1.0, 1.0)] += 1.0;
+            }
+        }
+        normalise(&mut h);
+        h
+    }
+}
+
+crate::simd::simd_dispatch! {
+    /// Point `i`'s feature: its neighbours' histograms weighted by their inverse distance,
+    /// scaled, plus its own. (Compiled for AVX-512 and AVX2 too: eight divisions at once where
+    /// the baseline does two.)
+    fn feature_of(spfh: &[[f64; FPFH_DIM]], i: usize, near: &[(usize, f64)]) -> Fpfh {
+        let mut h = [0.0; FPFH_DIM];
+        for &(k, dist) in near {
+            for (v, s) in h.iter_mut().zip(&spfh[k]) {
+                *v += s / dist;
+            }
+        }
+        normalise(&mut h);
+        let mut out = [0f32; FPFH_DIM];
+        for ((o, v), s) in out.iter_mut().zip(&h).zip(&spfh[i]) {
+            *o = (v + s) as f32;
+        }
+        out
+    }
 }
 
 #[cfg(test)]
@@ -357,6 +379,25 @@ pub(crate) mod tests {
             .map(|x| x.iter().zip(&f[0]).map(|(a, b)| (a - b).abs()).sum::<f32>())
             .fold(0f32, f32::max);
         assert!(spread > 50.0, "seed {seed}: every feature alike ({spread})");
+    }
+
+    /// The histograms' loops are compiled for several instruction sets: each gives the same
+    /// features, to the bit.
+    #[test]
+    fn features_are_the_same_at_every_level() {
+        let (mut rng, seed) = Rng::for_test(concat!(module_path!(), ":", line!()));
+        let points = bumpy_surface(&mut rng, 0.07);
+        let tree = NearestTree::new(&points);
+        let normals: Vec<Vector3<f64>> = estimate_normals(&points, &tree, 0.15, 30)
+            .into_iter()
+            .flatten()
+            .collect();
+        assert_eq!(normals.len(), points.len(), "seed {seed}");
+        let f = crate::simd::at_every_level(|| fpfh(&points, &normals, &tree, 0.25, 40));
+        assert!(
+            f.iter().all(|x| x.iter().sum::<f32>() > 500.0),
+            "seed {seed}"
+        );
     }
 
     #[test]
