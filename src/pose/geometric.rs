@@ -152,7 +152,9 @@ pub fn nearest_features(a: &[Fpfh], b: &[Fpfh]) -> (Vec<u32>, Vec<u32>) {
     let (fa, fb) = (flat(a), flat(b));
     let (na, nb) = (norms(a), norms(b));
     let mut a_to_b = vec![0u32; a.len()];
-    let mut b_best = vec![(f32::INFINITY, 0u32); b.len()];
+    // B's least distance so far and the first A feature at it, one array each (so that the
+    // block's loop updates them a register of B's features at a time).
+    let (mut b_least, mut b_best) = (vec![f32::INFINITY; b.len()], vec![0u32; b.len()]);
     let mut dots = vec![0f32; BLOCK * b.len()];
     for (block, rows) in fa.chunks(BLOCK * FPFH_DIM).enumerate() {
         let m = rows.len() / FPFH_DIM;
@@ -162,26 +164,80 @@ pub fn nearest_features(a: &[Fpfh], b: &[Fpfh]) -> (Vec<u32>, Vec<u32>) {
         a_to_b[first..first + m]
             .par_iter_mut()
             .zip(dots.par_chunks(b.len()))
-            .for_each(|(best, row)| {
-                let mut k_best = (f32::INFINITY, 0u32);
-                for (k, (d, n)) in row.iter().zip(&nb).enumerate() {
-                    let d2 = n - 2.0 * d;
-                    if d2 < k_best.0 {
-                        k_best = (d2, k as u32);
-                    }
+            .for_each(|(best, row)| *best = nearest_in_row(row, &nb));
+        let dots = &*dots;
+        b_least
+            .par_chunks_mut(BLOCK)
+            .zip(b_best.par_chunks_mut(BLOCK))
+            .enumerate()
+            .for_each(|(c, (least, best))| {
+                let rows = na[first..first + m].iter().zip(dots.chunks_exact(b.len()));
+                for (i, (na, row)) in rows.enumerate() {
+                    nearer_in_row(
+                        *na,
+                        &row[c * BLOCK..][..least.len()],
+                        (first + i) as u32,
+                        least,
+                        best,
+                    );
                 }
-                *best = k_best.1;
             });
-        b_best.par_iter_mut().enumerate().for_each(|(k, best)| {
-            for i in 0..m {
-                let d2 = na[first + i] - 2.0 * dots[i * b.len() + k];
-                if d2 < best.0 {
-                    *best = (d2, (first + i) as u32);
-                }
-            }
-        });
     }
-    (a_to_b, b_best.into_iter().map(|(_, i)| i).collect())
+    (a_to_b, b_best)
+}
+
+/// Lanes of [`nearest_in_row`]'s running minimums: two AVX-512 registers.
+const LANES: usize = 32;
+
+crate::simd::simd_dispatch! {
+    /// The first k of least `|b_k|² - 2 a·b_k` over one row of A's products with B's features
+    /// (the first of equals): each of [`LANES`] lanes keeps the first least of its own ks, then
+    /// the least of the lanes' wins, of equals the lowest k. (Compiled for AVX-512 and AVX2 too:
+    /// `crate::simd`.)
+    fn nearest_in_row(row: &[f32], nb: &[f32]) -> u32 {
+        let mut least = [f32::INFINITY; LANES];
+        let mut at = [0u32; LANES];
+        let whole = row.len() / LANES * LANES;
+        for (c, (r, n)) in row[..whole]
+            .chunks_exact(LANES)
+            .zip(nb[..whole].chunks_exact(LANES))
+            .enumerate()
+        {
+            for l in 0..LANES {
+                let d2 = n[l] - 2.0 * r[l];
+                let lt = d2 < least[l];
+                least[l] = if lt { d2 } else { least[l] };
+                at[l] = if lt { (c * LANES + l) as u32 } else { at[l] };
+            }
+        }
+        let mut best = (f32::INFINITY, 0u32);
+        for (k, (d, n)) in row.iter().zip(nb).enumerate().skip(whole) {
+            let d2 = n - 2.0 * d;
+            if d2 < best.0 {
+                best = (d2, k as u32);
+            }
+        }
+        for (d2, k) in least.into_iter().zip(at) {
+            if d2 < best.0 || (d2 == best.0 && k < best.1) {
+                best = (d2, k);
+            }
+        }
+        best.1
+    }
+}
+
+crate::simd::simd_dispatch! {
+    /// One A feature (its squared norm `na`, index `i`, products `row` with a run of B's
+    /// features) against that run's least distances so far and the A features at them: where
+    /// `na - 2 a·b` is less, `i` takes its place. (Compiled for AVX-512 and AVX2 too.)
+    fn nearer_in_row(na: f32, row: &[f32], i: u32, least: &mut [f32], best: &mut [u32]) {
+        for ((d, l), b) in row.iter().zip(least.iter_mut()).zip(best.iter_mut()) {
+            let d2 = na - 2.0 * d;
+            let lt = d2 < *l;
+            *l = if lt { d2 } else { *l };
+            *b = if lt { i } else { *b };
+        }
+    }
 }
 
 /// Correspondences (A's point, B's point) of features that are each other's nearest; where
@@ -478,6 +534,41 @@ mod tests {
         }
         let (ab, ba) = nearest_features(&[], &random_features(&mut rng, 3));
         assert!(ab.is_empty() && ba == vec![0; 3]);
+    }
+
+    /// The lane-wise searches find what a scan in order finds (the first of equals), at every
+    /// instruction set, on rows with many ties and of lengths around the lanes'.
+    #[test]
+    fn least_distances_are_the_first_of_equals() {
+        let (mut rng, seed) = Rng::for_test(concat!(module_path!(), ":", line!()));
+        for len in [1, 5, LANES - 1, LANES, LANES + 1, 3 * LANES + 7, 300] {
+            // Coarse values, so that equal distances are common.
+            let coarse = |rng: &mut Rng| (rng.range(0.0, 6.0) as f32).floor();
+            let row: Vec<f32> = (0..len).map(|_| coarse(&mut rng)).collect();
+            let nb: Vec<f32> = (0..len).map(|_| coarse(&mut rng)).collect();
+            let d2 = |k: usize| nb[k] - 2.0 * row[k];
+            let want = (0..len).fold(0, |b, k| if d2(k) < d2(b) { k } else { b });
+            let got = crate::simd::at_every_level(|| nearest_in_row(&row, &nb));
+            assert_eq!(got as usize, want, "seed {seed}: length {len}");
+            // A's features one at a time against B's: each B keeps the first A at its least.
+            let na: Vec<f32> = (0..4).map(|_| coarse(&mut rng)).collect();
+            let rows: Vec<Vec<f32>> = na
+                .iter()
+                .map(|_| (0..len).map(|_| coarse(&mut rng)).collect())
+                .collect();
+            let got = crate::simd::at_every_level(|| {
+                let (mut least, mut best) = (vec![f32::INFINITY; len], vec![0u32; len]);
+                for (i, (a, r)) in na.iter().zip(&rows).enumerate() {
+                    nearer_in_row(*a, r, i as u32, &mut least, &mut best);
+                }
+                best
+            });
+            for (k, g) in got.iter().enumerate() {
+                let d2 = |i: usize| na[i] - 2.0 * rows[i][k];
+                let want = (0..na.len()).fold(0, |b, i| if d2(i) < d2(b) { i } else { b });
+                assert_eq!(*g as usize, want, "seed {seed}: length {len}, B feature {k}");
+            }
+        }
     }
 
     #[test]
