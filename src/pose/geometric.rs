@@ -566,7 +566,10 @@ mod tests {
             for (k, g) in got.iter().enumerate() {
                 let d2 = |i: usize| na[i] - 2.0 * rows[i][k];
                 let want = (0..na.len()).fold(0, |b, i| if d2(i) < d2(b) { i } else { b });
-                assert_eq!(*g as usize, want, "seed {seed}: length {len}, B feature {k}");
+                assert_eq!(
+                    *g as usize, want,
+                    "seed {seed}: length {len}, B feature {k}"
+                );
             }
         }
     }
