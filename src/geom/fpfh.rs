@@ -85,14 +85,27 @@ pub fn estimate_normals(
 /// The three angles of a pair of oriented points in the Darboux frame of the one whose normal
 /// is closer to the line between them: the twist of the second normal about the line
 /// (-π..π), its tilt across the frame (-1..1) and the tilt of the line against the first
-/// normal (-1..1). `None` for coincident points or a normal along the line.
-#[inline(always)]
+/// normal (-1..1). `None` for coincident points or a normal along the line. (The features
+/// take [`pair_terms`]; this is what they bin.)
+#[cfg(test)]
 fn pair_angles(
     p1: &Vector3<f64>,
     n1: &Vector3<f64>,
     p2: &Vector3<f64>,
     n2: &Vector3<f64>,
 ) -> Option<[f64; 3]> {
+    pair_terms(p1, n1, p2, n2).map(|[y, x, tilt, line]| [y.atan2(x), tilt, line])
+}
+
+/// [`pair_angles`] with the twist as the two legs it is the angle of (`atan2(y, x)`), so that
+/// its bin can be found without the arc tangent: `[y, x, tilt, line tilt]`.
+#[inline(always)]
+fn pair_terms(
+    p1: &Vector3<f64>,
+    n1: &Vector3<f64>,
+    p2: &Vector3<f64>,
+    n2: &Vector3<f64>,
+) -> Option<[f64; 4]> {
     let mut d = p2 - p1;
     let len = d.norm();
     if len <= 0.0 {
@@ -114,13 +127,59 @@ fn pair_angles(
     }
     let v = v / v_len;
     let w = u.cross(&v);
-    Some([w.dot(other).atan2(u.dot(other)), v.dot(other), line_tilt])
+    Some([w.dot(other), u.dot(other), v.dot(other), line_tilt])
 }
 
 /// The bin of a value in `lo..hi` (the last bin takes `hi`).
 #[inline(always)]
 fn bin(x: f64, lo: f64, hi: f64) -> usize {
-    (((x - lo) / (hi - lo) * BINS as f64).floor().max(0.0) as usize).min(BINS - 1)
+    (bin_position(x, lo, hi).floor().max(0.0) as usize).min(BINS - 1)
+}
+
+/// Where a value lies in `lo..hi`, in bins (0 to [`BINS`]).
+#[inline(always)]
+fn bin_position(x: f64, lo: f64, hi: f64) -> f64 {
+    (x - lo) / (hi - lo) * BINS as f64
+}
+
+/// `bin(y.atan2(x), -π, π)`, the same to the bit, mostly without the arc tangent:
+/// [`approx_atan2`] places the angle, and only an angle that lands within a thousandth of a bin
+/// (6e-4 rad, fifty times the approximation's error) of a bin's edge, or odd input, takes
+/// `atan2` itself. Elsewhere the exact angle lies in the same bin.
+#[inline(always)]
+fn twist_bin(y: f64, x: f64) -> usize {
+    use std::f64::consts::PI;
+    if let Some(t) = approx_atan2(y, x) {
+        let g = bin_position(t, -PI, PI);
+        let floor = g.floor();
+        if g - floor > 1e-3 && floor + 1.0 - g > 1e-3 && (0.0..BINS as f64).contains(&floor) {
+            return floor as usize;
+        }
+    }
+    bin(y.atan2(x), -PI, PI)
+}
+
+/// `y.atan2(x)` within 1.2e-5 rad (Abramowitz and Stegun 4.4.49 on the octant, folded back),
+/// or `None` where both are zero or either is not finite.
+#[inline(always)]
+fn approx_atan2(y: f64, x: f64) -> Option<f64> {
+    use std::f64::consts::{FRAC_PI_2, PI};
+    let (ax, ay) = (x.abs(), y.abs());
+    let (lo, hi) = if ay > ax { (ax, ay) } else { (ay, ax) };
+    if !(hi > 0.0 && hi.is_finite() && lo.is_finite()) {
+        return None;
+    }
+    let a = lo / hi;
+    let s = a * a;
+    let mut t =
+        a * (0.999_866 + s * (-0.330_299_5 + s * (0.180_141 + s * (-0.085_133 + s * 0.020_835_1))));
+    if ay > ax {
+        t = FRAC_PI_2 - t;
+    }
+    if x < 0.0 {
+        t = PI - t;
+    }
+    Some(if y < 0.0 { -t } else { t })
 }
 
 /// Each histogram of `h` scaled to sum to 100 (left alone where it is empty).
@@ -187,10 +246,10 @@ crate::simd::simd_dispatch! {
     ) -> [f64; FPFH_DIM] {
         let mut h = [0.0; FPFH_DIM];
         for &(k, _) in near {
-            if let Some([twist, tilt, line]) =
-                pair_angles(&points[i], &normals[i], &points[k], &normals[k])
+            if let Some([y, x, tilt, line]) =
+                pair_terms(&points[i], &normals[i], &points[k], &normals[k])
             {
-                h[bin(twist, -std::f64::consts::PI, std::f64::consts::PI)] += 1.0;
+                h[twist_bin(y, x)] += 1.0;
                 h[BINS + bin(tilt, -1.0, 1.0)] += 1.0;
                 h[2 * BINS + bin(line, -1.0, 1.0)] += 1.0;
             }
@@ -398,6 +457,62 @@ pub(crate) mod tests {
             f.iter().all(|x| x.iter().sum::<f32>() > 500.0),
             "seed {seed}"
         );
+    }
+
+    /// The polynomial stays within its bound of the arc tangent all round the circle.
+    #[test]
+    fn approx_atan2_is_within_its_bound() {
+        let mut worst = 0f64;
+        for k in 0..200_000 {
+            let angle = -std::f64::consts::PI + 2.0 * std::f64::consts::PI * k as f64 / 200_000.0;
+            for r in [1e-9, 0.3, 1.0, 7.0] {
+                let (y, x) = (r * angle.sin(), r * angle.cos());
+                let t = approx_atan2(y, x).expect("a finite nonzero leg");
+                // -π and π are the same direction.
+                let d = (t - y.atan2(x)).abs();
+                worst = worst.max(d.min((d - 2.0 * std::f64::consts::PI).abs()));
+            }
+        }
+        assert!(worst < 1.2e-5, "{worst}");
+        assert_eq!(approx_atan2(0.0, -0.0), None);
+        assert_eq!(approx_atan2(f64::NAN, 1.0), None);
+        assert_eq!(approx_atan2(1.0, f64::INFINITY), None);
+    }
+
+    /// The twist's bin without the arc tangent is its bin with it: at random, next to every
+    /// bin's edge (where the exact one decides) and on the awkward inputs.
+    #[test]
+    fn twist_bins_equal_those_of_the_arc_tangent() {
+        use std::f64::consts::PI;
+        let (mut rng, seed) = Rng::for_test(concat!(module_path!(), ":", line!()));
+        let exact = |y: f64, x: f64| bin(y.atan2(x), -PI, PI);
+        let mut legs: Vec<(f64, f64)> = (0..100_000)
+            .map(|_| (rng.range(-1.0, 1.0), rng.range(-1.0, 1.0)))
+            .collect();
+        for edge in 0..=BINS {
+            let at = -PI + 2.0 * PI * edge as f64 / BINS as f64;
+            for off in [-1e-3, -6e-4, -1e-9, -1e-15, 0.0, 1e-15, 1e-9, 6e-4, 1e-3] {
+                let r = rng.range(0.01, 10.0);
+                legs.push((r * (at + off).sin(), r * (at + off).cos()));
+            }
+        }
+        for v in [
+            0.0,
+            -0.0,
+            1.0,
+            -1.0,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NAN,
+            1e-300,
+        ] {
+            for w in [0.0, -0.0, 1.0, -1.0, f64::INFINITY, f64::NAN, -1e-300] {
+                legs.push((v, w));
+            }
+        }
+        for (y, x) in legs {
+            assert_eq!(twist_bin(y, x), exact(y, x), "seed {seed}: atan2({y}, {x})");
+        }
     }
 
     #[test]
