@@ -189,34 +189,46 @@ pub fn nearest_features(a: &[Fpfh], b: &[Fpfh]) -> (Vec<u32>, Vec<u32>) {
 /// Lanes of [`nearest_in_row`]'s running minimums: two AVX-512 registers.
 const LANES: usize = 32;
 
+/// The squared distance from a feature to a candidate, less the feature's own squared norm
+/// (the same for every candidate, so the ranking is that of the distances): the candidate's
+/// squared norm `norm` less twice their product `dot`.
+#[inline(always)]
+fn ranked_distance(norm: f32, dot: f32) -> f32 {
+    norm - 2.0 * dot
+}
+
+/// One step of a search for the first least distance: `k` at `d2` takes the place of the
+/// least so far only where it is strictly less, so among equals the first seen stays.
+/// Branch-free, so that a loop of them over lanes or over B's features vectorises.
+#[inline(always)]
+fn keep_first_least(least: &mut f32, at: &mut u32, d2: f32, k: u32) {
+    let lt = d2 < *least;
+    *least = if lt { d2 } else { *least };
+    *at = if lt { k } else { *at };
+}
+
 crate::simd::simd_dispatch! {
     /// The first k of least `|b_k|² - 2 a·b_k` over one row of A's products with B's features
-    /// (the first of equals): each of [`LANES`] lanes keeps the first least of its own ks, then
-    /// the least of the lanes' wins, of equals the lowest k. (Compiled for AVX-512 and AVX2 too:
-    /// `crate::simd`.)
+    /// (the first of equals): lane l of [`LANES`] keeps the first least of the ks l, l + LANES,
+    /// ..., then the least of the lanes' wins, of equals the lowest k. (Compiled for AVX-512
+    /// and AVX2 too: `crate::simd`.)
     fn nearest_in_row(row: &[f32], nb: &[f32]) -> u32 {
         let mut least = [f32::INFINITY; LANES];
         let mut at = [0u32; LANES];
         let whole = row.len() / LANES * LANES;
-        for (c, (r, n)) in row[..whole]
-            .chunks_exact(LANES)
-            .zip(nb[..whole].chunks_exact(LANES))
-            .enumerate()
-        {
+        let chunks = row[..whole].chunks_exact(LANES).zip(nb[..whole].chunks_exact(LANES));
+        for (c, (r, n)) in chunks.enumerate() {
             for l in 0..LANES {
-                let d2 = n[l] - 2.0 * r[l];
-                let lt = d2 < least[l];
-                least[l] = if lt { d2 } else { least[l] };
-                at[l] = if lt { (c * LANES + l) as u32 } else { at[l] };
+                let d2 = ranked_distance(n[l], r[l]);
+                keep_first_least(&mut least[l], &mut at[l], d2, (c * LANES + l) as u32);
             }
+        }
+        // The rest, one to a lane: each lane's ks still come in order.
+        for (l, k) in (whole..row.len()).enumerate() {
+            let d2 = ranked_distance(nb[k], row[k]);
+            keep_first_least(&mut least[l], &mut at[l], d2, k as u32);
         }
         let mut best = (f32::INFINITY, 0u32);
-        for (k, (d, n)) in row.iter().zip(nb).enumerate().skip(whole) {
-            let d2 = n - 2.0 * d;
-            if d2 < best.0 {
-                best = (d2, k as u32);
-            }
-        }
         for (d2, k) in least.into_iter().zip(at) {
             if d2 < best.0 || (d2 == best.0 && k < best.1) {
                 best = (d2, k);
@@ -232,10 +244,7 @@ crate::simd::simd_dispatch! {
     /// `na - 2 a·b` is less, `i` takes its place. (Compiled for AVX-512 and AVX2 too.)
     fn nearer_in_row(na: f32, row: &[f32], i: u32, least: &mut [f32], best: &mut [u32]) {
         for ((d, l), b) in row.iter().zip(least.iter_mut()).zip(best.iter_mut()) {
-            let d2 = na - 2.0 * d;
-            let lt = d2 < *l;
-            *l = if lt { d2 } else { *l };
-            *b = if lt { i } else { *b };
+            keep_first_least(l, b, ranked_distance(na, *d), i);
         }
     }
 }
